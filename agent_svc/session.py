@@ -1,0 +1,222 @@
+"""The tracking session (DESIGN section 4): park, acquire, scan three points, aim, record.
+
+The loop talks to the telescope through the small :class:`Telescope` interface:
+over the bus in agent_svc (agent_svc/telescope.py), or directly to a simulated
+world for in-process evaluation.  It never sleeps: each call returns when the
+hardware reports the move arrived or the dwell measured.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+from agent_svc.policies import Dwell, Policy, StepInput
+from shared import coords
+from shared.messages import AgentStep
+from shared.metrics import error_stats, mean_db
+from shared.scenario import Scenario
+
+SCAN_ANGLES_DEG = (90.0, 210.0, 330.0)
+
+
+class TrackingStopped(RuntimeError):
+    """The session was stopped (by command, by the mount, or by a rejected move)."""
+
+
+@dataclass(frozen=True)
+class Arrival:
+    x_deg: float  # encoder readings on arrival
+    y_deg: float
+    t: float
+
+
+@dataclass(frozen=True)
+class Measurement:
+    snr_linear: float
+    snr_db: float
+    t_start: float
+    t_end: float
+
+
+@dataclass(frozen=True)
+class Ephemeris:
+    x_deg: float
+    y_deg: float
+    el_deg: float
+    above_limit: bool
+
+
+class Telescope(Protocol):
+    def goto(self, x_deg: float, y_deg: float) -> Arrival: ...
+    def dwell(self, duration_s: float, label: str) -> Measurement: ...
+    def stow(self) -> None: ...
+    def ephemeris(self, t: float) -> Ephemeris: ...
+    def truth(self, t: float) -> tuple[float, float, float] | None:
+        """(target x, target y, pointing error) where a simulator knows them, else None."""
+
+
+@dataclass
+class SessionResult:
+    steps: list[AgentStep] = field(default_factory=list)
+    phase: str = "DONE"
+    message: str = ""
+    rise_t: float | None = None
+    acquire_steps: int = 0
+
+    def summary(self, scenario: Scenario, policy: str, seed: int, wall_s: float) -> dict:
+        scored = [s for s in self.steps if s.scored]
+        stats = error_stats([s.error_deg for s in scored])
+        sim_s = (self.steps[-1].t - scenario.t_start) if self.steps else 0.0
+        return {**{k: v for k, v in stats.items() if k != "n"}, "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
+                "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
+                "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
+                "rise_t": self.rise_t, "message": self.message}
+
+
+class TrackingSession:
+    def __init__(self, scenario: Scenario, policy: Policy, telescope: Telescope, session_id: str = "",
+                 on_step: Callable[[AgentStep], None] | None = None, stop_event: threading.Event | None = None):
+        self.scenario = scenario
+        self.policy = policy
+        self.tel = telescope
+        self.session_id = session_id
+        self.on_step = on_step or (lambda s: None)
+        self.stop_event = stop_event or threading.Event()
+        self.cfg = scenario.config
+        self.agent = scenario.agent
+        sim = scenario.config.sim
+        self.dwell_s = sim.dwell_s
+        self.beamwidth = sim.beamwidth_deg
+        # First guess of the time from the last scan to the aim dwell's middle; then measured.
+        self.aim_lead_s = sim.moving_period_s / sim.moves_per_step + self.dwell_s / 2
+        self.phase = "IDLE"
+        self.t = scenario.t_start
+        self.result = SessionResult()
+
+    # --- helpers ---------------------------------------------------------------------
+    def _check_stop(self) -> None:
+        if self.stop_event.is_set():
+            raise TrackingStopped("stopped by command")
+
+    def _dwell(self, label: str, x: float, y: float, duration_s: float | None = None) -> Dwell:
+        m = self.tel.dwell(duration_s or self.dwell_s, label)
+        self.t = m.t_end
+        return Dwell(x, y, m.snr_linear, m.snr_db, 0.5 * (m.t_start + m.t_end))
+
+    def _goto(self, x: float, y: float) -> Arrival:
+        arr = self.tel.goto(x, y)
+        self.t = max(self.t, arr.t)
+        return arr
+
+    def _clamp(self, x: float, y: float) -> tuple[float, float]:
+        m = self.cfg.mount
+        x = min(max(x, m.x_min_deg), m.x_max_deg)
+        y = min(max(y, m.y_min_deg), m.y_max_deg)
+        return x, y
+
+    def _scan_points(self, cx: float, cy: float, r: float) -> list[tuple[float, float]]:
+        pts = []
+        for a in SCAN_ANGLES_DEG:
+            u, v = r * math.cos(math.radians(a)), r * math.sin(math.radians(a))
+            pts.append(self._clamp(*coords.from_local_offsets(cx, cy, u, v)))
+        return pts
+
+    def _ready_to_track(self, eph: Ephemeris) -> bool:
+        # The whole scan circle must clear the elevation limit, or the mount refuses the low point.
+        margin = self.agent.scan_radius_deg + 0.1
+        return eph.above_limit and eph.el_deg >= self.cfg.site.elevation_limit_deg + margin
+
+    # --- the loop --------------------------------------------------------------------
+    def run(self) -> SessionResult:
+        sc, agent = self.scenario, self.agent
+        known_start: Ephemeris | None = None
+        prev_aim: Dwell | None = None
+        step_no, tracked = 0, 0
+        try:
+            while self.t < sc.t_end:
+                self._check_stop()
+                t_next = self.t + self.aim_lead_s
+                if agent.knowledge == "start" and known_start is not None:
+                    ex, ey = known_start.x_deg, known_start.y_deg
+                    el = float(coords.elevation_of_xy(*self.policy.estimate()))
+                    eph = Ephemeris(ex, ey, el, el >= self.cfg.site.elevation_limit_deg)
+                else:
+                    eph = self.tel.ephemeris(t_next)
+                if not self._ready_to_track(eph):
+                    if self.phase in ("ACQUIRE", "TRACK"):
+                        self.result.message = "target set below the elevation limit"
+                    if self.phase != "PARKED":
+                        self.phase = "PARKED"
+                        self.tel.stow()
+                    # Keep measuring while parked: it passes the time and the record stays continuous.
+                    self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
+                    continue
+                if self.phase not in ("ACQUIRE", "TRACK"):
+                    eph = self._acquire(eph)
+                    if agent.knowledge == "start" and known_start is None:
+                        known_start = eph
+                    self.result.rise_t = self.result.rise_t or self.t
+                    self.phase, tracked, prev_aim = "ACQUIRE", 0, None
+                step = self._step(step_no, eph, prev_aim)
+                prev_aim = step[1]
+                step_no += 1
+                tracked += 1
+                if self.phase == "ACQUIRE" and tracked >= agent.acquire_steps:
+                    self.phase = "TRACK"
+                    self.result.acquire_steps = tracked
+            self.result.phase = "DONE"
+        except TrackingStopped as exc:
+            self.result.phase, self.result.message = "STOPPED", str(exc)
+        return self.result
+
+    def _acquire(self, eph: Ephemeris) -> Ephemeris:
+        """Slew to where the target will be, then start the policy from the ephemeris (plus any offset)."""
+        a = self.agent
+        self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg))
+        if a.knowledge == "ephemeris" or self.result.rise_t is None:
+            eph = self.tel.ephemeris(self.t)
+        self.policy.reset(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg, self.t)
+        return eph
+
+    def _step(self, step_no: int, eph: Ephemeris, prev_aim: Dwell | None) -> tuple[AgentStep, Dwell]:
+        plan = self.policy.scan_plan(self.t + self.aim_lead_s / 2)
+        scans: list[Dwell] = []
+        for x, y in self._scan_points(plan.x_deg, plan.y_deg, plan.radius_deg):
+            self._check_stop()
+            arr = self._goto(x, y)
+            scans.append(self._dwell("scan", arr.x_deg, arr.y_deg))
+        t_scan_end = self.t
+        eph_aim = None
+        if self.policy.needs_ephemeris:
+            eph_aim = (eph.x_deg, eph.y_deg)
+            if self.agent.knowledge == "ephemeris":
+                e = self.tel.ephemeris(self.t + self.aim_lead_s)
+                eph_aim = (e.x_deg, e.y_deg)
+        ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth))
+        if prev_aim is not None:
+            lim = self.agent.max_step_deg
+            ax = prev_aim.x_deg + min(max(ax - prev_aim.x_deg, -lim), lim)
+            ay = prev_aim.y_deg + min(max(ay - prev_aim.y_deg, -lim), lim)
+        ax, ay = self._clamp(ax, ay)
+        self._check_stop()
+        arr = self._goto(ax, ay)
+        aim = self._dwell("aim", arr.x_deg, arr.y_deg)
+        self.aim_lead_s = aim.t - t_scan_end
+        truth = self.tel.truth(aim.t)
+        ex, ey = self.policy.estimate()
+        rec = AgentStep(
+            session_id=self.session_id, step=step_no, phase=self.phase, t=aim.t,
+            scan_x_deg=[d.x_deg for d in scans], scan_y_deg=[d.y_deg for d in scans],
+            scan_snr_db=[d.snr_db for d in scans], scan_radius_deg=plan.radius_deg,
+            aim_cmd_x_deg=ax, aim_cmd_y_deg=ay, aim_x_deg=aim.x_deg, aim_y_deg=aim.y_deg, aim_snr_db=aim.snr_db,
+            est_x_deg=ex, est_y_deg=ey,
+            true_x_deg=truth[0] if truth else None, true_y_deg=truth[1] if truth else None,
+            error_deg=truth[2] if truth else None,
+            scored=self.scenario.meta.score_from == "start" or self.result.rise_t is not None)
+        self.result.steps.append(rec)
+        self.on_step(rec)
+        return rec, aim
+

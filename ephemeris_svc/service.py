@@ -1,0 +1,73 @@
+"""ephemeris_svc on the bus: where a target is at given times."""
+
+from __future__ import annotations
+
+import json
+from collections import OrderedDict
+
+import numpy as np
+
+from services.runtime import ServiceRuntime
+from shared import coords
+from shared.config import ConfigError, SiteConfig, build
+from shared.messages import Position, PositionQuery, Reply
+from shared.targets import TargetSpecError, TargetTrack, make_track
+
+
+class Ephemeris:
+    """The network-free core: target spec + times -> positions (tracks cached by spec)."""
+
+    def __init__(self, site: SiteConfig, cache_size: int = 32):
+        self.site = site
+        self._cache: OrderedDict[str, TargetTrack] = OrderedDict()
+        self.cache_size = cache_size
+        self.queries = 0
+
+    def track(self, spec: dict, site: SiteConfig) -> TargetTrack:
+        key = json.dumps([spec, site.__dict__], sort_keys=True, default=str)
+        tr = self._cache.get(key)
+        if tr is None:
+            tr = make_track(spec, site)
+            self._cache[key] = tr
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
+        self._cache.move_to_end(key)
+        return tr
+
+    def position(self, q: PositionQuery) -> Position:
+        site = build(SiteConfig, q.site, "site") if q.site else self.site
+        tr = self.track(q.target, site)
+        t = np.asarray(q.times, dtype=float)
+        enu = tr.enu(t)
+        x, y = coords.enu_to_xy(enu)
+        az, el = coords.enu_to_azel(enu)
+        ra_dec = tr.ra_dec
+        self.queries += 1
+        return Position(target=tr.name, times=t.tolist(),
+                        ra_deg=[ra_dec[0]] * len(t) if ra_dec else None,
+                        dec_deg=[ra_dec[1]] * len(t) if ra_dec else None,
+                        az_deg=az.tolist(), el_deg=el.tolist(), x_deg=x.tolist(), y_deg=y.tolist(),
+                        above_limit=(el >= site.elevation_limit_deg).tolist(),
+                        el_limit_deg=site.elevation_limit_deg)
+
+
+class EphemerisService:
+    def __init__(self, rt: ServiceRuntime, config):
+        self.core = Ephemeris(config.site)
+        rt.bus.serve(rt.keys.query("ephemeris", "position"), self.on_position, rt.worker, PositionQuery)
+
+    def on_position(self, parts, env, q: PositionQuery):
+        try:
+            return self.core.position(q)
+        except (TargetSpecError, ConfigError) as exc:
+            return Reply(accepted=False, reason=str(exc))
+
+    def state(self) -> dict:
+        return {"site": self.core.site.name, "queries": self.core.queries, "cached_targets": len(self.core._cache)}
+
+    def close(self) -> None:
+        pass
+
+
+def build_service(rt: ServiceRuntime, config) -> EphemerisService:
+    return EphemerisService(rt, config)

@@ -1,0 +1,213 @@
+"""The mount's state machine: validate, command the driver, report, and stop when in doubt.
+
+States: IDLE (at rest, no tracking session), SLEWING, TRACKING (a commander's
+tracking session, at rest between its moves), STOWED, FAULT (the driver
+failed; a stop or home clears it once the driver answers).
+
+Every command is validated before anything moves; a rejected command changes
+nothing.  A tracking session belongs to one commander.  The watchdog stops the
+dish when that commander goes silent for `watchdog_s` (wall clock, heartbeats
+count) or its liveliness token disappears (a killed process).
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+import time
+from dataclasses import dataclass, replace
+from typing import Callable
+
+from mount_svc.drivers.base import DriverError, MountDriver
+from mount_svc.safety import Rejected, check_position, resolve_target, within_deadband
+from services.bus import Worker
+from shared import coords
+from shared.config import Config
+from shared.messages import MountGoto, Command, MountState, Reply
+
+log = logging.getLogger(__name__)
+VERBS = ("goto", "stop", "stow", "home", "heartbeat")
+
+
+@dataclass
+class Snapshot:
+    state: str = "IDLE"
+    reason: str = "started"
+    commanded: tuple[float, float] = (0.0, 0.0)
+    measured: tuple[float, float] = (0.0, 0.0)
+    arrived: bool = True
+    cmd_id: int = 0
+    commander: str = ""
+    hw_t: float = 0.0
+
+
+class MountCore:
+    def __init__(self, driver: MountDriver, config: Config, publish: Callable[[MountState], None],
+                 clock: Callable[[], float] = time.monotonic):
+        self.driver = driver
+        self.mount = config.mount
+        self.site = config.site
+        self.publish = publish
+        self.clock = clock
+        self._lock = threading.RLock()
+        self._ids = itertools.count(1)
+        self._generation = 0  # bumped by stop: queued or running motions of older generations are void
+        self._in_motion = False
+        self.tracking = False
+        self.last_heard = clock()
+        self.motion = Worker("mount-motion")
+        try:
+            pose = driver.read()
+            self.snap = Snapshot(commanded=(pose.x_deg, pose.y_deg), measured=(pose.x_deg, pose.y_deg),
+                                 hw_t=pose.t)
+        except DriverError as exc:
+            self.snap = Snapshot(state="FAULT", reason=f"driver not answering: {exc}")
+
+    # --- reporting -----------------------------------------------------------------
+    def message(self) -> MountState:
+        s = self.snap
+        az, el = coords.xy_to_azel(*s.measured)
+        return MountState(state=s.state, reason=s.reason, commanded_x_deg=s.commanded[0],
+                          commanded_y_deg=s.commanded[1], measured_x_deg=s.measured[0],
+                          measured_y_deg=s.measured[1], measured_az_deg=float(az), measured_el_deg=float(el),
+                          arrived=s.arrived, cmd_id=s.cmd_id, commander=s.commander, hw_t=s.hw_t)
+
+    def _set(self, **changes) -> None:
+        with self._lock:
+            self.snap = replace(self.snap, **changes)
+            msg = self.message()
+        self.publish(msg)
+
+    def state(self) -> dict:
+        return self.message().to_body() | {"tracking": self.tracking}
+
+    # --- commands (called on the service's command worker) ---------------------------
+    def handle(self, verb: str, msg, sender: str) -> Reply:
+        if verb not in VERBS:
+            return Reply(accepted=False, reason=f"unknown verb {verb!r}; known: {', '.join(VERBS)}")
+        try:
+            if verb == "goto":
+                if not isinstance(msg, MountGoto):
+                    raise Rejected("goto needs a mount.goto message")
+                return self._goto(msg, sender)
+            if not isinstance(msg, Command):
+                raise Rejected(f"{verb} needs a mount.simple message")
+            return getattr(self, f"_{verb}")(msg, sender)
+        except Rejected as exc:
+            return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0)
+
+    def _heard(self, sender: str) -> None:
+        if sender == self.snap.commander:
+            self.last_heard = self.clock()
+
+    def _goto(self, cmd: MountGoto, sender: str) -> Reply:
+        x, y = resolve_target(cmd)
+        check_position(x, y, self.mount, self.site)
+        with self._lock:
+            if self.snap.state == "FAULT":
+                raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it")
+            if self.tracking and sender != self.snap.commander:
+                raise Rejected(f"mount is tracking for {self.snap.commander}; stop that session first")
+            cmd_id = next(self._ids)
+            self._heard(sender)
+            if cmd.track:
+                self.tracking = True
+                self.last_heard = self.clock()
+            final = "TRACKING" if cmd.track else "IDLE"
+            if within_deadband(x, y, *self.snap.commanded, self.mount.deadband_deg) and not self._in_motion:
+                # No drive chatter: report arrival without moving.
+                self._set(state=final, reason="within deadband", arrived=True, cmd_id=cmd_id, commander=sender)
+                return Reply(accepted=True, reason="within deadband", cmd_id=cmd_id)
+            self._set(commanded=(x, y), commander=sender)
+            self._queue_motion(cmd_id, x, y, final, "goto")
+        return Reply(accepted=True, cmd_id=cmd_id)
+
+    def _queue_motion(self, cmd_id: int, x: float, y: float, final: str, why: str) -> None:
+        gen = self._generation
+        self.motion.submit(lambda: self._run_motion(gen, cmd_id, x, y, final, why))
+
+    def _run_motion(self, gen: int, cmd_id: int, x: float, y: float, final: str, why: str) -> None:
+        with self._lock:
+            if gen != self._generation:
+                return  # voided by a stop while queued
+            self._in_motion = True
+        self._set(state="SLEWING", reason=why, arrived=False, cmd_id=cmd_id)
+        try:
+            pose = self.driver.goto(x, y, self.mount.rate_x_deg_s, self.mount.rate_y_deg_s)
+        except DriverError as exc:
+            with self._lock:
+                self._in_motion = False
+                self.tracking = False
+            self._set(state="FAULT", reason=str(exc), arrived=False)
+            return
+        with self._lock:
+            self._in_motion = False
+            stale = gen != self._generation or pose.stopped
+        if stale:
+            self._set(state="IDLE", reason=self.snap.reason if gen != self._generation else "stopped",
+                      measured=(pose.x_deg, pose.y_deg), commanded=(pose.x_deg, pose.y_deg), arrived=False,
+                      hw_t=pose.t)
+        else:
+            self._set(state=final, reason=f"{why} arrived", measured=(pose.x_deg, pose.y_deg), arrived=True,
+                      hw_t=pose.t)
+
+    def _stop(self, cmd: Command, sender: str, reason: str | None = None) -> Reply:
+        self.halt(reason or f"stop from {sender}" + (f": {cmd.reason}" if cmd.reason else ""))
+        return Reply(accepted=True, reason=self.snap.reason)
+
+    def halt(self, reason: str) -> None:
+        """Stop now: void queued motions, cut the running one, end the tracking session."""
+        with self._lock:
+            self._generation += 1
+            self.tracking = False
+            moving = self._in_motion
+        try:
+            self.driver.stop()
+            pose = None if moving else self.driver.read()
+        except DriverError as exc:
+            self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="")
+            return
+        # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
+        changes = dict(state="IDLE", reason=reason, commander="", arrived=False, cmd_id=next(self._ids))
+        if pose is not None:
+            changes.update(measured=(pose.x_deg, pose.y_deg), commanded=(pose.x_deg, pose.y_deg), hw_t=pose.t)
+        log.info("mount halted: %s", reason)
+        self._set(**changes)
+
+    def _stow(self, cmd: Command, sender: str) -> Reply:
+        return self._park(sender, (self.mount.stow_x_deg, self.mount.stow_y_deg), "STOWED", "stow")
+
+    def _home(self, cmd: Command, sender: str) -> Reply:
+        # Zenith calibration: the sim's encoders are absolute, so homing is a drive to (0, 0).
+        return self._park(sender, (0.0, 0.0), "IDLE", "home")
+
+    def _park(self, sender: str, xy: tuple[float, float], final: str, why: str) -> Reply:
+        check_position(*xy, self.mount, self.site, is_stow=True)
+        self.halt(f"{why} from {sender}")
+        if self.snap.state == "FAULT":
+            raise Rejected(f"{why} failed: {self.snap.reason}")
+        with self._lock:
+            cmd_id = next(self._ids)
+            self._set(commanded=xy)
+            self._queue_motion(cmd_id, xy[0], xy[1], final, why)
+        return Reply(accepted=True, cmd_id=cmd_id)
+
+    def _heartbeat(self, cmd: Command, sender: str) -> Reply:
+        self._heard(sender)
+        return Reply(accepted=True, reason="tracking" if self.tracking else "not tracking")
+
+    # --- watchdog ------------------------------------------------------------------------
+    def watchdog_check(self) -> None:
+        if self.tracking and self.clock() - self.last_heard > self.mount.watchdog_s:
+            self.halt(f"watchdog: commander {self.snap.commander} silent for more than "
+                      f"{self.mount.watchdog_s:g} s")
+
+    def commander_gone(self, who: str) -> None:
+        if self.tracking and who == self.snap.commander:
+            self.halt(f"watchdog: commander {who} left the bus")
+
+    def close(self) -> None:
+        self.motion.close()
+        self.driver.close()
+

@@ -1,0 +1,38 @@
+"""The sim driver: talks to sim_svc's mount hardware link the way a real driver talks to servo boards."""
+
+from __future__ import annotations
+
+from mount_svc.drivers.base import DriverError, DriverPose
+from services.bus import Bus, BusError
+from shared.messages import HwGoto, HwPose, Reply
+
+
+class SimMountDriver:
+    def __init__(self, bus: Bus, timeout_s: float = 3600.0):
+        self.bus = bus
+        self.keys = bus.keys
+        self.timeout_s = timeout_s
+
+    def _call(self, verb: str, msg=None, timeout: float = 10.0) -> HwPose | None:
+        try:
+            out = self.bus.request(self.keys.hw("mount", verb), msg, timeout=timeout)
+        except BusError as exc:
+            raise DriverError(f"sim mount link: {exc}") from None
+        if isinstance(out, Reply) and not out.accepted:
+            raise DriverError(f"sim mount link rejected {verb}: {out.reason}")
+        return out if isinstance(out, HwPose) else None
+
+    def goto(self, x_deg, y_deg, rate_x_deg_s, rate_y_deg_s) -> DriverPose:
+        p = self._call("goto", HwGoto(x_deg=x_deg, y_deg=y_deg, rate_x_deg_s=rate_x_deg_s,
+                                      rate_y_deg_s=rate_y_deg_s), timeout=self.timeout_s)
+        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
+
+    def stop(self) -> None:
+        self._call("stop")
+
+    def read(self) -> DriverPose:
+        p = self._call("read")
+        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,61 @@
+"""mount_svc on the bus: command queryables, state telemetry, the watchdog's eyes."""
+
+from __future__ import annotations
+
+import threading
+
+from mount_svc.core import MountCore
+from mount_svc.drivers import make_driver
+from services.runtime import ServiceRuntime
+from shared import keys as keymod
+from shared.schema import SchemaError
+
+
+class MountService:
+    def __init__(self, rt: ServiceRuntime, config):
+        self.rt = rt
+        k = rt.keys
+        self.driver = make_driver(config.mount.driver, rt)
+        self.core = MountCore(self.driver, config, lambda m: rt.bus.publish(k.tm("mount", "state"), m,
+                                                                              t=m.hw_t or None))
+        rt.bus.serve(k.cmd_all("mount"), self._on_command, rt.worker)
+        # A killed commander's token disappears within milliseconds: stop at once.
+        self._alive_sub = rt.session.liveliness().declare_subscriber(k.alive_all(), self._on_liveliness)
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._tick, name="mount-watchdog", daemon=True)
+        self._ticker.start()
+        self.core._set()  # publish the initial state
+
+    def _on_command(self, parts, env, msg):
+        # The verb comes from the key; decoding already rejected malformed payloads.
+        if msg is None:
+            raise SchemaError(f"mount {parts.name}: a payload is required")
+        return self.core.handle(parts.name, msg, env.src)
+
+    def _on_liveliness(self, sample) -> None:
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        try:
+            parts = keymod.parse(str(sample.key_expr))
+        except keymod.KeyError_:
+            return
+        who = f"{parts.service}/{parts.name}"
+        self.rt.worker.submit(lambda: self.core.commander_gone(who))
+
+    def _tick(self) -> None:
+        while not self._stop.wait(0.1):
+            self.rt.worker.submit(self.core.watchdog_check)
+
+    def state(self) -> dict:
+        return self.core.state()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._alive_sub.undeclare()
+        self.core.close()
+
+
+def build(rt: ServiceRuntime, config) -> MountService:
+    return MountService(rt, config)

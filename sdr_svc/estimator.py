@@ -1,0 +1,82 @@
+"""SNR of a dwell from its IQ samples: carrier power over the noise floor of a power spectrum.
+
+With N samples of a carrier of power C on FFT bin k plus complex noise of power
+sigma^2, |X[k]|^2 = N^2 C + (noise) and every other bin averages N sigma^2.  So
+
+    sigma^2 ~ mean(|X[j]|^2, j away from k) / N
+    C       ~ (|X[k]|^2 - N sigma^2) / N^2          SNR = C / sigma^2
+
+The relative error of C is about sqrt(2 / (N * SNR)): 0.1 % at N = 2048 and
+30 dB.  One dwell's noise floor, though, is a mean of N - 5 bins and is off by
+1/sqrt(N) ~ 2.2 %, more than the paper's U(0.95, 1) measuring factor (sd
+1.4 %).  The receiver's noise floor is a property of the receiver that drifts
+slowly, so :class:`SnrEstimator` averages it over the last `floor_dwells`
+dwells (0.14 % at 256), as a radiometer calibrates its system temperature;
+then the paper profile's statistics survive the receiver (docs/ARCHITECTURE.md).
+Off the beam the carrier sinks into the noise and the estimate is floored at a
+small positive value rather than going negative.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SNR_FLOOR = 1e-6  # linear; -60 dB
+
+
+@dataclass(frozen=True)
+class SnrEstimate:
+    snr_linear: float
+    snr_db: float
+    carrier_power: float
+    noise_power: float
+    carrier_bin: int
+
+
+def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_bins: int = 2,
+                 noise_floor: float | None = None) -> SnrEstimate:
+    """SNR of one block; with `noise_floor` (per-sample noise power) given, it is used instead of
+    the block's own floor estimate."""
+    x = np.asarray(iq)
+    n = x.size
+    if n < 16:
+        raise ValueError(f"need at least 16 IQ samples, got {n}")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("IQ samples contain NaN or infinity")
+    power = np.abs(np.fft.fft(x)) ** 2
+    lo, hi = carrier_bin - search_bins, carrier_bin + search_bins + 1
+    window = np.arange(lo, hi) % n
+    k = int(window[np.argmax(power[window])])
+    mask = np.ones(n, dtype=bool)
+    mask[np.arange(k - guard_bins, k + guard_bins + 1) % n] = False
+    own_noise = float(np.mean(power[mask]) / n)
+    noise = own_noise if noise_floor is None else noise_floor
+    carrier = float((power[k] - n * noise) / (n * n))
+    snr = max(carrier / noise, SNR_FLOOR) if noise > 0 else math.inf
+    return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, k)
+
+
+class SnrEstimator:
+    """Dwell SNRs against a noise floor averaged over recent dwells."""
+
+    def __init__(self, carrier_bin: int, search_bins: int = 2, floor_dwells: int = 256):
+        self.carrier_bin = carrier_bin
+        self.search_bins = search_bins
+        self.floor_dwells = max(1, floor_dwells)
+        self.floor: float | None = None
+        self.n = 0
+
+    def __call__(self, iq: np.ndarray, carrier_bin: int | None = None) -> SnrEstimate:
+        k = self.carrier_bin if carrier_bin is None else carrier_bin
+        own = estimate_snr(iq, k, self.search_bins)
+        # Running mean for the first dwells, then an exponential average over floor_dwells.
+        self.n += 1
+        w = 1.0 / min(self.n, self.floor_dwells)
+        self.floor = own.noise_power if self.floor is None else (1 - w) * self.floor + w * own.noise_power
+        return estimate_snr(iq, k, self.search_bins, noise_floor=self.floor) if self.floor_dwells > 1 else own
+
+    def reset(self) -> None:
+        self.floor, self.n = None, 0

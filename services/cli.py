@@ -1,0 +1,227 @@
+"""The `beamlock` command: up, track, status, echo."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from services.launcher import STACK, Supervisor, free_port, parse_endpoint, port_open
+from shared.config import ConfigError
+from shared.paths import DEFAULT_SCENARIO
+
+DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", "tcp/127.0.0.1:7447")
+
+
+def _client():
+    from services import client  # zenoh is imported only by verbs that talk to the bus
+
+    return client
+
+
+def _start_stack(args, endpoint: str, scenario_path: str | None) -> Supervisor:
+    service_args = {}
+    if scenario_path:
+        service_args["sim"] = ["--scenario", scenario_path]
+    if getattr(args, "speed", None) is not None:
+        service_args.setdefault("sim", []).extend(["--speed", str(args.speed)])
+    sup = Supervisor(endpoint=endpoint, site=args.site, config=getattr(args, "config", None),
+                     service_args=service_args, log_dir=Path(args.log_dir))
+    sup.start()
+    return sup
+
+
+def _wait_stack(session, site: str, timeout_s: float) -> None:
+    client = _client()
+    alive = client.live_services(session, site, wait_s=timeout_s, need=STACK)
+    missing = [s for s in STACK if s not in alive]
+    if missing:
+        raise client.ClientError(f"services not alive after {timeout_s:g} s: {', '.join(missing)}")
+
+
+def cmd_up(args) -> int:
+    client = _client()
+    endpoint = f"tcp/127.0.0.1:{args.port}"
+    from shared.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.seed)
+    sup = _start_stack(args, endpoint, args.scenario)
+    print(f"beamlock: router on {endpoint}; services: {', '.join(STACK)}; logs in {args.log_dir}/", file=sys.stderr)
+    try:
+        session = client.connect(endpoint)
+        _wait_stack(session, args.site, 30.0)
+        print("beamlock: all services alive (beamlock status / beamlock echo 'beamlock/**' in another shell)",
+              file=sys.stderr)
+        if not args.no_track:
+            print(f"beamlock: tracking {scenario.name} with {args.policy} (seed {scenario.seed})", file=sys.stderr)
+            summary = client.run_track(session, scenario, args.policy, scenario.seed)
+            print(_summary_text(summary), file=sys.stderr)
+        if args.once:
+            return 0 if args.no_track or summary.get("phase") == "DONE" else 1
+        print("beamlock: stack is up; Ctrl-C stops everything", file=sys.stderr)
+        while True:
+            for event in sup.poll():
+                print(f"beamlock: {event}", file=sys.stderr)
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        print("\nbeamlock: stopping", file=sys.stderr)
+        return 0
+    finally:
+        try:
+            session.close()
+        except Exception:
+            pass
+        sup.stop()
+
+
+def _summary_text(s: dict) -> str:
+    def f(v, fmt):
+        return format(v, fmt) if isinstance(v, (int, float)) else "-"
+
+    return (f"{s.get('scenario')} / {s.get('policy')} / seed {s.get('seed')}: {s.get('phase')}  "
+            f"MAE {f(s.get('mae_deg'), '.4f')} deg  max {f(s.get('max_deg'), '.4f')}  "
+            f"RMS {f(s.get('rms_deg'), '.4f')}  SD {f(s.get('sd_deg'), '.4f')}  "
+            f"SNR {f(s.get('mean_snr_db'), '.2f')} dB  steps {s.get('steps')}  "
+            f"sim {f(s.get('sim_s'), '.0f')} s in {f(s.get('wall_s'), '.1f')} s wall"
+            + (f"  ({s['message']})" if s.get("message") else "") + (f"\nrecord: {s['record']}" if s.get("record") else ""))
+
+
+def cmd_track(args) -> int:
+    client = _client()
+    from shared.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.seed)
+    endpoint = args.connect or DEFAULT_ENDPOINT
+    host, port = parse_endpoint(endpoint)
+    sup = None
+    if not port_open(host, port):
+        if args.connect:
+            raise client.ClientError(f"no router at {endpoint}")
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        print(f"beamlock: no stack running; starting one on {endpoint}", file=sys.stderr)
+        sup = _start_stack(args, endpoint, args.scenario)
+    session = client.connect(endpoint)
+    try:
+        _wait_stack(session, scenario.config.site.name, 30.0)
+        summary = client.run_track(session, scenario, args.policy, scenario.seed, show_status=not args.quiet)
+    finally:
+        session.close()
+        if sup:
+            sup.stop()
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(_summary_text(summary))
+    return 0 if summary.get("phase") == "DONE" else 1
+
+
+def cmd_status(args) -> int:
+    client = _client()
+    session = client.connect(args.connect or DEFAULT_ENDPOINT)
+    try:
+        alive = client.live_services(session, args.site, wait_s=args.wait)
+        states = {(s.service, s.instance): s for s in client.service_states(session, args.site)}
+    finally:
+        session.close()
+    if not alive:
+        print(f"no beamlock services alive on site {args.site}")
+        return 1
+    rows = []
+    for svc in sorted(alive):
+        for a in alive[svc]:
+            st = states.get((svc, a.instance))
+            since = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(st.started_t)) if st else "?"
+            up = f"{time.time() - st.started_t:.0f} s" if st else "?"
+            detail = ""
+            if st:
+                s = st.state
+                detail = s.get("state") or s.get("phase") or s.get("scenario") or ""
+            rows.append((svc, a.instance, st.host if st else "?", str(st.pid) if st else "?", since, up, str(detail)))
+    if args.json:
+        print(json.dumps([dict(zip(("service", "instance", "host", "pid", "since", "uptime", "state"), r)) for r in rows]))
+        return 0
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(("service", "instance", "host", "pid", "since", "up", "state"))]
+    header = ("service", "instance", "host", "pid", "since", "up", "state")
+    for r in (header, *rows):
+        print("  ".join(v.ljust(w) for v, w in zip(r, widths)))
+    return 0
+
+
+def cmd_echo(args) -> int:
+    client = _client()
+    session = client.connect(args.connect or DEFAULT_ENDPOINT)
+    try:
+        client.echo(session, args.keyexpr, args.count)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        session.close()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
+    sub = p.add_subparsers(dest="verb", required=True)
+
+    def common(sp, connect=True):
+        sp.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
+        if connect:
+            sp.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+                            help=f"router endpoint (default {DEFAULT_ENDPOINT})")
+
+    up = sub.add_parser("up", help="start the whole stack in simulation and track the default scenario")
+    common(up, connect=False)
+    up.add_argument("--port", type=int, default=parse_endpoint(DEFAULT_ENDPOINT)[1])
+    up.add_argument("--config", default=None, help="configuration TOML passed to every service")
+    up.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
+    up.add_argument("--policy", default="fit")
+    up.add_argument("--seed", type=int, default=None)
+    up.add_argument("--speed", type=float, default=None, help="pace the sim clock at N x real time")
+    up.add_argument("--no-track", action="store_true", help="start the services only")
+    up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
+    up.add_argument("--log-dir", default=".beamlock/logs")
+    up.set_defaults(fn=cmd_up)
+
+    tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")
+    common(tr)
+    tr.add_argument("--scenario", required=True)
+    tr.add_argument("--policy", required=True)
+    tr.add_argument("--seed", type=int, default=None)
+    tr.add_argument("--json", action="store_true", help="print one JSON object with the figures on stdout")
+    tr.add_argument("--quiet", "-q", action="store_true", help="no live status line")
+    tr.add_argument("--speed", type=float, default=None)
+    tr.add_argument("--log-dir", default=".beamlock/logs")
+    tr.set_defaults(fn=cmd_track, config=None)
+
+    st = sub.add_parser("status", help="which services are alive, where, since when")
+    common(st)
+    st.add_argument("--wait", type=float, default=1.0, help="seconds to collect liveliness tokens")
+    st.add_argument("--json", action="store_true")
+    st.set_defaults(fn=cmd_status)
+
+    ec = sub.add_parser("echo", help="print live messages on a key expression as JSON lines")
+    common(ec)
+    ec.add_argument("keyexpr", help="e.g. 'beamlock/**' or 'beamlock/kmitl/mount/tm/state'")
+    ec.add_argument("--count", "-n", type=int, default=0, help="exit after N messages")
+    ec.set_defaults(fn=cmd_echo)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    from services.client import ClientError
+
+    try:
+        return args.fn(args)
+    except (ClientError, ConfigError, RuntimeError, ValueError) as exc:
+        print(f"beamlock {args.verb}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

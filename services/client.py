@@ -1,0 +1,179 @@
+"""What the CLI does on the bus: find live services, run a tracking session, watch keys."""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+from services.bus import Bus, BusError, Worker
+from services.runtime import new_id, open_session
+from shared import keys as keymod
+from shared.messages import AgentStart, AgentStatus, Command, Reply, ServiceState, SimLoad
+from shared.scenario import Scenario
+from shared.schema import SchemaError, decode_raw, to_jsonable
+
+
+class ClientError(RuntimeError):
+    """Something the user can fix: says what and how."""
+
+
+def connect(endpoint: str, timeout_ms: int = 3000):
+    try:
+        return open_session(mode="client", connect=[endpoint], wait_for_router=False)
+    except Exception as exc:
+        raise ClientError(f"no zenoh router at {endpoint} ({exc}); start one with `beamlock up`") from None
+
+
+@dataclass
+class Alive:
+    service: str
+    instance: str
+    key: str
+
+
+def live_services(session, site: str, wait_s: float = 1.0, need: tuple[str, ...] = ()) -> dict[str, list[Alive]]:
+    """Liveliness tokens seen within wait_s (returns early once every service in `need` is seen)."""
+    found: dict[str, list[Alive]] = {}
+    lock = threading.Lock()
+    done = threading.Event()
+
+    def on_token(sample) -> None:
+        import zenoh
+
+        try:
+            p = keymod.parse(str(sample.key_expr))
+        except keymod.KeyError_:
+            return
+        with lock:
+            lst = found.setdefault(p.service, [])
+            if sample.kind == zenoh.SampleKind.DELETE:
+                found[p.service] = [a for a in lst if a.instance != p.name]
+            elif all(a.instance != p.name for a in lst):
+                lst.append(Alive(p.service, p.name, str(sample.key_expr)))
+            if need and all(found.get(s) for s in need):
+                done.set()
+
+    sub = session.liveliness().declare_subscriber(keymod.Keys(site).alive_all(), on_token, history=True)
+    done.wait(wait_s)
+    sub.undeclare()
+    with lock:
+        return {k: list(v) for k, v in found.items() if v}
+
+
+def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceState]:
+    bus = Bus(session, keymod.Keys(site), "cli", f"status-{new_id()[:6]}")
+    out = []
+    for r in session.get(f"{keymod.ROOT}/{site}/*/state", timeout=timeout):
+        if r.ok is None:
+            continue
+        try:
+            from shared.schema import decode
+
+            _, msg = decode(r.ok.payload.to_bytes())
+        except SchemaError:
+            continue
+        if isinstance(msg, ServiceState):
+            out.append(msg)
+    bus.close()
+    return sorted(out, key=lambda s: s.service)
+
+
+def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
+    t = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(st.t + utc_offset_h * 3600))
+    err = f"{st.error_deg:.4f} deg" if st.error_deg is not None else "-"
+    snr = f"{st.snr_db:5.1f} dB" if st.snr_db is not None else "-"
+    sign = "+" if utc_offset_h >= 0 else "-"
+    return f"{t} UTC{sign}{abs(utc_offset_h):g}  {st.phase:<8} step {st.step:>5}  error {err:>12}  SNR {snr}"
+
+
+def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
+              timeout_s: float = 3600.0) -> dict:
+    """Load the scenario into the simulator, start the agent, follow its status, return the summary."""
+    site = scenario.config.site
+    keys = keymod.Keys(site.name)
+    bus = Bus(session, keys, "cli", f"track-{new_id()[:6]}")
+    worker = Worker("cli-status")
+    final: dict = {}
+    done = threading.Event()
+    sid = f"{scenario.name}-{policy}-{seed}-{new_id()[:6]}"
+    tty = show_status and sys.stderr.isatty()
+    last_print = [0.0]
+
+    def on_status(key, env, st: AgentStatus) -> None:
+        if st.session_id != sid:
+            return
+        if show_status:
+            now = time.monotonic()
+            if tty or now - last_print[0] > 5.0 or st.phase in ("DONE", "STOPPED", "ERROR"):
+                last_print[0] = now
+                line = format_status_line(st, site.utc_offset_hours)
+                print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
+        if st.phase in ("DONE", "STOPPED", "ERROR"):
+            final.update(st.summary or {"phase": st.phase, "message": st.message})
+            done.set()
+
+    bus.subscribe(keys.tm("agent", "status"), on_status, worker, AgentStatus)
+    wall0 = time.perf_counter()
+    try:
+        raw = scenario.to_dict()
+        for what, key, msg in (
+            ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
+            ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
+            ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed, session_id=sid)),
+        ):
+            try:
+                reply = bus.request(key, msg, timeout=30.0)
+            except BusError as exc:
+                raise ClientError(f"{what}: {exc}") from None
+            if not isinstance(reply, Reply) or not reply.accepted:
+                raise ClientError(f"{what} refused: {getattr(reply, 'reason', reply)}")
+        if not done.wait(timeout_s):
+            raise ClientError(f"the session did not finish within {timeout_s:g} s")
+    except KeyboardInterrupt:
+        try:
+            bus.request(keys.cmd("agent", "stop"), Command(commander=bus.src, reason="Ctrl-C"), timeout=5.0)
+        except BusError:
+            pass
+        raise
+    finally:
+        if tty:
+            print(file=sys.stderr)
+        bus.close()
+        worker.close()
+    final["wall_s"] = time.perf_counter() - wall0
+    return final
+
+
+def echo(session, keyexpr: str, count: int = 0, out=sys.stdout, stop: threading.Event | None = None) -> int:
+    """Print each sample on keyexpr as one JSON line; returns how many were printed."""
+    stop = stop or threading.Event()
+    n = [0]
+    lock = threading.Lock()
+
+    def on_sample(sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            env, body = decode_raw(sample.payload.to_bytes())
+            line = {"key": key, "type": env.type, "t": env.t, "src": env.src, "seq": env.seq,
+                    "body": to_jsonable(body)}
+        except SchemaError as exc:
+            line = {"key": key, "error": str(exc)}
+        with lock:
+            if stop.is_set():
+                return
+            out.write(json.dumps(line) + "\n")
+            out.flush()
+            n[0] += 1
+            if count and n[0] >= count:
+                stop.set()
+
+    sub = session.declare_subscriber(keyexpr, on_sample)
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        sub.undeclare()
+    return n[0]

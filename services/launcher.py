@@ -1,0 +1,141 @@
+"""The local launcher: an embedded router and every service as its own child process,
+supervised (a crashed child is restarted), stopped cleanly, never orphaned."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+STACK = ("sim", "mount", "sdr", "ephemeris", "agent")
+MAX_RESTARTS = 5
+
+
+def _die_with_parent() -> None:
+    """Child-side: receive SIGTERM when the launcher dies, even by SIGKILL (Linux)."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def parse_endpoint(endpoint: str) -> tuple[str, int]:
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not host or not port.isdigit():
+        raise ValueError(f"endpoint must look like tcp/HOST:PORT, got {endpoint!r}")
+    return host, int(port)
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    started: float = 0.0
+    log_path: Path | None = None
+    gave_up: bool = False
+
+
+@dataclass
+class Supervisor:
+    endpoint: str = "tcp/127.0.0.1:7447"
+    site: str = "kmitl"
+    config: str | None = None
+    service_args: dict[str, list[str]] = field(default_factory=dict)
+    log_dir: Path = Path(".beamlock/logs")
+    services: tuple[str, ...] = STACK
+    children: list[Child] = field(default_factory=list)
+    stopping: bool = False
+
+    def _spawn(self, child: Child) -> None:
+        child.log_path = self.log_dir / f"{child.name}.log"
+        log = child.log_path.open("a")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                      env=env, preexec_fn=_die_with_parent)
+        log.close()
+        child.started = time.monotonic()
+
+    def start(self, timeout_s: float = 20.0) -> None:
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        host, port = parse_endpoint(self.endpoint)
+        if port_open(host, port):
+            raise RuntimeError(f"{self.endpoint} is already in use (another stack running? try --port)")
+        py = sys.executable
+        router = Child("router", [py, "-m", "services.router", "--listen", self.endpoint])
+        self.children = [router]
+        self._spawn(router)
+        deadline = time.monotonic() + timeout_s
+        while not port_open(host, port):
+            if router.proc.poll() is not None:
+                raise RuntimeError(f"router exited: see {router.log_path}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"router did not start listening on {self.endpoint}")
+            time.sleep(0.05)
+        common = ["--connect", self.endpoint, "--site", self.site] + (["--config", self.config] if self.config else [])
+        for name in self.services:
+            child = Child(name, [py, "-m", f"{name}_svc", *common, *self.service_args.get(name, [])])
+            self.children.append(child)
+            self._spawn(child)
+
+    def poll(self) -> list[str]:
+        """Restart children that died (with back-off); returns what happened, for the console."""
+        events = []
+        if self.stopping:
+            return events
+        for c in self.children:
+            if c.proc is None or c.gave_up or c.proc.poll() is None:
+                continue
+            code = c.proc.returncode
+            if c.restarts >= MAX_RESTARTS:
+                c.gave_up = True
+                events.append(f"{c.name} exited ({code}) {MAX_RESTARTS} times; not restarting (log: {c.log_path})")
+                continue
+            if time.monotonic() - c.started < 1.0 * (c.restarts + 1):
+                continue  # back off before restarting a child that keeps dying
+            c.restarts += 1
+            events.append(f"{c.name} exited ({code}); restart {c.restarts}/{MAX_RESTARTS}")
+            self._spawn(c)
+        return events
+
+    def pids(self) -> dict[str, int]:
+        return {c.name: c.proc.pid for c in self.children if c.proc and c.proc.poll() is None}
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """SIGTERM services then the router; SIGKILL whatever is still there after the grace period."""
+        self.stopping = True
+        for group in ([c for c in self.children if c.name != "router"], [c for c in self.children if c.name == "router"]):
+            for c in group:
+                if c.proc and c.proc.poll() is None:
+                    c.proc.send_signal(signal.SIGTERM)
+            deadline = time.monotonic() + grace_s
+            for c in group:
+                if not c.proc:
+                    continue
+                try:
+                    c.proc.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    c.proc.kill()
+                    c.proc.wait()

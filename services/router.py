@@ -1,0 +1,44 @@
+"""python -m services.router: an embedded Zenoh router (what `beamlock up` runs locally)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+
+
+def router_settings(listen: list[str], config_file: str | None = None) -> dict:
+    s = {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}}}
+    if config_file:
+        s["__file__"] = config_file
+    return s
+
+
+def main(argv=None) -> int:
+    import zenoh
+
+    from services.zenoh_conf import make_config
+
+    p = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
+    p.add_argument("--listen", "-l", action="append", default=None, help="endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", default=None, help="a router JSON5 config (auth, ACL, TLS)")
+    args = p.parse_args(argv)
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    settings = router_settings(args.listen or ["tcp/127.0.0.1:7447"], args.zenoh_config)
+    try:
+        session = zenoh.open(make_config(settings))
+    except Exception as exc:
+        print(f"router: cannot listen on {', '.join(settings['listen']['endpoints'])}: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"router": "up", "listen": settings["listen"]["endpoints"]}), flush=True)
+    with session:
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

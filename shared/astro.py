@@ -1,0 +1,254 @@
+"""Where sky sources are, computed offline.
+
+Az is measured from north through east, El from the horizon, degrees, without
+refraction (the mount convention is in :mod:`shared.coords`).  Times are unix
+seconds (UTC).
+
+Importing this module is cheap: numpy, astropy and sgp4 are imported inside
+the functions that need them, because every service imports ``shared``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # annotations only; the real imports are lazy
+    import numpy as np
+    from astropy.coordinates import EarthLocation
+    from astropy.time import Time
+
+__all__ = [
+    "CATALOGUE",
+    "CatalogueSource",
+    "UnknownSourceError",
+    "configure_offline",
+    "lookup_source",
+    "radec_to_azel",
+    "rise_time",
+    "tle_to_azel",
+]
+
+_configured = False
+
+
+def configure_offline() -> None:
+    """Make astropy work from its bundled data only.  Idempotent."""
+    global _configured
+    if _configured:
+        return
+    from astropy.utils import data, iers
+
+    # Use the IERS tables shipped in astropy-iers-data instead of fetching.
+    iers.conf.auto_download = False
+    # Past the end of the bundled table, warn (and extrapolate) rather than
+    # raise; arc-second-level UT1/polar-motion errors do not matter here.
+    iers.conf.iers_degraded_accuracy = "warn"
+    # Belt and braces: any other download attempt fails at once, not after a
+    # network timeout.
+    data.conf.allow_internet = False
+    _configured = True
+
+
+# --------------------------------------------------------------------------
+# Catalogue
+
+
+@dataclass(frozen=True)
+class CatalogueSource:
+    name: str
+    ra_deg: float  # ICRS (J2000)
+    dec_deg: float
+    aliases: tuple[str, ...]
+    description: str
+
+
+class UnknownSourceError(ValueError):
+    pass
+
+
+def _ra(hms: str) -> float:
+    h, m, s = (float(p) for p in hms.split())
+    return 15.0 * (h + m / 60.0 + s / 3600.0)
+
+
+def _dec(dms: str) -> float:
+    # The sign is parsed from the string so that "-00 30 00" stays negative.
+    sign = -1.0 if dms.strip().startswith("-") else 1.0
+    d, m, s = (abs(float(p)) for p in dms.split())
+    return sign * (d + m / 60.0 + s / 3600.0)
+
+
+_SOURCES = [
+    CatalogueSource("M33", _ra("01 33 50.02"), _dec("+30 39 36.7"),
+                    ("Triangulum", "Triangulum Galaxy", "NGC 598"),
+                    "Triangulum Galaxy; HI target"),
+    CatalogueSource("Cas A", _ra("23 23 24.0"), _dec("+58 48 54"),
+                    ("Cassiopeia A", "3C 461"),
+                    "Supernova remnant; brightest radio source at low GHz"),
+    CatalogueSource("Cyg A", _ra("19 59 28.36"), _dec("+40 44 02.1"),
+                    ("Cygnus A", "3C 405"),
+                    "Radio galaxy"),
+    CatalogueSource("Tau A", _ra("05 34 31.94"), _dec("+22 00 52.2"),
+                    ("Taurus A", "Crab", "Crab Nebula", "M1", "3C 144"),
+                    "Crab Nebula, supernova remnant"),
+    CatalogueSource("Vir A", _ra("12 30 49.42"), _dec("+12 23 28.0"),
+                    ("Virgo A", "M87", "NGC 4486", "3C 274"),
+                    "Radio galaxy M87"),
+    CatalogueSource("Sgr A*", _ra("17 45 40.04"), _dec("-29 00 28.2"),
+                    ("Sagittarius A*",),
+                    "Galactic Centre"),
+    CatalogueSource("Orion A", _ra("05 35 17.3"), _dec("-05 23 28"),
+                    ("M42", "Orion Nebula", "NGC 1976"),
+                    "Orion Nebula, HII region"),
+]
+
+CATALOGUE: dict[str, CatalogueSource] = {s.name: s for s in _SOURCES}
+
+
+def _key(name: str) -> str:
+    return "".join(name.split()).casefold()
+
+
+_INDEX: dict[str, CatalogueSource] = {}
+for _s in _SOURCES:
+    for _n in (_s.name, *_s.aliases):
+        assert _key(_n) not in _INDEX, f"duplicate catalogue name {_n!r}"
+        _INDEX[_key(_n)] = _s
+
+
+def lookup_source(name: str) -> CatalogueSource:
+    """Find a source by name or alias, ignoring case and spaces ("m 33")."""
+    try:
+        return _INDEX[_key(name)]
+    except KeyError:
+        known = ", ".join(
+            f"{s.name} ({', '.join(s.aliases)})" for s in CATALOGUE.values())
+        raise UnknownSourceError(
+            f"unknown source {name!r}; known: {known}") from None
+
+
+# --------------------------------------------------------------------------
+# Positions
+
+
+def _times(unix_times) -> Time:
+    import numpy as np
+    from astropy.time import Time
+
+    configure_offline()
+    return Time(np.atleast_1d(np.asarray(unix_times, dtype=float)),
+                format="unix", scale="utc")
+
+
+def _location(lat_deg: float, lon_deg: float, height_m: float) -> EarthLocation:
+    import astropy.units as u
+    from astropy.coordinates import EarthLocation
+
+    # Keywords on purpose: the positional order of from_geodetic is lon, lat.
+    return EarthLocation.from_geodetic(lon=lon_deg * u.deg, lat=lat_deg * u.deg,
+                                       height=height_m * u.m)
+
+
+def _altaz(t: Time, loc: EarthLocation):
+    import astropy.units as u
+    from astropy.coordinates import AltAz
+
+    return AltAz(obstime=t, location=loc, pressure=0 * u.hPa)  # no refraction
+
+
+def radec_to_azel(ra_deg: float, dec_deg: float, unix_times,
+                  lat_deg: float, lon_deg: float, height_m: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """ICRS RA/Dec (deg) to topocentric Az/El (deg) at each unix time.
+
+    One vectorised transform for all times (a per-time loop is ~50x slower).
+    """
+    import astropy.units as u
+    from astropy.coordinates import SkyCoord
+
+    t = _times(unix_times)
+    aa = SkyCoord(ra=ra_deg * u.deg, dec=dec_deg * u.deg, frame="icrs").transform_to(
+        _altaz(t, _location(lat_deg, lon_deg, height_m)))
+    return aa.az.deg, aa.alt.deg
+
+
+def _tle_checksum(line: str) -> int:
+    return sum(int(c) if c.isdigit() else (c == "-") for c in line[:68]) % 10
+
+
+def tle_to_azel(line1: str, line2: str, unix_times,
+                lat_deg: float, lon_deg: float, height_m: float
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Topocentric Az/El (deg) of a satellite from its two-line element set."""
+    import astropy.units as u
+    import numpy as np
+    from astropy.coordinates import ITRS, TEME, CartesianRepresentation
+    from sgp4.api import SGP4_ERRORS, Satrec
+
+    line1, line2 = line1.rstrip(), line2.rstrip()
+    for i, line in ((1, line1), (2, line2)):
+        if len(line) != 69 or not line.startswith(f"{i} "):
+            raise ValueError(f"malformed TLE line {i} (want 69 characters "
+                             f"starting '{i} '): {line!r}")
+        if not line[68].isdigit() or int(line[68]) != _tle_checksum(line):
+            raise ValueError(f"TLE line {i} checksum mismatch: last digit "
+                             f"{line[68]!r}, computed {_tle_checksum(line)}")
+    if line1[2:7] != line2[2:7]:
+        raise ValueError(f"TLE lines are for different satellites: "
+                         f"{line1[2:7]!r} vs {line2[2:7]!r}")
+    try:
+        sat = Satrec.twoline2rv(line1, line2)
+    except Exception as exc:  # sgp4 raises ValueError/IndexError on bad fields
+        raise ValueError(f"cannot parse TLE: {exc}") from exc
+
+    t = _times(unix_times)
+    # sgp4 takes UTC Julian dates split in two for precision.
+    err, r, _v = sat.sgp4_array(np.ravel(t.jd1), np.ravel(t.jd2))
+    if np.any(err):
+        code = int(err[np.nonzero(err)[0][0]])
+        raise ValueError(f"sgp4 error {code}: {SGP4_ERRORS.get(code, 'unknown')}")
+
+    teme = TEME(CartesianRepresentation(r.T.reshape((3, *t.shape)) * u.km),
+                obstime=t)
+    # ITRS -> AltAz subtracts the observer position (topocentric, no stellar
+    # aberration), which is what a near-Earth object needs.
+    itrs = teme.transform_to(ITRS(obstime=t))
+    aa = itrs.transform_to(_altaz(t, _location(lat_deg, lon_deg, height_m)))
+    return aa.az.deg, aa.alt.deg
+
+
+def rise_time(ra_deg: float, dec_deg: float, t_start: float, t_end: float,
+              el_limit_deg: float, lat_deg: float, lon_deg: float,
+              height_m: float, step_s: float = 60.0) -> float | None:
+    """First unix time in [t_start, t_end] with El >= el_limit_deg.
+
+    Returns t_start if the source is already up, None if it stays below the
+    limit at every grid point (a pass shorter than step_s can be missed).
+    The crossing is refined to about 1 s by bisection.
+    """
+    import numpy as np
+
+    if t_end < t_start:
+        raise ValueError(f"t_end {t_end} is before t_start {t_start}")
+    if step_s <= 0:
+        raise ValueError(f"step_s must be positive, got {step_s}")
+    grid = np.append(np.arange(t_start, t_end, step_s), t_end)
+
+    def el(t):
+        return radec_to_azel(ra_deg, dec_deg, t, lat_deg, lon_deg, height_m)[1]
+
+    up = np.nonzero(el(grid) >= el_limit_deg)[0]
+    if up.size == 0:
+        return None
+    i = int(up[0])
+    if i == 0:
+        return float(t_start)
+    lo, hi = float(grid[i - 1]), float(grid[i])  # el(lo) < limit <= el(hi)
+    while hi - lo > 1.0:
+        mid = 0.5 * (lo + hi)
+        if el(mid)[0] >= el_limit_deg:
+            hi = mid
+        else:
+            lo = mid
+    return hi

@@ -1,0 +1,130 @@
+"""Mount coordinates of the X-over-Y dish and their conversion to Az/El.
+
+Convention (see docs/ARCHITECTURE.md and the paper notes): Az is measured
+from north through east, El from the horizon, all angles in degrees.
+
+    X (secondary axis, east-west motion)  = asin( sin(Az) * cos(El) )
+    Y (primary axis, north-south motion)  = atan2( cos(Az) * cos(El), sin(El) )
+
+The paper's Eq. 1-2 print these two labels swapped; this convention is the one
+that reproduces its measured Thaicom-4 pointing (x = 21.86, y = -16.28).
+Zenith is (0, 0).  A direction's unit vector in east-north-up is
+
+    (sin X, cos X sin Y, cos X cos Y)
+
+so Y rotates the beam in the north-south (meridian) plane and X tilts it out
+of that plane towards the east.  Every function accepts scalars or numpy
+arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+ArrayLike = float | np.ndarray
+
+
+def azel_to_enu(az_deg: ArrayLike, el_deg: ArrayLike) -> np.ndarray:
+    """Unit vector(s) (east, north, up), shape (..., 3)."""
+    az = np.radians(az_deg)
+    el = np.radians(el_deg)
+    return np.stack(
+        [np.sin(az) * np.cos(el), np.cos(az) * np.cos(el), np.sin(el)], axis=-1
+    )
+
+
+def xy_to_enu(x_deg: ArrayLike, y_deg: ArrayLike) -> np.ndarray:
+    """Unit vector(s) (east, north, up) of mount position X/Y, shape (..., 3)."""
+    x = np.radians(x_deg)
+    y = np.radians(y_deg)
+    return np.stack([np.sin(x), np.cos(x) * np.sin(y), np.cos(x) * np.cos(y)], axis=-1)
+
+
+def enu_to_xy(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(v, dtype=float)
+    e, n, u = v[..., 0], v[..., 1], v[..., 2]
+    x = np.degrees(np.arcsin(np.clip(e, -1.0, 1.0)))
+    y = np.degrees(np.arctan2(n, u))
+    return x, y
+
+
+def enu_to_azel(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    v = np.asarray(v, dtype=float)
+    e, n, u = v[..., 0], v[..., 1], v[..., 2]
+    az = np.degrees(np.arctan2(e, n)) % 360.0
+    el = np.degrees(np.arcsin(np.clip(u, -1.0, 1.0)))
+    return az, el
+
+
+def azel_to_xy(az_deg: ArrayLike, el_deg: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+    """Az/El (deg) to mount X/Y (deg)."""
+    x, y = enu_to_xy(azel_to_enu(az_deg, el_deg))
+    return _scalar(x), _scalar(y)
+
+
+def xy_to_azel(x_deg: ArrayLike, y_deg: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+    """Mount X/Y (deg) to Az/El (deg).  At zenith Az is undefined; 0 is returned."""
+    az, el = enu_to_azel(xy_to_enu(x_deg, y_deg))
+    return _scalar(az), _scalar(el)
+
+
+def elevation_of_xy(x_deg: ArrayLike, y_deg: ArrayLike) -> ArrayLike:
+    """Elevation (deg) of the direction a mount position X/Y points at."""
+    return _scalar(np.degrees(np.arcsin(np.clip(
+        np.cos(np.radians(x_deg)) * np.cos(np.radians(y_deg)), -1.0, 1.0))))
+
+
+def separation_deg(x1: ArrayLike, y1: ArrayLike, x2: ArrayLike, y2: ArrayLike) -> ArrayLike:
+    """Great-circle angle (deg) between two mount positions.
+
+    This is the physical angle between two beam directions; it is what the
+    beam pattern sees and what the pointing error is measured in.  Near X = 0
+    it equals the X/Y Cartesian distance; elsewhere a step in Y is worth
+    cos(X) degrees on the sky.
+    """
+    a = xy_to_enu(x1, y1)
+    b = xy_to_enu(x2, y2)
+    # atan2 of |a x b| and a.b is accurate for tiny angles, unlike acos.
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    dot = np.sum(a * b, axis=-1)
+    return _scalar(np.degrees(np.arctan2(cross, dot)))
+
+
+def _tangent_basis(x0: float, y0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit vectors at (x0, y0): the direction, and the local X and Y directions on the sky."""
+    x, y = math.radians(x0), math.radians(y0)
+    d0 = np.array([math.sin(x), math.cos(x) * math.sin(y), math.cos(x) * math.cos(y)])
+    e_u = np.array([math.cos(x), -math.sin(x) * math.sin(y), -math.sin(x) * math.cos(y)])  # d/dX
+    e_v = np.array([0.0, math.cos(y), -math.sin(y)])                                       # d/dY / cos X
+    return d0, e_u, e_v
+
+
+def local_offsets(x0: float, y0: float, x: ArrayLike, y: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+    """Gnomonic offsets (u, v) in degrees on the sky of (x, y) around (x0, y0).
+
+    u runs along the X axis, v along the Y axis; u**2 + v**2 is the squared
+    separation to within (separation**4), so a beam that is circular on the
+    sky is circular in (u, v) even at large X, where a step in Y is worth only
+    cos(X) degrees.  Used by fits of the beam and to lay out scan circles.
+    """
+    d0, e_u, e_v = _tangent_basis(x0, y0)
+    d = xy_to_enu(x, y)
+    w = d @ d0
+    return _scalar(np.degrees(np.arctan2(d @ e_u, w))), _scalar(np.degrees(np.arctan2(d @ e_v, w)))
+
+
+def from_local_offsets(x0: float, y0: float, u: ArrayLike, v: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+    """Inverse of :func:`local_offsets`."""
+    d0, e_u, e_v = _tangent_basis(x0, y0)
+    tu = np.tan(np.radians(np.asarray(u, dtype=float)))[..., None]
+    tv = np.tan(np.radians(np.asarray(v, dtype=float)))[..., None]
+    d = d0 + tu * e_u + tv * e_v
+    x, y = enu_to_xy(d / np.linalg.norm(d, axis=-1, keepdims=True))
+    return _scalar(x), _scalar(y)
+
+
+def _scalar(a):
+    a = np.asarray(a)
+    return float(a) if a.ndim == 0 else a

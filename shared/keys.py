@@ -1,0 +1,137 @@
+"""Every Zenoh key expression of beamlock is built and parsed here.
+
+Nothing else in the code base writes a key as a literal string.  The layout:
+
+    beamlock/<site>/<service>/cmd/<verb>      requests that change things (queryables)
+    beamlock/<site>/<service>/query/<name>    requests that only read (queryables)
+    beamlock/<site>/<service>/tm/<topic>      telemetry (published)
+    beamlock/<site>/<service>/state           the service's current state (queryable)
+    beamlock/<site>/<service>/hw/<dev>/<verb> simulated hardware links (sim only)
+    beamlock/<site>/alive/<service>/<instance> liveliness tokens
+
+`docs/PROTOCOL.md` lists every key with its publisher, listeners, schema and
+rate.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+ROOT = "beamlock"
+SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "viewer", "cli")
+KINDS = ("cmd", "query", "tm", "state", "hw")
+
+_CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+class KeyError_(ValueError):
+    """A key expression that does not follow the beamlock layout."""
+
+
+def _check_chunk(what: str, value: str) -> str:
+    if not isinstance(value, str) or not _CHUNK.match(value):
+        raise KeyError_(f"{what} {value!r} must be a non-empty word of letters, digits, '_', '.', '-'")
+    return value
+
+
+def _check_service(service: str) -> str:
+    if service not in SERVICES:
+        raise KeyError_(f"unknown service {service!r}; known: {', '.join(SERVICES)}")
+    return service
+
+
+@dataclass(frozen=True)
+class KeyParts:
+    site: str
+    service: str
+    kind: str  # one of KINDS, or "alive"
+    name: str  # verb, topic or query name; "" for state; "<dev>/<verb>" for hw; instance for alive
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Key builder for one site."""
+
+    site: str
+
+    def __post_init__(self) -> None:
+        _check_chunk("site", self.site)
+
+    @property
+    def prefix(self) -> str:
+        return f"{ROOT}/{self.site}"
+
+    def _svc(self, service: str) -> str:
+        return f"{self.prefix}/{_check_service(service)}"
+
+    def cmd(self, service: str, verb: str) -> str:
+        return f"{self._svc(service)}/cmd/{_check_chunk('verb', verb)}"
+
+    def cmd_all(self, service: str) -> str:
+        """Wildcard a service declares its command queryable on (unknown verbs get a clear reply)."""
+        return f"{self._svc(service)}/cmd/*"
+
+    def query(self, service: str, name: str) -> str:
+        return f"{self._svc(service)}/query/{_check_chunk('query', name)}"
+
+    def query_all(self, service: str) -> str:
+        return f"{self._svc(service)}/query/*"
+
+    def tm(self, service: str, topic: str) -> str:
+        return f"{self._svc(service)}/tm/{_check_chunk('topic', topic)}"
+
+    def state(self, service: str) -> str:
+        return f"{self._svc(service)}/state"
+
+    def hw(self, device: str, verb: str) -> str:
+        """A simulated hardware link served by sim_svc (the mount's and SDR's `sim` drivers)."""
+        return f"{self._svc('sim')}/hw/{_check_chunk('device', device)}/{_check_chunk('verb', verb)}"
+
+    def hw_all(self) -> str:
+        return f"{self._svc('sim')}/hw/**"
+
+    def alive(self, service: str, instance: str) -> str:
+        return f"{self.prefix}/alive/{_check_service(service)}/{_check_chunk('instance', instance)}"
+
+    def alive_all(self) -> str:
+        return f"{self.prefix}/alive/**"
+
+    def everything(self) -> str:
+        return f"{self.prefix}/**"
+
+
+def all_sites() -> str:
+    return f"{ROOT}/**"
+
+
+def alive_everywhere() -> str:
+    return f"{ROOT}/*/alive/**"
+
+
+def parse(key: str) -> KeyParts:
+    """Split a concrete key into its parts; raises KeyError_ naming what is wrong."""
+    parts = str(key).split("/")
+    if len(parts) < 4 or parts[0] != ROOT:
+        raise KeyError_(f"not a beamlock key: {key!r}")
+    site = _check_chunk("site", parts[1])
+    if parts[2] == "alive":
+        if len(parts) != 5:
+            raise KeyError_(f"liveliness key must be {ROOT}/<site>/alive/<service>/<instance>: {key!r}")
+        return KeyParts(site, _check_service(parts[3]), "alive", _check_chunk("instance", parts[4]))
+    service = _check_service(parts[2])
+    kind = parts[3]
+    rest = parts[4:]
+    if kind == "state":
+        if rest:
+            raise KeyError_(f"state key takes no suffix: {key!r}")
+        return KeyParts(site, service, kind, "")
+    if kind == "hw":
+        if len(rest) != 2:
+            raise KeyError_(f"hw key must be .../hw/<device>/<verb>: {key!r}")
+        return KeyParts(site, service, kind, "/".join(_check_chunk("hw", r) for r in rest))
+    if kind in ("cmd", "query", "tm"):
+        if len(rest) != 1:
+            raise KeyError_(f"{kind} key must end in exactly one name: {key!r}")
+        return KeyParts(site, service, kind, _check_chunk(kind, rest[0]))
+    raise KeyError_(f"unknown key kind {kind!r} in {key!r}; known: {', '.join(KINDS)}")

@@ -1,0 +1,192 @@
+"""Where a target is over time: the one model both the simulator (truth) and the
+ephemeris service (knowledge) evaluate.
+
+A target is described by a plain map (a *target spec*) so it can travel in a
+message or sit in a scenario file:
+
+    {"kind": "catalog", "name": "M33"}
+    {"kind": "radec", "ra_deg": 23.458, "dec_deg": 30.66, "name": "my source"}
+    {"kind": "fixed", "az_deg": 125.0, "el_deg": 63.0}         (or x_deg / y_deg)
+    {"kind": "tle", "name": "THAICOM 4", "line1": "...", "line2": "..."}
+    {"kind": "random_walk", "x0_deg": 10, "y0_deg": 20, "sigma_v_deg_s": 0.01,
+     "tau_s": 600, "max_speed_deg_s": 0.05, "seed": 1, "t0": <unix>, "duration_s": 14400}
+
+Sky sources are computed with astropy on a grid and interpolated (vectorised
+transforms cost ~74 us a time, a scalar one ~4 ms); the random walk is a
+per-axis Ornstein-Uhlenbeck velocity integrated on a 1 s grid from its seed,
+so anyone holding the spec computes the same path.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared import coords
+from shared.config import SiteConfig
+
+TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "random_walk")
+GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
+
+
+class TargetSpecError(ValueError):
+    """A target spec that cannot be used."""
+
+
+def _num(spec: dict, key: str, default=None, lo=-math.inf, hi=math.inf) -> float:
+    if key not in spec:
+        if default is None:
+            raise TargetSpecError(f"target {spec.get('kind')!r}: missing {key!r}")
+        return float(default)
+    v = spec[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise TargetSpecError(f"target {spec.get('kind')!r}: {key!r} must be a finite number, got {v!r}")
+    if not lo <= v <= hi:
+        raise TargetSpecError(f"target {spec.get('kind')!r}: {key!r} = {v} is out of range [{lo}, {hi}]")
+    return float(v)
+
+
+_ALLOWED = {
+    "catalog": {"name"},
+    "radec": {"ra_deg", "dec_deg", "name"},
+    "fixed": {"az_deg", "el_deg", "x_deg", "y_deg", "name"},
+    "tle": {"line1", "line2", "name"},
+    "random_walk": {"x0_deg", "y0_deg", "sigma_v_deg_s", "tau_s", "max_speed_deg_s", "seed", "t0",
+                    "duration_s", "bound_deg", "name"},
+}
+
+
+@dataclass
+class TargetTrack:
+    """A target's path: X/Y (and Az/El, RA/Dec where defined) at any time."""
+
+    name: str
+    kind: str
+    site: SiteConfig
+    _times: np.ndarray | None = None  # grid, for interpolated kinds
+    _enu: np.ndarray | None = None    # unit vectors on the grid
+    _fixed_enu: np.ndarray | None = None
+    ra_dec: tuple[float, float] | None = None
+    _grid_builder: object = None
+
+    def enu(self, times) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(times, dtype=float))
+        if self._fixed_enu is not None:
+            return np.broadcast_to(self._fixed_enu, t.shape + (3,)).copy()
+        self._ensure_grid(t)
+        v = np.stack([np.interp(t, self._times, self._enu[:, i]) for i in range(3)], axis=-1)
+        return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+    def _ensure_grid(self, t: np.ndarray) -> None:
+        lo, hi = float(t.min()), float(t.max())
+        if self._times is not None and self._times[0] <= lo and hi <= self._times[-1]:
+            return
+        if self._grid_builder is None:
+            raise TargetSpecError(f"target {self.name!r}: time {lo if self._times is None or lo < self._times[0] else hi}"
+                                  " is outside its defined span")
+        # Extend to cover the request, with margin so a session builds it once.
+        start = math.floor((lo - 3600.0) / GRID_S) * GRID_S
+        end = math.ceil((hi + 6 * 3600.0) / GRID_S) * GRID_S
+        if self._times is not None:
+            start, end = min(start, self._times[0]), max(end, self._times[-1])
+        grid = np.arange(start, end + GRID_S, GRID_S)
+        self._times, self._enu = grid, self._grid_builder(grid)
+
+    def xy(self, times) -> tuple[np.ndarray, np.ndarray]:
+        return coords.enu_to_xy(self.enu(times))
+
+    def azel(self, times) -> tuple[np.ndarray, np.ndarray]:
+        return coords.enu_to_azel(self.enu(times))
+
+    def xy_at(self, t: float) -> tuple[float, float]:
+        x, y = self.xy([t])
+        return float(x[0]), float(y[0])
+
+
+def _sky_grid_builder(site: SiteConfig, compute_azel):
+    def build(grid: np.ndarray) -> np.ndarray:
+        az, el = compute_azel(grid, site)
+        return coords.azel_to_enu(az, el)
+    return build
+
+
+def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The seeded random-walk path on its 1 s grid: (times, x, y)."""
+    x0 = _num(spec, "x0_deg", lo=-89, hi=89)
+    y0 = _num(spec, "y0_deg", lo=-89, hi=89)
+    sigma = _num(spec, "sigma_v_deg_s", lo=0, hi=10)
+    tau = _num(spec, "tau_s", lo=1e-3, hi=1e9)
+    vmax = _num(spec, "max_speed_deg_s", 0.05, lo=0, hi=10)
+    t0 = _num(spec, "t0")
+    duration = _num(spec, "duration_s", lo=1, hi=30 * 86400)
+    bound = _num(spec, "bound_deg", 60.0, lo=1, hi=89)
+    seed = int(_num(spec, "seed", 0, lo=0, hi=2**32 - 1))
+    dt = 1.0
+    n = int(math.ceil(duration / dt)) + 3600  # an hour past the end: sessions overrun by a step
+    rng = np.random.default_rng(seed)
+    # Exact OU discretisation: v' = a v + sqrt(1 - a^2) sigma N(0, 1), stationary sd sigma.
+    a = math.exp(-dt / tau)
+    kicks = rng.standard_normal((n, 2)) * sigma * math.sqrt(1 - a * a)
+    pos = np.empty((n, 2))
+    pos[0] = (x0, y0)
+    v = rng.standard_normal(2) * sigma
+    for i in range(1, n):
+        # Beyond the box the velocity relaxes towards heading back in (no instant reversal: a
+        # reflection would be an unphysical kink), so the walk stays where the mount can reach.
+        home = np.where(np.abs(pos[i - 1]) > bound, -np.sign(pos[i - 1]) * 0.5 * vmax, 0.0)
+        v = np.where(home != 0, a * v + (1 - a) * home, a * v) + kicks[i]
+        v = np.clip(v, -vmax, vmax)
+        pos[i] = pos[i - 1] + v * dt
+    times = t0 + dt * np.arange(n)
+    return times, pos[:, 0], pos[:, 1]
+
+
+def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
+    """Build a target's path from its spec; raises TargetSpecError naming the problem."""
+    if not isinstance(spec, dict):
+        raise TargetSpecError(f"target spec must be a map, got {type(spec).__name__}")
+    kind = spec.get("kind")
+    if kind not in TARGET_KINDS:
+        raise TargetSpecError(f"unknown target kind {kind!r}; known: {', '.join(TARGET_KINDS)}")
+    extra = set(spec) - _ALLOWED[kind] - {"kind"}
+    if extra:
+        raise TargetSpecError(f"target {kind!r}: unknown key(s) {', '.join(sorted(extra))}")
+    name = str(spec.get("name", kind))
+    if kind in ("catalog", "radec"):
+        from shared import astro  # astropy is imported lazily there
+
+        if kind == "catalog":
+            try:
+                src = astro.lookup_source(str(spec.get("name", "")))
+            except ValueError as exc:
+                raise TargetSpecError(str(exc)) from None
+            ra, dec, name = src.ra_deg, src.dec_deg, src.name
+        else:
+            ra = _num(spec, "ra_deg", lo=0, hi=360)
+            dec = _num(spec, "dec_deg", lo=-90, hi=90)
+
+        def azel(grid, s, ra=ra, dec=dec):
+            return astro.radec_to_azel(ra, dec, grid, s.lat_deg, s.lon_deg, s.height_m)
+
+        return TargetTrack(name, kind, site, ra_dec=(ra, dec), _grid_builder=_sky_grid_builder(site, azel))
+    if kind == "tle":
+        from shared import astro
+
+        l1, l2 = spec.get("line1"), spec.get("line2")
+        if not isinstance(l1, str) or not isinstance(l2, str):
+            raise TargetSpecError("target 'tle': 'line1' and 'line2' must be strings")
+
+        def azel(grid, s):
+            return astro.tle_to_azel(l1, l2, grid, s.lat_deg, s.lon_deg, s.height_m)
+
+        return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel))
+    if kind == "fixed":
+        if "az_deg" in spec or "el_deg" in spec:
+            v = coords.azel_to_enu(_num(spec, "az_deg", lo=-360, hi=360), _num(spec, "el_deg", lo=-90, hi=90))
+        else:
+            v = coords.xy_to_enu(_num(spec, "x_deg", lo=-90, hi=90), _num(spec, "y_deg", lo=-90, hi=90))
+        return TargetTrack(name, kind, site, _fixed_enu=np.asarray(v))
+    times, x, y = random_walk_xy(spec)
+    return TargetTrack(name, kind, site, _times=times, _enu=coords.xy_to_enu(x, y))

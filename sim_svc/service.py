@@ -1,0 +1,77 @@
+"""sim_svc on the bus: the hardware links of the mount's and the SDR's sim drivers,
+the truth queryable, and scenario loading."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+
+from services.bus import Worker
+from services.runtime import ServiceRuntime
+from shared.config import ConfigError
+from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, Reply, SimLoad, Truth, TruthQuery
+from shared.scenario import from_dict, load_scenario
+from sim_svc.world import Pose, World
+
+log = logging.getLogger(__name__)
+
+
+def _pose_msg(p: Pose) -> HwPose:
+    return HwPose(t=p.t, x_enc_deg=p.x_enc_deg, y_enc_deg=p.y_enc_deg, moving=p.moving,
+                  t_start=p.t_start, stopped=p.stopped)
+
+
+class SimService:
+    def __init__(self, rt: ServiceRuntime, world: World):
+        self.rt = rt
+        self.world = world
+        keys, bus = rt.keys, rt.bus
+        # Motion gets its own worker so that a stop reaches the world during a paced slew.
+        self.motion = Worker("sim-motion")
+        bus.serve(keys.hw("mount", "goto"), self.on_goto, self.motion, HwGoto)
+        bus.serve(keys.hw("mount", "stop"), self.on_stop, rt.worker)
+        bus.serve(keys.hw("mount", "read"), lambda *_: _pose_msg(self.world.read()), rt.worker)
+        bus.serve(keys.hw("sdr", "iq"), self.on_iq, rt.worker, HwIqRequest)
+        bus.serve(keys.query("sim", "truth"), self.on_truth, rt.worker, TruthQuery)
+        bus.serve(keys.cmd("sim", "load"), self.on_load, rt.worker, SimLoad)
+
+    def on_goto(self, parts, env, msg: HwGoto):
+        return _pose_msg(self.world.goto(msg.x_deg, msg.y_deg, msg.rate_x_deg_s, msg.rate_y_deg_s))
+
+    def on_stop(self, parts, env, msg):
+        self.world.stop()
+        return HwEmpty()
+
+    def on_iq(self, parts, env, msg: HwIqRequest):
+        block = self.world.iq(msg.duration_s)
+        return HwIq(t_start=block.t_start, t_end=block.t_end, sample_rate_hz=block.sample_rate_hz,
+                    carrier_bin=block.carrier_bin, iq=np.ascontiguousarray(block.iq, "<c8").tobytes())
+
+    def on_truth(self, parts, env, msg: TruthQuery):
+        s = self.world.truth(msg.t)
+        return Truth(t=s.t, target_x_deg=s.target_x_deg, target_y_deg=s.target_y_deg,
+                     target_el_deg=s.target_el_deg, beam_x_deg=s.beam_x_deg, beam_y_deg=s.beam_y_deg,
+                     error_deg=s.error_deg, gain=s.gain)
+
+    def on_load(self, parts, env, msg: SimLoad):
+        try:
+            scenario = from_dict(msg.scenario)
+        except ConfigError as exc:
+            return Reply(accepted=False, reason=f"scenario rejected: {exc}")
+        self.world.load(scenario, msg.seed, self.world.speed if self.rt.args.speed is not None else None)
+        log.info("loaded scenario %s (seed %d)", scenario.name, msg.seed)
+        return Reply(accepted=True, data={"t": self.world.t})
+
+    def state(self) -> dict:
+        return self.world.state()
+
+    def close(self) -> None:
+        self.world.stop()
+        self.motion.close()
+
+
+def build(rt: ServiceRuntime, config) -> SimService:
+    scenario = load_scenario(rt.args.scenario)
+    world = World(scenario, speed=rt.args.speed)
+    return SimService(rt, world)
