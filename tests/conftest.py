@@ -1,0 +1,209 @@
+"""Shared fixtures: a real Zenoh router and real service processes on free loopback ports.
+
+Nothing here sleeps for a fixed time to let things settle: helpers wait for a
+port to accept connections or for a liveliness token to appear.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from services.launcher import free_port, port_open  # noqa: E402
+
+SITE = "testsite"
+
+
+def wait_until(pred, timeout: float = 10.0, what: str = "condition", interval: float = 0.02):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+class Proc:
+    """A child process whose output is kept for the failure message."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path):
+        self.name = name
+        self.log = log_dir / f"{name}-{len(list(log_dir.glob(name + '*')))}.log"
+        self._fh = self.log.open("w")
+        self.popen = subprocess.Popen(argv, stdout=self._fh, stderr=subprocess.STDOUT, cwd=ROOT,
+                                      env=dict(os.environ, PYTHONUNBUFFERED="1"))
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def output(self) -> str:
+        self._fh.flush()
+        return self.log.read_text()
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                self.popen.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        self._fh.close()
+        return self.popen.returncode
+
+
+class Bench:
+    """Starts a router and services for one test (or module) and cleans up after it."""
+
+    def __init__(self, log_dir: Path):
+        self.log_dir = log_dir
+        self.procs: list[Proc] = []
+        self.endpoint = ""
+        self.sessions = []
+
+    def router(self) -> str:
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        p = self.spawn("router", [sys.executable, "-m", "services.router", "--listen", self.endpoint])
+        wait_until(lambda: port_open("127.0.0.1", port) or p.popen.poll() is not None, 20, "the router")
+        assert p.popen.poll() is None, p.output()
+        return self.endpoint
+
+    def spawn(self, name: str, argv: list[str]) -> Proc:
+        p = Proc(name, argv, self.log_dir)
+        self.procs.append(p)
+        return p
+
+    def service(self, name: str, *args: str, wait: bool = True) -> Proc:
+        p = self.spawn(name, [sys.executable, "-m", f"{name}_svc", "--connect", self.endpoint, "--site", SITE, *args])
+        if wait:
+            self.wait_alive(name, proc=p)
+        return p
+
+    def client(self):
+        from services.client import connect
+
+        s = connect(self.endpoint)
+        self.sessions.append(s)
+        return s
+
+    def wait_alive(self, service: str, timeout: float = 30.0, proc: Proc | None = None) -> None:
+        from services.client import live_services
+
+        s = self.client()
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if proc is not None and proc.popen.poll() is not None:
+                raise AssertionError(f"{service} exited with {proc.popen.returncode}:\n{proc.output()}")
+            if live_services(s, SITE, wait_s=0.5, need=(service,)).get(service):
+                return
+        raise AssertionError(f"{service} not alive after {timeout} s" + (f":\n{proc.output()}" if proc else ""))
+
+    def close(self) -> None:
+        for s in self.sessions:
+            try:
+                s.close()
+            except Exception:
+                pass
+        for p in reversed(self.procs):
+            p.stop()
+
+
+@pytest.fixture
+def bench(tmp_path):
+    b = Bench(tmp_path)
+    yield b
+    b.close()
+
+
+@pytest.fixture(scope="module")
+def module_bench(tmp_path_factory):
+    b = Bench(tmp_path_factory.mktemp("bench"))
+    yield b
+    b.close()
+
+
+def scenario_file(tmp_path: Path, base: str = "paper-m33.toml", site: str = SITE, **sections) -> Path:
+    """A copy of a shipped scenario with the test site name and some sections changed."""
+    import tomllib
+
+    raw = tomllib.loads((ROOT / "scenarios" / base).read_text())
+    raw.setdefault("site", {})["name"] = site
+    for section, values in sections.items():
+        raw.setdefault(section, {}).update(values)
+    path = tmp_path / f"scenario-{len(list(tmp_path.glob('scenario-*')))}.toml"
+    path.write_text(_to_toml(raw))
+    return path
+
+
+def _to_toml(raw: dict) -> str:
+    import datetime as dt
+
+    def value(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v)
+        if isinstance(v, dt.datetime):
+            return v.isoformat()
+        if isinstance(v, str):
+            return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+        if isinstance(v, list):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(v)
+
+    out = []
+    for section, table in raw.items():
+        out.append(f"[{section}]")
+        out.extend(f"{k} = {value(v)}" for k, v in table.items())
+        out.append("")
+    return "\n".join(out)
+
+
+class Collector:
+    """Collects decoded messages from a subscription, for waiting on events."""
+
+    def __init__(self, session, key: str):
+        from shared.schema import decode
+
+        self.items = []
+        self._cond = threading.Condition()
+
+        def on_sample(sample):
+            try:
+                _, msg = decode(sample.payload.to_bytes())
+            except Exception:
+                return
+            with self._cond:
+                self.items.append(msg)
+                self._cond.notify_all()
+
+        self.sub = session.declare_subscriber(key, on_sample)
+
+    def wait_for(self, pred, timeout: float = 20.0, what: str = "a message"):
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                for m in self.items:
+                    if pred(m):
+                        return m
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise AssertionError(f"timed out waiting for {what}; got {len(self.items)} messages, "
+                                         f"last: {self.items[-1] if self.items else None}")
+                self._cond.wait(left)
+
+    def close(self):
+        self.sub.undeclare()
