@@ -28,6 +28,7 @@ from shared.messages import MountGoto, Command, MountState, Reply
 
 log = logging.getLogger(__name__)
 VERBS = ("goto", "stop", "stow", "home", "heartbeat")
+NO_DRIVER = "driver not answering"
 
 
 @dataclass
@@ -62,7 +63,7 @@ class MountCore:
             self.snap = Snapshot(commanded=(pose.x_deg, pose.y_deg), measured=(pose.x_deg, pose.y_deg),
                                  hw_t=pose.t)
         except DriverError as exc:
-            self.snap = Snapshot(state="FAULT", reason=f"driver not answering: {exc}")
+            self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}")
 
     # --- reporting -----------------------------------------------------------------
     def message(self) -> MountState:
@@ -199,9 +200,24 @@ class MountCore:
 
     # --- watchdog ------------------------------------------------------------------------
     def watchdog_check(self) -> None:
+        if self.snap.state == "FAULT" and self.snap.reason.startswith(NO_DRIVER):
+            self._reconnect()
         if self.tracking and self.clock() - self.last_heard > self.mount.watchdog_s:
             self.halt(f"watchdog: commander {self.snap.commander} silent for more than "
                       f"{self.mount.watchdog_s:g} s")
+
+    def _reconnect(self) -> None:
+        """The hardware was not there at start (services start in any order): keep asking."""
+        now = self.clock()
+        if now - getattr(self, "_last_try", -1e9) < 1.0:
+            return
+        self._last_try = now
+        try:
+            pose = self.driver.read()
+        except DriverError:
+            return
+        self._set(state="IDLE", reason="driver connected", commanded=(pose.x_deg, pose.y_deg),
+                  measured=(pose.x_deg, pose.y_deg), hw_t=pose.t)
 
     def commander_gone(self, who: str) -> None:
         if self.tracking and who == self.snap.commander:

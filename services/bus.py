@@ -116,8 +116,12 @@ class Bus:
         reason; nothing else happens.
         """
 
+        concrete = "*" not in key
+
         def run(query) -> None:
-            qkey = str(query.key_expr)
+            # Answer on our own key (a wildcard query then gets one reply per service), or, for a
+            # wildcard queryable such as cmd/*, on the concrete key that was asked.
+            qkey = key if concrete else str(query.key_expr)
             try:
                 parts = keymod.parse(qkey)
                 if query.payload is None:

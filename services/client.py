@@ -89,6 +89,24 @@ def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
     return f"{t} UTC{sign}{abs(utc_offset_h):g}  {st.phase:<8} step {st.step:>5}  error {err:>12}  SNR {snr}"
 
 
+def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str) -> None:
+    """Load the scenario into the simulator, resync the mount, and start the agent's session."""
+    keys = bus.keys
+    raw = scenario.to_dict()
+    for what, key, msg in (
+        ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
+        ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
+        ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed,
+                                                          session_id=session_id)),
+    ):
+        try:
+            reply = bus.request(key, msg, timeout=30.0)
+        except BusError as exc:
+            raise ClientError(f"{what}: {exc}") from None
+        if not isinstance(reply, Reply) or not reply.accepted:
+            raise ClientError(f"{what} refused: {getattr(reply, 'reason', reply)}")
+
+
 def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
               timeout_s: float = 3600.0) -> dict:
     """Load the scenario into the simulator, start the agent, follow its status, return the summary."""
@@ -118,18 +136,7 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
     bus.subscribe(keys.tm("agent", "status"), on_status, worker, AgentStatus)
     wall0 = time.perf_counter()
     try:
-        raw = scenario.to_dict()
-        for what, key, msg in (
-            ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
-            ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
-            ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed, session_id=sid)),
-        ):
-            try:
-                reply = bus.request(key, msg, timeout=30.0)
-            except BusError as exc:
-                raise ClientError(f"{what}: {exc}") from None
-            if not isinstance(reply, Reply) or not reply.accepted:
-                raise ClientError(f"{what} refused: {getattr(reply, 'reason', reply)}")
+        start_track(bus, scenario, policy, seed, sid)
         if not done.wait(timeout_s):
             raise ClientError(f"the session did not finish within {timeout_s:g} s")
     except KeyboardInterrupt:

@@ -28,10 +28,10 @@ class SimMountDriver:
         return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
 
     def stop(self) -> None:
-        self._call("stop")
+        self._call("stop", timeout=2.0)
 
     def read(self) -> DriverPose:
-        p = self._call("read")
+        p = self._call("read", timeout=2.0)
         return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
 
     def close(self) -> None:

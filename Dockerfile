@@ -1,0 +1,63 @@
+# syntax=docker/dockerfile:1
+#
+# One image for every beamlock service (compose.yaml picks the service with its
+# `command:`), and for the CLI:
+#
+#   docker build -t beamlock .
+#   docker run --rm beamlock beamlock up --once      # the whole stack, simulated, in one container
+#   docker run --rm beamlock python -m mount_svc --connect tcp/ROUTER:7447 --site kmitl
+#
+# Nothing here needs the network at run time: the dependencies are installed
+# at build time and astropy uses the IERS tables bundled with astropy-iers-data
+# (shared/astro.py turns downloads off).
+#
+# There is deliberately no ENTRYPOINT: compose.yaml's commands start with
+# "python", which an ENTRYPOINT would prefix.
+
+FROM python:3.11-slim
+
+ENV PYTHONUNBUFFERED=1 \
+    PYTHONDONTWRITEBYTECODE=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /app
+
+# 1) The dependencies alone (numpy, astropy, zenoh: the slow layer), cached
+#    until pyproject.toml changes.  With no package sources copied yet the
+#    project builds as an empty distribution that only pulls them in.
+COPY pyproject.toml README.md ./
+RUN pip install . && pip uninstall -y beamlock && rm -rf build beamlock.egg-info
+
+# 2) The source tree.  Installed editable on purpose: shared/paths.py finds
+#    scenarios/ and sessions/ next to the source, so the code must stay in
+#    /app rather than move to site-packages.  The tree is copied piece by
+#    piece (no .dockerignore is needed to keep .git, virtualenvs, logs and
+#    recorded sessions out of the image).
+COPY shared/ shared/
+COPY services/ services/
+COPY mount_svc/ mount_svc/
+COPY sdr_svc/ sdr_svc/
+COPY ephemeris_svc/ ephemeris_svc/
+COPY agent_svc/ agent_svc/
+COPY sim_svc/ sim_svc/
+COPY scenarios/ scenarios/
+RUN pip install --no-deps -e . \
+    && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import services.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \
+    && python -m compileall -q shared services mount_svc sdr_svc ephemeris_svc agent_svc sim_svc
+
+# A non-root user.  The code stays root-owned (read-only to the services);
+# only what the services write is theirs: sessions/ (the agent's recordings;
+# compose mounts a volume there), .beamlock/ (logs of `beamlock up`) and $HOME
+# (astropy's cache and configuration directories).
+RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/beamlock beamlock \
+    && mkdir -p /app/sessions /app/.beamlock \
+    && chown beamlock:beamlock /app/sessions /app/.beamlock
+USER beamlock
+
+# The router the services connect to when neither --connect nor
+# $BEAMLOCK_CONNECT says otherwise is tcp/127.0.0.1:7447 (see
+# services/zenoh_conf.py); compose.yaml always passes --connect.
+EXPOSE 7447/tcp
+
+CMD ["beamlock", "--help"]

@@ -1,0 +1,166 @@
+# beamlock on Docker Compose: a Zenoh router and every service, all from one image.
+#
+# The services never use multicast scouting (it does not cross container
+# networks or hosts): each one is a Zenoh client that connects to the
+# router's endpoint given explicitly with --connect.  Everything a deployment
+# changes comes from environment variables (put them in a `.env` file next
+# to this one):
+#
+#   BEAMLOCK_ROUTER       router endpoint the services connect to  (default tcp/router:7447)
+#   BEAMLOCK_SITE         site name scoping every key               (default kmitl)
+#   BEAMLOCK_ROUTER_PORT  host port the router is published on      (default 7447)
+#   BEAMLOCK_IMAGE        the image, e.g. from your registry        (default beamlock:latest)
+#   BEAMLOCK_LOG          log level of the services                 (default INFO)
+#
+# Profiles are the host roles of DESIGN.md section 7; every service is also
+# in `all`:
+#
+#   control   router, agent, ephemeris     (the router lives with the control role)
+#   dish      mount                        (next to the mount's hardware)
+#   receiver  sdr                          (next to the SDR)
+#   sim       sim                          (the simulated hardware and sky, instead of dish hardware)
+#   router    router alone                 (a dedicated router host)
+#   trainer   -                            (no trainer service yet)
+#
+# One machine, simulated end to end:
+#
+#   docker compose build
+#   docker compose --profile all up -d
+#       (the same as --profile control --profile dish --profile receiver --profile sim)
+#   docker compose ps                      # every service turns "healthy"
+#   docker compose exec agent beamlock status
+#   docker compose exec agent beamlock track --scenario scenarios/paper-m33.toml --policy fit
+#       (the shipped scenarios are for site kmitl)
+#   beamlock status --connect tcp/127.0.0.1:7447    # from the host, with beamlock installed
+#   docker compose --profile all down
+#
+# Across machines (one role per host, the same compose.yaml and image on each;
+# build the image on every host, or push it to a registry and set
+# BEAMLOCK_IMAGE there and run `docker compose pull`):
+#
+#   control host (runs the router; inbound TCP 7447 must be open to the others):
+#       docker compose --profile control up -d
+#   dish host:
+#       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile dish up -d
+#   receiver host:
+#       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile receiver up -d
+#   simulation instead of hardware (on any host):
+#       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile sim up -d
+#
+#   Use the same BEAMLOCK_SITE everywhere.  The services only make outgoing
+#   connections, so only the router host needs an open port.  On hosts without
+#   the router, the `depends_on: router` below is skipped (`required: false`,
+#   Docker Compose 2.26 or later); a service started before its router waits
+#   for it, and reconnects by itself after a network cut.
+#
+# A site configuration (TOML: site, mount, receiver, sim sections) is given to a
+# service with a compose.override.yaml on that host, e.g.
+#       services:
+#         mount:
+#           environment: {BEAMLOCK_CONFIG: /etc/beamlock/site.toml}
+#           volumes: ["./site.toml:/etc/beamlock/site.toml:ro"]
+#
+# This router configuration (deploy/router.json5) is plain TCP without
+# authentication: for a closed network only.
+#
+# Health checks: each service's check opens a Zenoh session to the router and
+# looks for that service's liveliness token on the site (the token goes within
+# ~2 s of the process hanging, dying or losing the router).  tests/test_compose.py
+# runs every command and health check of this file against a real router.
+
+name: beamlock
+
+x-alive-check: &alive_check |
+  import sys
+  from services.client import ClientError, connect, live_services
+  endpoint, site, service = sys.argv[1:4]
+  try:
+      session = connect(endpoint)
+  except ClientError as exc:
+      sys.exit(f"unhealthy: {exc}")
+  with session:
+      alive = live_services(session, site, wait_s=2.0, need=(service,)).get(service)
+  sys.exit(0 if alive else f"unhealthy: no {service} liveliness token on site {site}")
+
+x-healthcheck-timing: &healthcheck_timing
+  interval: 15s
+  timeout: 10s
+  retries: 3
+  start_period: 30s
+
+x-beamlock: &beamlock
+  image: ${BEAMLOCK_IMAGE:-beamlock:latest}
+  build:
+    context: .
+    dockerfile: Dockerfile
+  init: true
+  restart: unless-stopped
+  depends_on:
+    router:
+      condition: service_started
+      required: false
+  environment:
+    # For `docker compose exec <service> beamlock ...` (status, echo, track):
+    # the CLI's defaults are the deployment's.  The services get both as flags.
+    BEAMLOCK_CONNECT: ${BEAMLOCK_ROUTER:-tcp/router:7447}
+    BEAMLOCK_SITE: ${BEAMLOCK_SITE:-kmitl}
+    BEAMLOCK_LOG: ${BEAMLOCK_LOG:-INFO}
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    profiles: [router, control, all]
+    restart: unless-stopped
+    init: true
+    ports:
+      - "${BEAMLOCK_ROUTER_PORT:-7447}:7447/tcp"
+    volumes:
+      - ./deploy/router.json5:/etc/zenoh/router.json5:ro
+    environment:
+      RUST_LOG: ${BEAMLOCK_ROUTER_LOG:-info}
+
+  sim:
+    <<: *beamlock
+    profiles: [sim, all]
+    command: ["python", "-m", "sim_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "sim"]
+
+  mount:
+    <<: *beamlock
+    profiles: [dish, all]
+    command: ["python", "-m", "mount_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "mount"]
+
+  sdr:
+    <<: *beamlock
+    profiles: [receiver, all]
+    command: ["python", "-m", "sdr_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "sdr"]
+
+  ephemeris:
+    <<: *beamlock
+    profiles: [control, all]
+    command: ["python", "-m", "ephemeris_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "ephemeris"]
+
+  agent:
+    <<: *beamlock
+    profiles: [control, all]
+    command: ["python", "-m", "agent_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "agent"]
+    volumes:
+      - sessions:/app/sessions    # the agent's session recordings (shared/paths.py SESSIONS)
+
+volumes:
+  sessions:

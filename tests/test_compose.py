@@ -1,0 +1,272 @@
+"""compose.yaml, the Dockerfile and deploy/router.json5, checked without a Docker engine.
+
+The static part reads the files; the live part runs what compose would run in
+each container, on this machine: every service's `command:` (with the
+environment variables interpolated as compose does, the router endpoint
+pointing at a real router on a free loopback port and the site at the test
+site) must bring the service up on the bus, and its `healthcheck:` must pass
+while the service is there and fail once it is gone.  The router configuration
+must load in zenoh and serve a service.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import time
+import tomllib
+
+import pytest
+import yaml
+
+from conftest import ROOT, SITE, wait_until
+from services.launcher import free_port, port_open
+
+COMPOSE = ROOT / "compose.yaml"
+DOCKERFILE = ROOT / "Dockerfile"
+ROUTER_CONF = ROOT / "deploy" / "router.json5"
+
+ZENOH_VERSION = "1.10.2"
+# DESIGN.md section 7: the host roles and what runs on each.
+ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control"}
+SERVICES = tuple(ROLES)
+
+HEALTH_TIMEOUT_S = 30.0
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict:
+    return yaml.safe_load(COMPOSE.read_text())
+
+
+# --------------------------------------------------------------------------
+# Compose-style interpolation
+
+_REF = re.compile(r"\$(?:\{(?P<braced>[^}]*)\}|(?P<plain>[A-Za-z_]\w*)|(?P<dollar>\$))")
+_BRACED = re.compile(r"^(?P<name>[A-Za-z_]\w*)(?:(?P<op>:-|-)(?P<default>.*))?$")
+
+
+def interpolate(value, env: dict[str, str]):
+    """Substitute ${VAR:-default} / ${VAR-default} / ${VAR} / $$ the way compose does.
+
+    Every variable the file uses must have a default, so that the file works
+    with an empty environment; a reference without one fails the test.
+    """
+    if isinstance(value, list):
+        return [interpolate(v, env) for v in value]
+    if isinstance(value, dict):
+        return {k: interpolate(v, env) for k, v in value.items()}
+    if not isinstance(value, str):
+        return value
+
+    def sub(m: re.Match) -> str:
+        if m.group("dollar"):
+            return "$"
+        ref = m.group("braced") if m.group("braced") is not None else m.group("plain")
+        b = _BRACED.match(ref)
+        assert b, f"unsupported interpolation ${{{ref}}} in compose.yaml"
+        name, op, default = b.group("name"), b.group("op"), b.group("default")
+        assert op is not None, f"${{{name}}} in compose.yaml has no default"
+        if name in env and (env[name] or op == "-"):
+            return env[name]
+        return default
+
+    return _REF.sub(sub, value)
+
+
+def test_interpolate_helper():
+    assert interpolate("${A:-x}/${B-y}/$$", {}) == "x/y/$"
+    assert interpolate("${A:-x}", {"A": ""}) == "x"
+    assert interpolate("${A-x}", {"A": ""}) == ""
+    assert interpolate(["${A:-tcp/router:7447}"], {"A": "tcp/127.0.0.1:1"}) == ["tcp/127.0.0.1:1"]
+
+
+def _variables(value) -> set[str]:
+    if isinstance(value, list):
+        return set().union(*map(_variables, value)) if value else set()
+    if isinstance(value, dict):
+        return set().union(*map(_variables, value.values())) if value else set()
+    if not isinstance(value, str):
+        return set()
+    names = set()
+    for m in _REF.finditer(value):
+        if not m.group("dollar"):
+            ref = m.group("braced") if m.group("braced") is not None else m.group("plain")
+            names.add(_BRACED.match(ref).group("name"))
+    return names
+
+
+# --------------------------------------------------------------------------
+# Static checks
+
+
+def test_every_variable_has_a_default(compose):
+    names = _variables(compose)
+    assert {"BEAMLOCK_ROUTER", "BEAMLOCK_SITE"} <= names
+    interpolate(compose, {})  # asserts a default on each reference
+
+
+def test_router_is_the_official_zenoh_image_pinned(compose):
+    router = compose["services"]["router"]
+    assert router["image"] == f"eclipse/zenoh:{ZENOH_VERSION}"
+    assert router.get("restart") == "unless-stopped"
+    # The config file is mounted and the command points zenohd at it.
+    mounts = [v.split(":") for v in router["volumes"]]
+    conf = [m for m in mounts if m[0] == "./deploy/router.json5"]
+    assert conf, router["volumes"]
+    container_path = conf[0][1]
+    assert "ro" in conf[0][2:]
+    cmd = router["command"]
+    assert container_path in cmd and cmd[cmd.index(container_path) - 1] in ("-c", "--config"), cmd
+    ports = [str(p) for p in router["ports"]]
+    assert any(p.split("/")[0].endswith(":7447") for p in interpolate(ports, {})), ports
+
+
+def test_beamlock_services_share_one_image(compose):
+    services = compose["services"]
+    assert set(services) == {"router", *SERVICES}
+    images = {(services[s].get("image"), json.dumps(services[s].get("build"), sort_keys=True)) for s in SERVICES}
+    assert len(images) == 1, images
+    image, build = images.pop()
+    build = json.loads(build)
+    assert image and build, "each service must build the image from the Dockerfile and tag it"
+    context = ROOT / build.get("context", ".")
+    assert context.resolve() == ROOT
+    assert (context / build.get("dockerfile", "Dockerfile")).resolve() == DOCKERFILE
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_service_definition(compose, service):
+    svc = compose["services"][service]
+    assert svc.get("restart") == "unless-stopped"
+    deps = svc.get("depends_on")
+    assert deps and "router" in deps, deps
+    assert svc["command"] == ["python", "-m", f"{service}_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
+                              "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    test = svc["healthcheck"]["test"]
+    assert test[0] == "CMD" and test[1] == "python", test
+    for key in ("interval", "timeout", "retries"):
+        assert key in svc["healthcheck"], key
+
+
+def test_profiles_follow_the_host_roles(compose):
+    services = compose["services"]
+
+    def enabled(*profiles):
+        return {name for name, s in services.items() if not s.get("profiles") or set(s["profiles"]) & set(profiles)}
+
+    for service, role in ROLES.items():
+        assert set(services[service]["profiles"]) == {role, "all"}, (service, services[service]["profiles"])
+    everything = set(services)
+    assert enabled("all") == everything
+    assert enabled("sim", "dish", "receiver", "control") == everything
+    assert enabled("dish") == {"mount"}
+    assert enabled("receiver") == {"sdr"}
+    assert enabled("control") == {"router", "agent", "ephemeris"}
+    assert enabled("router") == {"router"}
+    # Where the router is not enabled (a dish or receiver host) the dependency must not be required.
+    for service in SERVICES:
+        dep = services[service]["depends_on"]
+        if "router" not in enabled(ROLES[service]):
+            assert isinstance(dep, dict) and dep["router"].get("required") is False, (service, dep)
+
+
+def test_dockerfile():
+    text = DOCKERFILE.read_text()
+    lines = [ln.strip() for ln in re.sub(r"\\\n", " ", text).splitlines() if ln.strip() and not ln.strip().startswith("#")]
+    instr = [(ln.split(None, 1)[0].upper(), ln.split(None, 1)[1] if " " in ln else "") for ln in lines]
+    froms = [a for i, a in instr if i == "FROM"]
+    assert froms == ["python:3.11-slim"], froms
+    # compose's commands start with "python": an ENTRYPOINT would prefix them.
+    assert not [a for i, a in instr if i == "ENTRYPOINT"]
+    users = [a for i, a in instr if i == "USER"]
+    assert users and users[-1] not in ("root", "0"), users
+    assert [a for i, a in instr if i == "WORKDIR"][-1] == "/app"
+    assert any(i == "RUN" and "pip install" in a and "-e ." in a for i, a in instr)
+    # Every package of pyproject.toml and the data shared/paths.py expects next to the code are copied.
+    copied = {a.split()[0].rstrip("/") for i, a in instr if i == "COPY"}
+    copied |= {src.rstrip("/") for i, a in instr if i == "COPY" for src in a.split()[:-1]}
+    include = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]["find"]["include"]
+    for pattern in include:
+        pkg = pattern.rstrip("*")
+        assert (ROOT / pkg).is_dir() and (pkg in copied or "." in copied), f"{pkg}/ is not copied into the image"
+    assert "scenarios" in copied or "." in copied
+    assert "pyproject.toml" in copied and "README.md" in copied
+
+
+def _router_conf_json(key: str):
+    import zenoh
+
+    return json.loads(zenoh.Config.from_file(str(ROUTER_CONF)).get_json(key))
+
+
+def test_router_config_loads():
+    assert _router_conf_json("mode") == "router"
+    assert _router_conf_json("listen/endpoints") == ["tcp/[::]:7447"]
+    assert _router_conf_json("scouting/multicast/enabled") is False
+
+
+# --------------------------------------------------------------------------
+# Live checks: what each container runs, run here against a real router
+
+
+def _container_env(compose, service: str, endpoint: str) -> dict[str, str]:
+    env = {"BEAMLOCK_ROUTER": endpoint, "BEAMLOCK_SITE": SITE}
+    return {k: str(v) for k, v in interpolate(compose["services"][service].get("environment", {}), env).items()}
+
+
+def _argv(compose, service: str, what: str, endpoint: str) -> list[str]:
+    """The service's command or health check, interpolated, with this Python for `python`."""
+    raw = compose["services"][service]["command"] if what == "command" else compose["services"][service]["healthcheck"]["test"][1:]
+    argv = interpolate(raw, {"BEAMLOCK_ROUTER": endpoint, "BEAMLOCK_SITE": SITE})
+    assert argv[0] == "python", argv
+    return [sys.executable, *argv[1:]]
+
+
+def _health(argv: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
+    import os
+
+    return subprocess.run(argv, cwd=ROOT, env=dict(os.environ, **env), capture_output=True, text=True,
+                          timeout=HEALTH_TIMEOUT_S)
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_service_starts_connects_and_is_healthy(compose, bench, monkeypatch, service):
+    endpoint = bench.router()
+    env = _container_env(compose, service, endpoint)
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)  # the container's environment, inherited by the process spawned below
+    proc = bench.spawn(service, _argv(compose, service, "command", endpoint))
+    bench.wait_alive(service, proc=proc)
+
+    health = _argv(compose, service, "healthcheck", endpoint)
+    ok = _health(health, env)
+    assert ok.returncode == 0, f"health check failed with the service up:\n{ok.stdout}{ok.stderr}\n{proc.output()}"
+
+    assert proc.stop() == 0, f"{service} did not shut down cleanly on SIGTERM:\n{proc.output()}"
+    gone = _health(health, env)
+    assert gone.returncode != 0, f"health check passed with {service} stopped:\n{gone.stdout}{gone.stderr}"
+    assert f"no {service} liveliness token" in gone.stderr
+
+
+def test_health_check_fails_without_a_router(compose):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    r = _health(_argv(compose, "mount", "healthcheck", endpoint), _container_env(compose, "mount", endpoint))
+    assert r.returncode != 0 and "unhealthy" in r.stderr, r.stderr
+    assert time.monotonic() - t0 < HEALTH_TIMEOUT_S
+
+
+def test_router_config_serves_a_service(compose, bench):
+    """A router started from deploy/router.json5 (listen moved to a free loopback port) serves a service."""
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router = bench.spawn("router-json5", [sys.executable, "-m", "services.router", "--zenoh-config", str(ROUTER_CONF),
+                                          "--listen", endpoint])
+    wait_until(lambda: port_open("127.0.0.1", port) or router.popen.poll() is not None, 20, "the router")
+    assert router.popen.poll() is None, router.output()
+    bench.endpoint = endpoint
+    proc = bench.spawn("ephemeris", _argv(compose, "ephemeris", "command", endpoint))
+    bench.wait_alive("ephemeris", proc=proc)

@@ -1,0 +1,149 @@
+"""End to end: the stack as real processes, driven by the `beamlock` CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import ROOT, SITE, scenario_file, wait_until
+from agent_svc.recorder import read_session
+from services.launcher import free_port, port_open
+
+pytestmark = pytest.mark.e2e
+
+FIGURES = ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "steps", "sim_s", "wall_s", "policy",
+           "scenario", "seed")
+
+
+def beamlock(*args, env=None, timeout=240, check=True) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "services.cli", *args]
+    p = subprocess.run(cmd, cwd=ROOT, env=env or os.environ.copy(), capture_output=True, text=True, timeout=timeout)
+    if check and p.returncode != 0:
+        raise AssertionError(f"{' '.join(args)} exited {p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}")
+    return p
+
+
+@pytest.fixture(scope="module")
+def short_scenario(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("e2e")
+    return scenario_file(tmp, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
+
+
+def _env_without_stack(tmp_path):
+    # Point the CLI at a port where nothing listens, so `track` starts its own stack.
+    return dict(os.environ, BEAMLOCK_CONNECT=f"tcp/127.0.0.1:{free_port()}", BEAMLOCK_SITE=SITE)
+
+
+def test_track_starts_a_stack_runs_the_session_and_is_deterministic(short_scenario, tmp_path):
+    env = _env_without_stack(tmp_path)
+    runs = []
+    for seed in (3, 3, 4):
+        p = beamlock("track", "--scenario", str(short_scenario), "--policy", "fit", "--seed", str(seed), "--json",
+                     "--log-dir", str(tmp_path / "logs"), env=env)
+        runs.append(json.loads(p.stdout))
+    a, b, c = runs
+    for key in FIGURES:
+        assert key in a, key
+    assert a["phase"] == "DONE" and a["policy"] == "fit" and a["seed"] == 3
+    assert a["steps"] > 60 and a["sim_s"] >= 1800  # ~10 min of the half hour go to the slew from stow
+    assert a["mae_deg"] < 0.03 and a["mean_snr_db"] > 25
+    same = {k: a[k] for k in ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "steps", "sim_s")}
+    assert same == {k: b[k] for k in same}, "the same seed must give the same figures"
+    assert same != {k: c[k] for k in same}, "another seed should give other figures"
+    # The session record: header, every step with commanded/measured/estimate/truth/SNR/phase, summary.
+    header, steps, summary = read_session(a["record"])
+    assert header["policy"] == "fit" and header["seed"] == 3
+    assert len(steps) == a["steps"] and summary["mae_deg"] == a["mae_deg"]
+    for field in ("aim_cmd_x_deg", "aim_x_deg", "est_x_deg", "true_x_deg", "error_deg", "aim_snr_db", "phase",
+                  "scan_snr_db"):
+        assert steps[-1][field] is not None, field
+    # Nothing is left running.
+    out = subprocess.run(["pgrep", "-f", str(tmp_path / "logs")], capture_output=True, text=True)
+    assert out.stdout.strip() == ""
+
+
+def test_program_with_a_pointing_model_error_is_off_by_that_error(tmp_path):
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:20:00+07:00"},
+                         sim={"pointing_model_x_deg": 0.5})
+    env = _env_without_stack(tmp_path)
+    prog = json.loads(beamlock("track", "--scenario", str(path), "--policy", "program", "--json", env=env).stdout)
+    fit = json.loads(beamlock("track", "--scenario", str(path), "--policy", "fit", "--json", env=env).stdout)
+    assert prog["mae_deg"] == pytest.approx(0.5, abs=0.02)
+    assert fit["mae_deg"] < 0.1 and fit["mean_snr_db"] > prog["mean_snr_db"]
+
+
+@pytest.fixture
+def up(tmp_path):
+    port = free_port()
+    env = dict(os.environ, BEAMLOCK_SITE=SITE)
+    log = (tmp_path / "up.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--no-track", "--port", str(port),
+                             "--site", SITE, "--log-dir", str(tmp_path / "logs")],
+                            cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
+    endpoint = f"tcp/127.0.0.1:{port}"
+    wait_until(lambda: port_open("127.0.0.1", port), 30, "the launcher's router")
+    yield proc, endpoint, env, tmp_path
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    log.close()
+
+
+def _status(endpoint, env):
+    p = beamlock("status", "--connect", endpoint, "--site", SITE, "--json", env=env, check=False)
+    return json.loads(p.stdout) if p.returncode == 0 else []
+
+
+def _children(pid: int) -> list[int]:
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    return [int(x) for x in out]
+
+
+def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
+    proc, endpoint, env, tmp_path = up
+    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 5 and r, 40,
+                      "five live services")
+    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent"}
+    assert all(r["pid"] != "?" and r["host"] for r in rows)
+
+    # echo shows live, decoded messages while a session runs.
+    echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
+                             "--count", "20"], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+    track = beamlock("track", "--scenario", str(short_scenario), "--policy", "steptrack", "--connect", endpoint,
+                     "--json", "--quiet", env=env)
+    assert json.loads(track.stdout)["phase"] == "DONE"
+    lines = [json.loads(x) for x in echo.communicate(timeout=30)[0].splitlines()]
+    assert len(lines) == 20
+    assert {"key", "type", "t", "src", "seq", "body"} <= set(lines[0])
+    assert any(x["type"] in ("mount.state", "sdr.snr", "agent.step", "agent.status") for x in lines)
+
+    # A crashed service is restarted by the launcher.
+    mount_pid = next(int(r["pid"]) for r in rows if r["service"] == "mount")
+    os.kill(mount_pid, signal.SIGKILL)
+    wait_until(lambda: any(r["service"] == "mount" and int(r["pid"]) != mount_pid for r in _status(endpoint, env)),
+               40, "a restarted mount service")
+
+    # Ctrl-C stops everything: the launcher exits and leaves no children behind.
+    children = _children(proc.pid)
+    assert len(children) == 6  # router + five services
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(30) == 0
+    for pid in children:
+        wait_until(lambda: not os.path.exists(f"/proc/{pid}") or "zombie" in open(f"/proc/{pid}/status").read().lower(),
+                   10, f"child {pid} to exit")
+
+
+def test_killed_launcher_leaves_no_orphans(up):
+    proc, endpoint, env, tmp_path = up
+    wait_until(lambda: len(_children(proc.pid)) == 6, 30, "six children")
+    children = _children(proc.pid)
+    proc.kill()
+    proc.wait()
+    for pid in children:
+        wait_until(lambda: not os.path.exists(f"/proc/{pid}"), 15, f"orphan {pid} to exit")

@@ -1,0 +1,236 @@
+"""MountCore without a network: validation, limits, deadband, ownership, watchdog.
+
+The driver here records what it is asked; it stands in for servo boards behind
+the same MountDriver interface as the sim driver.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from mount_svc.core import MountCore
+from mount_svc.drivers.base import DriverError, DriverPose
+from shared.config import Config
+from shared.messages import Command, MountGoto
+from shared.schema import SchemaError, decode, encode
+
+
+class RecordingDriver:
+    def __init__(self):
+        self.calls = []
+        self.pose = DriverPose(0.0, 0.0, 0.0)
+        self.fail = False
+        self.moved = threading.Event()
+
+    def goto(self, x, y, rx, ry):
+        if self.fail:
+            raise DriverError("servo fault")
+        self.calls.append(("goto", x, y, rx, ry))
+        self.pose = DriverPose(self.pose.t + 1.0, x, y)
+        self.moved.set()
+        return self.pose
+
+    def stop(self):
+        self.calls.append(("stop",))
+
+    def read(self):
+        return self.pose
+
+    def close(self):
+        pass
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+@pytest.fixture
+def core():
+    drv = RecordingDriver()
+    published = []
+    clock = Clock()
+    c = MountCore(drv, Config(), published.append, clock=clock)
+    c.published, c.drv, c.test_clock = published, drv, clock
+    yield c
+    c.close()
+
+
+def wait_motion(core):
+    """Wait until the motion worker has drained (a no-op job runs after queued moves)."""
+    done = threading.Event()
+    core.motion.submit(done.set)
+    assert done.wait(5)
+
+
+def gotos(core):
+    return [c for c in core.drv.calls if c[0] == "goto"]
+
+
+def test_accepted_goto_moves_and_reports_arrival(core):
+    r = core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a")
+    assert r.accepted and r.cmd_id > 0
+    wait_motion(core)
+    assert gotos(core) == [("goto", 10.0, 20.0, 0.1, 0.1)]
+    last = core.published[-1]
+    assert last.arrived and last.cmd_id == r.cmd_id and last.state == "TRACKING"
+    assert (last.measured_x_deg, last.measured_y_deg) == (10.0, 20.0)
+
+
+def test_azel_goto_is_converted_to_xy(core):
+    r = core.handle("goto", MountGoto(commander="op", az_deg=125.0, el_deg=63.0, track=False), "op")
+    assert r.accepted
+    wait_motion(core)
+    _, x, y, _, _ = gotos(core)[0]
+    assert x == pytest.approx(21.83, abs=0.02) and y == pytest.approx(-16.29, abs=0.02)
+    assert core.published[-1].state == "IDLE"
+
+
+@pytest.mark.parametrize("x,y,why", [
+    (86.0, 0.0, "soft limits"),
+    (0.0, -85.5, "soft limits"),
+    (80.5, 0.0, "below the limit"),     # X = 80.5 at Y = 0 is El 9.5
+    (60.0, 70.0, "below the limit"),
+])
+def test_rejected_positions_never_reach_the_driver(core, x, y, why):
+    before = list(core.published)
+    r = core.handle("goto", MountGoto(commander="agent/a", x_deg=x, y_deg=y), "agent/a")
+    assert not r.accepted and why in r.reason
+    wait_motion(core)
+    assert gotos(core) == [] and core.published == before and not core.tracking
+
+
+@pytest.mark.parametrize("body,field", [
+    ({"commander": "a", "x_deg": float("nan"), "y_deg": 0.0}, "x_deg"),
+    ({"commander": "a", "x_deg": float("inf"), "y_deg": 0.0}, "x_deg"),
+    ({"commander": "a", "x_deg": "10", "y_deg": 0.0}, "x_deg"),
+    ({"commander": "a", "x_deg": 1.0, "y_deg": 0.0, "speed": 3}, "speed"),
+    ({"commander": "a", "x_deg": 1.0}, "x_deg"),
+    ({"commander": "a", "x_deg": 1e6, "y_deg": 0.0}, "x_deg"),
+])
+def test_malformed_goto_is_a_schema_error_naming_the_field(body, field):
+    import msgpack
+
+    payload = msgpack.packb({"v": 1, "type": "mount.goto", "t": 0.0, "src": "a", "seq": 1, "body": body})
+    with pytest.raises(SchemaError) as exc:
+        decode(payload)
+    assert field in str(exc.value)
+
+
+def test_unknown_verb_and_wrong_message_are_rejected(core):
+    assert "unknown verb" in core.handle("fly", Command(commander="a"), "a").reason
+    assert not core.handle("goto", Command(commander="a"), "a").accepted
+    assert gotos(core) == []
+
+
+def test_deadband_reports_arrival_without_moving(core):
+    core.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0), "a")
+    wait_motion(core)
+    r = core.handle("goto", MountGoto(commander="a", x_deg=10.0002, y_deg=20.0001), "a")
+    assert r.accepted and r.reason == "within deadband"
+    wait_motion(core)
+    assert len(gotos(core)) == 1
+    assert core.published[-1].arrived and core.published[-1].cmd_id == r.cmd_id
+
+
+def test_tracking_session_belongs_to_its_commander(core):
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a").accepted
+    r = core.handle("goto", MountGoto(commander="agent/b", x_deg=11.0, y_deg=20.0), "agent/b")
+    assert not r.accepted and "tracking for agent/a" in r.reason
+    # Anyone may stop the dish.
+    assert core.handle("stop", Command(commander="op"), "cli/op").accepted
+    assert not core.tracking and core.published[-1].state == "IDLE"
+
+
+def test_watchdog_stops_a_silent_commander(core):
+    core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a")
+    wait_motion(core)
+    core.test_clock.t += 2.0
+    core.watchdog_check()
+    assert core.tracking  # 2 s < watchdog_s = 3 s
+    assert core.handle("heartbeat", Command(commander="agent/a"), "agent/a").accepted
+    core.test_clock.t += 2.5
+    core.watchdog_check()
+    assert core.tracking  # the heartbeat reset it
+    core.test_clock.t += 3.5
+    core.watchdog_check()
+    assert not core.tracking and ("stop",) in core.drv.calls
+    assert "watchdog" in core.published[-1].reason and core.published[-1].state == "IDLE"
+
+
+def test_commander_leaving_the_bus_stops_the_dish(core):
+    core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a")
+    wait_motion(core)
+    core.commander_gone("agent/other")
+    assert core.tracking
+    core.commander_gone("agent/a")
+    assert not core.tracking and "left the bus" in core.published[-1].reason
+
+
+def test_stop_voids_queued_motions(core):
+    core.drv.fail = False
+    block = threading.Event()
+    core.motion.submit(block.wait)  # hold the motion worker so gotos queue up
+    for x in (10.0, 11.0, 12.0):
+        core.handle("goto", MountGoto(commander="a", x_deg=x, y_deg=20.0), "a")
+    core.handle("stop", Command(commander="a"), "a")
+    block.set()
+    wait_motion(core)
+    assert gotos(core) == []
+
+
+def test_driver_fault_enters_fault_and_blocks_gotos_until_cleared(core):
+    core.drv.fail = True
+    core.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0), "a")
+    wait_motion(core)
+    assert core.published[-1].state == "FAULT"
+    r = core.handle("goto", MountGoto(commander="a", x_deg=11.0, y_deg=20.0), "a")
+    assert not r.accepted and "FAULT" in r.reason
+    core.drv.fail = False
+    assert core.handle("stop", Command(commander="a"), "a").accepted
+    assert core.published[-1].state == "IDLE"
+    assert core.handle("goto", MountGoto(commander="a", x_deg=11.0, y_deg=20.0), "a").accepted
+
+
+def test_stow_goes_to_zenith_and_reports_stowed(core):
+    core.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0), "a")
+    r = core.handle("stow", Command(commander="a"), "a")
+    assert r.accepted
+    wait_motion(core)
+    assert gotos(core)[-1][1:3] == (0.0, 0.0)
+    assert core.published[-1].state == "STOWED" and core.published[-1].arrived
+
+
+def test_messages_round_trip_through_the_envelope():
+    m = MountGoto(commander="a", x_deg=1.5, y_deg=-2.0)
+    env, back = decode(encode(m, src="agent/x", seq=7, t=123.0))
+    assert back == m and env.src == "agent/x" and env.seq == 7
+
+
+def test_a_driver_missing_at_start_is_picked_up_when_it_answers():
+    drv = RecordingDriver()
+    drv.read_fails = True
+    original = drv.read
+
+    def read():
+        if drv.read_fails:
+            raise DriverError("no link")
+        return original()
+
+    drv.read = read
+    published = []
+    clock = Clock()
+    c = MountCore(drv, Config(), published.append, clock=clock)
+    assert c.snap.state == "FAULT"
+    c.watchdog_check()
+    assert c.snap.state == "FAULT"
+    drv.read_fails = False
+    clock.t += 1.5
+    c.watchdog_check()
+    assert c.snap.state == "IDLE" and published[-1].reason == "driver connected"
+    c.close()

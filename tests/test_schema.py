@@ -1,0 +1,340 @@
+"""Unit tests of the bus contract: key expressions (shared.keys), the envelope and
+field validation (shared.schema) and the message declarations (shared.messages)."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+
+from shared import keys as K
+from shared.keys import KeyError_, KeyParts, Keys, parse
+from shared.messages import (AgentStep, Command, DwellRequest, HwIq, MountGoto, MountState, Position,
+                             PositionQuery, Reply, SnrMeasurement)
+from shared.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode, decode_raw, encode
+
+SITE = "kmitl-1"
+
+
+# =============================================================== keys
+
+@pytest.fixture
+def keys():
+    return Keys(SITE)
+
+
+def test_every_builder_parses_back_to_its_parts(keys):
+    cases = [
+        (keys.cmd("mount", "goto"), KeyParts(SITE, "mount", "cmd", "goto")),
+        (keys.cmd("agent", "stop"), KeyParts(SITE, "agent", "cmd", "stop")),
+        (keys.query("ephemeris", "position"), KeyParts(SITE, "ephemeris", "query", "position")),
+        (keys.tm("sdr", "snr"), KeyParts(SITE, "sdr", "tm", "snr")),
+        (keys.state("agent"), KeyParts(SITE, "agent", "state", "")),
+        (keys.hw("mount", "goto"), KeyParts(SITE, "sim", "hw", "mount/goto")),
+        (keys.hw("sdr", "iq"), KeyParts(SITE, "sim", "hw", "sdr/iq")),
+        (keys.alive("sim", "host-1.42"), KeyParts(SITE, "sim", "alive", "host-1.42")),
+    ]
+    for key, parts in cases:
+        assert key.startswith(f"beamlock/{SITE}/")
+        assert parse(key) == parts
+
+
+@pytest.mark.parametrize("service", K.SERVICES)
+def test_every_service_has_parseable_keys(keys, service):
+    assert parse(keys.state(service)).service == service
+    assert parse(keys.tm(service, "x")).service == service
+    assert parse(keys.alive(service, "i")).kind == "alive"
+
+
+def test_wildcards_are_scoped_by_site(keys):
+    assert keys.cmd_all("mount") == f"beamlock/{SITE}/mount/cmd/*"
+    assert keys.query_all("sdr") == f"beamlock/{SITE}/sdr/query/*"
+    assert keys.hw_all() == f"beamlock/{SITE}/sim/hw/**"
+    assert keys.alive_all() == f"beamlock/{SITE}/alive/**"
+    assert keys.everything() == f"beamlock/{SITE}/**"
+    assert K.all_sites() == "beamlock/**"
+    assert K.alive_everywhere() == "beamlock/*/alive/**"
+
+
+@pytest.mark.parametrize("site", ["", "a/b", "a b", "a*", "$x", "a#b"])
+def test_bad_site_is_rejected_naming_the_site(site):
+    with pytest.raises(KeyError_, match="site"):
+        Keys(site)
+
+
+@pytest.mark.parametrize("verb", ["", "go/to", "go to", "*", "**", "a?b"])
+def test_bad_verb_is_rejected_naming_the_verb(keys, verb):
+    with pytest.raises(KeyError_, match="verb"):
+        keys.cmd("mount", verb)
+    with pytest.raises(KeyError_, match="verb"):
+        keys.hw("mount", verb)
+
+
+def test_bad_chunks_in_other_builders_name_the_part(keys):
+    with pytest.raises(KeyError_, match="topic"):
+        keys.tm("sdr", "a/b")
+    with pytest.raises(KeyError_, match="query"):
+        keys.query("ephemeris", "")
+    with pytest.raises(KeyError_, match="device"):
+        keys.hw("mo unt", "goto")
+    with pytest.raises(KeyError_, match="instance"):
+        keys.alive("sim", "a/b")
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: shared/keys.py _CHUNK uses '$' with re.match, which "
+                                       "accepts a trailing newline ('goto\\n'); use re.fullmatch or \\Z")
+def test_chunk_with_trailing_newline_is_rejected(keys):
+    with pytest.raises(KeyError_):
+        keys.cmd("mount", "goto\n")
+
+
+@pytest.mark.parametrize("service", ["nosuch", "Mount", "", "mount/cmd"])
+def test_unknown_service_is_rejected(keys, service):
+    with pytest.raises(KeyError_, match="unknown service"):
+        keys.cmd(service, "goto")
+    with pytest.raises(KeyError_, match="unknown service"):
+        keys.alive(service, "x")
+
+
+@pytest.mark.parametrize("key, why", [
+    ("foo/kmitl/mount/state", "not a beamlock key"),
+    ("beamlock/kmitl", "not a beamlock key"),
+    ("beamlock", "not a beamlock key"),
+    ("zenoh/kmitl/mount/cmd/goto", "not a beamlock key"),
+    ("beamlock/si te/mount/state", "site"),
+    ("beamlock//mount/state", "site"),
+    ("beamlock/kmitl/nosuch/state", "unknown service"),
+    ("beamlock/kmitl/mount/bogus/x", "unknown key kind"),
+    ("beamlock/kmitl/mount/cmd", "exactly one name"),
+    ("beamlock/kmitl/mount/cmd/a/b", "exactly one name"),
+    ("beamlock/kmitl/mount/cmd/go to", "cmd"),
+    ("beamlock/kmitl/mount/cmd/*", "cmd"),
+    ("beamlock/kmitl/mount/state/extra", "no suffix"),
+    ("beamlock/kmitl/sim/hw/mount", "hw key"),
+    ("beamlock/kmitl/alive/mount", "liveliness key"),
+    ("beamlock/kmitl/alive/nosuch/i", "unknown service"),
+])
+def test_parse_rejects_bad_keys_naming_the_problem(key, why):
+    with pytest.raises(KeyError_, match=why):
+        parse(key)
+
+
+def test_key_error_is_a_value_error():
+    assert issubclass(KeyError_, ValueError)
+
+
+# =============================================================== round trips
+
+ROUND_TRIP = [
+    MountGoto(commander="agent", x_deg=21.86, y_deg=-16.28, cmd_id=7),
+    MountGoto(commander="cli", az_deg=125.0, el_deg=63.0, track=False),
+    Command(commander="operator", reason="end of session", cmd_id=3),
+    Reply(accepted=False, reason="below the elevation limit", cmd_id=3, data={"el": 4.5}),
+    DwellRequest(duration_s=1.0, dwell_id=12, label="scan"),
+    SnrMeasurement(dwell_id=12, label="aim", t_start=100.0, t_end=101.0, snr_db=-math.inf,
+                   snr_linear=0.0, carrier_power=-1e-3, noise_power=1.0, n_samples=2048),
+    MountState(state="TRACKING", reason="", commanded_x_deg=1.0, commanded_y_deg=2.0, measured_x_deg=1.0,
+               measured_y_deg=2.0, measured_az_deg=30.0, measured_el_deg=80.0, arrived=True, cmd_id=1,
+               commander="agent", hw_t=5.0),
+    PositionQuery(target={"kind": "catalog", "name": "M33"}, times=[1.0, 2.0, 3.5]),
+    Position(target="M33", times=[1.0], ra_deg=None, dec_deg=None, az_deg=[61.9], el_deg=[34.5],
+             x_deg=[46.6], y_deg=[34.4], above_limit=[True], el_limit_deg=10.0),
+    HwIq(t_start=0.0, t_end=1.0, sample_rate_hz=1e6, carrier_bin=256, iq=bytes(range(256)) * 4),
+]
+
+
+@pytest.mark.parametrize("msg", ROUND_TRIP, ids=lambda m: m.TYPE)
+def test_encode_decode_round_trip(msg):
+    payload = encode(msg, src="test-src", seq=42, t=1755781200.25)
+    env, back = decode(payload)
+    assert (env.type, env.src, env.seq, env.t, env.v) == (msg.TYPE, "test-src", 42, 1755781200.25, SCHEMA_VERSION)
+    assert type(back) is type(msg)
+    assert back == msg
+    # and with the expected type named
+    assert decode(payload, expect=type(msg))[1] == msg
+
+
+def test_round_trip_restores_the_declared_types():
+    # An int on the wire for a float field comes back as a float.
+    env, back = decode(wire("sdr.dwell", {"duration_s": 2}))
+    assert isinstance(back.duration_s, float) and back.duration_s == 2.0
+    assert isinstance(back.dwell_id, int) and back.label == ""
+
+
+def test_validate_checks_a_locally_built_message():
+    assert DwellRequest(duration_s=1.0).validate() == DwellRequest(duration_s=1.0)
+    with pytest.raises(SchemaError, match="duration_s"):
+        DwellRequest(duration_s=0.0).validate()
+
+
+# =============================================================== rejected payloads
+
+def wire(type_: str, body, /, **envelope) -> bytes:
+    obj = {"v": SCHEMA_VERSION, "type": type_, "t": 1.0, "src": "test", "seq": 1, "body": body}
+    obj.update(envelope)
+    for k in [k for k, v in obj.items() if v is _DROP]:
+        del obj[k]
+    return msgpack.packb(obj, use_bin_type=True)
+
+
+_DROP = object()
+
+
+def rejects(payload: bytes, *words: str, expect=None) -> str:
+    with pytest.raises(SchemaError) as info:
+        decode(payload, expect=expect)
+    text = str(info.value)
+    for w in words:
+        assert w in text, f"{w!r} not in {text!r}"
+    return text
+
+
+@pytest.mark.parametrize("payload", [b"", b"\xc1", b"\x92\x01", b"not msgpack at all \xff\xfe"])
+def test_not_msgpack(payload):
+    rejects(payload)
+
+
+def test_valid_msgpack_that_is_not_a_map():
+    rejects(msgpack.packb([1, 2, 3]), "envelope", "map", "list")
+    rejects(msgpack.packb("hello"), "envelope", "map")
+
+
+@pytest.mark.parametrize("field", ["v", "type", "t", "src", "seq", "body"])
+def test_missing_envelope_field(field):
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, **{field: _DROP}), "envelope", "missing", repr(field))
+
+
+def test_unknown_envelope_field():
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, extra=1), "envelope", "unknown", "'extra'")
+
+
+@pytest.mark.parametrize("version", [0, 2, SCHEMA_VERSION + 1, "1"])
+def test_wrong_schema_version(version):
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, v=version), "'v'", "version")
+
+
+@pytest.mark.xfail(strict=True, reason="BUG: shared/schema.py decode_raw compares obj['v'] != SCHEMA_VERSION "
+                                       "only, so True (== 1) is taken as version 1; check type(v) is int")
+def test_boolean_schema_version_is_rejected():
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, v=True), "'v'")
+
+
+@pytest.mark.parametrize("field, value", [("type", 5), ("src", None), ("seq", "1"), ("seq", True),
+                                          ("t", "now"), ("t", True)])
+def test_wrong_envelope_field_type(field, value):
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, **{field: value}), "envelope", repr(field))
+
+
+@pytest.mark.parametrize("t", [math.nan, math.inf, -math.inf])
+def test_non_finite_envelope_time(t):
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, t=t), "'t'", "finite")
+
+
+def test_unknown_message_type():
+    rejects(wire("mount.teleport", {}), "unknown message type", "mount.teleport")
+    assert "mount.teleport" not in MESSAGES
+
+
+def test_body_that_is_not_a_map():
+    rejects(wire("sdr.dwell", [1.0]), "sdr.dwell", "body", "map")
+
+
+def test_unknown_body_field():
+    rejects(wire("sdr.dwell", {"duration_s": 1.0, "durration_s": 2.0}), "sdr.dwell", "unknown", "'durration_s'")
+
+
+def test_missing_body_field():
+    rejects(wire("sdr.dwell", {"dwell_id": 3}), "sdr.dwell", "missing", "'duration_s'")
+    rejects(wire("mount.goto", {"x_deg": 1.0, "y_deg": 2.0}), "mount.goto", "missing", "'commander'")
+
+
+@pytest.mark.parametrize("value, words", [
+    ("1.0", ("number", "str")),
+    (True, ("number", "bool")),
+    (False, ("number", "bool")),
+    (None, ("number",)),
+    ([1.0], ("number",)),
+])
+def test_wrong_type_for_a_number(value, words):
+    rejects(wire("sdr.dwell", {"duration_s": value}), "sdr.dwell", "'duration_s'", *words)
+
+
+def test_wrong_types_for_other_fields():
+    rejects(wire("sdr.dwell", {"duration_s": 1.0, "label": 5}), "'label'", "string")
+    rejects(wire("sdr.dwell", {"duration_s": 1.0, "dwell_id": 1.5}), "'dwell_id'", "integer")
+    rejects(wire("reply", {"accepted": 1}), "'accepted'", "true or false")
+    rejects(wire("reply", {"accepted": True, "data": [1]}), "'data'", "map")
+    rejects(wire("sim.hw_iq", {"t_start": 0.0, "t_end": 1.0, "sample_rate_hz": 1e6, "carrier_bin": 1,
+                               "iq": "abc"}), "'iq'", "bytes")
+    rejects(wire("ephemeris.position_query", {"target": {}, "times": 1.0}), "'times'", "list")
+    rejects(wire("ephemeris.position_query", {"target": {}, "times": [1.0, "x"]}), "'times[1]'", "number")
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf])
+def test_non_finite_value_for_a_finite_field(value):
+    rejects(wire("sdr.dwell", {"duration_s": value}), "'duration_s'", "finite")
+    rejects(wire("mount.goto", {"commander": "a", "x_deg": value, "y_deg": 0.0}), "'x_deg'", "finite")
+
+
+def test_non_finite_allowed_where_declared():
+    # snr_db of a dwell with no carrier may be -inf; the field is declared finite=False.
+    body = SnrMeasurement(dwell_id=0, label="", t_start=0.0, t_end=1.0, snr_db=-math.inf, snr_linear=0.0,
+                          carrier_power=0.0, noise_power=1.0, n_samples=16).to_body()
+    assert decode(wire("sdr.snr", body))[1].snr_db == -math.inf
+    body["noise_power"] = math.nan
+    rejects(wire("sdr.snr", body), "'noise_power'", "finite")
+
+
+@pytest.mark.parametrize("value", [-1, 0.0, 1e-4, 3600.5, 1e9])
+def test_out_of_range_value(value):
+    text = rejects(wire("sdr.dwell", {"duration_s": value}), "sdr.dwell", "'duration_s'", "out of range")
+    assert "3600" in text
+
+
+def test_out_of_range_other_fields():
+    rejects(wire("sdr.dwell", {"duration_s": 1.0, "dwell_id": -1}), "'dwell_id'", "out of range")
+    rejects(wire("mount.goto", {"commander": "a", "az_deg": 10.0, "el_deg": 91.0}), "'el_deg'", "out of range")
+    rejects(wire("agent.step", {**_agent_step_body(), "phase": "DANCING"}), "'phase'", "DANCING")
+
+
+def _agent_step_body() -> dict:
+    return AgentStep(session_id="s", step=0, phase="TRACK", t=0.0, scan_x_deg=[0.0], scan_y_deg=[0.0],
+                     scan_snr_db=[0.0], scan_radius_deg=1.0, aim_cmd_x_deg=0.0, aim_cmd_y_deg=0.0,
+                     aim_x_deg=0.0, aim_y_deg=0.0, aim_snr_db=0.0, est_x_deg=0.0, est_y_deg=0.0).to_body()
+
+
+@pytest.mark.parametrize("body", [
+    {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "az_deg": 3.0, "el_deg": 40.0},   # both pairs
+    {"commander": "a"},                                                              # neither
+    {"commander": "a", "x_deg": 1.0},                                                # half a pair
+    {"commander": "a", "x_deg": 1.0, "el_deg": 40.0},                                # mixed halves
+    {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "az_deg": 3.0},                   # pair and a half
+])
+def test_mount_goto_needs_exactly_one_pair(body):
+    rejects(wire("mount.goto", body), "mount.goto", "x_deg", "az_deg")
+
+
+def test_mount_goto_with_one_pair_is_accepted():
+    assert decode(wire("mount.goto", {"commander": "a", "x_deg": 1.0, "y_deg": 2.0}))[1].x_deg == 1.0
+    assert decode(wire("mount.goto", {"commander": "a", "az_deg": 1.0, "el_deg": 2.0,
+                                      "x_deg": None, "y_deg": None}))[1].el_deg == 2.0
+
+
+def test_position_query_checks_its_times():
+    rejects(wire("ephemeris.position_query", {"target": {"kind": "catalog"}, "times": []}), "'times'", "empty")
+
+
+def test_decode_expect_rejects_another_type():
+    payload = encode(DwellRequest(duration_s=1.0), src="a", seq=1, t=2.0)
+    rejects(payload, "mount.goto", "sdr.dwell", expect=MountGoto)
+    assert isinstance(decode(payload, expect=DwellRequest)[1], DwellRequest)
+
+
+def test_decode_raw_checks_only_the_envelope():
+    env, body = decode_raw(wire("sdr.dwell", {"duration_s": -5.0, "junk": 1}))
+    assert env.type == "sdr.dwell" and body == {"duration_s": -5.0, "junk": 1}
+
+
+def test_schema_error_is_a_value_error():
+    assert issubclass(SchemaError, ValueError)
