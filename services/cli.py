@@ -122,12 +122,16 @@ def cmd_status(args) -> int:
     client = _client()
     session = client.connect(args.connect or DEFAULT_ENDPOINT)
     try:
-        alive = client.live_services(session, args.site, wait_s=args.wait)
+        alive = client.live_services(session, args.site, wait_s=args.wait,
+                                     need=(args.service,) if args.service else ())
         states = {(s.service, s.instance): s for s in client.service_states(session, args.site)}
     finally:
         session.close()
     if not alive:
         print(f"no beamlock services alive on site {args.site}")
+        return 1
+    if args.service and args.service not in alive:
+        print(f"{args.service} is not alive on site {args.site} (alive: {', '.join(sorted(alive))})")
         return 1
     rows = []
     for svc in sorted(alive):
@@ -200,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     common(st)
     st.add_argument("--wait", type=float, default=1.0, help="seconds to collect liveliness tokens")
     st.add_argument("--json", action="store_true")
+    st.add_argument("--service", default=None, help="exit 1 unless this service is alive (a health check)")
     st.set_defaults(fn=cmd_status)
 
     ec = sub.add_parser("echo", help="print live messages on a key expression as JSON lines")

@@ -9,8 +9,11 @@ import sys
 import threading
 
 
-def router_settings(listen: list[str], config_file: str | None = None) -> dict:
-    s = {"mode": "router", "listen": {"endpoints": listen}, "scouting": {"multicast": {"enabled": False}}}
+def router_settings(listen: list[str] | None, config_file: str | None = None) -> dict:
+    """Router mode, multicast off; a config file's own listen endpoints stand unless --listen is given."""
+    s: dict = {"mode": "router", "scouting": {"multicast": {"enabled": False}}}
+    if listen or not config_file:
+        s["listen"] = {"endpoints": listen or ["tcp/127.0.0.1:7447"]}
     if config_file:
         s["__file__"] = config_file
     return s
@@ -28,13 +31,15 @@ def main(argv=None) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    settings = router_settings(args.listen or ["tcp/127.0.0.1:7447"], args.zenoh_config)
+    settings = router_settings(args.listen, args.zenoh_config)
     try:
         session = zenoh.open(make_config(settings))
     except Exception as exc:
-        print(f"router: cannot listen on {', '.join(settings['listen']['endpoints'])}: {exc}", file=sys.stderr)
+        where = ", ".join(settings.get("listen", {}).get("endpoints", [])) or args.zenoh_config
+        print(f"router: cannot start ({where}): {exc}", file=sys.stderr)
         return 2
-    print(json.dumps({"router": "up", "listen": settings["listen"]["endpoints"]}), flush=True)
+    print(json.dumps({"router": "up", "listen": settings.get("listen", {}).get("endpoints", args.zenoh_config)}),
+          flush=True)
     with session:
         stop.wait()
     return 0

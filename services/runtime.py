@@ -38,7 +38,7 @@ def base_parser(service: str, description: str) -> argparse.ArgumentParser:
     p.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"),
                    help="site name scoping every key (default kmitl, or $BEAMLOCK_SITE)")
     p.add_argument("--instance", default=None, help="instance name (default <host>-<pid>)")
-    p.add_argument("--config", default=os.environ.get("BEAMLOCK_CONFIG"), metavar="TOML",
+    p.add_argument("--config", default=os.environ.get("BEAMLOCK_CONFIG") or None, metavar="TOML",
                    help="configuration file (site, mount, receiver, sim sections)")
     p.add_argument("--log-level", default=os.environ.get("BEAMLOCK_LOG", "INFO"))
     add_zenoh_args(p)

@@ -12,6 +12,7 @@ must load in zenoh and serve a service.
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -226,8 +227,6 @@ def _argv(compose, service: str, what: str, endpoint: str) -> list[str]:
 
 
 def _health(argv: list[str], env: dict[str, str]) -> subprocess.CompletedProcess:
-    import os
-
     return subprocess.run(argv, cwd=ROOT, env=dict(os.environ, **env), capture_output=True, text=True,
                           timeout=HEALTH_TIMEOUT_S)
 

@@ -111,6 +111,9 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
                       "five live services")
     assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent"}
     assert all(r["pid"] != "?" and r["host"] for r in rows)
+    assert beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "mount", env=env).returncode == 0
+    missing = beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "trainer", env=env, check=False)
+    assert missing.returncode == 1 and "trainer is not alive" in missing.stdout
 
     # echo shows live, decoded messages while a session runs.
     echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,

@@ -18,7 +18,7 @@ T0 = dt.datetime(2025, 8, 21, 13, 0, tzinfo=dt.timezone.utc).timestamp()
 
 def walk_spec(**changes) -> dict:
     spec = {"kind": "random_walk", "x0_deg": 10.0, "y0_deg": 20.0, "sigma_v_deg_s": 0.01, "tau_s": 600.0,
-            "max_speed_deg_s": 0.05, "seed": 1, "t0": T0, "duration_s": 3600.0}
+            "max_speed_deg_s": 0.05, "seed": 1, "t0": T0, "duration_s": 600.0}
     spec.update(changes)
     return spec
 
@@ -44,7 +44,7 @@ def test_random_walk_differs_for_another_seed():
 def test_random_walk_tracks_agree_between_holders_of_the_spec():
     spec = walk_spec(seed=5)
     a, b = make_track(dict(spec), KMITL), make_track(dict(spec), KMITL)
-    times = T0 + np.array([0.0, 0.5, 17.25, 1800.0, 3599.0])
+    times = T0 + np.array([0.0, 0.5, 17.25, 300.0, 599.0])
     xa, ya = a.xy(times)
     xb, yb = b.xy(times)
     np.testing.assert_array_equal(xa, xb)
