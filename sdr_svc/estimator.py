@@ -52,10 +52,17 @@ def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_b
     k = int(window[np.argmax(power[window])])
     mask = np.ones(n, dtype=bool)
     mask[np.arange(k - guard_bins, k + guard_bins + 1) % n] = False
-    own_noise = float(np.mean(power[mask]) / n)
+    rest = power[mask]
+    # The floor from the bins that look like noise: a stray carrier elsewhere in the band
+    # (or off the search window) must not raise it.  Bin powers of noise are exponential,
+    # so their median is ln 2 of their mean.
+    typical = float(np.median(rest)) / math.log(2.0)
+    own_noise = float(np.mean(rest[rest < 20.0 * typical])) / n if typical > 0 else 0.0
+    if not own_noise > 0:
+        raise ValueError("the IQ block has no noise power: is the receiver delivering samples?")
     noise = own_noise if noise_floor is None else noise_floor
     carrier = float((power[k] - n * noise) / (n * n))
-    snr = max(carrier / noise, SNR_FLOOR) if noise > 0 else math.inf
+    snr = max(carrier / noise, SNR_FLOOR)
     return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, k)
 
 

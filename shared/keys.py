@@ -30,7 +30,7 @@ class KeyError_(ValueError):
 
 
 def _check_chunk(what: str, value: str) -> str:
-    if not isinstance(value, str) or not _CHUNK.match(value):
+    if not isinstance(value, str) or not _CHUNK.fullmatch(value):
         raise KeyError_(f"{what} {value!r} must be a non-empty word of letters, digits, '_', '.', '-'")
     return value
 

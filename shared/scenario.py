@@ -112,6 +112,8 @@ def from_dict(raw: dict, source: str = "") -> Scenario:
     t1 = _to_unix(meta.end, "end")
     if t1 <= t0:
         raise ConfigError("[scenario] end must be after start")
+    # Keep times in one form (ISO strings) so that a scenario read back from to_dict() is equal.
+    meta = dataclasses.replace(meta, start=_iso(t0), end=_iso(t1))
     config = load_config(data={k: raw[k] for k in ("site", "mount", "receiver", "sim") if k in raw})
     agent = build(AgentConfig, raw.get("agent"), "agent")
     target = dict(raw.get("target") or {})

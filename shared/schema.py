@@ -177,7 +177,7 @@ def decode_raw(payload: bytes | bytearray | memoryview) -> tuple[Envelope, dict]
     extra = sorted(str(k) for k in obj.keys() - _ENVELOPE_FIELDS)
     if extra:
         raise SchemaError(f"envelope: unknown field(s) {', '.join(map(repr, extra))}")
-    if obj["v"] != SCHEMA_VERSION:
+    if type(obj["v"]) is not int or obj["v"] != SCHEMA_VERSION:
         raise SchemaError(f"envelope: field 'v' is schema version {obj['v']!r}; this build speaks {SCHEMA_VERSION}")
     for name, kinds in (("type", str), ("src", str), ("seq", int), ("t", (int, float))):
         if isinstance(obj[name], bool) or not isinstance(obj[name], kinds):

@@ -128,6 +128,7 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     # Exact OU discretisation: v' = a v + sqrt(1 - a^2) sigma N(0, 1), stationary sd sigma.
     a = math.exp(-dt / tau)
+    a_home = math.exp(-dt / min(tau, 60.0))  # heading home takes about a minute at most
     kicks = rng.standard_normal((n, 2)) * sigma * math.sqrt(1 - a * a)
     pos = np.empty((n, 2))
     pos[0] = (x0, y0)
@@ -136,7 +137,7 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         # Beyond the box the velocity relaxes towards heading back in (no instant reversal: a
         # reflection would be an unphysical kink), so the walk stays where the mount can reach.
         home = np.where(np.abs(pos[i - 1]) > bound, -np.sign(pos[i - 1]) * 0.5 * vmax, 0.0)
-        v = np.where(home != 0, a * v + (1 - a) * home, a * v) + kicks[i]
+        v = np.where(home != 0, a_home * v + (1 - a_home) * home, a * v) + kicks[i]
         v = np.clip(v, -vmax, vmax)
         pos[i] = pos[i - 1] + v * dt
     times = t0 + dt * np.arange(n)

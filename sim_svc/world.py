@@ -93,7 +93,7 @@ class World:
             self.moves = 0
 
     # --- the clock -----------------------------------------------------------------
-    def _pass_time(self, duration: float) -> float:
+    def _pass_time(self, duration: float, interruptible: bool = True) -> float:
         """Advance the sim clock (pacing at `speed` x real time if set); returns the time that passed.
 
         A stop request ends a paced wait early; unpaced, time jumps at once.
@@ -105,7 +105,7 @@ class World:
             return duration
         wall_start = time.monotonic()
         wall_end = wall_start + duration / self.speed
-        while not self._stop.is_set():
+        while not (interruptible and self._stop.is_set()):
             left = wall_end - time.monotonic()
             if left <= 0:
                 break
@@ -172,7 +172,7 @@ class World:
         the beam gain times the paper's U(SNR_acc, 1), plus unit-power receiver noise."""
         with self._lock:
             t0 = self.t
-            self._pass_time(self.timing.dwell_duration(duration_s))
+            self._pass_time(self.timing.dwell_duration(duration_s), interruptible=False)
             t1 = self.t
             # The target moves during the dwell: average the gain over its start, middle and end.
             g = float(np.mean([self.gain_at(t) for t in (t0, 0.5 * (t0 + t1), t1)]))

@@ -164,9 +164,6 @@ def test_to_dict_is_plain_and_reads_back_to_the_same_contents():
         assert from_dict(back.to_dict(), source=s.source) == back  # a fixed point after one trip
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: shared/scenario.py from_dict keeps meta.start/end as given "
-                                       "(datetime from TOML) while to_dict writes ISO strings, so the "
-                                       "round trip is not equal; normalise meta.start/end in from_dict")
 @pytest.mark.parametrize("path", [PAPER_M33, RANDOM_WALK], ids=["paper-m33", "random-walk"])
 def test_to_dict_from_dict_round_trip_gives_an_equal_scenario(path):
     s = load_scenario(path)

@@ -126,15 +126,14 @@ def test_no_carrier_gives_a_low_floored_snr():
         assert math.isfinite(e.snr_db)
 
 
-def test_carrier_swamped_bin_is_floored_not_negative():
-    # A strong tone far from the carrier bin raises the floor above what the carrier bin holds:
-    # the carrier estimate goes negative and the SNR is floored at SNR_FLOOR (-60 dB).
+def test_a_strong_tone_elsewhere_does_not_raise_the_noise_floor():
+    # Interference far from the carrier bin must not be counted as noise (the floor is robust),
+    # and with no carrier on its bin the SNR stays at the noise level.
     rng = np.random.default_rng(10)
     iq = carrier_plus_noise(rng, 40.0, k=BIN + 500)
     e = estimate_snr(iq, BIN)
-    assert e.carrier_power < 0
-    assert e.snr_linear == SNR_FLOOR
-    assert e.snr_db == pytest.approx(-60.0)
+    assert e.noise_power == pytest.approx(1.0, rel=0.1)
+    assert e.snr_db <= -5.0
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, complex(0, math.nan)])
@@ -159,8 +158,6 @@ def test_sixteen_samples_are_enough():
     assert math.isfinite(e.snr_db) and e.carrier_bin == 3
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: sdr_svc/estimator.py estimate_snr returns snr = inf when the block "
-                                       "has no noise power (e.g. an all-zero buffer from a dead receiver)")
 def test_all_zero_block_is_not_reported_as_infinite_snr():
     zeros = np.zeros(N, dtype=np.complex64)
     try:

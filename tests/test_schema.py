@@ -82,8 +82,6 @@ def test_bad_chunks_in_other_builders_name_the_part(keys):
         keys.alive("sim", "a/b")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: shared/keys.py _CHUNK uses '$' with re.match, which "
-                                       "accepts a trailing newline ('goto\\n'); use re.fullmatch or \\Z")
 def test_chunk_with_trailing_newline_is_rejected(keys):
     with pytest.raises(KeyError_):
         keys.cmd("mount", "goto\n")
@@ -214,8 +212,6 @@ def test_wrong_schema_version(version):
     rejects(wire("sdr.dwell", {"duration_s": 1.0}, v=version), "'v'", "version")
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: shared/schema.py decode_raw compares obj['v'] != SCHEMA_VERSION "
-                                       "only, so True (== 1) is taken as version 1; check type(v) is int")
 def test_boolean_schema_version_is_rejected():
     rejects(wire("sdr.dwell", {"duration_s": 1.0}, v=True), "'v'")
 

@@ -241,9 +241,6 @@ def test_paced_move_that_is_not_stopped_runs_to_the_end(scenario):
     assert w.t - t0 == pytest.approx(2.5)
 
 
-@pytest.mark.xfail(strict=True, reason="BUG: sim_svc/world.py World.stop() sets an event that only goto() "
-                                       "clears; a stop while idle makes the next paced dwells (iq) pass "
-                                       "no sim time")
 def test_stop_while_idle_does_not_shorten_the_next_dwell(scenario):
     w = World(scenario, speed=1000.0)  # a 1 s dwell takes 1 ms of wall time
     w.stop()  # e.g. an operator's mount stop between moves
