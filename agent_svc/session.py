@@ -20,6 +20,7 @@ from shared.metrics import error_stats, mean_db
 from shared.scenario import Scenario
 
 SCAN_ANGLES_DEG = (90.0, 210.0, 330.0)
+RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
 
 
 class TrackingStopped(RuntimeError):
@@ -176,9 +177,14 @@ class TrackingSession:
         """Slew to where the target will be, then start the policy from the ephemeris (plus any offset)."""
         a = self.agent
         self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg))
+        velocity = (0.0, 0.0)
         if a.knowledge == "ephemeris" or self.result.rise_t is None:
             eph = self.tel.ephemeris(self.t)
-        self.policy.reset(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg, self.t)
+        if a.knowledge == "ephemeris":
+            # The ephemeris' rate starts the motion model, so the first aims lead the source.
+            ahead = self.tel.ephemeris(self.t + RATE_BASELINE_S)
+            velocity = ((ahead.x_deg - eph.x_deg) / RATE_BASELINE_S, (ahead.y_deg - eph.y_deg) / RATE_BASELINE_S)
+        self.policy.reset(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg, self.t, velocity)
         return eph
 
     def _step(self, step_no: int, eph: Ephemeris, prev_aim: Dwell | None) -> tuple[AgentStep, Dwell]:

@@ -42,8 +42,8 @@ class Policy(Protocol):
     name: str
     needs_ephemeris: bool
 
-    def reset(self, x_deg: float, y_deg: float, t: float) -> None:
-        """Start (or restart) tracking from an initial estimate of the target."""
+    def reset(self, x_deg: float, y_deg: float, t: float, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
+        """Start (or restart) tracking from an initial estimate of the target (and its X/Y rate, deg/s)."""
 
     def scan_plan(self, t_scan: float) -> ScanPlan: ...
 

@@ -73,8 +73,8 @@ class FitPolicy:
         self.nis = 2.0
         self.kf: ConstantVelocityKF | None = None
 
-    def reset(self, x_deg, y_deg, t):
-        self.kf = ConstantVelocityKF(x_deg, y_deg, t, self.initial_sd, 0.02, self.accel_psd)
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
+        self.kf = ConstantVelocityKF(x_deg, y_deg, t, self.initial_sd, 0.02, self.accel_psd, velocity)
         self.nis = 2.0
 
     def scan_plan(self, t_scan):

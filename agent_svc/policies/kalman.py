@@ -6,8 +6,9 @@ import numpy as np
 
 
 class ConstantVelocityKF:
-    def __init__(self, x: float, y: float, t: float, pos_sd: float, vel_sd: float, accel_psd: float):
-        self.s = np.array([x, y, 0.0, 0.0])
+    def __init__(self, x: float, y: float, t: float, pos_sd: float, vel_sd: float, accel_psd: float,
+                 velocity: tuple[float, float] = (0.0, 0.0)):
+        self.s = np.array([x, y, velocity[0], velocity[1]])
         self.P = np.diag([pos_sd**2, pos_sd**2, vel_sd**2, vel_sd**2])
         self.t = t
         self.q = accel_psd  # deg^2 / s^3

@@ -17,7 +17,7 @@ class ProgramPolicy:
         self.radius = scan_radius_deg
         self.xy = (0.0, 0.0)
 
-    def reset(self, x_deg, y_deg, t):
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.xy = (x_deg, y_deg)
 
     def scan_plan(self, t_scan):

@@ -20,7 +20,7 @@ class StepTrackPolicy:
         self.radius = scan_radius_deg
         self.xy = (0.0, 0.0)
 
-    def reset(self, x_deg, y_deg, t):
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.xy = (x_deg, y_deg)
         self.radius = self.max_radius
 
