@@ -10,7 +10,7 @@ import numpy as np
 from services.bus import Worker
 from services.runtime import ServiceRuntime
 from shared.config import ConfigError
-from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, Reply, SimLoad, Truth, TruthQuery
+from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, Reply, SimLoad, TruthQuery
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import Pose, World
 
@@ -49,10 +49,7 @@ class SimService:
                     carrier_bin=block.carrier_bin, iq=np.ascontiguousarray(block.iq, "<c8").tobytes())
 
     def on_truth(self, parts, env, msg: TruthQuery):
-        s = self.world.truth(msg.t)
-        return Truth(t=s.t, target_x_deg=s.target_x_deg, target_y_deg=s.target_y_deg,
-                     target_el_deg=s.target_el_deg, beam_x_deg=s.beam_x_deg, beam_y_deg=s.beam_y_deg,
-                     error_deg=s.error_deg, gain=s.gain)
+        return self.world.truth(msg.t)
 
     def on_load(self, parts, env, msg: SimLoad):
         try:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared import beam, coords
+from shared.messages import Truth
 from shared.noise import NoiseModel
 from shared.scenario import Scenario
 from shared.servo import AxisRates, TimingModel, position_at
@@ -51,18 +52,6 @@ class IqBlock:
     sample_rate_hz: float
     carrier_bin: int
     iq: np.ndarray  # complex64
-
-
-@dataclass(frozen=True)
-class TruthSample:
-    t: float
-    target_x_deg: float
-    target_y_deg: float
-    target_el_deg: float
-    beam_x_deg: float
-    beam_y_deg: float
-    error_deg: float
-    gain: float
 
 
 class World:
@@ -186,14 +175,15 @@ class World:
             return IqBlock(t0, t1, self.receiver.sample_rate_hz, k, (carrier + noise).astype(np.complex64))
 
     # --- truth (simulation only) ---------------------------------------------------------
-    def truth(self, t: float) -> TruthSample:
+    def truth(self, t: float) -> Truth:
         with self._lock:
             true_xy = self.true_pose_at(t)
             bx, by = self.beam_xy(true_xy)
             tx, ty = self.target.xy_at(t)
             err = coords.separation_deg(bx, by, tx, ty)
-            return TruthSample(t, tx, ty, float(coords.elevation_of_xy(tx, ty)), float(bx), float(by),
-                               float(err), beam.gain(err, self.cfg.beamwidth_deg))
+            return Truth(t=t, target_x_deg=tx, target_y_deg=ty, target_el_deg=float(coords.elevation_of_xy(tx, ty)),
+                         beam_x_deg=float(bx), beam_y_deg=float(by), error_deg=float(err),
+                         gain=beam.gain(err, self.cfg.beamwidth_deg))
 
     def state(self) -> dict:
         # No lock: a paced slew holds it, and a status query must not wait for the dish.
