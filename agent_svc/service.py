@@ -7,7 +7,7 @@ import threading
 import time
 from pathlib import Path
 
-from agent_svc.policies import UnknownPolicyError, make_policy
+from agent_svc.policies import UnknownPolicyError, policy_for
 from agent_svc.recorder import SessionRecorder
 from agent_svc.session import TrackingSession
 from agent_svc.telescope import BusTelescope
@@ -46,13 +46,13 @@ class AgentService:
             return Reply(accepted=False, reason=f"a session ({self.status.session_id}) is running; stop it first")
         try:
             scenario = from_dict(msg.scenario).with_seed(msg.seed)
-            policy = make_policy(msg.policy, scenario.agent.scan_radius_deg)
+            policy = policy_for(msg.policy, scenario)
         except (ConfigError, UnknownPolicyError) as exc:
             return Reply(accepted=False, reason=str(exc))
         sid = msg.session_id or f"{time.strftime('%Y%m%dT%H%M%S')}-{new_id()[:6]}"
         path = Path(msg.record_path) if msg.record_path else self.sessions_dir / f"{sid}.jsonl"
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(scenario, policy, msg.seed, sid, path),
+        self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path),
                                         name="agent-session", daemon=True)
         self.status = AgentStatus(session_id=sid, phase="IDLE", policy=msg.policy, t=scenario.t_start, step=0,
                                   error_deg=None, snr_db=None, message="starting")
@@ -87,7 +87,13 @@ class AgentService:
                 self._publish_status(phase=step.phase, t=step.t, step=step.step, error_deg=step.error_deg,
                                      snr_db=step.aim_snr_db, message="")
 
-        session = TrackingSession(scenario, policy, tel, sid, on_step, self._stop)
+        def on_park(t: float) -> None:
+            now = time.perf_counter()
+            if now - last_status[0] > 0.2:
+                last_status[0] = now
+                self._publish_status(phase="PARKED", t=t, message="waiting for the target to rise")
+
+        session = TrackingSession(scenario, policy, tel, sid, on_step, self._stop, on_park)
         self.session = session
         try:
             result = session.run()

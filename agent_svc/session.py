@@ -79,12 +79,14 @@ class SessionResult:
 
 class TrackingSession:
     def __init__(self, scenario: Scenario, policy: Policy, telescope: Telescope, session_id: str = "",
-                 on_step: Callable[[AgentStep], None] | None = None, stop_event: threading.Event | None = None):
+                 on_step: Callable[[AgentStep], None] | None = None, stop_event: threading.Event | None = None,
+                 on_park: Callable[[float], None] | None = None):
         self.scenario = scenario
         self.policy = policy
         self.tel = telescope
         self.session_id = session_id
         self.on_step = on_step or (lambda s: None)
+        self.on_park = on_park or (lambda t: None)
         self.stop_event = stop_event or threading.Event()
         self.cfg = scenario.config
         self.agent = scenario.agent
@@ -154,6 +156,7 @@ class TrackingSession:
                         self.tel.stow()
                     # Keep measuring while parked: it passes the time and the record stays continuous.
                     self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
+                    self.on_park(self.t)
                     continue
                 if self.phase not in ("ACQUIRE", "TRACK"):
                     eph = self._acquire(eph)
@@ -221,7 +224,7 @@ class TrackingSession:
             est_x_deg=ex, est_y_deg=ey,
             true_x_deg=truth[0] if truth else None, true_y_deg=truth[1] if truth else None,
             error_deg=truth[2] if truth else None,
-            scored=self.scenario.meta.score_from == "start" or self.result.rise_t is not None)
+            scored=self.scenario.meta.score_from == "rise" or self.phase == "TRACK")
         self.result.steps.append(rec)
         self.on_step(rec)
         return rec, aim

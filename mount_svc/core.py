@@ -93,7 +93,7 @@ class MountCore:
                     raise Rejected("goto needs a mount.goto message")
                 return self._goto(msg, sender)
             if not isinstance(msg, Command):
-                raise Rejected(f"{verb} needs a mount.simple message")
+                raise Rejected(f"{verb} needs a command message")
             return getattr(self, f"_{verb}")(msg, sender)
         except Rejected as exc:
             return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0)

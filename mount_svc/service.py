@@ -8,6 +8,7 @@ from mount_svc.core import MountCore
 from mount_svc.drivers import make_driver
 from services.runtime import ServiceRuntime
 from shared import keys as keymod
+from shared.config import to_dict
 from shared.schema import SchemaError
 
 
@@ -49,7 +50,7 @@ class MountService:
             self.rt.worker.submit(self.core.watchdog_check)
 
     def state(self) -> dict:
-        return self.core.state()
+        return self.core.state() | {"mount": to_dict(self.core.mount), "site": to_dict(self.core.site)}
 
     def close(self) -> None:
         self._stop.set()

@@ -5,6 +5,7 @@ from __future__ import annotations
 from sdr_svc.estimator import SnrEstimator
 from sdr_svc.sources import SourceError, make_source
 from services.runtime import ServiceRuntime
+from shared.config import to_dict
 from shared.messages import DwellRequest, Reply, SnrMeasurement
 
 
@@ -17,9 +18,22 @@ class SdrService:
         self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
         self.dwells = 0
         self.last: dict = {}
-        rt.bus.serve(rt.keys.cmd("sdr", "dwell"), self.on_dwell, rt.worker, DwellRequest)
+        rt.bus.serve(rt.keys.cmd_all("sdr"), self.on_command, rt.worker)
 
-    def on_dwell(self, parts, env, req: DwellRequest):
+    def on_command(self, parts, env, msg):
+        if parts.name == "dwell" and isinstance(msg, DwellRequest):
+            return self.on_dwell(msg)
+        if parts.name == "reset":
+            # A new session: forget the averaged noise floor of the last one.
+            self.estimator.reset()
+            return Reply(accepted=True, reason="noise floor reset")
+        return Reply(accepted=False, reason=f"unknown verb {parts.name!r} or wrong message; known: dwell "
+                                            "(sdr.dwell), reset (command)")
+
+    def config(self) -> dict:
+        return {"receiver": to_dict(self.receiver)}
+
+    def on_dwell(self, req: DwellRequest):
         try:
             cap = self.source.capture(req.duration_s)
         except SourceError as exc:
@@ -35,7 +49,7 @@ class SdrService:
         return m
 
     def state(self) -> dict:
-        return {"source": self.receiver.source, "dwells": self.dwells, "last": self.last}
+        return {"source": self.receiver.source, "dwells": self.dwells, "last": self.last} | self.config()
 
     def close(self) -> None:
         self.source.close()

@@ -22,15 +22,17 @@ def _client():
     return client
 
 
-def _start_stack(args, endpoint: str, scenario_path: str | None) -> Supervisor:
-    service_args = {}
-    if scenario_path:
-        service_args["sim"] = ["--scenario", scenario_path]
+def _start_stack(args, endpoint: str, scenario_path: str, site: str) -> Supervisor:
+    """Router and services as children, supervised in the background.  Every service reads the
+    configuration file, or else the scenario file itself (its [site], [mount], [receiver] and
+    [sim] sections), so the run is what the scenario says."""
+    service_args = {"sim": ["--scenario", scenario_path]}
     if getattr(args, "speed", None) is not None:
-        service_args.setdefault("sim", []).extend(["--speed", str(args.speed)])
-    sup = Supervisor(endpoint=endpoint, site=args.site, config=getattr(args, "config", None),
+        service_args["sim"].extend(["--speed", str(args.speed)])
+    sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
                      service_args=service_args, log_dir=Path(args.log_dir))
     sup.start()
+    sup.watch(lambda event: print(f"beamlock: {event}", file=sys.stderr))
     return sup
 
 
@@ -47,12 +49,17 @@ def cmd_up(args) -> int:
     endpoint = f"tcp/127.0.0.1:{args.port}"
     from shared.scenario import load_scenario
 
+    from shared.config import load_config
+
     scenario = load_scenario(args.scenario, args.seed)
-    sup = _start_stack(args, endpoint, args.scenario)
-    print(f"beamlock: router on {endpoint}; services: {', '.join(STACK)}; logs in {args.log_dir}/", file=sys.stderr)
+    site = load_config(args.config).site.name if args.config else scenario.config.site.name
+    sup = _start_stack(args, endpoint, args.scenario, site)
+    print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(STACK)}; logs in {args.log_dir}/",
+          file=sys.stderr)
+    session = None
     try:
         session = client.connect(endpoint)
-        _wait_stack(session, args.site, 30.0)
+        _wait_stack(session, site, 30.0)
         print("beamlock: all services alive (beamlock status / beamlock echo 'beamlock/**' in another shell)",
               file=sys.stderr)
         if not args.no_track:
@@ -63,17 +70,13 @@ def cmd_up(args) -> int:
             return 0 if args.no_track or summary.get("phase") == "DONE" else 1
         print("beamlock: stack is up; Ctrl-C stops everything", file=sys.stderr)
         while True:
-            for event in sup.poll():
-                print(f"beamlock: {event}", file=sys.stderr)
-            time.sleep(0.5)
+            time.sleep(3600)
     except KeyboardInterrupt:
         print("\nbeamlock: stopping", file=sys.stderr)
         return 0
     finally:
-        try:
+        if session is not None:
             session.close()
-        except Exception:
-            pass
         sup.stop()
 
 
@@ -102,7 +105,7 @@ def cmd_track(args) -> int:
             raise client.ClientError(f"no router at {endpoint}")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         print(f"beamlock: no stack running; starting one on {endpoint}", file=sys.stderr)
-        sup = _start_stack(args, endpoint, args.scenario)
+        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name)
     session = client.connect(endpoint)
     try:
         _wait_stack(session, scenario.config.site.name, 30.0)
@@ -177,9 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
                             help=f"router endpoint (default {DEFAULT_ENDPOINT})")
 
     up = sub.add_parser("up", help="start the whole stack in simulation and track the default scenario")
-    common(up, connect=False)
     up.add_argument("--port", type=int, default=parse_endpoint(DEFAULT_ENDPOINT)[1])
-    up.add_argument("--config", default=None, help="configuration TOML passed to every service")
+    up.add_argument("--config", default=None,
+                    help="configuration TOML for every service (default: the scenario file's sections)")
     up.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
     up.add_argument("--policy", default="fit")
     up.add_argument("--seed", type=int, default=None)
@@ -190,7 +193,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.set_defaults(fn=cmd_up)
 
     tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")
-    common(tr)
+    tr.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+                    help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     tr.add_argument("--scenario", required=True)
     tr.add_argument("--policy", required=True)
     tr.add_argument("--seed", type=int, default=None)

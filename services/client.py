@@ -12,6 +12,7 @@ from services.bus import Bus, BusError, Worker
 from services.runtime import new_id, open_session
 from shared import keys as keymod
 from shared.messages import AgentStart, AgentStatus, Command, Reply, ServiceState, SimLoad
+from shared.config import to_dict
 from shared.scenario import Scenario
 from shared.schema import SchemaError, decode_raw, to_jsonable
 
@@ -66,7 +67,7 @@ def live_services(session, site: str, wait_s: float = 1.0, need: tuple[str, ...]
 def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceState]:
     bus = Bus(session, keymod.Keys(site), "cli", f"status-{new_id()[:6]}")
     out = []
-    for r in session.get(f"{keymod.ROOT}/{site}/*/state", timeout=timeout):
+    for r in session.get(keymod.Keys(site).state_all(), timeout=timeout):
         if r.ok is None:
             continue
         try:
@@ -89,11 +90,35 @@ def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
     return f"{t} UTC{sign}{abs(utc_offset_h):g}  {st.phase:<8} step {st.step:>5}  error {err:>12}  SNR {snr}"
 
 
+def check_stack_config(bus: Bus, scenario: Scenario) -> None:
+    """Refuse a scenario whose [site], [mount] or [receiver] differ from what the running mount and
+    SDR were started with: a run must be what its scenario file says."""
+    keys = bus.keys
+    wanted = {("mount", "mount"): scenario.config.mount, ("mount", "site"): scenario.config.site,
+              ("sdr", "receiver"): scenario.config.receiver}
+    problems = []
+    for (service, section), cfg in wanted.items():
+        try:
+            st = bus.request(keys.state(service), timeout=10.0)
+        except BusError as exc:
+            raise ClientError(f"{service}: {exc}") from None
+        have = st.state.get(section, {}) if isinstance(st, ServiceState) else {}
+        diff = [f"{k} = {have.get(k)!r} (scenario: {v!r})" for k, v in to_dict(cfg).items() if have.get(k) != v]
+        if diff:
+            problems.append(f"[{section}] of the running {service}: " + ", ".join(diff))
+    if problems:
+        raise ClientError("the running stack is configured differently from the scenario; restart it with "
+                          "`beamlock up --config SCENARIO` or let `beamlock track` start its own:\n  "
+                          + "\n  ".join(problems))
+
+
 def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str) -> None:
     """Load the scenario into the simulator, resync the mount, and start the agent's session."""
     keys = bus.keys
+    check_stack_config(bus, scenario)
     raw = scenario.to_dict()
     for what, key, msg in (
+        ("sdr", keys.cmd("sdr", "reset"), Command(commander=bus.src, reason="new session")),
         ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
         ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
         ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed,

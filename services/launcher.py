@@ -120,6 +120,18 @@ class Supervisor:
             self._spawn(c)
         return events
 
+    def watch(self, on_event, period_s: float = 0.5) -> None:
+        """Supervise in the background: restart crashed children while the caller does other work."""
+        import threading
+
+        def loop():
+            while not self.stopping:
+                for event in self.poll():
+                    on_event(event)
+                time.sleep(period_s)
+
+        threading.Thread(target=loop, name="supervisor", daemon=True).start()
+
     def pids(self) -> dict[str, int]:
         return {c.name: c.proc.pid for c in self.children if c.proc and c.proc.poll() is None}
 

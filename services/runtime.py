@@ -9,6 +9,7 @@ to :func:`run_service`.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import signal
@@ -35,8 +36,8 @@ class Core(Protocol):
 
 def base_parser(service: str, description: str) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=f"python -m {service}_svc", description=description)
-    p.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"),
-                   help="site name scoping every key (default kmitl, or $BEAMLOCK_SITE)")
+    p.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE") or None,
+                   help="site name scoping every key (default: the config's [site] name, kmitl; or $BEAMLOCK_SITE)")
     p.add_argument("--instance", default=None, help="instance name (default <host>-<pid>)")
     p.add_argument("--config", default=os.environ.get("BEAMLOCK_CONFIG") or None, metavar="TOML",
                    help="configuration file (site, mount, receiver, sim sections)")
@@ -113,6 +114,9 @@ def run_service(service: str, description: str, build: Callable[[ServiceRuntime,
     except ConfigError as exc:
         print(f"{service}: configuration error: {exc}", file=sys.stderr)
         return 2
+    # One site name: the one that scopes the keys is the one in the configuration.
+    args.site = args.site or config.site.name
+    config = dataclasses.replace(config, site=dataclasses.replace(config.site, name=args.site))
     rt = ServiceRuntime(service, args)
     rt.install_signals()
     core: Any = None

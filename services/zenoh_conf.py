@@ -1,10 +1,12 @@
 """One helper turns flags, environment and an optional file into a zenoh.Config.
 
-Precedence: a JSON5 file (--zenoh-config or BEAMLOCK_ZENOH_CONFIG) is the base;
---mode / --connect / --listen (or BEAMLOCK_MODE / BEAMLOCK_CONNECT /
-BEAMLOCK_LISTEN, comma-separated endpoints) override it.  Multicast scouting is
-off unless the file turns it on: deployments use a router and explicit
-endpoints (multicast does not cross container networks).
+Without a file: client mode, connecting to tcp/127.0.0.1:7447, multicast
+scouting off (deployments use a router and explicit endpoints: multicast does
+not cross container networks), a 2 s lease.  --mode / --connect / --listen (or
+BEAMLOCK_MODE / BEAMLOCK_CONNECT / BEAMLOCK_LISTEN, comma-separated endpoints)
+change that.  With a JSON5 file (--zenoh-config or BEAMLOCK_ZENOH_CONFIG) the
+file is the base and stands as written, except for what those flags or
+variables say explicitly.
 """
 
 from __future__ import annotations
@@ -44,14 +46,22 @@ def zenoh_settings(args: argparse.Namespace | None = None, *, mode: str | None =
     connect = connect or a.get("connect") or _env_list("BEAMLOCK_CONNECT")
     listen = listen or a.get("listen") or _env_list("BEAMLOCK_LISTEN")
     config_file = config_file or a.get("zenoh_config") or os.environ.get("BEAMLOCK_ZENOH_CONFIG")
-    base: dict = {}
     if config_file:
         p = Path(config_file)
         if not p.is_file():
             raise ValueError(f"zenoh config file not found: {p}")
-        base = {"__file__": str(p)}
+        # The file is the base: only what a flag or the environment says explicitly goes over it.
+        settings: dict = {"__file__": str(p)}
+        explicit_mode = (a.get("mode") or os.environ.get("BEAMLOCK_MODE"))
+        if explicit_mode:
+            settings["mode"] = explicit_mode
+        if connect:
+            settings["connect"] = {"endpoints": connect}
+        if listen:
+            settings["listen"] = {"endpoints": listen}
+        return settings
     settings = {"mode": mode, "scouting": {"multicast": {"enabled": False}}}
-    if connect or (mode == "client" and not config_file):
+    if connect or mode == "client":
         settings["connect"] = {"endpoints": connect or [DEFAULT_ENDPOINT]}
         if wait_for_router:
             # Block until the router is up instead of failing at once; reconnect quickly after a cut.
@@ -62,7 +72,6 @@ def zenoh_settings(args: argparse.Namespace | None = None, *, mode: str | None =
         settings["listen"] = {"endpoints": listen}
     # A short lease so a hung process's liveliness token goes within 2 s.
     settings["transport"] = {"link": {"tx": {"lease": lease_ms}}}
-    settings.update(base)
     return settings
 
 

@@ -84,6 +84,10 @@ class Keys:
     def state(self, service: str) -> str:
         return f"{self._svc(service)}/state"
 
+    def state_all(self) -> str:
+        """Every service's state queryable on this site (one reply each)."""
+        return f"{self.prefix}/*/state"
+
     def hw(self, device: str, verb: str) -> str:
         """A simulated hardware link served by sim_svc (the mount's and SDR's `sim` drivers)."""
         return f"{self._svc('sim')}/hw/{_check_chunk('device', device)}/{_check_chunk('verb', verb)}"

@@ -214,7 +214,7 @@ class Truth(Message):
 class AgentStart(Message):
     scenario: dict
     policy: str
-    seed: int = spec(0, 2**32 - 1, default=0)
+    seed: int | None = spec(0, 2**32 - 1, default=None, doc="default: the scenario's seed")
     record_path: str = spec(default="")
     session_id: str = spec(default="")
 

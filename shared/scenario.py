@@ -1,7 +1,7 @@
 """Scenario files: one TOML file fully defines a run (docs/SCENARIOS.md).
 
     [scenario]  name, description, start, end (TOML datetimes with offset, or ISO strings),
-                seed, score_from = "rise" | "start"
+                seed, score_from = "rise" | "track"
     [site] [mount] [receiver] [sim]   as in shared/config.py
     [target]    a target spec (shared/targets.py); a random walk gets t0, duration and
                 seed from the scenario unless it sets them
@@ -40,7 +40,8 @@ class ScenarioMeta:
     start: Any = None
     end: Any = None
     seed: int = spec(0, 2**32 - 1, default=0)
-    score_from: str = spec(choices=("rise", "start"), default="rise")
+    score_from: str = spec(choices=("rise", "track"), default="rise",
+                           doc="rise: every step once the target is up, acquisition included; track: after acquisition")
 
 
 @dataclass(frozen=True)

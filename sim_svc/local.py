@@ -63,12 +63,12 @@ def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None,
     """One session entirely in this process; returns the same summary as a stack run."""
     import time
 
-    from agent_svc.policies import make_policy
+    from agent_svc.policies import policy_for
     from agent_svc.session import TrackingSession
 
     scenario = scenario.with_seed(seed)
     world = World(scenario, speed=0.0)
-    policy = make_policy(policy_name, scenario.agent.scan_radius_deg)
+    policy = policy_for(policy_name, scenario)
     wall0 = time.perf_counter()
     session = TrackingSession(scenario, policy, LocalTelescope(world, scenario), "inprocess", on_step)
     result = session.run()

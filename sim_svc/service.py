@@ -53,7 +53,7 @@ class SimService:
 
     def on_load(self, parts, env, msg: SimLoad):
         try:
-            scenario = from_dict(msg.scenario)
+            scenario = from_dict(msg.scenario).with_seed(msg.seed)
         except ConfigError as exc:
             return Reply(accepted=False, reason=f"scenario rejected: {exc}")
         self.world.load(scenario, msg.seed, self.world.speed if self.rt.args.speed is not None else None)

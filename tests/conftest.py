@@ -135,12 +135,12 @@ def module_bench(tmp_path_factory):
     b.close()
 
 
-def scenario_file(tmp_path: Path, base: str = "paper-m33.toml", site: str = SITE, **sections) -> Path:
+def scenario_file(tmp_path: Path, base: str = "paper-m33.toml", site_name: str = SITE, **sections) -> Path:
     """A copy of a shipped scenario with the test site name and some sections changed."""
     import tomllib
 
     raw = tomllib.loads((ROOT / "scenarios" / base).read_text())
-    raw.setdefault("site", {})["name"] = site
+    raw.setdefault("site", {})["name"] = site_name
     for section, values in sections.items():
         raw.setdefault(section, {}).update(values)
     path = tmp_path / f"scenario-{len(list(tmp_path.glob('scenario-*')))}.toml"

@@ -6,7 +6,7 @@ from __future__ import annotations
 import pytest
 
 from conftest import SITE, scenario_file
-from agent_svc.policies import UnknownPolicyError, make_policy
+from agent_svc.policies import UnknownPolicyError, make_policy, policy_for
 from agent_svc.session import TrackingSession
 from services.bus import Bus
 from shared import coords
@@ -21,7 +21,7 @@ from sim_svc.world import World
 def run(path, policy="fit", seed=None):
     sc = load_scenario(path, seed)
     world = World(sc, speed=0.0)
-    session = TrackingSession(sc, make_policy(policy, sc.agent.scan_radius_deg), LocalTelescope(world, sc))
+    session = TrackingSession(sc, policy_for(policy, sc), LocalTelescope(world, sc))
     return sc, session.run()
 
 

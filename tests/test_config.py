@@ -102,7 +102,7 @@ def test_paper_m33_scenario_loads():
 def test_random_walk_scenario_takes_t0_duration_and_seed_from_the_scenario():
     s = load_scenario(RANDOM_WALK)
     assert s.t_start == T_START and s.t_end - s.t_start == FOUR_HOURS
-    assert s.meta.score_from == "start"
+    assert s.meta.score_from == "rise"
     assert s.agent.knowledge == "start"
     t = s.target
     assert t["kind"] == "random_walk"

@@ -79,12 +79,12 @@ def test_program_with_a_pointing_model_error_is_off_by_that_error(tmp_path):
 
 
 @pytest.fixture
-def up(tmp_path):
+def up(tmp_path, short_scenario):
     port = free_port()
     env = dict(os.environ, BEAMLOCK_SITE=SITE)
     log = (tmp_path / "up.log").open("w")
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--no-track", "--port", str(port),
-                             "--site", SITE, "--log-dir", str(tmp_path / "logs")],
+                             "--scenario", str(short_scenario), "--log-dir", str(tmp_path / "logs")],
                             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     endpoint = f"tcp/127.0.0.1:{port}"
     wait_until(lambda: port_open("127.0.0.1", port), 30, "the launcher's router")
@@ -125,6 +125,13 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     assert len(lines) == 20
     assert {"key", "type", "t", "src", "seq", "body"} <= set(lines[0])
     assert any(x["type"] in ("mount.state", "sdr.snr", "agent.step", "agent.status") for x in lines)
+
+    # A scenario the running stack was not configured for is refused, with the reason.
+    other = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:10:00+07:00"},
+                          site={"elevation_limit_deg": 5.0})
+    refused = beamlock("track", "--scenario", str(other), "--policy", "fit", "--connect", endpoint, "--quiet",
+                       env=env, check=False)
+    assert refused.returncode == 2 and "elevation_limit_deg" in refused.stderr and "configured differently" in refused.stderr
 
     # A crashed service is restarted by the launcher.
     mount_pid = next(int(r["pid"]) for r in rows if r["service"] == "mount")

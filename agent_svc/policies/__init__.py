@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from agent_svc.policies.base import Dwell, Policy, ScanPlan, StepInput
-from agent_svc.policies.fit import FitPolicy
+from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
 
@@ -14,11 +14,18 @@ class UnknownPolicyError(ValueError):
     pass
 
 
-def make_policy(name: str, scan_radius_deg: float) -> Policy:
+def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95) -> Policy:
     cls = POLICIES.get(name)
     if cls is None:
         raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
+    if cls is FitPolicy:
+        return FitPolicy(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc))
     return cls(scan_radius_deg=scan_radius_deg)
 
 
-__all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "make_policy", "UnknownPolicyError"]
+def policy_for(name: str, scenario) -> Policy:
+    """The named policy set up for a scenario (its scan radius and measuring accuracy)."""
+    return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc)
+
+
+__all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "make_policy", "policy_for", "UnknownPolicyError"]

@@ -24,7 +24,14 @@ from agent_svc.policies.base import Dwell, ScanPlan, StepInput
 from agent_svc.policies.kalman import ConstantVelocityKF
 from shared import beam, coords
 
-LN_NOISE_SD = (1 - 0.95) / math.sqrt(12) / 0.975  # sd of ln U(0.95, 1)
+
+
+def ln_noise_sd(snr_acc: float) -> float:
+    """sd of ln U(snr_acc, 1), the paper's measuring factor (0.0148 at 0.95); floored for snr_acc = 1."""
+    return max((1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2), 1e-3)
+
+
+LN_NOISE_SD = ln_noise_sd(0.95)
 
 
 def fit_beam_centre(dwells: list[Dwell], x0: float, y0: float, t_ref: float,
@@ -62,7 +69,7 @@ class FitPolicy:
 
     def __init__(self, scan_radius_deg: float = 1.0, accel_psd: float = 1e-8, initial_sd_deg: float = 0.5,
                  max_jump_deg: float = 1.0, use_previous_aim: bool = True, adaptive: bool = True,
-                 accel_psd_range: tuple[float, float] = (1e-10, 1e-5)):
+                 accel_psd_range: tuple[float, float] = (1e-10, 1e-5), ln_noise_sd: float = LN_NOISE_SD):
         self.radius = scan_radius_deg
         self.accel_psd = accel_psd
         self.initial_sd = initial_sd_deg
@@ -71,6 +78,7 @@ class FitPolicy:
         self.adaptive = adaptive
         self.q_range = accel_psd_range
         self.nis = 2.0
+        self.ln_noise_sd = ln_noise_sd
         self.kf: ConstantVelocityKF | None = None
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
@@ -86,7 +94,7 @@ class FitPolicy:
         dwells = list(step.scans) + ([step.previous_aim] if step.previous_aim and self.use_previous_aim else [])
         t_ref = float(np.mean([d.t for d in step.scans]))
         x0, y0 = kf.position_at(t_ref)
-        fit = fit_beam_centre(dwells, x0, y0, t_ref, kf.velocity, step.beamwidth_deg)
+        fit = fit_beam_centre(dwells, x0, y0, t_ref, kf.velocity, step.beamwidth_deg, self.ln_noise_sd)
         if fit is not None:
             z, R = fit
             # A fit far outside the scan circle is an extrapolation: trust it only so far.
