@@ -7,12 +7,12 @@ import threading
 import time
 from pathlib import Path
 
-from agent_svc.policies import UnknownPolicyError, policy_for
+from agent_svc.policies import policy_for
 from agent_svc.recorder import SessionRecorder
 from agent_svc.session import TrackingSession
 from agent_svc.telescope import BusTelescope
 from services.runtime import ServiceRuntime, new_id
-from shared.config import ConfigError, to_dict
+from shared.config import to_dict
 from shared.messages import AgentStart, AgentStatus, AgentStep, Reply
 from shared.paths import SESSIONS
 from shared.scenario import from_dict
@@ -47,7 +47,7 @@ class AgentService:
         try:
             scenario = from_dict(msg.scenario).with_seed(msg.seed)
             policy = policy_for(msg.policy, scenario)
-        except (ConfigError, UnknownPolicyError) as exc:
+        except ValueError as exc:  # a bad scenario, an unknown policy, an unusable model file
             return Reply(accepted=False, reason=str(exc))
         sid = msg.session_id or f"{time.strftime('%Y%m%dT%H%M%S')}-{new_id()[:6]}"
         path = Path(msg.record_path) if msg.record_path else self.sessions_dir / f"{sid}.jsonl"

@@ -17,9 +17,9 @@ from agent_svc.policies import Dwell, Policy, StepInput
 from shared import coords
 from shared.messages import AgentStep
 from shared.metrics import error_stats, mean_db
+from shared.observation import scan_offsets_uv
 from shared.scenario import Scenario
 
-SCAN_ANGLES_DEG = (90.0, 210.0, 330.0)
 RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
 
 
@@ -121,11 +121,9 @@ class TrackingSession:
         return x, y
 
     def _scan_points(self, cx: float, cy: float, r: float) -> list[tuple[float, float]]:
-        pts = []
-        for a in SCAN_ANGLES_DEG:
-            u, v = r * math.cos(math.radians(a)), r * math.sin(math.radians(a))
-            pts.append(self._clamp(*coords.from_local_offsets(cx, cy, u, v)))
-        return pts
+        uv = scan_offsets_uv(r)
+        xs, ys = coords.from_local_offsets(cx, cy, uv[:, 0], uv[:, 1])
+        return [self._clamp(float(x), float(y)) for x, y in zip(xs, ys)]
 
     def _ready_to_track(self, eph: Ephemeris) -> bool:
         # The whole scan circle must clear the elevation limit, or the mount refuses the low point.

@@ -169,6 +169,17 @@ def cmd_echo(args) -> int:
     return 0
 
 
+def cmd_train(args) -> int:
+    from trainer_svc.train import train
+
+    card = train(policy=args.policy, timesteps=args.timesteps, seed=args.seed, device=args.device,
+                 eval_every=args.eval_every, out=args.out, progress=not args.quiet)
+    e = card["eval"]
+    print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out MAE "
+          f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -203,6 +214,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--speed", type=float, default=None)
     tr.add_argument("--log-dir", default=".beamlock/logs")
     tr.set_defaults(fn=cmd_track, config=None)
+
+    tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
+    tn.add_argument("--policy", choices=("rl-paper",), default="rl-paper")
+    tn.add_argument("--timesteps", type=int, default=200_000)
+    tn.add_argument("--seed", type=int, default=0)
+    tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
+    tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
+    tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model)")
+    tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    tn.set_defaults(fn=cmd_train)
 
     st = sub.add_parser("status", help="which services are alive, where, since when")
     common(st)

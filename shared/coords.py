@@ -35,6 +35,18 @@ def azel_to_enu(az_deg: ArrayLike, el_deg: ArrayLike) -> np.ndarray:
     )
 
 
+def hadec_to_enu(ha_deg: ArrayLike, dec_deg: ArrayLike, lat_deg: float) -> np.ndarray:
+    """Unit vector(s) (east, north, up) of hour angle / declination seen from latitude lat.
+
+    Geometry only (no refraction, precession or aberration): the shape of a sidereal
+    source's path, used by the training environment to draw sources anywhere on the sky.
+    """
+    h, d, p = np.radians(ha_deg), np.radians(dec_deg), math.radians(lat_deg)
+    return np.stack([-np.cos(d) * np.sin(h),
+                     math.cos(p) * np.sin(d) - math.sin(p) * np.cos(d) * np.cos(h),
+                     math.sin(p) * np.sin(d) + math.cos(p) * np.cos(d) * np.cos(h)], axis=-1)
+
+
 def xy_to_enu(x_deg: ArrayLike, y_deg: ArrayLike) -> np.ndarray:
     """Unit vector(s) (east, north, up) of mount position X/Y, shape (..., 3)."""
     x = np.radians(x_deg)
@@ -92,30 +104,32 @@ def separation_deg(x1: ArrayLike, y1: ArrayLike, x2: ArrayLike, y2: ArrayLike) -
     return _scalar(np.degrees(np.arctan2(cross, dot)))
 
 
-def _tangent_basis(x0: float, y0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Unit vectors at (x0, y0): the direction, and the local X and Y directions on the sky."""
-    x, y = math.radians(x0), math.radians(y0)
-    d0 = np.array([math.sin(x), math.cos(x) * math.sin(y), math.cos(x) * math.cos(y)])
-    e_u = np.array([math.cos(x), -math.sin(x) * math.sin(y), -math.sin(x) * math.cos(y)])  # d/dX
-    e_v = np.array([0.0, math.cos(y), -math.sin(y)])                                       # d/dY / cos X
+def _tangent_basis(x0: ArrayLike, y0: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit vectors at (x0, y0), shape (..., 3): the direction, and the local X and Y directions."""
+    x, y = np.radians(x0), np.radians(y0)
+    d0 = np.stack([np.sin(x), np.cos(x) * np.sin(y), np.cos(x) * np.cos(y)], axis=-1)
+    e_u = np.stack([np.cos(x), -np.sin(x) * np.sin(y), -np.sin(x) * np.cos(y)], axis=-1)  # d/dX
+    e_v = np.stack([np.zeros_like(y), np.cos(y), -np.sin(y)], axis=-1)                   # d/dY / cos X
     return d0, e_u, e_v
 
 
-def local_offsets(x0: float, y0: float, x: ArrayLike, y: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+def local_offsets(x0: ArrayLike, y0: ArrayLike, x: ArrayLike, y: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
     """Gnomonic offsets (u, v) in degrees on the sky of (x, y) around (x0, y0).
 
     u runs along the X axis, v along the Y axis; u**2 + v**2 is the squared
     separation to within (separation**4), so a beam that is circular on the
     sky is circular in (u, v) even at large X, where a step in Y is worth only
-    cos(X) degrees.  Used by fits of the beam and to lay out scan circles.
+    cos(X) degrees.  Used by fits of the beam and to lay out scan circles.  Centres and
+    points broadcast (one centre per environment in a batch).
     """
     d0, e_u, e_v = _tangent_basis(x0, y0)
     d = xy_to_enu(x, y)
-    w = d @ d0
-    return _scalar(np.degrees(np.arctan2(d @ e_u, w))), _scalar(np.degrees(np.arctan2(d @ e_v, w)))
+    w = np.sum(d * d0, axis=-1)
+    return (_scalar(np.degrees(np.arctan2(np.sum(d * e_u, axis=-1), w))),
+            _scalar(np.degrees(np.arctan2(np.sum(d * e_v, axis=-1), w))))
 
 
-def from_local_offsets(x0: float, y0: float, u: ArrayLike, v: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
+def from_local_offsets(x0: ArrayLike, y0: ArrayLike, u: ArrayLike, v: ArrayLike) -> tuple[ArrayLike, ArrayLike]:
     """Inverse of :func:`local_offsets`."""
     d0, e_u, e_v = _tangent_basis(x0, y0)
     tu = np.tan(np.radians(np.asarray(u, dtype=float)))[..., None]

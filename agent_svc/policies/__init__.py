@@ -8,16 +8,21 @@ from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
 
 POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}
+LEARNED = ("rl-paper",)  # trained models, shipped under models/<name>/
 
 
 class UnknownPolicyError(ValueError):
     pass
 
 
-def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95) -> Policy:
+def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None) -> Policy:
+    if name in LEARNED:
+        from agent_svc.policies.rl import MODELS, RLPolicy
+
+        return RLPolicy(model or MODELS / name, name=name, max_radius_deg=scan_radius_deg)
     cls = POLICIES.get(name)
     if cls is None:
-        raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join(POLICIES)}")
+        raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join([*POLICIES, *LEARNED])}")
     if cls is FitPolicy:
         return FitPolicy(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc))
     return cls(scan_radius_deg=scan_radius_deg)

@@ -1,0 +1,215 @@
+"""The training environment: the paper's scan/track step on a batch of simulated dishes.
+
+Built from the same pieces as the simulator and the live agent: shared.coords
+(sky offsets, separations), shared.beam (the Gaussian beam), shared.noise (the
+paper's noise profiles), shared.observation (the scan pattern, the signal
+normaliser and the observation builder), and the SDR estimator's statistics
+(sdr_svc.estimator.simulated_estimate), batched over environments with numpy
+so that training sees tens of thousands of steps a second.
+
+One step (paper timing, 14 s): the dish goes to the aim point the action
+chose (displacement in sky offsets from the previous aim, at most max_step
+per axis) and dwells there; the reward is Eq. 4 on that dwell's true pointing
+error; then the dish scans three points on a circle of the chosen radius
+around the aim, which is what the next observation shows.
+
+Eq. 4, r = 100 (1 - D/BW)^2, is defined by the paper only for D <= BW; here
+it is 0 beyond (no reward for a lost source; nothing negative, so the value
+function stays bounded).
+
+Targets are drawn per episode: sidereal sources at random declinations and
+hour angles (exact spherical geometry of the sky's rotation), random walks of
+varied sigma_v, constant drifts, fixed sources; the first aim is off the
+source by up to `start_offset_deg` per axis, as after a pointing-model error.
+Episodes end by truncation at `episode_steps`, never by termination.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sdr_svc.estimator import simulated_estimate
+from shared import beam, coords
+from shared.config import ReceiverConfig, SimConfig, SiteConfig
+from shared.noise import NoiseModel
+from shared.observation import PAPER_OBSERVATION, ObservationBuilder, SignalNormaliser, scan_offsets_uv
+
+SIDEREAL_DEG_S = 360.0 / 86164.0905
+KINDS = ("sidereal", "random_walk", "drift", "fixed")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    episode_steps: int = 256
+    max_radius_deg: float = 1.0
+    min_radius_factor: float = 0.05
+    max_step_deg: float = 1.0
+    start_offset_deg: float = 0.5
+    kind_weights: tuple[float, float, float, float] = (0.4, 0.4, 0.15, 0.05)
+    sigma_v_range: tuple[float, float] = (0.002, 0.025)
+    tau_s: float = 600.0
+    max_speed_deg_s: float = 0.05
+    drift_max_deg_s: float = 0.02
+    min_elevation_deg: float = 25.0
+    sim: SimConfig = field(default_factory=SimConfig)
+    receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
+    site: SiteConfig = field(default_factory=SiteConfig)
+
+
+def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
+    """Paper Eq. 4 inside the beam, 0 outside it."""
+    d = np.asarray(error_deg) / beamwidth_deg
+    return np.where(d <= 1.0, 100.0 * (1.0 - d) ** 2, 0.0)
+
+
+class TrackBatch:
+    """n independent dishes and targets stepping together."""
+
+    def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None,
+                 builder: ObservationBuilder = PAPER_OBSERVATION):
+        self.n, self.cfg, self.builder = n, cfg, builder
+        self.rng = np.random.default_rng(seed)
+        self.noise = NoiseModel(cfg.sim, self.rng)
+        s = cfg.sim
+        self.move_s = s.moving_period_s / s.moves_per_step
+        self.dwell_s = s.dwell_s
+        self.norm = SignalNormaliser(n)
+        z = np.zeros(n)
+        self.kind = np.zeros(n, dtype=int)
+        self.t = z.copy()
+        self.steps = np.zeros(n, dtype=int)
+        self.dec, self.ha0 = z.copy(), z.copy()
+        self.p0 = np.zeros((n, 2))       # drift / fixed / walk position
+        self.v = np.zeros((n, 2))        # drift / walk velocity
+        self.sigma_v = z.copy()
+        self.walk_t = z.copy()
+        self.aim = np.zeros((n, 2))      # commanded aim X/Y
+        self.prev_step_uv = np.zeros((n, 2))
+        self.aim_level_raw = z.copy()
+        self.radius_factor = np.ones(n)
+        self.last_error = z.copy()
+        self.last_obs = np.zeros((n, builder.size), dtype=np.float32)
+
+    # --- targets -------------------------------------------------------------------------
+    def _draw_targets(self, idx: np.ndarray) -> None:
+        c, rng, m = self.cfg, self.rng, len(idx)
+        w = np.asarray(c.kind_weights, dtype=float)
+        self.kind[idx] = rng.choice(len(KINDS), size=m, p=w / w.sum())
+        lat = c.site.lat_deg
+        # Sidereal: a declination and hour angle where the source stays high for the episode.
+        for k, i in enumerate(idx):
+            for _ in range(100):
+                dec = rng.uniform(-60.0, 80.0)
+                ha = rng.uniform(-90.0, 60.0)
+                span = ha + SIDEREAL_DEG_S * self.move_step_s() * c.episode_steps
+                el = np.degrees(np.arcsin(coords.hadec_to_enu(np.array([ha, span]), dec, lat)[:, 2]))
+                if el.min() >= c.min_elevation_deg:
+                    break
+            self.dec[i], self.ha0[i] = dec, ha
+        start = rng.uniform(-40.0, 40.0, size=(m, 2))
+        self.p0[idx] = start
+        sig = rng.uniform(*c.sigma_v_range, size=m)
+        self.sigma_v[idx] = sig
+        kinds = self.kind[idx]
+        v = np.where((kinds == 1)[:, None], rng.standard_normal((m, 2)) * sig[:, None],
+                     rng.uniform(-c.drift_max_deg_s, c.drift_max_deg_s, size=(m, 2)))
+        self.v[idx] = np.where((kinds == 3)[:, None], 0.0, v)
+        self.walk_t[idx] = 0.0
+
+    def move_step_s(self) -> float:
+        return 4 * (self.move_s + self.dwell_s)
+
+    def target_xy(self, t: np.ndarray) -> np.ndarray:
+        """True X/Y of each target at times t (n,); random walks advance, so t must not decrease."""
+        out = np.empty((self.n, 2))
+        sid = self.kind == 0
+        if sid.any():
+            enu = coords.hadec_to_enu(self.ha0[sid] + SIDEREAL_DEG_S * t[sid], self.dec[sid], self.cfg.site.lat_deg)
+            out[sid] = np.stack(coords.enu_to_xy(enu), axis=-1)
+        walk = self.kind == 1
+        if walk.any():
+            dt = np.maximum(t[walk] - self.walk_t[walk], 0.0)
+            a = np.exp(-dt / self.cfg.tau_s)[:, None]
+            kick = self.rng.standard_normal((int(walk.sum()), 2)) * self.sigma_v[walk][:, None] * np.sqrt(1 - a * a)
+            v = np.clip(a * self.v[walk] + kick, -self.cfg.max_speed_deg_s, self.cfg.max_speed_deg_s)
+            self.p0[walk] = self.p0[walk] + 0.5 * (self.v[walk] + v) * dt[:, None]
+            self.v[walk] = v
+            self.walk_t[walk] = t[walk]
+            out[walk] = self.p0[walk]
+        lin = self.kind >= 2
+        if lin.any():
+            out[lin] = self.p0[lin] + self.v[lin] * t[lin][:, None]
+        return out
+
+    # --- hardware ------------------------------------------------------------------------
+    def _clamp(self, xy: np.ndarray) -> np.ndarray:
+        return np.clip(xy, -80.0, 80.0)
+
+    def _dwell(self, commanded: np.ndarray, t_mid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Point at commanded X/Y (n, 2) and dwell: (encoder X/Y, measured SNR, true error)."""
+        true = self.noise.true_position(commanded)
+        enc = self.noise.encoder_reading(true)
+        tgt = self.target_xy(t_mid)
+        err = coords.separation_deg(true[:, 0], true[:, 1], tgt[:, 0], tgt[:, 1])
+        snr = (10 ** (self.cfg.receiver.peak_snr_db / 10) * self.noise.signal_factor(self.n)
+               * beam.gain(err, self.cfg.sim.beamwidth_deg))
+        return enc, simulated_estimate(snr, self.cfg.receiver.samples_per_dwell, self.rng), err
+
+    def _scan(self) -> np.ndarray:
+        """Scan around the current aim; returns the observation."""
+        r = self.cfg.max_radius_deg * self.radius_factor
+        uv = scan_offsets_uv(r)                                   # (n, 3, 2)
+        enc_uv = np.empty_like(uv)
+        levels = np.empty((self.n, 3))
+        for k in range(3):
+            pts = np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], uv[:, k, 0], uv[:, k, 1]), -1)
+            self.t = self.t + self.move_s + self.dwell_s / 2
+            enc, snr, _ = self._dwell(self._clamp(pts), self.t)
+            self.t = self.t + self.dwell_s / 2
+            enc_uv[:, k] = np.stack(coords.local_offsets(self.aim[:, 0], self.aim[:, 1], enc[:, 0], enc[:, 1]), -1)
+            levels[:, k] = snr
+        self.norm.update(levels)
+        self.norm.update(self.aim_level_raw[:, None])
+        obs = self.builder.build(enc_uv, self.norm(levels), self.prev_step_uv, self.norm(self.aim_level_raw),
+                                 self.radius_factor)
+        self.last_obs = obs
+        return obs
+
+    # --- the step ------------------------------------------------------------------------
+    def reset(self) -> np.ndarray:
+        """New targets for every environment (episodes all last episode_steps, so they end together)."""
+        idx = np.arange(self.n)
+        self._draw_targets(idx)
+        self.t[:] = 0.0
+        self.steps[:] = 0
+        self.norm.reset()
+        off = self.rng.uniform(-self.cfg.start_offset_deg, self.cfg.start_offset_deg, size=(self.n, 2))
+        self.aim = self._clamp(self.target_xy(self.t) + off)
+        self.prev_step_uv[:] = 0.0
+        self.radius_factor[:] = 1.0
+        # A first dwell at the start point gives the previous-aim level.
+        self.t = self.t + self.dwell_s / 2
+        _, self.aim_level_raw, self.last_error = self._dwell(self.aim, self.t)
+        self.t = self.t + self.dwell_s / 2
+        return self._scan()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Apply actions (n, 3) in [-1, 1]: the aim displacement (u, v) in units of max_step and
+        the next scan radius, (a + 1) / 2 of max_radius; returns (obs, reward, error_deg, truncated)."""
+        a = np.asarray(action, dtype=float)
+        duv = np.clip(a[:, :2], -1.0, 1.0) * self.cfg.max_step_deg
+        self.aim = self._clamp(np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], duv[:, 0], duv[:, 1]), -1))
+        self.prev_step_uv = duv
+        self.radius_factor = np.clip((a[:, 2] + 1.0) / 2.0, self.cfg.min_radius_factor, 1.0)
+        self.t = self.t + self.move_s + self.dwell_s / 2
+        _, snr, err = self._dwell(self.aim, self.t)
+        self.t = self.t + self.dwell_s / 2
+        self.aim_level_raw = snr
+        self.last_error = err
+        reward = eq4_reward(err, self.cfg.sim.beamwidth_deg)
+        obs = self._scan()
+        self.steps += 1
+        truncated = self.steps >= self.cfg.episode_steps
+        return obs, reward, err, truncated

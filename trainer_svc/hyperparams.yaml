@@ -1,0 +1,14 @@
+# PPO hyperparameters per policy, in the manner of rl-baselines3-zoo.  `rl-paper` is the
+# paper's Table 3; its rollout of 2048 steps is split over n_envs environments (n_steps is per env).
+rl-paper:
+  n_envs: 8
+  n_steps: 256
+  learning_rate: {schedule: cosine, initial: 5.5e-5, final: 2.97e-8}
+  batch_size: 256
+  gamma: 0.89
+  gae_lambda: 0.95
+  clip_range: 0.66
+  ent_coef: 0.0
+  vf_coef: 0.5
+  n_epochs: 10
+  network: paper-attention

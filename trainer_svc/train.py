@@ -1,0 +1,132 @@
+"""Training: PPO on the batched environment, evaluated in degrees, saved with its card."""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import math
+import platform
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from shared.paths import ROOT
+
+HYPERPARAMS = Path(__file__).with_name("hyperparams.yaml")
+MODELS = ROOT / "models"
+RUNS = ROOT / "runs"
+EVAL_SEED = 10_000  # held out: training seeds are below it
+
+
+def cosine_schedule(initial: float, final: float):
+    """lr(p) with p the progress remaining (1 -> 0): initial at the start, final at the end."""
+
+    def lr(progress_remaining: float) -> float:
+        return final + 0.5 * (initial - final) * (1 + math.cos(math.pi * (1 - progress_remaining)))
+
+    return lr
+
+
+def load_hyperparams(policy: str) -> dict:
+    table = yaml.safe_load(HYPERPARAMS.read_text())
+    if policy not in table:
+        raise ValueError(f"no hyperparameters for {policy!r} in {HYPERPARAMS}; known: {', '.join(table)}")
+    return dict(table[policy])
+
+
+def evaluate(policy, n_envs: int = 8, episodes: int = 1, seed: int = EVAL_SEED, config=None) -> dict:
+    """Deterministic episodes on held-out seeds: MAE and max pointing error in degrees, mean reward."""
+    from trainer_svc.gym_env import TrackVecEnv
+
+    env = TrackVecEnv(n_envs, config, seed=seed)
+    errors, rewards = [], []
+    for _ in range(episodes):
+        obs = env.reset()
+        for _ in range(env.batch.cfg.episode_steps):
+            action, _ = policy.predict(obs, deterministic=True)
+            obs, reward, done, infos = env.step(action)
+            errors.append([i["error_deg"] for i in infos])
+            rewards.append(reward)
+    e = np.asarray(errors)
+    return {"mae_deg": float(e.mean()), "max_deg": float(e.max()), "mean_reward": float(np.mean(rewards))}
+
+
+def save_policy(model, directory: Path, card: dict) -> Path:
+    """Policy weights only (no optimiser state), with a JSON card and a readable one."""
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / "policy.pt"
+    model.policy.save(str(path))
+    (directory / "card.json").write_text(json.dumps(card, indent=2, default=str))
+    lines = [f"# model card: {card['policy']}", ""] + [f"- **{k}**: {v}" for k, v in card.items() if k != "eval"]
+    if card.get("eval"):
+        lines += ["", "## evaluation (held-out seeds, deterministic)", ""]
+        lines += [f"- {k}: {v}" for k, v in card["eval"].items()]
+    (directory / "CARD.md").write_text("\n".join(lines) + "\n")
+    return path
+
+
+def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
+          eval_every: int = 20_000, out: Path | None = None, run_name: str | None = None, progress: bool = True,
+          threads: int = 1) -> dict:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    from trainer_svc.gym_env import TrackVecEnv
+    from trainer_svc.networks import count_parameters, paper_policy_kwargs
+
+    torch.set_num_threads(threads)
+    hp = load_hyperparams(policy)
+    n_envs = hp.pop("n_envs")
+    lr = hp.pop("learning_rate")
+    network = hp.pop("network")
+    learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
+    policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {}
+    run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
+    run_dir = RUNS / run_name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    out = Path(out) if out else run_dir / "model"
+    command = " ".join(shlex.quote(a) for a in sys.argv)
+    env = TrackVecEnv(n_envs, seed=seed)
+    config = {"policy": policy, "timesteps": timesteps, "seed": seed, "device": device, "n_envs": n_envs,
+              "hyperparameters": {**hp, "learning_rate": lr, "network": network},
+              "env": dataclasses.asdict(env.batch.cfg), "command": command}
+    (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
+    model = PPO("MlpPolicy", env, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,
+                device=device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp)
+    history: list[dict] = []
+
+    class EvalInDegrees(BaseCallback):
+        """Every eval_every steps: MAE in degrees on held-out seeds, to TensorBoard and the history."""
+
+        def __init__(self):
+            super().__init__()
+            self.next_eval = eval_every
+
+        def _on_step(self) -> bool:
+            if self.num_timesteps >= self.next_eval:
+                self.next_eval += eval_every
+                result = evaluate(self.model.policy, n_envs=8) | {"timesteps": self.num_timesteps}
+                history.append(result)
+                for k in ("mae_deg", "max_deg", "mean_reward"):
+                    self.logger.record(f"eval/{k}", result[k])
+                save_policy(self.model, run_dir / "checkpoints" / f"{self.num_timesteps}", {"policy": policy, **result})
+            return True
+
+    wall0 = time.perf_counter()
+    model.learn(total_timesteps=timesteps, callback=EvalInDegrees(), progress_bar=progress)
+    wall = time.perf_counter() - wall0
+    final = evaluate(model.policy, n_envs=8, episodes=2)
+    card = {"policy": policy, "command": command, "seed": seed, "timesteps": timesteps,
+            "wall_s": round(wall, 1), "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
+            f"{torch.get_num_threads()} torch thread(s), device {device}",
+            "parameters": count_parameters(model.policy), "hyperparameters": config["hyperparameters"],
+            "eval": final, "history": history}
+    save_policy(model, out, card)
+    (run_dir / "history.json").write_text(json.dumps(history, indent=2))
+    return card
