@@ -25,7 +25,9 @@ WORKDIR /app
 
 # 1) The dependencies alone (numpy, astropy, zenoh: the slow layer), cached
 #    until pyproject.toml changes.  With no package sources copied yet the
-#    project builds as an empty distribution that only pulls them in.
+#    project builds as an empty distribution that only pulls them in.  (torch
+#    comes as the registry's default build; point pip at a CPU-only index with
+#    PIP_EXTRA_INDEX_URL for a smaller image.)
 COPY pyproject.toml README.md ./
 RUN pip install . && pip uninstall -y beamlock && rm -rf build beamlock.egg-info
 
@@ -41,6 +43,7 @@ COPY sdr_svc/ sdr_svc/
 COPY ephemeris_svc/ ephemeris_svc/
 COPY agent_svc/ agent_svc/
 COPY sim_svc/ sim_svc/
+COPY trainer_svc/ trainer_svc/
 COPY scenarios/ scenarios/
 RUN pip install --no-deps -e . \
     && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import services.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \

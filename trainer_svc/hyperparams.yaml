@@ -12,3 +12,8 @@ rl-paper:
   vf_coef: 0.5
   n_epochs: 10
   network: paper-attention
+  # Returns are normalised for the value function (Eq. 4 rewards reach 100 a step); observations are not,
+  # so a policy needs nothing but its weights at inference.
+  normalize_reward: true
+  # The paper's training sources: sidereal targets and slow random walks, starting near the source.
+  env: {kind_weights: [0.5, 0.5, 0.0, 0.0], sigma_v_range: [0.002, 0.01], start_offset_deg: 0.2, episode_steps: 128}

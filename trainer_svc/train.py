@@ -76,6 +76,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import VecNormalize
 
     from trainer_svc.gym_env import TrackVecEnv
     from trainer_svc.networks import count_parameters, paper_policy_kwargs
@@ -85,6 +86,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     n_envs = hp.pop("n_envs")
     lr = hp.pop("learning_rate")
     network = hp.pop("network")
+    normalize_reward = hp.pop("normalize_reward", False)
+    env_overrides = hp.pop("env", {})
     learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
     policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {}
     run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
@@ -92,12 +95,17 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     run_dir.mkdir(parents=True, exist_ok=True)
     out = Path(out) if out else run_dir / "model"
     command = " ".join(shlex.quote(a) for a in sys.argv)
-    env = TrackVecEnv(n_envs, seed=seed)
+    from trainer_svc.env import EnvConfig
+
+    env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})
+    env = TrackVecEnv(n_envs, env_cfg, seed=seed)
+    venv = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=hp.get("gamma", 0.99)) if normalize_reward else env
     config = {"policy": policy, "timesteps": timesteps, "seed": seed, "device": device, "n_envs": n_envs,
-              "hyperparameters": {**hp, "learning_rate": lr, "network": network},
+              "hyperparameters": {**hp, "learning_rate": lr, "network": network,
+                                  "normalize_reward": normalize_reward},
               "env": dataclasses.asdict(env.batch.cfg), "command": command}
     (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
-    model = PPO("MlpPolicy", env, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,
+    model = PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,
                 device=device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp)
     history: list[dict] = []
 
@@ -111,17 +119,20 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += eval_every
-                result = evaluate(self.model.policy, n_envs=8) | {"timesteps": self.num_timesteps}
+                result = evaluate(self.model.policy, n_envs=8, config=env_cfg) | {"timesteps": self.num_timesteps}
                 history.append(result)
                 for k in ("mae_deg", "max_deg", "mean_reward"):
                     self.logger.record(f"eval/{k}", result[k])
-                save_policy(self.model, run_dir / "checkpoints" / f"{self.num_timesteps}", {"policy": policy, **result})
+                ckpt = run_dir / "checkpoints" / f"{self.num_timesteps}"
+                save_policy(self.model, ckpt, {"policy": policy, **result})
+                if isinstance(venv, VecNormalize):
+                    venv.save(str(ckpt / "vecnormalize.pkl"))  # the return statistics, to resume training
             return True
 
     wall0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=EvalInDegrees(), progress_bar=progress)
     wall = time.perf_counter() - wall0
-    final = evaluate(model.policy, n_envs=8, episodes=2)
+    final = evaluate(model.policy, n_envs=8, episodes=2, config=env_cfg)
     card = {"policy": policy, "command": command, "seed": seed, "timesteps": timesteps,
             "wall_s": round(wall, 1), "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} torch thread(s), device {device}",
