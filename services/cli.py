@@ -216,7 +216,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(fn=cmd_track, config=None)
 
     tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
-    tn.add_argument("--policy", choices=("rl-paper",), default="rl-paper")
+    tn.add_argument("--policy", choices=("rl", "rl-paper"), default="rl")
     tn.add_argument("--timesteps", type=int, default=200_000)
     tn.add_argument("--seed", type=int, default=0)
     tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")

@@ -19,6 +19,7 @@ environment axis (size 1 live).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -98,3 +99,30 @@ class ObservationBuilder:
 
 
 PAPER_OBSERVATION = ObservationBuilder()
+
+
+@dataclass(frozen=True)
+class AssistedObservationBuilder(ObservationBuilder):
+    """`rl`'s observation: the paper's 13 values plus what the fit tracker predicts, so the network
+    learns a correction to a good estimate rather than the estimate itself:
+
+        the Kalman filter's predicted target at the coming aim time (2), as sky offsets from the
+            scan centre in units of the largest step
+        its velocity (2), sky offsets per step of `step_s`, in units of the largest step
+    """
+
+    size: int = PAPER_OBS_SIZE + 4
+    step_s: float = 14.0
+
+    def build_assisted(self, scan_uv_deg, scan_level, prev_step_uv_deg, prev_aim_level, radius_factor,
+                       pred_uv_deg: np.ndarray, vel_uv_deg_s: np.ndarray) -> np.ndarray:
+        n = scan_uv_deg.shape[0]
+        base = ObservationBuilder.build(dataclasses.replace(PAPER_OBSERVATION, max_radius_deg=self.max_radius_deg,
+                                                            max_step_deg=self.max_step_deg),
+                                        scan_uv_deg, scan_level, prev_step_uv_deg, prev_aim_level, radius_factor)
+        extra = np.concatenate([np.asarray(pred_uv_deg).reshape(n, 2) / self.max_step_deg,
+                                np.asarray(vel_uv_deg_s).reshape(n, 2) * self.step_s / self.max_step_deg], axis=1)
+        return np.clip(np.concatenate([base, extra.astype(np.float32)], axis=1), self.low, self.high)
+
+
+ASSISTED_OBSERVATION = AssistedObservationBuilder(max_radius_deg=1.8)

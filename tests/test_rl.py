@@ -151,3 +151,39 @@ def test_a_learned_policy_runs_a_session_through_the_same_loop(tmp_path):
     assert result.phase == "DONE" and len(result.steps) > 5
     assert all(s.error_deg is not None for s in result.steps)
     assert run_inprocess  # the same loop the classical policies use
+
+
+ASSISTED = EnvConfig(mode="assisted", kind_weights=(0.5, 0.5, 0.0, 0.0), sigma_v_range=(0.002, 0.01),
+                     start_offset_deg=0.2, episode_steps=48)
+
+
+def test_assisted_env_with_no_correction_tracks_like_fit():
+    from shared.observation import ASSISTED_OBSERVATION
+
+    b = TrackBatch(6, ASSISTED, seed=4)
+    assert b.builder is ASSISTED_OBSERVATION
+    obs = b.reset()
+    assert obs.shape == (6, ASSISTED_OBSERVATION.size)
+    errors = [b.step(np.zeros((6, 3)))[2] for _ in range(ASSISTED.episode_steps)]
+    assert np.mean(errors[10:]) < 0.03  # the fit tracker alone, at a 1.15 deg scan radius
+
+
+def test_rl_policy_is_built_on_the_same_assisted_builder_and_runs_a_session(tmp_path):
+    from agent_svc.policies.rl import AssistedRLPolicy
+    from agent_svc.session import TrackingSession
+    from shared.observation import ASSISTED_OBSERVATION
+    from sim_svc.local import LocalTelescope
+    from sim_svc.world import World
+
+    env = TrackVecEnv(2, ASSISTED, seed=0)
+    save_policy(PPO("MlpPolicy", env, n_steps=16, batch_size=32, device="cpu"), tmp_path / "rl", {"policy": "rl"})
+    pol = make_policy("rl", 1.0, model=str(tmp_path / "rl"))
+    assert isinstance(pol, AssistedRLPolicy) and pol.builder is ASSISTED_OBSERVATION is env.batch.builder
+    with pytest.raises(ModelError, match="expects observations of shape"):
+        RLPolicy(tmp_path / "rl")  # a 17-value model offered to the paper's 13-value policy
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
+    sc = load_scenario(path)
+    result = TrackingSession(sc, pol, LocalTelescope(World(sc, speed=0.0), sc)).run()
+    errors = [s.error_deg for s in result.steps]
+    assert result.phase == "DONE" and len(errors) > 40
+    assert np.mean(errors[10:]) < 0.05  # an untrained correction is tiny: the fit inside carries it

@@ -34,7 +34,7 @@ from sdr_svc.estimator import simulated_estimate
 from shared import beam, coords
 from shared.config import ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
-from shared.observation import PAPER_OBSERVATION, ObservationBuilder, SignalNormaliser, scan_offsets_uv
+from shared.observation import ASSISTED_OBSERVATION, PAPER_OBSERVATION, SignalNormaliser, scan_offsets_uv
 
 SIDEREAL_DEG_S = 360.0 / 86164.0905
 KINDS = ("sidereal", "random_walk", "drift", "fixed")
@@ -53,6 +53,13 @@ class EnvConfig:
     max_speed_deg_s: float = 0.05
     drift_max_deg_s: float = 0.02
     min_elevation_deg: float = 25.0
+    # `paper`: the action is the aim displacement from the previous aim and the radius factor.
+    # `assisted` (the `rl` policy): the fit tracker runs alongside; the action corrects its
+    # prediction by up to residual_deg and picks the scan radius in radius_range_deg.
+    mode: str = "paper"
+    residual_deg: float = 0.05
+    radius_range_deg: tuple[float, float] = (0.5, 1.8)
+    reward: str = "eq4"  # or "linear": -100 D (deg), sharper near the source
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
@@ -64,12 +71,23 @@ def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
     return np.where(d <= 1.0, 100.0 * (1.0 - d) ** 2, 0.0)
 
 
+def reward_of(error_deg: np.ndarray, cfg: "EnvConfig") -> np.ndarray:
+    if cfg.reward == "linear":
+        return -100.0 * np.asarray(error_deg)
+    return eq4_reward(error_deg, cfg.sim.beamwidth_deg)
+
+
 class TrackBatch:
     """n independent dishes and targets stepping together."""
 
-    def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None,
-                 builder: ObservationBuilder = PAPER_OBSERVATION):
-        self.n, self.cfg, self.builder = n, cfg, builder
+    def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None):
+        self.n, self.cfg = n, cfg
+        self.assisted = cfg.mode == "assisted"
+        self.builder = ASSISTED_OBSERVATION if self.assisted else PAPER_OBSERVATION
+        if self.assisted:
+            from agent_svc.policies.fit import FitPolicy, ln_noise_sd
+
+            self.fits = [FitPolicy(ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc)) for _ in range(n)]
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)
         s = cfg.sim
@@ -89,8 +107,13 @@ class TrackBatch:
         self.prev_step_uv = np.zeros((n, 2))
         self.aim_level_raw = z.copy()
         self.radius_factor = np.ones(n)
+        self.radius_deg = np.full(n, cfg.max_radius_deg)
+        self.aim_enc = np.zeros((n, 2))
+        self.aim_t = z.copy()
+        self.pred = np.zeros((n, 2))
+        self.pred_vel = np.zeros((n, 2))
         self.last_error = z.copy()
-        self.last_obs = np.zeros((n, builder.size), dtype=np.float32)
+        self.last_obs = np.zeros((n, self.builder.size), dtype=np.float32)
 
     # --- targets -------------------------------------------------------------------------
     def _draw_targets(self, idx: np.ndarray) -> None:
@@ -159,23 +182,46 @@ class TrackBatch:
 
     def _scan(self) -> np.ndarray:
         """Scan around the current aim; returns the observation."""
-        r = self.cfg.max_radius_deg * self.radius_factor
-        uv = scan_offsets_uv(r)                                   # (n, 3, 2)
+        uv = scan_offsets_uv(self.radius_deg)                     # (n, 3, 2)
         enc_uv = np.empty_like(uv)
+        enc_xy = np.empty_like(uv)
+        t_mid = np.empty((self.n, 3))
         levels = np.empty((self.n, 3))
         for k in range(3):
             pts = np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], uv[:, k, 0], uv[:, k, 1]), -1)
             self.t = self.t + self.move_s + self.dwell_s / 2
             enc, snr, _ = self._dwell(self._clamp(pts), self.t)
+            t_mid[:, k] = self.t
             self.t = self.t + self.dwell_s / 2
+            enc_xy[:, k] = enc
             enc_uv[:, k] = np.stack(coords.local_offsets(self.aim[:, 0], self.aim[:, 1], enc[:, 0], enc[:, 1]), -1)
             levels[:, k] = snr
         self.norm.update(levels)
         self.norm.update(self.aim_level_raw[:, None])
-        obs = self.builder.build(enc_uv, self.norm(levels), self.prev_step_uv, self.norm(self.aim_level_raw),
-                                 self.radius_factor)
+        args = (enc_uv, self.norm(levels), self.prev_step_uv, self.norm(self.aim_level_raw), self.radius_factor)
+        if self.assisted:
+            self._assist(enc_xy, levels, t_mid)
+            pu, pv = coords.local_offsets(self.aim[:, 0], self.aim[:, 1], self.pred[:, 0], self.pred[:, 1])
+            vel_uv = self.pred_vel * np.stack([np.ones(self.n), np.cos(np.radians(self.aim[:, 0]))], axis=-1)
+            obs = self.builder.build_assisted(*args, np.stack([pu, pv], axis=-1), vel_uv)
+        else:
+            obs = self.builder.build(*args)
         self.last_obs = obs
         return obs
+
+    def _assist(self, enc_xy: np.ndarray, levels: np.ndarray, t_mid: np.ndarray) -> None:
+        """The fit tracker's prediction for the coming aim, from this scan and the last aim dwell."""
+        from agent_svc.policies.base import Dwell, StepInput
+
+        t_aim = self.t + self.move_s + self.dwell_s / 2
+        bw = self.cfg.sim.beamwidth_deg
+        for i, fit in enumerate(self.fits):
+            scans = [Dwell(float(enc_xy[i, k, 0]), float(enc_xy[i, k, 1]), float(levels[i, k]), 0.0,
+                           float(t_mid[i, k])) for k in range(3)]
+            prev = Dwell(float(self.aim_enc[i, 0]), float(self.aim_enc[i, 1]), float(self.aim_level_raw[i]), 0.0,
+                         float(self.aim_t[i]))
+            self.pred[i] = fit.aim(StepInput(scans, prev, float(t_aim[i]), None, bw))
+            self.pred_vel[i] = fit.kf.velocity
 
     # --- the step ------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -188,27 +234,46 @@ class TrackBatch:
         off = self.rng.uniform(-self.cfg.start_offset_deg, self.cfg.start_offset_deg, size=(self.n, 2))
         self.aim = self._clamp(self.target_xy(self.t) + off)
         self.prev_step_uv[:] = 0.0
-        self.radius_factor[:] = 1.0
+        self.radius_factor[:] = 1.0 if not self.assisted else 0.5
+        self.radius_deg[:] = self._radius(self.radius_factor)
+        if self.assisted:
+            for i, fit in enumerate(self.fits):
+                fit.reset(float(self.aim[i, 0]), float(self.aim[i, 1]), float(self.t[i]))
         # A first dwell at the start point gives the previous-aim level.
         self.t = self.t + self.dwell_s / 2
-        _, self.aim_level_raw, self.last_error = self._dwell(self.aim, self.t)
+        self.aim_enc, self.aim_level_raw, self.last_error = self._dwell(self.aim, self.t)
+        self.aim_t = self.t.copy()
         self.t = self.t + self.dwell_s / 2
         return self._scan()
+
+    def _radius(self, factor: np.ndarray) -> np.ndarray:
+        if self.assisted:
+            lo, hi = self.cfg.radius_range_deg
+            return lo + factor * (hi - lo)
+        return self.cfg.max_radius_deg * factor
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Apply actions (n, 3) in [-1, 1]: the aim displacement (u, v) in units of max_step and
         the next scan radius, (a + 1) / 2 of max_radius; returns (obs, reward, error_deg, truncated)."""
-        a = np.asarray(action, dtype=float)
-        duv = np.clip(a[:, :2], -1.0, 1.0) * self.cfg.max_step_deg
-        self.aim = self._clamp(np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], duv[:, 0], duv[:, 1]), -1))
-        self.prev_step_uv = duv
+        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
+        old = self.aim
+        if self.assisted:
+            duv = a[:, :2] * self.cfg.residual_deg
+            base = self.pred
+        else:
+            duv = a[:, :2] * self.cfg.max_step_deg
+            base = self.aim
+        self.aim = self._clamp(np.stack(coords.from_local_offsets(base[:, 0], base[:, 1], duv[:, 0], duv[:, 1]), -1))
+        self.prev_step_uv = np.stack(coords.local_offsets(old[:, 0], old[:, 1], self.aim[:, 0], self.aim[:, 1]), -1)
         self.radius_factor = np.clip((a[:, 2] + 1.0) / 2.0, self.cfg.min_radius_factor, 1.0)
+        self.radius_deg = self._radius(self.radius_factor)
         self.t = self.t + self.move_s + self.dwell_s / 2
-        _, snr, err = self._dwell(self.aim, self.t)
+        self.aim_enc, snr, err = self._dwell(self.aim, self.t)
+        self.aim_t = self.t.copy()
         self.t = self.t + self.dwell_s / 2
         self.aim_level_raw = snr
         self.last_error = err
-        reward = eq4_reward(err, self.cfg.sim.beamwidth_deg)
+        reward = reward_of(err, self.cfg)
         obs = self._scan()
         self.steps += 1
         truncated = self.steps >= self.cfg.episode_steps

@@ -17,3 +17,21 @@ rl-paper:
   normalize_reward: true
   # The paper's training sources: sidereal targets and slow random walks, starting near the source.
   env: {kind_weights: [0.5, 0.5, 0.0, 0.0], sigma_v_range: [0.002, 0.01], start_offset_deg: 0.2, episode_steps: 128}
+
+# Ours: the fit tracker's prediction is an input and the action corrects it (residual) and picks a
+# scan radius in 0.5-1.8 deg; a sharper reward (-100 x error in deg) separates 0.008 from 0.009 deg.
+rl:
+  n_envs: 8
+  n_steps: 256
+  learning_rate: 3.0e-4
+  batch_size: 256
+  gamma: 0.9
+  gae_lambda: 0.95
+  clip_range: 0.2
+  ent_coef: 0.0
+  vf_coef: 0.5
+  n_epochs: 10
+  network: mlp-64
+  normalize_reward: true
+  env: {mode: assisted, reward: linear, kind_weights: [0.45, 0.45, 0.1, 0.0], sigma_v_range: [0.002, 0.02],
+        start_offset_deg: 0.2, episode_steps: 128}

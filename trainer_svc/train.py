@@ -89,7 +89,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     normalize_reward = hp.pop("normalize_reward", False)
     env_overrides = hp.pop("env", {})
     learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
-    policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {}
+    policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {"net_arch": [64, 64]}
     run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
     run_dir = RUNS / run_name
     run_dir.mkdir(parents=True, exist_ok=True)

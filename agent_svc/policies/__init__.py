@@ -8,7 +8,7 @@ from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
 
 POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}
-LEARNED = ("rl-paper",)  # trained models, shipped under models/<name>/
+LEARNED = ("rl", "rl-paper")  # trained models, shipped under models/<name>/
 
 
 class UnknownPolicyError(ValueError):
@@ -17,8 +17,10 @@ class UnknownPolicyError(ValueError):
 
 def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None) -> Policy:
     if name in LEARNED:
-        from agent_svc.policies.rl import MODELS, RLPolicy
+        from agent_svc.policies.rl import MODELS, AssistedRLPolicy, RLPolicy
 
+        if name == "rl":
+            return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc)
         return RLPolicy(model or MODELS / name, name=name, max_radius_deg=scan_radius_deg)
     cls = POLICIES.get(name)
     if cls is None:

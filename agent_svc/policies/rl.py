@@ -14,7 +14,7 @@ import numpy as np
 
 from agent_svc.policies.base import ScanPlan, StepInput
 from shared import coords
-from shared.observation import PAPER_OBSERVATION, ObservationBuilder, SignalNormaliser
+from shared.observation import ASSISTED_OBSERVATION, PAPER_OBSERVATION, ObservationBuilder, SignalNormaliser
 from shared.paths import ROOT
 
 MODELS = ROOT / "models"
@@ -73,7 +73,8 @@ class RLPolicy:
     def scan_plan(self, t_scan):
         return ScanPlan(self.aim_xy[0], self.aim_xy[1], self.max_radius * self.radius_factor)
 
-    def observe(self, step: StepInput) -> np.ndarray:
+    def _paper_args(self, step: StepInput) -> tuple:
+        """The paper's 13 values' inputs: scan offsets from the centre, normalised levels, last move."""
         cx, cy = self.aim_xy
         u, v = coords.local_offsets(cx, cy, np.array([d.x_deg for d in step.scans]),
                                     np.array([d.y_deg for d in step.scans]))
@@ -81,18 +82,72 @@ class RLPolicy:
         prev = step.previous_aim.snr_linear if step.previous_aim else float(levels.mean())
         self.norm.update(levels)
         self.norm.update(np.array([[prev]]))
-        return self.builder.build(np.stack([u, v], axis=-1)[None], self.norm(levels), self.prev_step_uv[None],
-                                  self.norm(np.array([prev])), np.array([self.radius_factor]))
+        return (np.stack([u, v], axis=-1)[None], self.norm(levels), self.prev_step_uv[None],
+                self.norm(np.array([prev])), np.array([self.radius_factor]))
+
+    def observe(self, step: StepInput) -> np.ndarray:
+        return self.builder.build(*self._paper_args(step))
+
+    def _base(self) -> tuple[float, float]:
+        """What the action's displacement is relative to: the previous aim (the paper's protocol)."""
+        return self.aim_xy
 
     def aim(self, step: StepInput):
-        action, _ = self.net.predict(self.observe(step), deterministic=True)
+        obs = self.observe(step)
+        action, _ = self.net.predict(obs, deterministic=True)
         a = np.clip(np.asarray(action, dtype=float).reshape(3), -1.0, 1.0)
-        duv = a[:2] * self.max_step
-        x, y = coords.from_local_offsets(self.aim_xy[0], self.aim_xy[1], duv[0], duv[1])
+        bx, by = self._base()
+        duv = a[:2] * self.step_scale
+        x, y = coords.from_local_offsets(bx, by, duv[0], duv[1])
+        u, v = coords.local_offsets(self.aim_xy[0], self.aim_xy[1], x, y)
+        self.prev_step_uv = np.array([float(u), float(v)])
         self.aim_xy = (float(x), float(y))
-        self.prev_step_uv = duv
         self.radius_factor = float(np.clip((a[2] + 1) / 2, self.min_factor, 1.0))
         return self.aim_xy
 
+    @property
+    def step_scale(self) -> float:
+        return self.max_step
+
     def estimate(self):
         return self.aim_xy
+
+
+class AssistedRLPolicy(RLPolicy):
+    """`rl`: the fit tracker runs inside; the network corrects its prediction (by up to
+    residual_deg) and chooses the scan radius in radius_range_deg.  No ephemeris is needed
+    beyond the starting point, as for `fit`."""
+
+    def __init__(self, model_path: str | Path, name: str = "rl", residual_deg: float = 0.05,
+                 radius_range_deg: tuple[float, float] = (0.5, 1.8), snr_acc: float = 0.95):
+        from agent_svc.policies.fit import FitPolicy, ln_noise_sd
+
+        self.residual_deg = residual_deg
+        self.radius_range = radius_range_deg
+        self.fit = FitPolicy(ln_noise_sd=ln_noise_sd(snr_acc))
+        self._pred = (0.0, 0.0)
+        super().__init__(model_path, name=name, max_radius_deg=radius_range_deg[1], builder=ASSISTED_OBSERVATION)
+
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
+        super().reset(x_deg, y_deg, t, velocity)
+        self.radius_factor = 0.5
+        self.fit.reset(x_deg, y_deg, t, velocity)
+
+    def scan_plan(self, t_scan):
+        lo, hi = self.radius_range
+        return ScanPlan(self.aim_xy[0], self.aim_xy[1], lo + self.radius_factor * (hi - lo))
+
+    def observe(self, step: StepInput) -> np.ndarray:
+        self._pred = self.fit.aim(step)
+        cx, cy = self.aim_xy
+        pu, pv = coords.local_offsets(cx, cy, self._pred[0], self._pred[1])
+        vx, vy = self.fit.kf.velocity
+        vel_uv = np.array([[vx, vy * np.cos(np.radians(cx))]])
+        return self.builder.build_assisted(*self._paper_args(step), np.array([[pu, pv]]), vel_uv)
+
+    def _base(self) -> tuple[float, float]:
+        return self._pred
+
+    @property
+    def step_scale(self) -> float:
+        return self.residual_deg
