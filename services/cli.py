@@ -180,6 +180,15 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_perf(args) -> int:
+    from trainer_svc.perf import main as perf_main
+
+    rows = perf_main()
+    if args.json:
+        print(json.dumps(rows))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -224,6 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tn.set_defaults(fn=cmd_train)
+
+    pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")
+    pf.add_argument("--json", action="store_true")
+    pf.set_defaults(fn=cmd_perf)
 
     st = sub.add_parser("status", help="which services are alive, where, since when")
     common(st)
