@@ -44,6 +44,7 @@ COPY ephemeris_svc/ ephemeris_svc/
 COPY agent_svc/ agent_svc/
 COPY sim_svc/ sim_svc/
 COPY trainer_svc/ trainer_svc/
+COPY models/ models/
 COPY scenarios/ scenarios/
 RUN pip install --no-deps -e . \
     && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import services.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \

@@ -127,7 +127,7 @@ class TrackingSession:
 
     def _ready_to_track(self, eph: Ephemeris) -> bool:
         # The whole scan circle must clear the elevation limit, or the mount refuses the low point.
-        margin = self.agent.scan_radius_deg + 0.1
+        margin = self.policy.max_scan_radius_deg + 0.1
         return eph.above_limit and eph.el_deg >= self.cfg.site.elevation_limit_deg + margin
 
     # --- the loop --------------------------------------------------------------------
@@ -157,11 +157,11 @@ class TrackingSession:
                     self.on_park(self.t)
                     continue
                 if self.phase not in ("ACQUIRE", "TRACK"):
-                    eph = self._acquire(eph)
+                    eph, first = self._acquire(eph)
                     if agent.knowledge == "start" and known_start is None:
                         known_start = eph
                     self.result.rise_t = self.result.rise_t or self.t
-                    self.phase, tracked, prev_aim = "ACQUIRE", 0, None
+                    self.phase, tracked, prev_aim = "ACQUIRE", 0, first
                 step = self._step(step_no, eph, prev_aim)
                 prev_aim = step[1]
                 step_no += 1
@@ -174,8 +174,9 @@ class TrackingSession:
             self.result.phase, self.result.message = "STOPPED", str(exc)
         return self.result
 
-    def _acquire(self, eph: Ephemeris) -> Ephemeris:
-        """Slew to where the target will be, then start the policy from the ephemeris (plus any offset)."""
+    def _acquire(self, eph: Ephemeris) -> tuple[Ephemeris, Dwell]:
+        """Slew to the target, start the policy from the ephemeris (plus any offset) where the target
+        is on arrival, and dwell there: that first dwell is the step loop's previous aim."""
         a = self.agent
         self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg))
         velocity = (0.0, 0.0)
@@ -185,8 +186,10 @@ class TrackingSession:
             # The ephemeris' rate starts the motion model, so the first aims lead the source.
             ahead = self.tel.ephemeris(self.t + RATE_BASELINE_S)
             velocity = ((ahead.x_deg - eph.x_deg) / RATE_BASELINE_S, (ahead.y_deg - eph.y_deg) / RATE_BASELINE_S)
-        self.policy.reset(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg, self.t, velocity)
-        return eph
+        start = self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg)
+        self.policy.reset(*start, self.t, velocity)
+        arr = self._goto(*start)
+        return eph, self._dwell("aim", arr.x_deg, arr.y_deg)
 
     def _step(self, step_no: int, eph: Ephemeris, prev_aim: Dwell | None) -> tuple[AgentStep, Dwell]:
         plan = self.policy.scan_plan(self.t + self.aim_lead_s / 2)

@@ -94,7 +94,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     run_dir = RUNS / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     out = Path(out) if out else run_dir / "model"
-    command = " ".join(shlex.quote(a) for a in sys.argv)
+    argv = ["beamlock", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(("cli.py", "beamlock")) else sys.argv
+    command = " ".join(shlex.quote(a) for a in argv)
     from trainer_svc.env import EnvConfig
 
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})

@@ -41,6 +41,7 @@ class StepInput:
 class Policy(Protocol):
     name: str
     needs_ephemeris: bool
+    max_scan_radius_deg: float  # the widest scan it may ask for (the elevation margin it needs)
 
     def reset(self, x_deg: float, y_deg: float, t: float, velocity: tuple[float, float] = (0.0, 0.0)) -> None:
         """Start (or restart) tracking from an initial estimate of the target (and its X/Y rate, deg/s)."""

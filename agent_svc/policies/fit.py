@@ -70,7 +70,7 @@ class FitPolicy:
     def __init__(self, scan_radius_deg: float = 1.0, accel_psd: float = 1e-8, initial_sd_deg: float = 0.5,
                  max_jump_deg: float = 1.0, use_previous_aim: bool = True, adaptive: bool = True,
                  accel_psd_range: tuple[float, float] = (1e-10, 1e-5), ln_noise_sd: float = LN_NOISE_SD):
-        self.radius = scan_radius_deg
+        self.radius = self.max_scan_radius_deg = scan_radius_deg
         self.accel_psd = accel_psd
         self.initial_sd = initial_sd_deg
         self.max_jump = max_jump_deg

@@ -14,7 +14,7 @@ class ProgramPolicy:
     needs_ephemeris = True
 
     def __init__(self, scan_radius_deg: float = 1.0):
-        self.radius = scan_radius_deg
+        self.radius = self.max_scan_radius_deg = scan_radius_deg
         self.xy = (0.0, 0.0)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):

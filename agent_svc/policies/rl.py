@@ -58,6 +58,7 @@ class RLPolicy:
         self.builder = builder
         self.net = load_policy(model_path, builder)
         self.max_radius, self.max_step, self.min_factor = max_radius_deg, max_step_deg, min_radius_factor
+        self.max_scan_radius_deg = max_radius_deg
         self.reset(0.0, 0.0, 0.0)
 
     def swap_model(self, model_path: str | Path) -> None:

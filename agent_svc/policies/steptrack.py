@@ -13,7 +13,7 @@ class StepTrackPolicy:
 
     def __init__(self, scan_radius_deg: float = 1.0, min_radius_deg: float = 0.1,
                  shrink: float = 0.8, grow: float = 1.25, step_fraction: float = 1.0):
-        self.max_radius = scan_radius_deg
+        self.max_radius = self.max_scan_radius_deg = scan_radius_deg
         self.min_radius = min(min_radius_deg, scan_radius_deg)
         self.shrink, self.grow = shrink, grow
         self.step_fraction = step_fraction
