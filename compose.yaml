@@ -20,7 +20,7 @@
 #   receiver  sdr                          (next to the SDR)
 #   sim       sim                          (the simulated hardware and sky, instead of dish hardware)
 #   router    router alone                 (a dedicated router host)
-#   trainer   -                            (no trainer service yet)
+#   trainer   trainer                      (serves the model registry; trains with `beamlock train`)
 #
 # One machine, simulated end to end:
 #
@@ -161,6 +161,14 @@ services:
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "agent"]
     volumes:
       - sessions:/app/sessions    # the agent's session recordings (shared/paths.py SESSIONS)
+
+  trainer:
+    <<: *beamlock
+    profiles: [trainer, all]
+    command: ["python", "-m", "trainer_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
 
 volumes:
   sessions:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -13,11 +15,13 @@ from agent_svc.session import TrackingSession
 from agent_svc.telescope import BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
-from shared.messages import AgentStart, AgentStatus, AgentStep, Reply
+from services.bus import BusError
+from shared.messages import AgentModel, AgentStart, AgentStatus, AgentStep, ModelBlob, ModelQuery, Reply
 from shared.paths import SESSIONS
 from shared.scenario import from_dict
 
 log = logging.getLogger(__name__)
+REGISTRY_PREFIX = "registry:"
 
 
 class AgentService:
@@ -39,15 +43,47 @@ class AgentService:
             return self.start(msg)
         if parts.name == "stop":
             return self.stop("stop from " + (env.src if env else "?"))
-        return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: start, stop")
+        if parts.name == "model":
+            if not isinstance(msg, AgentModel):
+                return Reply(accepted=False, reason="model needs an agent.model message")
+            return self.switch_model(msg.model)
+        return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: start, stop, model")
+
+    def resolve_model(self, spec: str) -> str:
+        """A model path, fetching registry:NAME from trainer_svc into a local file first."""
+        if not spec.startswith(REGISTRY_PREFIX):
+            return spec
+        name = spec[len(REGISTRY_PREFIX):]
+        blob = self.rt.bus.request(self.rt.keys.query("trainer", "model"), ModelQuery(name=name), timeout=30.0)
+        if not isinstance(blob, ModelBlob):
+            raise ValueError(f"registry: {getattr(blob, 'reason', blob)}")
+        directory = Path(tempfile.mkdtemp(prefix=f"beamlock-model-{name}-"))
+        (directory / "policy.pt").write_bytes(blob.weights)
+        (directory / "card.json").write_text(json.dumps(blob.card))
+        return str(directory)
+
+    def switch_model(self, spec: str) -> Reply:
+        """Swap the running session's model between steps; a bad model leaves the current one."""
+        session = self.session
+        if session is None or self._thread is None or not self._thread.is_alive():
+            return Reply(accepted=False, reason="no session running")
+        swap = getattr(session.policy, "swap_model", None)
+        if swap is None:
+            return Reply(accepted=False, reason=f"policy {session.policy.name!r} has no model to switch")
+        try:
+            swap(self.resolve_model(spec))
+        except (ValueError, BusError) as exc:
+            return Reply(accepted=False, reason=f"model not switched: {exc}")
+        log.info("session %s now uses model %s", self.status.session_id, spec)
+        return Reply(accepted=True, reason=f"switched to {spec}")
 
     def start(self, msg: AgentStart) -> Reply:
         if self._thread is not None and self._thread.is_alive():
             return Reply(accepted=False, reason=f"a session ({self.status.session_id}) is running; stop it first")
         try:
             scenario = from_dict(msg.scenario).with_seed(msg.seed)
-            policy = policy_for(msg.policy, scenario)
-        except ValueError as exc:  # a bad scenario, an unknown policy, an unusable model file
+            policy = policy_for(msg.policy, scenario, self.resolve_model(msg.model) if msg.model else None)
+        except (ValueError, BusError) as exc:  # a bad scenario, an unknown policy or model, an unusable file
             return Reply(accepted=False, reason=str(exc))
         sid = msg.session_id or f"{time.strftime('%Y%m%dT%H%M%S')}-{new_id()[:6]}"
         path = Path(msg.record_path) if msg.record_path else self.sessions_dir / f"{sid}.jsonl"

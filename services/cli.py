@@ -109,7 +109,8 @@ def cmd_track(args) -> int:
     session = client.connect(endpoint)
     try:
         _wait_stack(session, scenario.config.site.name, 30.0)
-        summary = client.run_track(session, scenario, args.policy, scenario.seed, show_status=not args.quiet)
+        summary = client.run_track(session, scenario, args.policy, scenario.seed, show_status=not args.quiet,
+                                   model=args.model)
     finally:
         session.close()
         if sup:
@@ -219,6 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--policy", required=True)
     tr.add_argument("--seed", type=int, default=None)
     tr.add_argument("--json", action="store_true", help="print one JSON object with the figures on stdout")
+    tr.add_argument("--model", default="", help="learned policies: a model file/dir or registry:NAME "
+                                                "(default: the shipped models/<policy>)")
     tr.add_argument("--quiet", "-q", action="store_true", help="no live status line")
     tr.add_argument("--speed", type=float, default=None)
     tr.add_argument("--log-dir", default=".beamlock/logs")

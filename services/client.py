@@ -112,7 +112,7 @@ def check_stack_config(bus: Bus, scenario: Scenario) -> None:
                           + "\n  ".join(problems))
 
 
-def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str) -> None:
+def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "") -> None:
     """Load the scenario into the simulator, resync the mount, and start the agent's session."""
     keys = bus.keys
     check_stack_config(bus, scenario)
@@ -122,7 +122,7 @@ def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id
         ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
         ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
         ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed,
-                                                          session_id=session_id)),
+                                                          session_id=session_id, model=model)),
     ):
         try:
             reply = bus.request(key, msg, timeout=30.0)
@@ -133,7 +133,7 @@ def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id
 
 
 def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
-              timeout_s: float = 3600.0) -> dict:
+              timeout_s: float = 3600.0, model: str = "") -> dict:
     """Load the scenario into the simulator, start the agent, follow its status, return the summary."""
     site = scenario.config.site
     keys = keymod.Keys(site.name)
@@ -161,7 +161,7 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
     bus.subscribe(keys.tm("agent", "status"), on_status, worker, AgentStatus)
     wall0 = time.perf_counter()
     try:
-        start_track(bus, scenario, policy, seed, sid)
+        start_track(bus, scenario, policy, seed, sid, model)
         if not done.wait(timeout_s):
             raise ClientError(f"the session did not finish within {timeout_s:g} s")
     except KeyboardInterrupt:

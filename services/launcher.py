@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-STACK = ("sim", "mount", "sdr", "ephemeris", "agent")
+STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer")
 MAX_RESTARTS = 5
 
 

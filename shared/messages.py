@@ -217,6 +217,43 @@ class AgentStart(Message):
     seed: int | None = spec(0, 2**32 - 1, default=None, doc="default: the scenario's seed")
     record_path: str = spec(default="")
     session_id: str = spec(default="")
+    model: str = spec(default="", doc="learned policies: a model file or registry:NAME; default models/<policy>")
+
+
+@message("agent.model")
+class AgentModel(Message):
+    """Switch the running session's learned policy to another model, between steps."""
+
+    model: str = spec(doc="a model file or directory, or registry:NAME (fetched from trainer_svc)")
+
+
+@message("trainer.model_query")
+class ModelQuery(Message):
+    name: str
+
+
+@message("trainer.models")
+class ModelList(Message):
+    models: list[dict]
+
+
+@message("trainer.model")
+class ModelBlob(Message):
+    name: str
+    card: dict
+    weights: bytes
+
+
+@message("trainer.progress")
+class TrainingProgress(Message):
+    run: str
+    policy: str
+    timesteps: int = spec(0, None)
+    total: int = spec(0, None)
+    mae_deg: float | None = spec(default=None)
+    max_deg: float | None = spec(default=None)
+    mean_reward: float | None = spec(default=None)
+    done: bool = spec(default=False)
 
 
 @message("agent.step")

@@ -31,7 +31,8 @@ ROUTER_CONF = ROOT / "deploy" / "router.json5"
 
 ZENOH_VERSION = "1.10.2"
 # DESIGN.md section 7: the host roles and what runs on each.
-ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control"}
+ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control",
+         "trainer": "trainer"}
 SERVICES = tuple(ROLES)
 
 HEALTH_TIMEOUT_S = 30.0
@@ -162,7 +163,8 @@ def test_profiles_follow_the_host_roles(compose):
         assert set(services[service]["profiles"]) == {role, "all"}, (service, services[service]["profiles"])
     everything = set(services)
     assert enabled("all") == everything
-    assert enabled("sim", "dish", "receiver", "control") == everything
+    assert enabled("sim", "dish", "receiver", "control", "trainer") == everything
+    assert enabled("trainer") == {"trainer"}
     assert enabled("dish") == {"mount"}
     assert enabled("receiver") == {"sdr"}
     assert enabled("control") == {"router", "agent", "ephemeris"}

@@ -107,13 +107,13 @@ def _children(pid: int) -> list[int]:
 
 def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     proc, endpoint, env, tmp_path = up
-    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 5 and r, 40,
-                      "five live services")
-    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent"}
+    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 6 and r, 40,
+                      "six live services")
+    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent", "trainer"}
     assert all(r["pid"] != "?" and r["host"] for r in rows)
     assert beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "mount", env=env).returncode == 0
-    missing = beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "trainer", env=env, check=False)
-    assert missing.returncode == 1 and "trainer is not alive" in missing.stdout
+    missing = beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "viewer", env=env, check=False)
+    assert missing.returncode == 1 and "viewer is not alive" in missing.stdout
 
     # echo shows live, decoded messages while a session runs.
     echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
@@ -141,7 +141,7 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
 
     # Ctrl-C stops everything: the launcher exits and leaves no children behind.
     children = _children(proc.pid)
-    assert len(children) == 6  # router + five services
+    assert len(children) == 7  # router + six services
     proc.send_signal(signal.SIGINT)
     assert proc.wait(30) == 0
     for pid in children:
@@ -151,7 +151,7 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
 
 def test_killed_launcher_leaves_no_orphans(up):
     proc, endpoint, env, tmp_path = up
-    wait_until(lambda: len(_children(proc.pid)) == 6, 30, "six children")
+    wait_until(lambda: len(_children(proc.pid)) == 7, 30, "seven children")
     children = _children(proc.pid)
     proc.kill()
     proc.wait()

@@ -30,9 +30,9 @@ def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model:
     return cls(scan_radius_deg=scan_radius_deg)
 
 
-def policy_for(name: str, scenario) -> Policy:
+def policy_for(name: str, scenario, model: str | None = None) -> Policy:
     """The named policy set up for a scenario (its scan radius and measuring accuracy)."""
-    return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc)
+    return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc, model)
 
 
 __all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "make_policy", "policy_for", "UnknownPolicyError"]

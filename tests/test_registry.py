@@ -1,0 +1,88 @@
+"""The model registry on the bus, loading models from it, and switching models mid-session."""
+
+from __future__ import annotations
+
+import pytest
+
+from conftest import SITE, Collector, scenario_file
+from services.bus import Bus
+from services.client import run_track, start_track
+from shared.keys import Keys
+from shared.messages import AgentModel, Command, ModelBlob, ModelList, ModelQuery, Reply
+from shared.scenario import load_scenario
+from trainer_svc.registry import MODELS, ModelRegistry, RegistryError
+
+KEYS = Keys(SITE)
+
+
+def test_registry_lists_the_shipped_models_with_their_cards():
+    reg = ModelRegistry()
+    assert {"rl", "rl-paper"} <= set(reg.names())
+    rows = {r["name"]: r for r in reg.list()}
+    assert rows["rl"]["timesteps"] > 0 and "mae_deg" in rows["rl"]["eval"]
+    assert reg.weights("rl") == (MODELS / "rl" / "policy.pt").read_bytes()
+    with pytest.raises(RegistryError, match="unknown model 'nope'; known: .*rl"):
+        reg.weights("nope")
+    with pytest.raises(RegistryError):
+        reg.card("../etc")
+
+
+@pytest.fixture(scope="module")
+def stack(module_bench):
+    b = module_bench
+    b.router()
+    b.service("sim", "--speed", "0")
+    for name in ("mount", "sdr", "ephemeris", "agent", "trainer"):
+        b.service(name)
+    return b
+
+
+def test_models_are_listed_and_fetched_over_the_bus(stack):
+    bus = Bus(stack.client(), KEYS, "cli", "registry-test")
+    listing = bus.request(KEYS.query("trainer", "models"))
+    assert isinstance(listing, ModelList) and {"rl", "rl-paper"} <= {m["name"] for m in listing.models}
+    blob = bus.request(KEYS.query("trainer", "model"), ModelQuery(name="rl"))
+    assert isinstance(blob, ModelBlob) and blob.weights == (MODELS / "rl" / "policy.pt").read_bytes()
+    missing = bus.request(KEYS.query("trainer", "model"), ModelQuery(name="nope"))
+    assert isinstance(missing, Reply) and not missing.accepted and "unknown model" in missing.reason
+    bus.close()
+
+
+def test_a_model_from_the_registry_tracks_like_the_same_model_from_its_file(stack, tmp_path):
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
+    sc = load_scenario(path)
+    s = stack.client()
+    from_file = run_track(s, sc, "rl", 7, show_status=False, model=str(MODELS / "rl"))
+    from_registry = run_track(s, sc, "rl", 7, show_status=False, model="registry:rl")
+    assert from_file["phase"] == from_registry["phase"] == "DONE"
+    for k in ("mae_deg", "max_deg", "steps", "sim_s"):
+        assert from_file[k] == from_registry[k], k
+
+
+def test_bad_models_are_refused_and_the_session_keeps_its_model(stack, tmp_path):
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-22T01:00:00+07:00"})
+    sc = load_scenario(path)
+    s = stack.client()
+    bus = Bus(s, KEYS, "cli", "switch-test")
+    # Unknown names and unusable files are refused at start...
+    for bad in ("registry:nope", str(tmp_path / "missing")):
+        with pytest.raises(Exception, match="unknown model|no model file"):
+            start_track(bus, sc, "rl", 1, "bad-start", model=bad)
+    # ...and mid-session, where the session goes on with the model it had.
+    steps = Collector(s, KEYS.tm("agent", "step"))
+    start_track(bus, sc, "rl", 1, "switch-test")
+    steps.wait_for(lambda m: m.session_id == "switch-test" and m.step >= 5, timeout=60, what="five steps")
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "policy.pt").write_bytes(b"not a model")
+    for bad, why in (("registry:nope", "unknown model"), (str(junk), "not a beamlock policy file"),
+                     (str(MODELS / "rl-paper"), "expects observations of shape")):
+        r = bus.request(KEYS.cmd("agent", "model"), AgentModel(model=bad))
+        assert isinstance(r, Reply) and not r.accepted and why in r.reason, (bad, r.reason)
+    r = bus.request(KEYS.cmd("agent", "model"), AgentModel(model="registry:rl"))
+    assert r.accepted, r.reason
+    n = len([m for m in steps.items if m.session_id == "switch-test"])
+    steps.wait_for(lambda m: m.session_id == "switch-test" and m.step >= n + 3, timeout=60, what="more steps")
+    bus.request(KEYS.cmd("agent", "stop"), Command(commander=bus.src))
+    steps.close()
+    bus.close()

@@ -1,0 +1,49 @@
+"""The model registry: trained policies as directories `models/<name>/{policy.pt, card.json}`."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from shared.paths import ROOT
+
+MODELS = ROOT / "models"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class RegistryError(ValueError):
+    """An unknown or unreadable model; says which and what is there."""
+
+
+class ModelRegistry:
+    def __init__(self, root: Path = MODELS):
+        self.root = Path(root)
+
+    def names(self) -> list[str]:
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if (p / "policy.pt").is_file())
+
+    def card(self, name: str) -> dict:
+        path = self._dir(name) / "card.json"
+        try:
+            return json.loads(path.read_text()) if path.is_file() else {}
+        except json.JSONDecodeError as exc:
+            raise RegistryError(f"model {name!r}: card.json is not JSON ({exc})") from None
+
+    def weights(self, name: str) -> bytes:
+        return (self._dir(name) / "policy.pt").read_bytes()
+
+    def list(self) -> list[dict]:
+        out = []
+        for n in self.names():
+            card = self.card(n)
+            out.append({"name": n, "policy": card.get("policy", n), "timesteps": card.get("timesteps"),
+                        "eval": card.get("eval", {}), "bytes": (self.root / n / "policy.pt").stat().st_size})
+        return out
+
+    def _dir(self, name: str) -> Path:
+        if not isinstance(name, str) or not _NAME.match(name) or not (self.root / name / "policy.pt").is_file():
+            raise RegistryError(f"unknown model {name!r}; known: {', '.join(self.names()) or 'none'}")
+        return self.root / name
