@@ -190,6 +190,23 @@ def cmd_perf(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from trainer_svc import tune
+
+    storage = args.storage or tune.default_storage(args.study)
+    if args.train_best:
+        card = tune.train_best(args.policy, storage, args.study, args.timesteps, args.train_best)
+        print(f"trained the best trial of {args.study} as models/{args.train_best}: held-out MAE "
+              f"{card['eval']['mae_deg']:.4f} deg")
+        return 0
+    out = tune.tune(args.policy, args.trials, storage, args.study, args.timesteps, prune_above=args.prune_above,
+                    seed=args.seed)
+    print(json.dumps(out) if args.json else
+          f"study {out['study']} ({storage}): {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
+          f"pruned; best MAE {out['best_mae_deg']} deg with {out['best_params']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -236,6 +253,21 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tn.set_defaults(fn=cmd_train)
+
+    tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
+    tu.add_argument("--policy", choices=("rl", "rl-paper"), default="rl")
+    tu.add_argument("--study", default="beamlock")
+    tu.add_argument("--storage", default=None,
+                    help="journal:PATH (default runs/tune/<study>.journal), an RDB URL, or grpc://HOST:PORT")
+    tu.add_argument("--trials", type=int, default=20, help="trials this worker runs")
+    tu.add_argument("--timesteps", type=int, default=50_000, help="training steps per trial")
+    tu.add_argument("--prune-above", type=float, default=None, metavar="DEG",
+                    help="also prune trials whose evaluation MAE exceeds this")
+    tu.add_argument("--seed", type=int, default=None, help="the sampler's seed")
+    tu.add_argument("--train-best", default=None, metavar="NAME",
+                    help="train the best trial's config for --timesteps and register it as models/NAME")
+    tu.add_argument("--json", action="store_true")
+    tu.set_defaults(fn=cmd_tune)
 
     pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")
     pf.add_argument("--json", action="store_true")

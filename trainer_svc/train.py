@@ -72,7 +72,12 @@ def save_policy(model, directory: Path, card: dict) -> Path:
 
 def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
           eval_every: int = 20_000, out: Path | None = None, run_name: str | None = None, progress: bool = True,
-          threads: int = 1) -> dict:
+          threads: int = 1, overrides: dict | None = None, on_eval=None, eval_envs: int = 8) -> dict:
+    """Train, evaluate every eval_every steps on held-out seeds, save the policy with its card.
+
+    overrides: hyperparameters (and an "env" map) replacing those of hyperparams.yaml (tuning);
+    on_eval(timesteps, result): called after each evaluation; it may raise to end the run (pruning).
+    """
     import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
@@ -83,6 +88,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
 
     torch.set_num_threads(threads)
     hp = load_hyperparams(policy)
+    for key, value in (overrides or {}).items():
+        hp[key] = {**hp.get("env", {}), **value} if key == "env" else value
     n_envs = hp.pop("n_envs")
     lr = hp.pop("learning_rate")
     network = hp.pop("network")
@@ -120,7 +127,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
         def _on_step(self) -> bool:
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += eval_every
-                result = evaluate(self.model.policy, n_envs=8, config=env_cfg) | {"timesteps": self.num_timesteps}
+                result = evaluate(self.model.policy, n_envs=eval_envs, config=env_cfg) | {"timesteps": self.num_timesteps}
                 history.append(result)
                 for k in ("mae_deg", "max_deg", "mean_reward"):
                     self.logger.record(f"eval/{k}", result[k])
@@ -128,12 +135,14 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
                 save_policy(self.model, ckpt, {"policy": policy, **result})
                 if isinstance(venv, VecNormalize):
                     venv.save(str(ckpt / "vecnormalize.pkl"))  # the return statistics, to resume training
+                if on_eval is not None:
+                    on_eval(self.num_timesteps, result)
             return True
 
     wall0 = time.perf_counter()
     model.learn(total_timesteps=timesteps, callback=EvalInDegrees(), progress_bar=progress)
     wall = time.perf_counter() - wall0
-    final = evaluate(model.policy, n_envs=8, episodes=2, config=env_cfg)
+    final = evaluate(model.policy, n_envs=eval_envs, episodes=2, config=env_cfg)
     card = {"policy": policy, "command": command, "seed": seed, "timesteps": timesteps,
             "wall_s": round(wall, 1), "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} torch thread(s), device {device}",

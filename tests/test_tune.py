@@ -1,0 +1,31 @@
+"""Tuning: two worker processes on one Optuna study share its trials and prune on evaluation MAE."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import optuna
+
+from conftest import ROOT
+from trainer_svc.tune import make_storage
+
+
+def test_two_workers_share_one_study_and_prune_on_mae(tmp_path):
+    journal = tmp_path / "study.journal"
+    argv = [sys.executable, "-m", "services.cli", "tune", "--policy", "rl-paper", "--study", "shared",
+            "--storage", f"journal:{journal}", "--trials", "2", "--timesteps", "1024", "--prune-above", "0.5"]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    workers = [subprocess.Popen(argv + ["--seed", str(k)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.STDOUT, text=True) for k in (1, 2)]
+    outputs = [w.communicate(timeout=240)[0] for w in workers]
+    assert all(w.returncode == 0 for w in workers), outputs
+    study = optuna.load_study(study_name="shared", storage=make_storage(f"journal:{journal}"))
+    trials = study.trials
+    assert len(trials) == 4 and len({t.number for t in trials}) == 4
+    assert len({t.user_attrs["worker"] for t in trials}) == 2, "both workers' trials are in the one study"
+    # An untrained tracker is degrees off: every trial was stopped at its first evaluation, on its MAE.
+    assert all(t.state == optuna.trial.TrialState.PRUNED for t in trials)
+    for t in trials:
+        assert len(t.intermediate_values) == 1 and min(t.intermediate_values.values()) > 0.5

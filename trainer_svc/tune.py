@@ -1,0 +1,110 @@
+"""Distributed hyperparameter tuning with Optuna: a study in shared storage, any number of workers.
+
+Each trial trains a policy briefly with sampled PPO and environment parameters and
+reports its held-out MAE (degrees) at each evaluation; the pruner stops trials that
+do worse than the median of earlier ones at the same step (or, with --prune-above,
+whose MAE exceeds a bound).  Workers on other machines run the same command with the
+same --storage and --study and join the study.
+
+Storage: a path or journal:PATH (Optuna's journal file, the default, for one machine
+or a shared filesystem), any RDB URL (sqlite:///file.db, postgresql://...), or
+grpc://HOST:PORT for Optuna's gRPC storage proxy.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+from trainer_svc.train import RUNS, load_hyperparams, train
+
+
+def make_storage(url: str):
+    import optuna
+
+    if url.startswith("grpc://"):
+        from optuna.storages import GrpcStorageProxy
+
+        host, _, port = url[len("grpc://"):].rpartition(":")
+        return GrpcStorageProxy(host=host, port=int(port))
+    if "://" in url:
+        return optuna.storages.RDBStorage(url)
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    path = Path(url[len("journal:"):] if url.startswith("journal:") else url)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return JournalStorage(JournalFileBackend(str(path)))
+
+
+def sample_params(trial, policy: str) -> dict:
+    """The sampler per policy: PPO and environment parameters as hyperparams.yaml overrides."""
+    p = {
+        "gamma": trial.suggest_float("gamma", 0.8, 0.995),
+        "gae_lambda": trial.suggest_float("gae_lambda", 0.8, 0.99),
+        "clip_range": trial.suggest_float("clip_range", 0.1, 0.7),
+        "n_epochs": trial.suggest_int("n_epochs", 3, 10),
+    }
+    if policy == "rl-paper":
+        lr0 = trial.suggest_float("lr_initial", 1e-5, 1e-3, log=True)
+        p["learning_rate"] = {"schedule": "cosine", "initial": lr0, "final": lr0 * 5.4e-4}
+    else:
+        p["learning_rate"] = trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True)
+        p["env"] = {"residual_deg": trial.suggest_float("residual_deg", 0.01, 0.1, log=True)}
+    return p
+
+
+class Pruned(Exception):
+    pass
+
+
+def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int, evals: int = 4,
+         prune_above: float | None = None, seed: int | None = None) -> dict:
+    import optuna
+
+    load_hyperparams(policy)  # an unknown policy fails here, before any study is touched
+    pruner = optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
+    study = optuna.create_study(study_name=study_name, storage=make_storage(storage), direction="minimize",
+                                load_if_exists=True, pruner=pruner, sampler=optuna.samplers.TPESampler(seed=seed))
+    worker = f"{socket.gethostname()}-{os.getpid()}"
+
+    def objective(trial) -> float:
+        params = sample_params(trial, policy)
+        trial.set_user_attr("worker", worker)
+        trial.set_user_attr("params", params)
+
+        def report(steps: int, result: dict) -> None:
+            trial.report(result["mae_deg"], steps)
+            if trial.should_prune() or (prune_above is not None and result["mae_deg"] > prune_above):
+                raise Pruned()
+
+        try:
+            card = train(policy, timesteps=timesteps, seed=trial.number, eval_every=max(1, timesteps // evals),
+                         run_name=f"tune-{study_name}-{trial.number}-{worker}", progress=False, overrides=params,
+                         on_eval=report, eval_envs=4)
+        except Pruned:
+            raise optuna.TrialPruned() from None
+        return card["eval"]["mae_deg"]
+
+    study.optimize(objective, n_trials=trials)
+    states = [t.state.name for t in study.trials]
+    best = study.best_trial if any(s == "COMPLETE" for s in states) else None
+    return {"study": study_name, "trials": len(states), "complete": states.count("COMPLETE"),
+            "pruned": states.count("PRUNED"), "best_mae_deg": best.value if best else None,
+            "best_params": best.user_attrs.get("params") if best else None}
+
+
+def train_best(policy: str, storage: str, study_name: str, timesteps: int, name: str) -> dict:
+    """Train the best trial's configuration at full length and register it as models/<name>/."""
+    import optuna
+
+    study = optuna.load_study(study_name=study_name, storage=make_storage(storage))
+    params = study.best_trial.user_attrs["params"]
+    from trainer_svc.registry import MODELS
+
+    return train(policy, timesteps=timesteps, overrides=params, out=MODELS / name, progress=True)
+
+
+def default_storage(study_name: str) -> str:
+    return f"journal:{RUNS / 'tune' / (study_name + '.journal')}"
