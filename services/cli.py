@@ -170,11 +170,49 @@ def cmd_echo(args) -> int:
     return 0
 
 
+class _ProgressPublisher:
+    """Training and tuning progress on the bus (trainer/tm/progress), when --connect is given."""
+
+    def __init__(self, args, policy: str):
+        self.policy = policy
+        self.session = self.bus = None
+        if getattr(args, "connect", None):
+            from services.bus import Bus
+            from services.runtime import new_id
+            from shared.keys import Keys
+
+            self.session = _client().connect(args.connect)
+            self.bus = Bus(self.session, Keys(args.site), "trainer", f"cli-{new_id()[:6]}")
+
+    def __call__(self, run: str, steps: int, total: int, result: dict | None, done: bool = False) -> None:
+        if self.bus is None:
+            return
+        from shared.messages import TrainingProgress
+
+        r = result or {}
+        self.bus.publish(self.bus.keys.tm("trainer", "progress"),
+                         TrainingProgress(run=run, policy=self.policy, timesteps=steps, total=total,
+                                          mae_deg=r.get("mae_deg"), max_deg=r.get("max_deg"),
+                                          mean_reward=r.get("mean_reward"), done=done))
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.bus.close()
+            self.session.close()
+
+
 def cmd_train(args) -> int:
     from trainer_svc.train import train
 
-    card = train(policy=args.policy, timesteps=args.timesteps, seed=args.seed, device=args.device,
-                 eval_every=args.eval_every, out=args.out, progress=not args.quiet)
+    pub = _ProgressPublisher(args, args.policy)
+    try:
+        card = train(policy=args.policy, timesteps=args.timesteps, seed=args.seed, device=args.device,
+                     eval_every=args.eval_every, out=args.out, progress=not args.quiet,
+                     on_eval=lambda steps, result: pub(f"train-{args.policy}-s{args.seed}", steps, args.timesteps,
+                                                       result))
+        pub(f"train-{args.policy}-s{args.seed}", args.timesteps, args.timesteps, card["eval"], done=True)
+    finally:
+        pub.close()
     e = card["eval"]
     print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out MAE "
           f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}")
@@ -199,8 +237,12 @@ def cmd_tune(args) -> int:
         print(f"trained the best trial of {args.study} as models/{args.train_best}: held-out MAE "
               f"{card['eval']['mae_deg']:.4f} deg")
         return 0
-    out = tune.tune(args.policy, args.trials, storage, args.study, args.timesteps, prune_above=args.prune_above,
-                    seed=args.seed)
+    pub = _ProgressPublisher(args, args.policy)
+    try:
+        out = tune.tune(args.policy, args.trials, storage, args.study, args.timesteps, prune_above=args.prune_above,
+                        seed=args.seed, progress=pub)
+    finally:
+        pub.close()
     print(json.dumps(out) if args.json else
           f"study {out['study']} ({storage}): {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
           f"pruned; best MAE {out['best_mae_deg']} deg with {out['best_params']}")
@@ -252,6 +294,8 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
+    tn.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
     tn.set_defaults(fn=cmd_train)
 
     tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
@@ -267,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--train-best", default=None, metavar="NAME",
                     help="train the best trial's config for --timesteps and register it as models/NAME")
     tu.add_argument("--json", action="store_true")
+    tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
+    tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
     tu.set_defaults(fn=cmd_tune)
 
     pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")

@@ -29,3 +29,21 @@ def test_two_workers_share_one_study_and_prune_on_mae(tmp_path):
     assert all(t.state == optuna.trial.TrialState.PRUNED for t in trials)
     for t in trials:
         assert len(t.intermediate_values) == 1 and min(t.intermediate_values.values()) > 0.5
+
+
+def test_training_progress_is_published_on_the_bus(bench, tmp_path):
+    from conftest import SITE, Collector
+    from shared.keys import Keys
+    from shared.messages import TrainingProgress
+
+    endpoint = bench.router()
+    progress = Collector(bench.client(), Keys(SITE).tm("trainer", "progress"))
+    p = subprocess.run([sys.executable, "-m", "services.cli", "train", "--policy", "rl-paper", "--timesteps", "2048",
+                        "--eval-every", "1024", "--quiet", "--out", str(tmp_path / "m"), "--connect", endpoint,
+                        "--site", SITE], cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert p.returncode == 0, p.stdout + p.stderr
+    done = progress.wait_for(lambda m: isinstance(m, TrainingProgress) and m.done, what="the final progress")
+    evals = [m for m in progress.items if isinstance(m, TrainingProgress) and not m.done]
+    assert [m.timesteps for m in evals] == [1024, 2048] and all(m.mae_deg > 0 for m in evals)
+    assert done.total == 2048 and (tmp_path / "m" / "policy.pt").is_file()
+    progress.close()

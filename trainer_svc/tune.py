@@ -60,7 +60,8 @@ class Pruned(Exception):
 
 
 def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int, evals: int = 4,
-         prune_above: float | None = None, seed: int | None = None) -> dict:
+         prune_above: float | None = None, seed: int | None = None, progress=None) -> dict:
+    """progress(run, steps, total, result): called after each evaluation (the bus publisher)."""
     import optuna
 
     load_hyperparams(policy)  # an unknown policy fails here, before any study is touched
@@ -74,14 +75,18 @@ def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int
         trial.set_user_attr("worker", worker)
         trial.set_user_attr("params", params)
 
+        run = f"tune-{study_name}-{trial.number}-{worker}"
+
         def report(steps: int, result: dict) -> None:
+            if progress is not None:
+                progress(run, steps, timesteps, result)
             trial.report(result["mae_deg"], steps)
             if trial.should_prune() or (prune_above is not None and result["mae_deg"] > prune_above):
                 raise Pruned()
 
         try:
             card = train(policy, timesteps=timesteps, seed=trial.number, eval_every=max(1, timesteps // evals),
-                         run_name=f"tune-{study_name}-{trial.number}-{worker}", progress=False, overrides=params,
+                         run_name=run, progress=False, overrides=params,
                          on_eval=report, eval_envs=4)
         except Pruned:
             raise optuna.TrialPruned() from None
