@@ -26,7 +26,7 @@
 #
 #   docker compose build
 #   docker compose --profile all up -d
-#       (the same as --profile control --profile dish --profile receiver --profile sim)
+#       (the same as --profile control --profile dish --profile receiver --profile sim --profile trainer)
 #   docker compose ps                      # every service turns "healthy"
 #   docker compose exec agent beamlock status
 #   docker compose exec agent beamlock track --scenario scenarios/paper-m33.toml --policy fit
@@ -46,6 +46,8 @@
 #       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile receiver up -d
 #   simulation instead of hardware (on any host):
 #       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile sim up -d
+#   training box (the model registry; optional: tracking does not need it):
+#       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile trainer up -d
 #
 #   Use the same BEAMLOCK_SITE everywhere.  The services only make outgoing
 #   connections, so only the router host needs an open port.  On hosts without

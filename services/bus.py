@@ -125,6 +125,8 @@ class Bus:
             try:
                 parts = keymod.parse(qkey)
                 if query.payload is None:
+                    if expect is not None:
+                        raise SchemaError(f"a {expect.TYPE} payload is required")
                     env, msg = None, None
                 else:
                     env, msg = decode(query.payload.to_bytes(), expect)

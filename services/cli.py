@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from services.launcher import STACK, Supervisor, free_port, parse_endpoint, port_open
+from services.launcher import STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from shared.config import ConfigError
 from shared.paths import DEFAULT_SCENARIO
 
@@ -38,8 +38,8 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str) -> Supervis
 
 def _wait_stack(session, site: str, timeout_s: float) -> None:
     client = _client()
-    alive = client.live_services(session, site, wait_s=timeout_s, need=STACK)
-    missing = [s for s in STACK if s not in alive]
+    alive = client.live_services(session, site, wait_s=timeout_s, need=TRACKING)
+    missing = [s for s in TRACKING if s not in alive]
     if missing:
         raise client.ClientError(f"services not alive after {timeout_s:g} s: {', '.join(missing)}")
 
@@ -222,7 +222,7 @@ def cmd_train(args) -> int:
 def cmd_perf(args) -> int:
     from trainer_svc.perf import main as perf_main
 
-    rows = perf_main()
+    rows = perf_main(quiet=args.json)
     if args.json:
         print(json.dumps(rows))
     return 0

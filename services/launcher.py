@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer")
+TRACKING = ("sim", "mount", "sdr", "ephemeris", "agent")  # what a session needs; the trainer is optional
 MAX_RESTARTS = 5
 
 

@@ -59,7 +59,7 @@ class EnvConfig:
     mode: str = "paper"
     residual_deg: float = 0.05
     radius_range_deg: tuple[float, float] = (0.5, 1.8)
-    reward: str = "eq4"  # or "linear": -100 D (deg), sharper near the source
+    reward: str = "eq4"  # or "linear": -100 D (deg), which keeps falling outside the beam
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)

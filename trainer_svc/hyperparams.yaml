@@ -19,7 +19,8 @@ rl-paper:
   env: {kind_weights: [0.5, 0.5, 0.0, 0.0], sigma_v_range: [0.002, 0.01], start_offset_deg: 0.2, episode_steps: 128}
 
 # Ours: the fit tracker's prediction is an input and the action corrects it (residual) and picks a
-# scan radius in 0.5-1.8 deg; a sharper reward (-100 x error in deg) separates 0.008 from 0.009 deg.
+# scan radius in 0.5-1.8 deg; the reward is -100 x error (deg): unlike Eq. 4 it keeps falling outside the
+# beam, and it is what the goals measure.
 rl:
   n_envs: 8
   n_steps: 256

@@ -73,9 +73,9 @@ def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> lis
     return rows
 
 
-def main() -> list[dict]:
+def main(quiet: bool = False) -> list[dict]:
     rows = decision_latency() + env_throughput() + env_throughput((8,), mode="assisted")
-    for r in rows:
+    for r in [] if quiet else rows:
         if "error" in r:
             print(f"{r['what']:<40} {r['error']}")
         elif "median_ms" in r:

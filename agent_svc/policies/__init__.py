@@ -21,7 +21,8 @@ def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model:
 
         if name == "rl":
             return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc)
-        return RLPolicy(model or MODELS / name, name=name, max_radius_deg=scan_radius_deg)
+        # The paper's observation is in units of its 1 deg radius and step: the model was trained on those.
+        return RLPolicy(model or MODELS / name, name=name)
     cls = POLICIES.get(name)
     if cls is None:
         raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join([*POLICIES, *LEARNED])}")

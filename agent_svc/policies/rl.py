@@ -1,4 +1,4 @@
-"""`rl-paper` (and later `rl`): a trained PPO policy acting through the shared observation builder.
+"""`rl-paper` and `rl`: trained PPO policies acting through the shared observation builders.
 
 The live agent and the training environment build the observation with the
 same ObservationBuilder and SignalNormaliser (shared/observation.py): the scan
