@@ -219,6 +219,20 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_bench(args) -> int:
+    from services import bench
+
+    scenarios = tuple(args.scenarios.split(",")) if args.scenarios else bench.PUBLIC_SCENARIOS
+    policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
+    result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
+                         endpoint=args.connect)
+    print(bench.format_table(result["rows"], result["floor"]))
+    if args.json:
+        bench.write_json(result, args.json)
+        print(f"figures written to {args.json}", file=sys.stderr)
+    return 0 if all(r["phases"] == ["DONE"] for r in result["rows"]) else 1
+
+
 def cmd_perf(args) -> int:
     from trainer_svc.perf import main as perf_main
 
@@ -314,6 +328,18 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
     tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
     tu.set_defaults(fn=cmd_tune)
+
+    bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")
+    bn.add_argument("--scenarios", default=None, help="comma-separated names or files (default: the public set)")
+    bn.add_argument("--policies", default=None, help="comma-separated (default: fit,rl,rl-paper,program,steptrack)")
+    bn.add_argument("--seeds", type=int, default=1, help="seeds 1..N for every row")
+    mode = bn.add_mutually_exclusive_group()
+    mode.add_argument("--inprocess", action="store_true", help="run each session in this process (default)")
+    mode.add_argument("--stack", action="store_true", help="run each session through the distributed stack")
+    bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="with --stack: a running stack")
+    bn.add_argument("--json", default=None, metavar="FILE", help="write every figure as JSON")
+    bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    bn.set_defaults(fn=cmd_bench)
 
     pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")
     pf.add_argument("--json", action="store_true")

@@ -19,3 +19,29 @@ def error_stats(errors_deg) -> dict:
 def mean_db(values_db) -> float | None:
     v = [x for x in values_db if x is not None and math.isfinite(x)]
     return float(np.mean(v)) if v else None
+
+
+def on_source_efficiency(gains) -> float | None:
+    """Mean beam gain over all dwells (scans included; paper timing's dwells are equally long):
+    the fraction of the on-axis signal the observation collected, what scanning costs it."""
+    g = [v for v in gains if v is not None and math.isfinite(v)]
+    return float(np.mean(g)) if g else None
+
+
+UNIFORM_SQUARE_MEAN_RADIUS = 0.7652  # E|d| for d uniform on a square of half side 1
+
+
+def error_floor(pointing_error_deg: float, scan_radius_deg: float, snr_acc: float = 0.95,
+                beamwidth_deg: float = 2.0) -> dict:
+    """What no tracker in this model can beat, and what one step's scan can tell.
+
+    jitter: the controller puts the dish U(-a, a) off per axis (paper-additive), so even a perfect
+        estimate scores E|d| = 0.7652 a (X/Y; on the sky the Y part shrinks by cos X);
+    per-step estimate: a log-domain fit of three points at radius r on a Gaussian beam with the
+        measuring factor U(snr_acc, 1) locates the centre to a mean radial error of
+        sqrt(pi/2) * sd_ln / (2 k r sqrt(1.5)), k = 4 ln2 / BW^2 (0.0109 deg at r = 1 deg).
+    """
+    sd_ln = (1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2)
+    k = 4 * math.log(2) / beamwidth_deg**2
+    per_step = math.sqrt(math.pi / 2) * sd_ln / (2 * k * scan_radius_deg * math.sqrt(1.5)) if scan_radius_deg else None
+    return {"jitter_mae_deg": UNIFORM_SQUARE_MEAN_RADIUS * pointing_error_deg, "per_step_estimate_deg": per_step}

@@ -1,0 +1,186 @@
+"""`beamlock bench`: every policy on every public scenario with the same seeds, side by side,
+beside the paper's figures and the error floor of each scenario."""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from shared.metrics import error_floor, error_stats, mean_db, on_source_efficiency
+from shared.paths import SCENARIOS
+from shared.scenario import Scenario, load_scenario
+
+PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
+POLICIES = ("fit", "rl", "rl-paper", "program", "steptrack")
+# The paper's published figures (NOTES.md, "Results"), shown beside the rows they match.
+PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
+         ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}
+
+
+@dataclass
+class Run:
+    scenario: str
+    policy: str
+    seed: int
+    summary: dict
+    steps: list  # AgentStep records
+
+
+def _gain_recorder(world, telescope):
+    """Record the true beam gain of every dwell (scans and aims) of an in-process session."""
+    gains: list[float] = []
+    dwell = telescope.dwell
+
+    def recording(duration_s, label):
+        m = dwell(duration_s, label)
+        if label in ("scan", "aim"):
+            gains.append(world.truth(0.5 * (m.t_start + m.t_end)).gain)
+        return m
+
+    telescope.dwell = recording
+    return gains
+
+
+def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
+    from agent_svc.policies import policy_for
+    from agent_svc.session import TrackingSession
+    from sim_svc.local import LocalTelescope
+    from sim_svc.world import World
+
+    sc = scenario.with_seed(seed)
+    world = World(sc, speed=0.0)
+    tel = LocalTelescope(world, sc)
+    gains = _gain_recorder(world, tel)
+    wall0 = time.perf_counter()
+    result = TrackingSession(sc, policy_for(policy, sc), tel, f"bench-{sc.name}-{policy}-{seed}").run()
+    summary = result.summary(sc, policy, seed, time.perf_counter() - wall0)
+    summary["on_source_efficiency"] = on_source_efficiency(gains)
+    return Run(sc.name, policy, seed, summary, result.steps)
+
+
+def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
+    from agent_svc.recorder import read_session
+    from services.client import run_track
+    from shared.messages import AgentStep
+
+    summary = run_track(session, scenario.with_seed(seed), policy, seed, show_status=False)
+    _, steps, _ = read_session(summary["record"])
+    records = [AgentStep(**{k: v for k, v in s.items()}) for s in steps]
+    # The stack records the aim dwells' true error; scans' gains are not asked of the simulator.
+    summary["on_source_efficiency"] = None
+    return Run(scenario.name, policy, seed, summary, records)
+
+
+def aggregate(runs: list[Run]) -> list[dict]:
+    """One row per scenario and policy: errors pooled over the seeds' scored steps."""
+    rows = []
+    keys = sorted({(r.scenario, r.policy) for r in runs}, key=lambda k: (PUBLIC_SCENARIOS.index(k[0])
+                  if k[0] in PUBLIC_SCENARIOS else 99, POLICIES.index(k[1]) if k[1] in POLICIES else 99))
+    for scen, pol in keys:
+        group = [r for r in runs if (r.scenario, r.policy) == (scen, pol)]
+        scored = [s for r in group for s in r.steps if s.scored]
+        stats = error_stats([s.error_deg for s in scored])
+        eff = [r.summary.get("on_source_efficiency") for r in group]
+        rows.append({"scenario": scen, "policy": pol, "seeds": [r.seed for r in group],
+                     **{k: stats[k] for k in ("mae_deg", "max_deg", "rms_deg", "sd_deg")},
+                     "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
+                     "on_source_efficiency": float(np.mean(eff)) if all(e is not None for e in eff) else None,
+                     "steps": int(np.mean([r.summary["steps"] for r in group])),
+                     "wall_s": float(np.mean([r.summary["wall_s"] for r in group])),
+                     "phases": sorted({r.summary["phase"] for r in group}),
+                     "paper": PAPER.get((scen, pol))})
+    return rows
+
+
+def floors(scenarios: dict[str, Scenario]) -> dict[str, dict]:
+    out = {}
+    for name, sc in scenarios.items():
+        s = sc.config.sim
+        out[name] = error_floor(s.pointing_error if s.noise_profile == "paper-additive" else float("nan"),
+                                sc.agent.scan_radius_deg, s.snr_acc, s.beamwidth_deg)
+    return out
+
+
+def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
+    def f(v, fmt):
+        return format(v, fmt) if isinstance(v, (int, float)) and v == v else "-"
+
+    head = (f"{'scenario':<15} {'policy':<10} {'MAE':>8} {'max':>7} {'RMS':>8} {'SD':>8} {'SNR dB':>7} "
+            f"{'on-src':>6} {'steps':>5} {'wall s':>6}  paper MAE/max   floor (jitter / step)")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        p = r["paper"]
+        fl = floor.get(r["scenario"], {})
+        lines.append(f"{r['scenario']:<15} {r['policy']:<10} {f(r['mae_deg'], '8.4f')} {f(r['max_deg'], '7.3f')} "
+                     f"{f(r['rms_deg'], '8.4f')} {f(r['sd_deg'], '8.4f')} {f(r['mean_snr_db'], '7.2f')} "
+                     f"{f(r['on_source_efficiency'], '6.3f')} {r['steps']:>5} {f(r['wall_s'], '6.1f')}  "
+                     f"{(format(p['mae_deg'], '.4f') + ' / ' + format(p['max_deg'], '.2f')) if p else '':<14} "
+                     f"{f(fl.get('jitter_mae_deg'), '.4f')} / {f(fl.get('per_step_estimate_deg'), '.4f')}")
+    return "\n".join(lines)
+
+
+def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
+          progress: bool = True, endpoint: str | None = None) -> dict:
+    loaded = {name: load_scenario(_scenario_path(name)) for name in scenarios}
+    jobs = [(s, p, seed) for s in scenarios for p in policies for seed in range(1, seeds + 1)]
+    runs: list[Run] = []
+    session = sup = None
+    if stack:
+        session, sup = _stack(endpoint, loaded)
+    try:
+        from tqdm import tqdm
+
+        for name, pol, seed in tqdm(jobs, desc="bench", unit="run", disable=not progress):
+            sc = loaded[name]
+            runs.append(run_on_stack(session, sc, pol, seed) if stack else run_inprocess(sc, pol, seed))
+    finally:
+        if session is not None:
+            session.close()
+        if sup is not None:
+            sup.stop()
+    rows = aggregate(runs)
+    return {"mode": "stack" if stack else "inprocess", "seeds": seeds,
+            "machine": f"{platform.node()} {platform.machine()} {platform.python_version()}",
+            "floor": floors(loaded), "rows": rows,
+            "runs": [{"scenario": r.scenario, "policy": r.policy, "seed": r.seed, **r.summary} for r in runs]}
+
+
+def _scenario_path(name: str) -> Path:
+    p = Path(name)
+    if p.suffix == ".toml" and p.is_file():
+        return p
+    p = SCENARIOS / f"{name}.toml"
+    if not p.is_file():
+        raise ValueError(f"unknown scenario {name!r}; public: {', '.join(PUBLIC_SCENARIOS)}")
+    return p
+
+
+def _stack(endpoint: str | None, loaded: dict[str, Scenario]):
+    """A running stack at endpoint, or one started here (for the first scenario's site)."""
+    from services import client
+    from services.launcher import TRACKING, Supervisor, free_port
+
+    sup = None
+    if endpoint is None:
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
+        first = next(iter(loaded.values()))
+        sup = Supervisor(endpoint=endpoint, site=first.config.site.name, config=first.source,
+                         service_args={"sim": ["--scenario", first.source]})
+        sup.start()
+    session = client.connect(endpoint)
+    site = next(iter(loaded.values())).config.site.name
+    alive = client.live_services(session, site, wait_s=30.0, need=TRACKING)
+    missing = [s for s in TRACKING if s not in alive]
+    if missing:
+        raise client.ClientError(f"services not alive: {', '.join(missing)}")
+    return session, sup
+
+
+def write_json(result: dict, path: str) -> None:
+    Path(path).write_text(json.dumps(result, indent=2, default=lambda o: None))
+

@@ -1,0 +1,73 @@
+"""Benchmark figures: the metric functions against hand-computed values, and the stack is
+faithful to the in-process environment (same steps, same errors)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from conftest import scenario_file
+from services import bench
+from shared.metrics import error_floor, error_stats, on_source_efficiency
+from shared.scenario import load_scenario
+
+
+def test_error_stats_by_hand():
+    s = error_stats([0.1, None, 0.2, 0.3, float("nan"), 0.4])
+    assert s["n"] == 4
+    assert s["mae_deg"] == pytest.approx(0.25)
+    assert s["max_deg"] == pytest.approx(0.4)
+    assert s["rms_deg"] == pytest.approx(math.sqrt((0.01 + 0.04 + 0.09 + 0.16) / 4))
+    assert s["sd_deg"] == pytest.approx(math.sqrt(((0.15**2) * 2 + (0.05**2) * 2) / 4))
+    assert error_stats([])["mae_deg"] is None
+
+
+def test_on_source_efficiency_by_hand():
+    assert on_source_efficiency([1.0, 0.5, 0.25, None]) == pytest.approx(1.75 / 3)
+    assert on_source_efficiency([]) is None
+
+
+def test_error_floor_by_hand():
+    f = error_floor(0.01, 1.0, 0.95, 2.0)
+    assert f["jitter_mae_deg"] == pytest.approx(0.007652)
+    sd_ln = 0.05 / math.sqrt(12) / 0.975
+    k = 4 * math.log(2) / 4.0
+    assert f["per_step_estimate_deg"] == pytest.approx(math.sqrt(math.pi / 2) * sd_ln / (2 * k * math.sqrt(1.5)))
+    assert error_floor(0.01, 2.0)["per_step_estimate_deg"] == pytest.approx(f["per_step_estimate_deg"] / 2)
+
+
+@pytest.fixture
+def short(tmp_path):
+    return load_scenario(scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00",
+                                                           "end": "2025-08-21T23:40:00+07:00"}))
+
+
+def test_same_seeds_same_rows(short):
+    a = bench.aggregate([bench.run_inprocess(short, "fit", s) for s in (1, 2)])
+    b = bench.aggregate([bench.run_inprocess(short, "fit", s) for s in (1, 2)])
+    strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in a]
+    assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in b]
+    assert a[0]["seeds"] == [1, 2] and 0 < a[0]["on_source_efficiency"] < 1
+
+
+@pytest.mark.e2e
+@pytest.mark.parametrize("policy", ["fit", "rl"])
+def test_the_stack_is_faithful_to_the_environment(bench_stack, short, policy):
+    local = bench.run_inprocess(short, policy, 3)
+    remote = bench.run_on_stack(bench_stack.client(), short, policy, 3)
+    assert len(local.steps) == len(remote.steps) > 40
+    for a, b in zip(local.steps, remote.steps):
+        assert (a.step, a.phase) == (b.step, b.phase)
+        assert a.t == pytest.approx(b.t, abs=1e-6)
+        assert a.aim_x_deg == pytest.approx(b.aim_x_deg, abs=1e-9)
+        assert a.aim_y_deg == pytest.approx(b.aim_y_deg, abs=1e-9)
+        assert a.error_deg == pytest.approx(b.error_deg, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def bench_stack(module_bench):
+    module_bench.router()
+    for name in ("sim", "mount", "sdr", "ephemeris", "agent"):
+        module_bench.service(name)
+    return module_bench
