@@ -125,7 +125,7 @@ def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
 
 
 def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
-          progress: bool = True, endpoint: str | None = None) -> dict:
+          progress: bool = True, endpoint: str | None = None, plots: str | None = None) -> dict:
     loaded = {name: load_scenario(_scenario_path(name)) for name in scenarios}
     jobs = [(s, p, seed) for s in scenarios for p in policies for seed in range(1, seeds + 1)]
     runs: list[Run] = []
@@ -144,7 +144,12 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
         if sup is not None:
             sup.stop()
     rows = aggregate(runs)
-    return {"mode": "stack" if stack else "inprocess", "seeds": seeds,
+    pngs = []
+    if plots:
+        from services.plots import write_all
+
+        pngs = [str(p) for p in write_all(runs, rows, loaded, plots)]
+    return {"plots": pngs, "mode": "stack" if stack else "inprocess", "seeds": seeds,
             "machine": f"{platform.node()} {platform.machine()} {platform.python_version()}",
             "floor": floors(loaded), "rows": rows,
             "runs": [{"scenario": r.scenario, "policy": r.policy, "seed": r.seed, **r.summary} for r in runs]}
@@ -184,3 +189,80 @@ def _stack(endpoint: str | None, loaded: dict[str, Scenario]):
 def write_json(result: dict, path: str) -> None:
     Path(path).write_text(json.dumps(result, indent=2, default=lambda o: None))
 
+
+
+def perf_stack(hours=(1, 2, 4, 8), rounds: int = 300) -> list[dict]:
+    """The stack's speed figures, on a stack started here: mount command round trip over the bus,
+    the four-hour session's wall time (target 60 s), and wall time against session length."""
+    import statistics
+
+    from services import client
+    from services.bus import Bus
+    from services.launcher import TRACKING, Supervisor, free_port
+    from shared.keys import Keys
+    from shared.messages import Command
+
+    m33 = load_scenario(_scenario_path("paper-m33"))
+    walk = load_scenario(_scenario_path("random-walk"))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    sup = Supervisor(endpoint=endpoint, site=m33.config.site.name, config=m33.source,
+                     service_args={"sim": ["--scenario", m33.source]}, services=TRACKING)
+    sup.start()
+    rows = []
+    session = client.connect(endpoint)
+    try:
+        client.live_services(session, m33.config.site.name, wait_s=30.0, need=TRACKING)
+        bus = Bus(session, Keys(m33.config.site.name), "cli", "perf")
+        key = bus.keys.cmd("mount", "heartbeat")
+        samples = []
+        for _ in range(rounds):
+            t0 = time.perf_counter()
+            bus.request(key, Command(commander=bus.src))
+            samples.append((time.perf_counter() - t0) * 1e3)
+        ms = statistics.median(samples)
+        rows.append({"what": "mount command round trip (heartbeat, via the router)", "median_ms": ms,
+                     "p99_ms": float(np.percentile(samples, 99)), "target_ms": 1.0, "ratio_to_target": ms / 1.0})
+        four = run_on_stack(session, m33, "fit", 1).summary
+        rows.append({"what": "four-hour paper-m33 session on the stack (fit)", "wall_s": four["wall_s"],
+                     "sim_s": four["sim_s"], "real_time_factor": four["sim_s"] / four["wall_s"],
+                     "target_wall_s": 60.0, "ratio_to_target": four["wall_s"] / 60.0})
+        for h in hours:
+            raw = walk.to_dict()
+            raw["scenario"]["end"] = _iso_plus(walk.t_start, h * 3600)
+            raw["target"].pop("duration_s", None)
+            from shared.scenario import from_dict
+
+            sc = from_dict(raw)
+            s = run_on_stack(session, sc, "fit", 1).summary
+            rows.append({"what": f"random-walk session of {h} h on the stack (fit)", "hours": h, "wall_s": s["wall_s"],
+                         "steps": s["steps"], "wall_s_per_hour": s["wall_s"] / h})
+    finally:
+        session.close()
+        sup.stop()
+    return rows
+
+
+def _iso_plus(t: float, seconds: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(t + seconds, dt.timezone.utc).isoformat()
+
+
+def format_perf(rows: list[dict]) -> str:
+    lines = []
+    for r in rows:
+        if "error" in r:
+            lines.append(f"{r['what']:<58} {r['error']}")
+        elif "median_ms" in r:
+            lines.append(f"{r['what']:<58} {r['median_ms']:8.3f} ms median   target {r['target_ms']} ms   "
+                         f"ratio {r['ratio_to_target']:.2f}")
+        elif "steps_per_s" in r:
+            lines.append(f"{r['what']:<58} {r['steps_per_s']:8.0f} /s         target {r['target_steps_per_s']} /s  "
+                         f"ratio {r['ratio_to_target']:.2f}")
+        elif "real_time_factor" in r:
+            lines.append(f"{r['what']:<58} {r['wall_s']:8.1f} s wall     target {r['target_wall_s']:g} s     "
+                         f"ratio {r['ratio_to_target']:.2f}  ({r['real_time_factor']:.0f}x real time)")
+        else:
+            lines.append(f"{r['what']:<58} {r['wall_s']:8.1f} s wall     {r['steps']} steps, "
+                         f"{r['wall_s_per_hour']:.1f} s per hour")
+    return "\n".join(lines)

@@ -222,10 +222,18 @@ def cmd_train(args) -> int:
 def cmd_bench(args) -> int:
     from services import bench
 
+    if args.perf:
+        from trainer_svc.perf import decision_latency, env_throughput
+
+        rows = decision_latency() + env_throughput() + env_throughput((8,), mode="assisted") + bench.perf_stack()
+        print(bench.format_perf(rows))
+        if args.json:
+            bench.write_json({"perf": rows}, args.json)
+        return 0
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else bench.PUBLIC_SCENARIOS
     policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
     result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
-                         endpoint=args.connect)
+                         endpoint=args.connect, plots=args.plots)
     print(bench.format_table(result["rows"], result["floor"]))
     if args.json:
         bench.write_json(result, args.json)
@@ -338,6 +346,9 @@ def build_parser() -> argparse.ArgumentParser:
     mode.add_argument("--stack", action="store_true", help="run each session through the distributed stack")
     bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="with --stack: a running stack")
     bn.add_argument("--json", default=None, metavar="FILE", help="write every figure as JSON")
+    bn.add_argument("--plots", default=None, metavar="DIR", help="write the PNG plots here")
+    bn.add_argument("--perf", action="store_true",
+                    help="the speed figures instead: decision latency, env steps/s, mount round trip, stack wall time")
     bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     bn.set_defaults(fn=cmd_bench)
 
