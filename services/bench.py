@@ -125,8 +125,14 @@ def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
 
 
 def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
-          progress: bool = True, endpoint: str | None = None, plots: str | None = None) -> dict:
+          progress: bool = True, endpoint: str | None = None, plots: str | None = None,
+          noise_profile: str | None = None) -> dict:
+    """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative)."""
     loaded = {name: load_scenario(_scenario_path(name)) for name in scenarios}
+    if noise_profile:
+        from shared.scenario import replace_sim
+
+        loaded = {name: replace_sim(sc, noise_profile=noise_profile) for name, sc in loaded.items()}
     jobs = [(s, p, seed) for s in scenarios for p in policies for seed in range(1, seeds + 1)]
     runs: list[Run] = []
     session = sup = None
@@ -150,6 +156,7 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
 
         pngs = [str(p) for p in write_all(runs, rows, loaded, plots)]
     return {"plots": pngs, "mode": "stack" if stack else "inprocess", "seeds": seeds,
+            "noise_profile": noise_profile or "as in each scenario",
             "machine": f"{platform.node()} {platform.machine()} {platform.python_version()}",
             "floor": floors(loaded), "rows": rows,
             "runs": [{"scenario": r.scenario, "policy": r.policy, "seed": r.seed, **r.summary} for r in runs]}

@@ -233,7 +233,7 @@ def cmd_bench(args) -> int:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else bench.PUBLIC_SCENARIOS
     policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
     result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
-                         endpoint=args.connect, plots=args.plots)
+                         endpoint=args.connect, plots=args.plots, noise_profile=args.noise_profile)
     print(bench.format_table(result["rows"], result["floor"]))
     if args.json:
         bench.write_json(result, args.json)
@@ -347,6 +347,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="with --stack: a running stack")
     bn.add_argument("--json", default=None, metavar="FILE", help="write every figure as JSON")
     bn.add_argument("--plots", default=None, metavar="DIR", help="write the PNG plots here")
+    bn.add_argument("--noise-profile", default=None, choices=("paper-additive", "paper-multiplicative"),
+                    help="run every scenario in this noise profile (default: each scenario's own)")
     bn.add_argument("--perf", action="store_true",
                     help="the speed figures instead: decision latency, env steps/s, mount round trip, stack wall time")
     bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
