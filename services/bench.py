@@ -17,7 +17,7 @@ from shared.scenario import Scenario, load_scenario
 
 PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
 POLICIES = ("fit", "rl", "rl-paper", "program", "steptrack")
-# The paper's published figures (NOTES.md, "Results"), shown beside the rows they match.
+# The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
          ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}
 
@@ -101,8 +101,10 @@ def floors(scenarios: dict[str, Scenario]) -> dict[str, dict]:
     out = {}
     for name, sc in scenarios.items():
         s = sc.config.sim
-        out[name] = error_floor(s.pointing_error if s.noise_profile == "paper-additive" else float("nan"),
-                                sc.agent.scan_radius_deg, s.snr_acc, s.beamwidth_deg)
+        f = error_floor(s.pointing_error, sc.agent.scan_radius_deg, s.snr_acc, s.beamwidth_deg)
+        if s.noise_profile != "paper-additive":
+            f["jitter_mae_deg"] = None  # the multiplicative jitter depends on the angles: no single figure
+        out[name] = f
     return out
 
 
@@ -128,12 +130,13 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
           progress: bool = True, endpoint: str | None = None, plots: str | None = None,
           noise_profile: str | None = None) -> dict:
     """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative)."""
-    loaded = {name: load_scenario(_scenario_path(name)) for name in scenarios}
+    # Keyed by the scenario's own name (an argument may be a file path), as the rows are.
+    loaded = {sc.name: sc for sc in (load_scenario(_scenario_path(arg)) for arg in scenarios)}
     if noise_profile:
         from shared.scenario import replace_sim
 
         loaded = {name: replace_sim(sc, noise_profile=noise_profile) for name, sc in loaded.items()}
-    jobs = [(s, p, seed) for s in scenarios for p in policies for seed in range(1, seeds + 1)]
+    jobs = [(s, p, seed) for s in loaded for p in policies for seed in range(1, seeds + 1)]
     runs: list[Run] = []
     session = sup = None
     if stack:

@@ -33,13 +33,15 @@ UNIFORM_SQUARE_MEAN_RADIUS = 0.7652  # E|d| for d uniform on a square of half si
 
 def error_floor(pointing_error_deg: float, scan_radius_deg: float, snr_acc: float = 0.95,
                 beamwidth_deg: float = 2.0) -> dict:
-    """What no tracker in this model can beat, and what one step's scan can tell.
+    """Estimates of the error floor: what perfect knowledge scores, and what one step's scan can tell.
 
     jitter: the controller puts the dish U(-a, a) off per axis (paper-additive), so even a perfect
-        estimate scores E|d| = 0.7652 a (X/Y; on the sky the Y part shrinks by cos X);
+        estimate scores E|d| = 0.7652 a in X/Y (on the sky the Y part shrinks by cos X, so a
+        perfect tracker scores a little less: program on paper-m33 reaches 0.0062);
     per-step estimate: a log-domain fit of three points at radius r on a Gaussian beam with the
         measuring factor U(snr_acc, 1) locates the centre to a mean radial error of
-        sqrt(pi/2) * sd_ln / (2 k r sqrt(1.5)), k = 4 ln2 / BW^2 (0.0109 deg at r = 1 deg).
+        sqrt(pi/2) * sd_ln / (2 k r sqrt(1.5)), k = 4 ln2 / BW^2 (0.0109 deg at r = 1 deg); a
+        tracker that averages over steps (a Kalman filter) does better than one step.
     """
     sd_ln = (1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2)
     k = 4 * math.log(2) / beamwidth_deg**2
