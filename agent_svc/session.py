@@ -8,7 +8,6 @@ hardware reports the move arrived or the dwell measured.
 
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
