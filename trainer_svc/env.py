@@ -122,7 +122,7 @@ class TrackBatch:
         self.kind[idx] = rng.choice(len(KINDS), size=m, p=w / w.sum())
         lat = c.site.lat_deg
         # Sidereal: a declination and hour angle where the source stays high for the episode.
-        for k, i in enumerate(idx):
+        for i in idx:
             for _ in range(100):
                 dec = rng.uniform(-60.0, 80.0)
                 ha = rng.uniform(-90.0, 60.0)
