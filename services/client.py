@@ -65,7 +65,6 @@ def live_services(session, site: str, wait_s: float = 1.0, need: tuple[str, ...]
 
 
 def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceState]:
-    bus = Bus(session, keymod.Keys(site), "cli", f"status-{new_id()[:6]}")
     out = []
     for r in session.get(keymod.Keys(site).state_all(), timeout=timeout):
         if r.ok is None:
@@ -78,7 +77,6 @@ def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceStat
             continue
         if isinstance(msg, ServiceState):
             out.append(msg)
-    bus.close()
     return sorted(out, key=lambda s: s.service)
 
 

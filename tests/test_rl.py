@@ -19,7 +19,6 @@ from conftest import scenario_file  # noqa: E402
 from sdr_svc.estimator import estimate_snr, simulated_estimate  # noqa: E402
 from shared.observation import PAPER_OBSERVATION  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
-from sim_svc.local import run_inprocess  # noqa: E402
 from trainer_svc.env import EnvConfig, TrackBatch, eq4_reward  # noqa: E402
 from trainer_svc.gym_env import ENV_ID, TrackEnv, TrackVecEnv  # noqa: E402
 from trainer_svc.networks import count_parameters, paper_policy_kwargs  # noqa: E402
@@ -150,7 +149,6 @@ def test_a_learned_policy_runs_a_session_through_the_same_loop(tmp_path):
     result = TrackingSession(sc, pol, LocalTelescope(World(sc, speed=0.0), sc)).run()
     assert result.phase == "DONE" and len(result.steps) > 5
     assert all(s.error_deg is not None for s in result.steps)
-    assert run_inprocess  # the same loop the classical policies use
 
 
 ASSISTED = EnvConfig(mode="assisted", kind_weights=(0.5, 0.5, 0.0, 0.0), sigma_v_range=(0.002, 0.01),
