@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.metrics import error_floor, error_stats, mean_db, on_source_efficiency
+from shared.metrics import error_floor, error_stats, mean_db
 from shared.paths import SCENARIOS
 from shared.scenario import Scenario, load_scenario
 
@@ -31,36 +31,11 @@ class Run:
     steps: list  # AgentStep records
 
 
-def _gain_recorder(world, telescope):
-    """Record the true beam gain of every dwell (scans and aims) of an in-process session."""
-    gains: list[float] = []
-    dwell = telescope.dwell
-
-    def recording(duration_s, label):
-        m = dwell(duration_s, label)
-        if label in ("scan", "aim"):
-            gains.append(world.truth(0.5 * (m.t_start + m.t_end)).gain)
-        return m
-
-    telescope.dwell = recording
-    return gains
-
-
 def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
-    from agent_svc.policies import policy_for
-    from agent_svc.session import TrackingSession
-    from sim_svc.local import LocalTelescope
-    from sim_svc.world import World
+    from sim_svc import local
 
-    sc = scenario.with_seed(seed)
-    world = World(sc, speed=0.0)
-    tel = LocalTelescope(world, sc)
-    gains = _gain_recorder(world, tel)
-    wall0 = time.perf_counter()
-    result = TrackingSession(sc, policy_for(policy, sc), tel, f"bench-{sc.name}-{policy}-{seed}").run()
-    summary = result.summary(sc, policy, seed, time.perf_counter() - wall0)
-    summary["on_source_efficiency"] = on_source_efficiency(gains)
-    return Run(sc.name, policy, seed, summary, result.steps)
+    summary = local.run_inprocess(scenario, policy, seed, session_id=f"bench-{scenario.name}-{policy}-{seed}")
+    return Run(scenario.name, policy, seed, summary, summary.pop("_result").steps)
 
 
 def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:

@@ -25,6 +25,7 @@ class LocalTelescope:
         self.measured = self.commanded
         r = scenario.config.receiver
         self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
+        self.gains: list[float] = []  # the true beam gain of every scan and aim dwell (on-source efficiency)
 
     def _move(self, x: float, y: float, is_stow: bool = False) -> Arrival:
         try:
@@ -47,6 +48,8 @@ class LocalTelescope:
     def dwell(self, duration_s, label) -> Measurement:
         block = self.world.iq(duration_s)
         est = self.estimator(block.iq, block.carrier_bin)
+        if label in ("scan", "aim"):
+            self.gains.append(self.world.truth(0.5 * (block.t_start + block.t_end)).gain)
         return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end)
 
     def ephemeris(self, t) -> Ephemeris:
@@ -59,17 +62,21 @@ class LocalTelescope:
         return s.target_x_deg, s.target_y_deg, s.error_deg
 
 
-def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None, on_step=None) -> dict:
-    """One session entirely in this process; returns the same summary as a stack run."""
+def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None, on_step=None,
+                  session_id: str = "inprocess") -> dict:
+    """One session entirely in this process; returns the same summary as a stack run, plus the
+    on-source efficiency and the session's result (under "_result")."""
     import time
 
     from agent_svc.policies import policy_for
     from agent_svc.session import TrackingSession
+    from shared.metrics import on_source_efficiency
 
     scenario = scenario.with_seed(seed)
     world = World(scenario, speed=0.0)
     policy = policy_for(policy_name, scenario)
+    telescope = LocalTelescope(world, scenario)
     wall0 = time.perf_counter()
-    session = TrackingSession(scenario, policy, LocalTelescope(world, scenario), "inprocess", on_step)
-    result = session.run()
-    return result.summary(scenario, policy_name, scenario.seed, time.perf_counter() - wall0) | {"_result": result}
+    result = TrackingSession(scenario, policy, telescope, session_id, on_step).run()
+    summary = result.summary(scenario, policy_name, scenario.seed, time.perf_counter() - wall0)
+    return summary | {"on_source_efficiency": on_source_efficiency(telescope.gains), "_result": result}
