@@ -44,6 +44,7 @@ COPY ephemeris_svc/ ephemeris_svc/
 COPY agent_svc/ agent_svc/
 COPY sim_svc/ sim_svc/
 COPY trainer_svc/ trainer_svc/
+COPY viewer_svc/ viewer_svc/
 COPY models/ models/
 COPY scenarios/ scenarios/
 RUN pip install --no-deps -e . \

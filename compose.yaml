@@ -11,11 +11,13 @@
 #   BEAMLOCK_ROUTER_PORT  host port the router is published on      (default 7447)
 #   BEAMLOCK_IMAGE        the image, e.g. from your registry        (default beamlock:latest)
 #   BEAMLOCK_LOG          log level of the services                 (default INFO)
+#   BEAMLOCK_VIEWER_PORT  port of the viewer's page, published too   (default 8080)
+#   BEAMLOCK_VIEWER_HOST  address the page binds in its container    (default 0.0.0.0)
 #
 # Profiles are the host roles of DESIGN.md section 7; every service is also
 # in `all`:
 #
-#   control   router, agent, ephemeris     (the router lives with the control role)
+#   control   router, agent, ephemeris, viewer   (the router lives with the control role)
 #   dish      mount                        (next to the mount's hardware)
 #   receiver  sdr                          (next to the SDR)
 #   sim       sim                          (the simulated hardware and sky, instead of dish hardware)
@@ -171,6 +173,18 @@ services:
     healthcheck:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
+
+  viewer:
+    # The operator's 3D page; open http://<control-host>:8080/ (a closed network only: no login).
+    <<: *beamlock
+    profiles: [control, all]
+    command: ["python", "-m", "viewer_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}",
+              "--host", "${BEAMLOCK_VIEWER_HOST:-0.0.0.0}", "--http-port", "${BEAMLOCK_VIEWER_PORT:-8080}"]
+    ports:
+      - "${BEAMLOCK_VIEWER_PORT:-8080}:${BEAMLOCK_VIEWER_PORT:-8080}/tcp"
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "viewer"]
 
 volumes:
   sessions:

@@ -91,7 +91,8 @@ class AgentService:
         self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path),
                                         name="agent-session", daemon=True)
         self.status = AgentStatus(session_id=sid, phase="IDLE", policy=msg.policy, t=scenario.t_start, step=0,
-                                  error_deg=None, snr_db=None, message="starting")
+                                  error_deg=None, snr_db=None, message="starting", scenario=scenario.name,
+                                  target=scenario.target)
         self._thread.start()
         return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)})
 

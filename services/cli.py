@@ -22,15 +22,18 @@ def _client():
     return client
 
 
-def _start_stack(args, endpoint: str, scenario_path: str, site: str) -> Supervisor:
+def _start_stack(args, endpoint: str, scenario_path: str, site: str,
+                 services: tuple[str, ...] = STACK) -> Supervisor:
     """Router and services as children, supervised in the background.  Every service reads the
     configuration file, or else the scenario file itself (its [site], [mount], [receiver] and
     [sim] sections), so the run is what the scenario says."""
-    service_args = {"sim": ["--scenario", scenario_path]}
+    service_args = {"sim": ["--scenario", scenario_path],
+                    "viewer": ["--scenario", scenario_path, "--host", getattr(args, "viewer_host", "127.0.0.1"),
+                               "--http-port", str(getattr(args, "viewer_port", 8080))]}
     if getattr(args, "speed", None) is not None:
         service_args["sim"].extend(["--speed", str(args.speed)])
     sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
-                     service_args=service_args, log_dir=Path(args.log_dir))
+                     service_args=service_args, log_dir=Path(args.log_dir), services=services)
     sup.start()
     sup.watch(lambda event: print(f"beamlock: {event}", file=sys.stderr))
     return sup
@@ -53,8 +56,9 @@ def cmd_up(args) -> int:
 
     scenario = load_scenario(args.scenario, args.seed)
     site = load_config(args.config).site.name if args.config else scenario.config.site.name
-    sup = _start_stack(args, endpoint, args.scenario, site)
-    print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(STACK)}; logs in {args.log_dir}/",
+    services = tuple(s for s in STACK if s != "viewer" or not args.no_viewer)
+    sup = _start_stack(args, endpoint, args.scenario, site, services)
+    print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}; logs in {args.log_dir}/",
           file=sys.stderr)
     session = None
     try:
@@ -62,6 +66,8 @@ def cmd_up(args) -> int:
         _wait_stack(session, site, 30.0)
         print("beamlock: all services alive (beamlock status / beamlock echo 'beamlock/**' in another shell)",
               file=sys.stderr)
+        if "viewer" in services:
+            print(f"beamlock: viewer on {client.viewer_url(session, site, 30.0)}", file=sys.stderr)
         if not args.no_track:
             print(f"beamlock: tracking {scenario.name} with {args.policy} (seed {scenario.seed})", file=sys.stderr)
             summary = client.run_track(session, scenario, args.policy, scenario.seed)
@@ -105,7 +111,8 @@ def cmd_track(args) -> int:
             raise client.ClientError(f"no router at {endpoint}")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         print(f"beamlock: no stack running; starting one on {endpoint}", file=sys.stderr)
-        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name)
+        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name,
+                           tuple(s for s in STACK if s != "viewer"))
     session = client.connect(endpoint)
     try:
         _wait_stack(session, scenario.config.site.name, 30.0)
@@ -120,6 +127,21 @@ def cmd_track(args) -> int:
     else:
         print(_summary_text(summary))
     return 0 if summary.get("phase") == "DONE" else 1
+
+
+def cmd_viewer(args) -> int:
+    """The viewer in this process, on a stack running here or elsewhere."""
+    from viewer_svc.__main__ import main as viewer_main
+
+    endpoint = args.connect or DEFAULT_ENDPOINT
+    host, port = parse_endpoint(endpoint)
+    if not port_open(host, port):
+        raise RuntimeError(f"no router at {endpoint}; start a stack with `beamlock up` or give --connect")
+    argv = ["--connect", endpoint, "--site", args.site, "--scenario", args.scenario, "--host", args.host,
+            "--http-port", str(args.port), "--rate", str(args.rate)]
+    print(f"beamlock: viewer of {endpoint} (site {args.site}) on http://{args.host}:{args.port}/ "
+          "(the next free port if that one is taken; its log says which)", file=sys.stderr)
+    return viewer_main(argv)
 
 
 def cmd_status(args) -> int:
@@ -292,7 +314,19 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--no-track", action="store_true", help="start the services only")
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
     up.add_argument("--log-dir", default=".beamlock/logs")
+    up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
+    up.add_argument("--viewer-host", default="127.0.0.1", help="address of the 3D page (0.0.0.0 to expose it)")
+    up.add_argument("--viewer-port", type=int, default=8080, help="port of the 3D page (0: a free one)")
     up.set_defaults(fn=cmd_up)
+
+    vw = sub.add_parser("viewer", help="the 3D page (viser) of a running stack, here or elsewhere")
+    common(vw)
+    vw.add_argument("--scenario", default=str(DEFAULT_SCENARIO),
+                    help="the scenario the page's Start button runs; must match the stack's configuration")
+    vw.add_argument("--host", default="127.0.0.1", help="address the page is served on (0.0.0.0 to expose it)")
+    vw.add_argument("--port", type=int, default=8080, help="port of the page")
+    vw.add_argument("--rate", type=float, default=4.0, help="page updates per second")
+    vw.set_defaults(fn=cmd_viewer)
 
     tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")
     tr.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",

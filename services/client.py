@@ -80,6 +80,17 @@ def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceStat
     return sorted(out, key=lambda s: s.service)
 
 
+def viewer_url(session, site: str, timeout_s: float = 10.0) -> str:
+    """The page address the viewer reports in its state."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for st in service_states(session, site):
+            if st.service == "viewer" and st.state.get("url"):
+                return st.state["url"]
+        time.sleep(0.2)
+    raise ClientError(f"the viewer did not report its address within {timeout_s:g} s")
+
+
 def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
     t = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(st.t + utc_offset_h * 3600))
     err = f"{st.error_deg:.4f} deg" if st.error_deg is not None else "-"

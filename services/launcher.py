@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer")
+STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer")
 TRACKING = ("sim", "mount", "sdr", "ephemeris", "agent")  # what a session needs; the trainer is optional
 MAX_RESTARTS = 5
 

@@ -292,6 +292,8 @@ class AgentStatus(Message):
     snr_db: float | None
     message: str = spec(default="")
     summary: dict = spec(default={})
+    scenario: str = spec(default="", doc="the session's scenario name")
+    target: dict = spec(default={}, doc="the session's target spec (shared.targets), for viewers")
 
 
 def body_of(obj: Any) -> dict:

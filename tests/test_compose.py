@@ -32,7 +32,7 @@ ROUTER_CONF = ROOT / "deploy" / "router.json5"
 ZENOH_VERSION = "1.10.2"
 # DESIGN.md section 7: the host roles and what runs on each.
 ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control",
-         "trainer": "trainer"}
+         "trainer": "trainer", "viewer": "control"}
 SERVICES = tuple(ROLES)
 
 HEALTH_TIMEOUT_S = 30.0
@@ -145,8 +145,14 @@ def test_service_definition(compose, service):
     assert svc.get("restart") == "unless-stopped"
     deps = svc.get("depends_on")
     assert deps and "router" in deps, deps
-    assert svc["command"] == ["python", "-m", f"{service}_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
-                              "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    assert svc["command"][:7] == ["python", "-m", f"{service}_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
+                                  "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    if service == "viewer":  # its page binds every address of its container, on the port compose publishes
+        assert svc["command"][7:] == ["--host", "${BEAMLOCK_VIEWER_HOST:-0.0.0.0}", "--http-port",
+                                      "${BEAMLOCK_VIEWER_PORT:-8080}"]
+        assert svc["ports"] == ["${BEAMLOCK_VIEWER_PORT:-8080}:${BEAMLOCK_VIEWER_PORT:-8080}/tcp"]
+    else:
+        assert len(svc["command"]) == 7
     test = svc["healthcheck"]["test"]
     assert test[0] == "CMD" and test[1] == "python", test
     for key in ("interval", "timeout", "retries"):
@@ -167,7 +173,7 @@ def test_profiles_follow_the_host_roles(compose):
     assert enabled("trainer") == {"trainer"}
     assert enabled("dish") == {"mount"}
     assert enabled("receiver") == {"sdr"}
-    assert enabled("control") == {"router", "agent", "ephemeris"}
+    assert enabled("control") == {"router", "agent", "ephemeris", "viewer"}
     assert enabled("router") == {"router"}
     # Where the router is not enabled (a dish or receiver host) the dependency must not be required.
     for service in SERVICES:
@@ -223,7 +229,9 @@ def _container_env(compose, service: str, endpoint: str) -> dict[str, str]:
 def _argv(compose, service: str, what: str, endpoint: str) -> list[str]:
     """The service's command or health check, interpolated, with this Python for `python`."""
     raw = compose["services"][service]["command"] if what == "command" else compose["services"][service]["healthcheck"]["test"][1:]
-    argv = interpolate(raw, {"BEAMLOCK_ROUTER": endpoint, "BEAMLOCK_SITE": SITE})
+    # Here the viewer's page binds loopback on a free port instead of every address on 8080.
+    argv = interpolate(raw, {"BEAMLOCK_ROUTER": endpoint, "BEAMLOCK_SITE": SITE, "BEAMLOCK_VIEWER_HOST": "127.0.0.1",
+                             "BEAMLOCK_VIEWER_PORT": str(free_port())})
     assert argv[0] == "python", argv
     return [sys.executable, *argv[1:]]
 

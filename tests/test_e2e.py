@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 import os
 import signal
 import subprocess
 import sys
+import urllib.request
 
 import pytest
 
@@ -83,7 +85,7 @@ def up(tmp_path, short_scenario):
     env = dict(os.environ, BEAMLOCK_SITE=SITE)
     log = (tmp_path / "up.log").open("w")
     proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--no-track", "--port", str(port),
-                             "--scenario", str(short_scenario), "--log-dir", str(tmp_path / "logs")],
+                             "--scenario", str(short_scenario), "--log-dir", str(tmp_path / "logs"), "--viewer-port", "0"],
                             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     endpoint = f"tcp/127.0.0.1:{port}"
     wait_until(lambda: port_open("127.0.0.1", port), 30, "the launcher's router")
@@ -106,13 +108,18 @@ def _children(pid: int) -> list[int]:
 
 def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     proc, endpoint, env, tmp_path = up
-    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 6 and r, 40,
-                      "six live services")
-    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent", "trainer"}
+    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 7 and r, 40,
+                      "seven live services")
+    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer"}
     assert all(r["pid"] != "?" and r["host"] for r in rows)
     assert beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "mount", env=env).returncode == 0
-    missing = beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "viewer", env=env, check=False)
-    assert missing.returncode == 1 and "viewer is not alive" in missing.stdout
+    missing = beamlock("status", "--connect", endpoint, "--site", "elsewhere", "--service", "mount", env=env,
+                       check=False)
+    assert missing.returncode == 1 and "no beamlock services alive on site elsewhere" in missing.stdout
+    # `up` prints the page's address, and the page answers there.
+    url = wait_until(lambda: re.search(r"viewer on (http://127\.0\.0\.1:\d+/)", (tmp_path / "up.log").read_text()),
+                     30, "the viewer's address").group(1)
+    assert "<html" in urllib.request.urlopen(url, timeout=10).read(2000).decode(errors="replace").lower()
 
     # echo shows live, decoded messages while a session runs.
     echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
@@ -140,7 +147,7 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
 
     # Ctrl-C stops everything: the launcher exits and leaves no children behind.
     children = _children(proc.pid)
-    assert len(children) == 7  # router + six services
+    assert len(children) == 8  # router + seven services
     proc.send_signal(signal.SIGINT)
     assert proc.wait(30) == 0
     for pid in children:
@@ -150,7 +157,7 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
 
 def test_killed_launcher_leaves_no_orphans(up):
     proc, endpoint, env, tmp_path = up
-    wait_until(lambda: len(_children(proc.pid)) == 7, 30, "seven children")
+    wait_until(lambda: len(_children(proc.pid)) == 8, 30, "eight children")
     children = _children(proc.pid)
     proc.kill()
     proc.wait()

@@ -1,0 +1,89 @@
+"""The page's control panel: session controls, readouts, the colour bar, live plots and the
+services' liveliness."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+from viser import uplot
+
+from viewer_svc.control import POLICIES, Controller
+from viewer_svc.geometry import ColourScale
+from viewer_svc.model import Snapshot, alive_markdown, readouts, readouts_markdown
+
+EXPECTED = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer")
+PLOT_PERIOD_S = 1.0
+
+
+def _plot(gui, title: str, label: str, stroke: str):
+    return gui.add_uplot(
+        data=(np.zeros(1), np.zeros(1)),
+        series=(uplot.Series(label="hours"), uplot.Series(label=label, stroke=stroke, width=1.5)),
+        title=title, aspect=2.2,
+        scales={"x": uplot.Scale(time=False, auto=True), "y": uplot.Scale(auto=True)},
+        legend=uplot.Legend(show=False))
+
+
+class Panel:
+    def __init__(self, server, controller: Controller, initial_target: str, colours: ColourScale,
+                 utc_offset_h: float, policy: str = "fit"):
+        gui = server.gui
+        self.controller = controller
+        self.colours = colours
+        self.utc_offset_h = utc_offset_h
+        self._lock = threading.Lock()
+        self._notice = ("", True)
+        self._shown: dict[str, object] = {}
+        gui.configure_theme(show_share_button=False, control_width="large", show_logo=False,
+                            control_layout="fixed")
+        with gui.add_folder("Session"):
+            self.target = gui.add_dropdown("Target", tuple(controller.options), initial_value=initial_target,
+                                           hint="choosing a target starts tracking it")
+            self.policy = gui.add_dropdown("Policy", POLICIES, initial_value=policy)
+            self.start = gui.add_button("Start", color="green", hint="(re)start tracking the target")
+            self.stop = gui.add_button("Stop", color="red", hint="stop the agent's session")
+            self.stow = gui.add_button("Stow", color="gray", hint="stop the session and stow the dish")
+            self.notice_md = gui.add_markdown("")
+        with gui.add_folder("Readouts"):
+            self.readouts_md = gui.add_markdown("")
+        with gui.add_folder("SNR map colours"):
+            self.bar = gui.add_image(colours.bar(), label="SNR")
+            self.bar_md = gui.add_markdown("")
+        with gui.add_folder("Live plots"):
+            self.snr_plot = _plot(gui, "aim SNR (dB)", "SNR dB", "#1f77b4")
+            self.err_plot = _plot(gui, "pointing error (deg)", "error deg", "#d62728")
+        with gui.add_folder("Services"):
+            self.alive_md = gui.add_markdown("")
+        self.start.on_click(lambda _: controller.start(self.target.value, self.policy.value))
+        self.stop.on_click(lambda _: controller.stop())
+        self.stow.on_click(lambda _: controller.stow())
+        self.target.on_update(lambda _: controller.start(self.target.value, self.policy.value))
+        self._plot_seen = -1
+        self._plot_t = 0.0
+
+    def notify(self, text: str, ok: bool) -> None:
+        """A command's outcome (called from the controller's worker)."""
+        with self._lock:
+            self._notice = (text, ok)
+
+    def _set(self, handle, key: str, value) -> None:
+        if self._shown.get(key) != value:
+            self._shown[key] = value
+            handle.content = value
+
+    def update(self, snap: Snapshot, now: float) -> None:
+        with self._lock:
+            text, ok = self._notice
+        self._set(self.notice_md, "notice", f"**{'OK' if ok else 'REJECTED'}** {text}" if text else "")
+        self._set(self.readouts_md, "readouts", readouts_markdown(readouts(snap, self.utc_offset_h)))
+        self._set(self.bar_md, "bar", f"{self.colours.lo:g} dB (left) to {self.colours.hi:g} dB (right); "
+                                      f"{snap.dwell_snr.size} dwells")
+        self._set(self.alive_md, "alive", alive_markdown(snap.alive, EXPECTED))
+        if snap.plot_version != self._plot_seen and now - self._plot_t >= PLOT_PERIOD_S and snap.plot_t_h.size:
+            self._plot_seen, self._plot_t = snap.plot_version, now
+            t = snap.plot_t_h
+            self.snr_plot.data = (t, snap.plot_snr)
+            ok_err = np.isfinite(snap.plot_err)
+            if ok_err.any():
+                self.err_plot.data = (t[ok_err], snap.plot_err[ok_err])

@@ -1,0 +1,149 @@
+"""viewer_svc on the bus: subscribes to the mount's state and the agent's steps and status,
+follows the services' liveliness, asks the ephemeris for the track ahead, and draws it all
+on a viser page at a fixed rate."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+
+from services.bus import BusError, Worker
+from services.runtime import ServiceRuntime
+from shared import keys as keymod
+from shared.messages import AgentStatus, AgentStep, MountState, Position, PositionQuery
+from shared.config import to_dict
+from shared.scenario import load_scenario
+from viewer_svc.control import Controller, initial_target
+from viewer_svc.geometry import ColourScale
+from viewer_svc.model import ViewerModel
+from viewer_svc.panel import Panel
+from viewer_svc.scene import Scene
+
+log = logging.getLogger(__name__)
+TRACK_HORIZON_S = 3600.0  # the predicted track: the ephemeris for the next hour
+TRACK_POINTS = 61
+
+
+class ViewerService:
+    def __init__(self, rt: ServiceRuntime, config, scenario_path: str, host: str, port: int, rate_hz: float,
+                 environment_map: bool = False):
+        import viser
+
+        self.rt = rt
+        self.base = load_scenario(scenario_path)
+        self.model = ViewerModel()
+        self.period = 1.0 / max(rate_hz, 0.1)
+        self.server = viser.ViserServer(host=host, port=port, label="beamlock", verbose=False)
+        self.host = host
+        self.port = self.server.get_port()
+        # The default environment map costs software renderers seconds per frame; plain lights do.
+        self.server.scene.configure_environment_map(hdri="warehouse" if environment_map else None)
+        self.colours = ColourScale()
+        beamwidth = self.base.config.sim.beamwidth_deg
+        self.scene = Scene(self.server, beamwidth, self.colours, board_half_deg=max(3.0, 1.5 * beamwidth))
+        self.controller = Controller(rt.bus, self.base, self._notify)
+        self.panel = Panel(self.server, self.controller, initial_target(self.base), self.colours,
+                           self.base.config.site.utc_offset_hours)
+        self.eph_worker = Worker("viewer-ephemeris")
+        self._track_pending = threading.Event()
+        self._stop = threading.Event()
+        k, bus = rt.keys, rt.bus
+        bus.subscribe(k.tm("mount", "state"), lambda key, env, m: self.model.on_mount(m), rt.worker, MountState)
+        bus.subscribe(k.tm("agent", "step"), lambda key, env, m: self.model.on_step(m), rt.worker, AgentStep)
+        bus.subscribe(k.tm("agent", "status"), self._on_status, rt.worker, AgentStatus)
+        self._alive_sub = rt.session.liveliness().declare_subscriber(k.alive_all(), self._on_alive, history=True)
+        self._prime()
+        self._thread = threading.Thread(target=self._render_loop, name="viewer-render", daemon=True)
+        self._thread.start()
+        log.info("viewer on %s (%.3g Hz)", self.url, rate_hz)
+
+    @property
+    def url(self) -> str:
+        return f"http://{self.host}:{self.port}/"
+
+    # --- inputs ------------------------------------------------------------------------------
+    def _notify(self, text: str, ok: bool) -> None:
+        self.panel.notify(text, ok)
+
+    def _on_status(self, key, env, msg: AgentStatus) -> None:
+        if self.model.on_status(msg):
+            self._request_track()
+
+    def _on_alive(self, sample) -> None:
+        import zenoh
+
+        try:
+            p = keymod.parse(str(sample.key_expr))
+        except keymod.KeyError_:
+            return
+        self.model.on_alive(p.service, p.name, sample.kind != zenoh.SampleKind.DELETE)
+
+    def _prime(self) -> None:
+        """What is already there when the viewer starts: the agent's current session, if any."""
+        def ask():
+            for service, apply in (("agent", lambda st: self._on_status(None, None, AgentStatus(**st))),):
+                try:
+                    reply = self.rt.bus.request(self.rt.keys.state(service), timeout=3.0)
+                    apply(reply.state)
+                except (BusError, AttributeError, TypeError, ValueError) as exc:
+                    log.info("no %s state yet (%s)", service, exc)
+        self.eph_worker.submit(ask)
+
+    def _request_track(self) -> None:
+        if self._track_pending.is_set():
+            return
+        self._track_pending.set()
+        self.eph_worker.submit(self._fetch_track)
+
+    def _fetch_track(self) -> None:
+        try:
+            with self.model.lock:
+                target, t = dict(self.model.target), self.model.sim_time()
+            if not target or t is None:
+                return
+            times = list(np.linspace(t, t + TRACK_HORIZON_S, TRACK_POINTS))
+            pos = self.rt.bus.request(self.rt.keys.query("ephemeris", "position"),
+                                      PositionQuery(target=target, times=times,
+                                                    site=to_dict(self.base.config.site)), timeout=10.0)
+            if isinstance(pos, Position):
+                self.model.on_track(target, pos)
+            else:
+                log.warning("ephemeris: %s", getattr(pos, "reason", pos))
+        except BusError as exc:
+            log.warning("no predicted track: %s", exc)
+        finally:
+            self._track_pending.clear()
+
+    # --- output ------------------------------------------------------------------------------
+    def _render_loop(self) -> None:
+        while not self._stop.wait(self.period):
+            try:
+                if self.model.track_needs_refresh(TRACK_HORIZON_S):
+                    self._request_track()
+                snap = self.model.snapshot()
+                with self.server.atomic():
+                    self.scene.update(snap)
+                    self.panel.update(snap, time.monotonic())
+            except Exception:  # a drawing bug must not end the page
+                log.exception("viewer frame failed")
+
+    def state(self) -> dict:
+        return {"url": self.url, "host": self.host, "port": self.port,
+                "clients": len(self.server.get_clients()), "session_id": self.model.session_id,
+                "scenario": self.base.name}
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+        self._alive_sub.undeclare()
+        self.controller.close()
+        self.eph_worker.close()
+        self.server.stop()
+
+
+def build(rt: ServiceRuntime, config) -> ViewerService:
+    a = rt.args
+    return ViewerService(rt, config, a.scenario, a.host, a.http_port, a.rate, a.environment_map)
