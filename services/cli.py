@@ -139,8 +139,8 @@ def cmd_viewer(args) -> int:
         raise RuntimeError(f"no router at {endpoint}; start a stack with `beamlock up` or give --connect")
     argv = ["--connect", endpoint, "--site", args.site, "--scenario", args.scenario, "--host", args.host,
             "--http-port", str(args.port), "--rate", str(args.rate)]
-    print(f"beamlock: viewer of {endpoint} (site {args.site}) on http://{args.host}:{args.port}/ "
-          "(the next free port if that one is taken; its log says which)", file=sys.stderr)
+    print(f"beamlock: viewer of {endpoint} (site {args.site}); its address follows (`viewer on ...`)",
+          file=sys.stderr)
     return viewer_main(argv)
 
 

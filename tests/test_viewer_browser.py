@@ -17,8 +17,8 @@ from urllib.parse import urlparse
 
 import numpy as np
 import pytest
-
 from conftest import ROOT, SITE, Bench, Collector, scenario_file, wait_until
+
 from shared.keys import Keys
 from viewer_svc.geometry import ColourScale
 
@@ -196,3 +196,28 @@ def test_nothing_on_the_page_came_from_the_internet(stack, page):
     outside = [u for u in page.requests if urlparse(u).scheme in ("http", "https", "ws", "wss")
                and urlparse(u).netloc != origin]
     assert not outside, outside
+
+
+def test_a_refused_start_is_reported_with_the_stacks_reason(stack, tmp_path):
+    """The viewer's Start runs the CLI's checks: a scenario the stack was not started with is refused."""
+    from services.bus import Bus
+    from shared.scenario import load_scenario
+    from viewer_svc.control import Controller
+
+    b, session, url = stack
+    other = load_scenario(scenario_file(tmp_path, site={"elevation_limit_deg": 5.0}))
+    seen = []
+    bus = Bus(session, Keys(SITE), "viewer", "refusal-test")
+    ctl = Controller(bus, other, lambda text, ok: seen.append((text, ok)))
+    try:
+        before = ctl.agent_phase()
+        ctl.start("M33", "fit")
+        wait_until(lambda: seen, 30, "the start's outcome")
+        after = ctl.agent_phase()
+    finally:
+        ctl.close()
+        bus.close()
+    text, ok = seen[0]
+    assert not ok and text.startswith("start rejected") and "elevation_limit_deg" in text
+    assert after == before  # the refused start left the running session (Cyg A, above) alone
+    assert before[1] in ("ACQUIRE", "TRACK")

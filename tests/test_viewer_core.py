@@ -4,15 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import ROOT
 
 from shared import coords
 from shared.messages import AgentStatus, AgentStep, MountState, Position
 from shared.scenario import load_scenario
 from viewer_svc import geometry as g
 from viewer_svc.control import POLICIES, initial_target, target_options, with_target
-from viewer_svc.model import MAX_DWELLS, MAX_PLOT_POINTS, ViewerModel, alive_markdown, readouts, readouts_markdown
-
-from conftest import ROOT
+from viewer_svc.model import (
+    MAX_DWELLS,
+    MAX_PLOT_POINTS,
+    ViewerModel,
+    alive_markdown,
+    readouts,
+    readouts_markdown,
+)
 
 
 @pytest.mark.parametrize("x, y", [(0.0, 0.0), (30.0, 0.0), (0.0, 45.0), (21.83, -16.29), (-60.0, 70.0)])

@@ -12,7 +12,7 @@ import time
 from typing import Callable
 
 from services.bus import Bus, BusError, Worker
-from services.client import ClientError, start_track
+from services.client import ClientError, check_stack_config, start_track
 from services.runtime import new_id
 from shared.astro import CATALOGUE
 from shared.config import ConfigError
@@ -112,6 +112,7 @@ class Controller:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
         scenario = with_target(self.base, self.options[target])
+        check_stack_config(self.bus, scenario)  # a start the stack would refuse leaves the running session alone
         ended = self._end_session(f"the viewer starts {target}")
         sid = f"viewer-{target.split()[0].replace('*', '')}-{policy}-{new_id()[:6]}"
         start_track(self.bus, scenario, policy, scenario.seed, sid)

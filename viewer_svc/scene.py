@@ -13,10 +13,10 @@ from viewer_svc import geometry as g
 from viewer_svc.model import Snapshot
 
 TRUE_RGB = (230, 40, 40)
-EPHEMERIS_RGB = (250, 190, 20)
+EPHEMERIS_RGB = (255, 140, 0)
 AIM_RGB = (30, 140, 255)
 SCAN_RGB = (255, 255, 255)
-TRACK_RGB = (250, 190, 20)
+TRACK_RGB = (255, 140, 0)
 BOARD_CENTRE = np.array([0.0, -6.5, 0.03])  # the X-Y plane lies on the ground, south of the dish
 BOARD_HALF = 2.5
 
@@ -31,6 +31,8 @@ class Scene:
         self._last_pose: tuple | None = None
         s = self.s
         s.set_up_direction("+z")
+        # Without the environment map the dish's far side would be black: light it from the sky.
+        s.add_light_hemisphere("/light/sky", sky_color=(235, 240, 255), ground_color=(90, 90, 80), intensity=1.2)
         s.add_grid("/ground", width=24.0, height=24.0, plane="xy", cell_size=1.0, section_size=4.0)
         for name, (e, n) in {"N": (0, 1), "E": (1, 0), "S": (0, -1), "W": (-1, 0)}.items():
             s.add_label(f"/compass/{name}", name, position=(11.0 * e, 11.0 * n, 0.2), font_screen_scale=1.6,

@@ -13,9 +13,17 @@ import numpy as np
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime
 from shared import keys as keymod
-from shared.messages import AgentStatus, AgentStep, MountState, Position, PositionQuery
 from shared.config import to_dict
+from shared.messages import (
+    AgentStatus,
+    AgentStep,
+    MountState,
+    Position,
+    PositionQuery,
+    ServiceState,
+)
 from shared.scenario import load_scenario
+from shared.schema import SchemaError
 from viewer_svc.control import Controller, initial_target
 from viewer_svc.geometry import ColourScale
 from viewer_svc.model import ViewerModel
@@ -84,12 +92,12 @@ class ViewerService:
     def _prime(self) -> None:
         """What is already there when the viewer starts: the agent's current session, if any."""
         def ask():
-            for service, apply in (("agent", lambda st: self._on_status(None, None, AgentStatus(**st))),):
-                try:
-                    reply = self.rt.bus.request(self.rt.keys.state(service), timeout=3.0)
-                    apply(reply.state)
-                except (BusError, AttributeError, TypeError, ValueError) as exc:
-                    log.info("no %s state yet (%s)", service, exc)
+            try:
+                reply = self.rt.bus.request(self.rt.keys.state("agent"), timeout=3.0)
+                if isinstance(reply, ServiceState) and reply.state.get("session_id"):
+                    self._on_status(None, None, AgentStatus(**reply.state))
+            except (BusError, SchemaError, TypeError) as exc:
+                log.info("no agent session to show yet (%s)", exc)
         self.eph_worker.submit(ask)
 
     def _request_track(self) -> None:
