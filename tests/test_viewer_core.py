@@ -143,11 +143,21 @@ def test_readouts_show_the_mount_and_agent():
     r = readouts(m.snapshot(), 7.0)
     assert r["X / Y"] == "10.000° / 20.000°" and r["SNR"] == "29.00 dB" and r["pointing error"] == "0.0100°"
     assert r["mount"].startswith("TRACKING") and r["agent"].startswith("TRACK (fit)") and r["target"] == "M33"
-    assert r["time"] == "1970-01-01 07:16:41 UTC+7"
+    assert r["time"] == "1970-01-01 07:16:40 UTC+7"  # the session's time, not the mount's later reading
     md = readouts_markdown(r)
     assert "| **SNR** | 29.00 dB |" in md
     empty = readouts(ViewerModel().snapshot(), 7.0)
     assert empty["SNR"] == "–" and empty["mount"] == "–"
+
+
+def test_time_is_the_sessions_once_one_is_known():
+    m = ViewerModel()
+    m.on_mount(_mount(t=5000.0))
+    assert m.snapshot().sim_t == 5000.0  # no session yet: the mount's clock
+    m.on_status(_status(t=1000.0))  # a new scenario loaded: earlier than the mount's last reading
+    assert m.snapshot().sim_t == 1000.0
+    m.on_step(_step(t=1014.0))
+    assert m.snapshot().sim_t == 1014.0
 
 
 def test_alive_list_names_missing_services():
@@ -169,3 +179,52 @@ def test_target_options_and_a_scenario_with_another_target():
     first = next(iter(target_options(walk)))
     assert first == initial_target(walk) and "random-walk" in first
     assert "fit" in POLICIES
+
+
+@pytest.fixture
+def viser_server():
+    import viser
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    yield server
+    server.stop()
+
+
+def test_scene_and_panel_draw_a_model_on_a_real_viser_server(viser_server):
+    """What a frame assigns, read back from viser's handles (the browser test sees it drawn)."""
+    import types
+
+    from viewer_svc.panel import Panel
+    from viewer_svc.scene import Scene
+
+    colours = g.ColourScale()
+    scene = Scene(viser_server, 2.0, colours, board_half_deg=3.0)
+    started = []
+    ctl = types.SimpleNamespace(options={"M33": {}, "Cas A": {}}, start=lambda *a: started.append(a),
+                                stop=lambda: None, stow=lambda: None)
+    panel = Panel(viser_server, ctl, "M33", colours, 7.0)
+    m = ViewerModel()
+    target = {"kind": "catalog", "name": "M33"}
+    m.on_status(_status(target=target, t=1000.0))
+    m.on_mount(_mount(x=10.0, y=20.0))
+    for i in range(5):
+        m.on_step(_step(step=i, t=1000.0 + 14 * i))
+    m.on_track(target, Position(target="M33", times=[1000.0, 1500.0, 2000.0, 2500.0], ra_deg=None, dec_deg=None,
+                                az_deg=[0] * 4, el_deg=[50] * 4, x_deg=[10.0, 10.5, 11.0, 11.5],
+                                y_deg=[20.0] * 4, above_limit=[True] * 4, el_limit_deg=10.0))
+    snap = m.snapshot()
+    scene.update(snap)
+    panel.update(snap, now=100.0)
+    assert tuple(scene.y_frame.wxyz) == pytest.approx(g.mount_rotations(10.0, 20.0)[0])
+    assert tuple(scene.x_frame.wxyz) == pytest.approx(g.mount_rotations(10.0, 20.0)[1])
+    assert scene.snr_sky.visible and len(scene.snr_sky.points) == 20
+    assert scene.snr_xy.visible and len(scene.snr_xy.points) == 20  # every dwell is within 3 deg of the target
+    assert scene.track.visible and len(scene.track.points) == 2  # the two segments still ahead of t = 1056
+    assert scene.eph_pt.visible and scene.true_pt.visible and scene.aim.visible
+    assert "| **SNR** | 29.00 dB |" in panel.readouts_md.content
+    assert "20 dwells" in panel.bar_md.content
+    assert len(panel.snr_plot.data[0]) == 5
+    # A new session empties the map.
+    m.on_status(_status(sid="s2", target=target))
+    scene.update(m.snapshot())
+    assert not scene.snr_sky.visible and not scene.aim.visible

@@ -163,9 +163,16 @@ class ViewerModel:
 
     # --- read (render thread) --------------------------------------------------------------
     def sim_time(self) -> float | None:
-        times = [m for m in (self.step.t if self.step else None, self.status.t if self.status else None,
-                             self.mount.hw_t if self.mount else None) if m is not None]
-        return max(times) if times else None
+        """The session's time: its latest step or status; the mount's clock when no session is known.
+
+        The mount's clock alone is not used during a session: after a new scenario is loaded its
+        last message may still carry the previous session's (later) time.
+        """
+        times = [t for t in (self.step.t if self.step else None, self.status.t if self.status else None)
+                 if t is not None]
+        if times:
+            return max(times)
+        return self.mount.hw_t if self.mount is not None else None
 
     def track_needs_refresh(self, horizon_s: float) -> bool:
         """The predicted track runs out within half its horizon of the current time."""

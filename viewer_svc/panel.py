@@ -35,8 +35,8 @@ class Panel:
         self._lock = threading.Lock()
         self._notice = ("", True)
         self._shown: dict[str, object] = {}
-        gui.configure_theme(show_share_button=False, control_width="large", show_logo=False,
-                            control_layout="fixed")
+        gui.configure_theme(show_share_button=False, control_width="large", show_logo=False)
+        gui.main_panel.dock_right()
         with gui.add_folder("Session"):
             self.target = gui.add_dropdown("Target", tuple(controller.options), initial_value=initial_target,
                                            hint="choosing a target starts tracking it")
@@ -50,6 +50,10 @@ class Panel:
         with gui.add_folder("SNR map colours"):
             self.bar = gui.add_image(colours.bar(), label="SNR")
             self.bar_md = gui.add_markdown("")
+            gui.add_markdown("**red**: the target's true direction (simulation) · **orange**: its ephemeris "
+                             "direction and the next hour's track · **blue**: the beam and aim · **white**: "
+                             "this step's scan points · the board on the ground: each dwell's X, Y offset "
+                             "from the target, with the beam's half-power circle around the aim")
         with gui.add_folder("Live plots"):
             self.snr_plot = _plot(gui, "aim SNR (dB)", "SNR dB", "#1f77b4")
             self.err_plot = _plot(gui, "pointing error (deg)", "error deg", "#d62728")

@@ -91,8 +91,8 @@ class Scene:
         self.snr_xy = s.add_point_cloud("/xy/snr_map", empty, (0, 0, 0), point_size=0.09, point_shape="circle",
                                         precision="float32", visible=False)
         self.xy_target = s.add_icosphere("/xy/target", radius=0.08, color=TRUE_RGB, position=tuple(c))
-        server.initial_camera.position = (6.0, -13.0, 7.5)
-        server.initial_camera.look_at = (0.0, -2.5, 2.5)
+        server.initial_camera.position = (8.0, -13.0, 8.0)
+        server.initial_camera.look_at = (1.5, -2.0, 2.8)
         server.initial_camera.up = (0.0, 0.0, 1.0)
 
     def _board_scale(self) -> float:

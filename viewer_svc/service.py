@@ -33,6 +33,7 @@ from viewer_svc.scene import Scene
 log = logging.getLogger(__name__)
 TRACK_HORIZON_S = 3600.0  # the predicted track: the ephemeris for the next hour
 TRACK_POINTS = 61
+TRACK_RETRY_S = 10.0  # after the ephemeris failed to answer, wait this long (wall time) before asking again
 
 
 class ViewerService:
@@ -57,6 +58,7 @@ class ViewerService:
                            self.base.config.site.utc_offset_hours)
         self.eph_worker = Worker("viewer-ephemeris")
         self._track_pending = threading.Event()
+        self._track_failed_at = -float("inf")
         self._stop = threading.Event()
         k, bus = rt.keys, rt.bus
         bus.subscribe(k.tm("mount", "state"), lambda key, env, m: self.model.on_mount(m), rt.worker, MountState)
@@ -100,8 +102,8 @@ class ViewerService:
                 log.info("no agent session to show yet (%s)", exc)
         self.eph_worker.submit(ask)
 
-    def _request_track(self) -> None:
-        if self._track_pending.is_set():
+    def _request_track(self, retry: bool = False) -> None:
+        if self._track_pending.is_set() or (retry and time.monotonic() - self._track_failed_at < TRACK_RETRY_S):
             return
         self._track_pending.set()
         self.eph_worker.submit(self._fetch_track)
@@ -119,8 +121,10 @@ class ViewerService:
             if isinstance(pos, Position):
                 self.model.on_track(target, pos)
             else:
+                self._track_failed_at = time.monotonic()
                 log.warning("ephemeris: %s", getattr(pos, "reason", pos))
         except BusError as exc:
+            self._track_failed_at = time.monotonic()
             log.warning("no predicted track: %s", exc)
         finally:
             self._track_pending.clear()
@@ -130,7 +134,7 @@ class ViewerService:
         while not self._stop.wait(self.period):
             try:
                 if self.model.track_needs_refresh(TRACK_HORIZON_S):
-                    self._request_track()
+                    self._request_track(retry=True)
                 snap = self.model.snapshot()
                 with self.server.atomic():
                     self.scene.update(snap)
