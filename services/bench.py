@@ -153,14 +153,14 @@ def _scenario_path(name: str) -> Path:
 def _stack(endpoint: str | None, loaded: dict[str, Scenario]):
     """A running stack at endpoint, or one started here (for the first scenario's site)."""
     from services import client
-    from services.launcher import TRACKING, Supervisor, free_port
+    from services.launcher import HEADLESS, TRACKING, Supervisor, free_port
 
     sup = None
     if endpoint is None:
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         first = next(iter(loaded.values()))
         sup = Supervisor(endpoint=endpoint, site=first.config.site.name, config=first.source,
-                         service_args={"sim": ["--scenario", first.source]})
+                         service_args={"sim": ["--scenario", first.source]}, services=HEADLESS)
         sup.start()
     session = client.connect(endpoint)
     site = next(iter(loaded.values())).config.site.name

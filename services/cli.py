@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from services.launcher import STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
+from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from shared.config import ConfigError
 from shared.paths import DEFAULT_SCENARIO
 
@@ -111,8 +111,7 @@ def cmd_track(args) -> int:
             raise client.ClientError(f"no router at {endpoint}")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         print(f"beamlock: no stack running; starting one on {endpoint}", file=sys.stderr)
-        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name,
-                           tuple(s for s in STACK if s != "viewer"))
+        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name, HEADLESS)
     session = client.connect(endpoint)
     try:
         _wait_stack(session, scenario.config.site.name, 30.0)

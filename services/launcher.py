@@ -15,6 +15,7 @@ from pathlib import Path
 
 STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer")
 TRACKING = ("sim", "mount", "sdr", "ephemeris", "agent")  # what a session needs; the trainer is optional
+HEADLESS = tuple(s for s in STACK if s != "viewer")  # stacks started for one run (track, bench): no page
 MAX_RESTARTS = 5
 
 
