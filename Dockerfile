@@ -47,6 +47,7 @@ COPY trainer_svc/ trainer_svc/
 COPY viewer_svc/ viewer_svc/
 COPY models/ models/
 COPY scenarios/ scenarios/
+COPY targets/ targets/
 RUN pip install --no-deps -e . \
     && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import services.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \
     && python -m compileall -q shared services mount_svc sdr_svc ephemeris_svc agent_svc sim_svc

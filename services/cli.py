@@ -11,7 +11,7 @@ from pathlib import Path
 
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from shared.config import ConfigError
-from shared.paths import DEFAULT_SCENARIO
+from shared.paths import DEFAULT_SCENARIO, VIEWER_TARGETS
 
 DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", "tcp/127.0.0.1:7447")
 
@@ -137,7 +137,7 @@ def cmd_viewer(args) -> int:
     if not port_open(host, port):
         raise RuntimeError(f"no router at {endpoint}; start a stack with `beamlock up` or give --connect")
     argv = ["--connect", endpoint, "--site", args.site, "--scenario", args.scenario, "--host", args.host,
-            "--http-port", str(args.port), "--rate", str(args.rate)]
+            "--http-port", str(args.port), "--rate", str(args.rate), "--targets", args.targets]
     print(f"beamlock: viewer of {endpoint} (site {args.site}); its address follows (`viewer on ...`)",
           file=sys.stderr)
     return viewer_main(argv)
@@ -325,6 +325,8 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--host", default="127.0.0.1", help="address the page is served on (0.0.0.0 to expose it)")
     vw.add_argument("--port", type=int, default=8080, help="port of the page")
     vw.add_argument("--rate", type=float, default=4.0, help="page updates per second")
+    vw.add_argument("--targets", default=str(VIEWER_TARGETS),
+                    help="TOML of extra targets (TLEs, RA/Dec...) for the target list; '' for none")
     vw.set_defaults(fn=cmd_viewer)
 
     tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")

@@ -189,6 +189,20 @@ def test_choosing_another_target_starts_tracking_it(stack, page):
     wait_until(lambda: readout(page, "target") == "Cyg A", 20, "the target readout to say Cyg A")
 
 
+def test_a_satellite_from_the_targets_file_is_tracked(stack, page):
+    b, session, url = stack
+    steps = Collector(session, Keys(SITE).tm("agent", "step"))
+    try:
+        page.get_by_role("combobox", name="Target").click()
+        page.get_by_role("option", name="GEO 119.5E").click()
+        step = steps.wait_for(lambda m: m.session_id.startswith("viewer-GEO") and m.phase == "TRACK", 90,
+                              "a tracking step on the TLE target")
+    finally:
+        steps.close()
+    assert step.error_deg is not None and step.error_deg < 0.5
+    wait_until(lambda: readout(page, "target") == "GEO 119.5E", 20, "the target readout to name the satellite")
+
+
 def test_nothing_on_the_page_came_from_the_internet(stack, page):
     _, _, url = stack
     origin = urlparse(url).netloc

@@ -32,3 +32,14 @@ def test_viewer_connects_serves_its_page_and_stops_cleanly(bench):
     # One self-contained page: no address outside it but the SVG namespace's.
     assert "<html" in page.lower() and not re.findall(r"https?://(?!www\.w3\.org/)", page)
     assert proc.stop(signal.SIGINT) == 0, proc.output()
+
+
+def test_viewer_with_a_bad_targets_file_says_which_and_why(bench, tmp_path):
+    endpoint = bench.router()
+    bad = tmp_path / "targets.toml"
+    bad.write_text('[targets."Nowhere"]\nkind = "comet"\n')
+    r = subprocess.run([sys.executable, "-m", "services.cli", "viewer", "--connect", endpoint, "--site", SITE,
+                        "--port", str(free_port()), "--targets", str(bad)], cwd=ROOT, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2 and "targets.Nowhere" in r.stderr and "comet" in r.stderr
+    assert "Traceback" not in r.stderr

@@ -228,3 +228,24 @@ def test_scene_and_panel_draw_a_model_on_a_real_viser_server(viser_server):
     m.on_status(_status(sid="s2", target=target))
     scene.update(m.snapshot())
     assert not scene.snr_sky.visible and not scene.aim.visible
+
+
+def test_extra_targets_load_and_join_the_list_after_the_catalogue(tmp_path):
+    from shared.config import ConfigError
+    from shared.paths import VIEWER_TARGETS
+    from viewer_svc.control import load_targets
+
+    base = load_scenario(ROOT / "scenarios" / "paper-m33.toml")
+    extra = load_targets(VIEWER_TARGETS, base.config.site)
+    assert extra["GEO 119.5E"]["kind"] == "tle"
+    opts = list(target_options(base, extra))
+    assert opts.index("GEO 119.5E") > opts.index("Orion A")
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[targets."nowhere"]\nkind = "radec"\nra_deg = 10.0\n')
+    with pytest.raises(ConfigError, match=r"bad.toml: targets.nowhere: .*dec_deg"):
+        load_targets(bad, base.config.site)
+    bad.write_text('[target]\nkind = "catalog"\nname = "M33"\n')
+    with pytest.raises(ConfigError, match="unknown section"):
+        load_targets(bad, base.config.site)
+    with pytest.raises(ConfigError, match="no such file"):
+        load_targets(tmp_path / "missing.toml", base.config.site)

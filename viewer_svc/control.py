@@ -9,15 +9,17 @@ from __future__ import annotations
 
 import logging
 import time
+from pathlib import Path
 from typing import Callable
 
 from services.bus import Bus, BusError, Worker
 from services.client import ClientError, check_stack_config, start_track
 from services.runtime import new_id
 from shared.astro import CATALOGUE
-from shared.config import ConfigError
+from shared.config import ConfigError, read_toml
 from shared.messages import Command, Reply, ServiceState
 from shared.scenario import Scenario, from_dict
+from shared.targets import TargetSpecError, make_track
 from viewer_svc.model import RUNNING, target_label
 
 log = logging.getLogger(__name__)
@@ -26,14 +28,35 @@ POLICIES = ("fit", "program", "steptrack", "rl", "rl-paper")
 Notify = Callable[[str, bool], None]
 
 
-def target_options(base: Scenario) -> dict[str, dict]:
-    """The target dropdown: the base scenario's own target first, then the catalogue."""
+def load_targets(path: str | Path, site) -> dict[str, dict]:
+    """Extra targets from a TOML file of `[targets."NAME"]` tables, each a target spec, checked now."""
+    p = Path(path)
+    raw = read_toml(p)
+    unknown = sorted(set(raw) - {"targets"})
+    if unknown:
+        raise ConfigError(f"{p}: unknown section(s) {', '.join(unknown)}; expected [targets.\"NAME\"] tables")
+    out = {}
+    for name, spec in (raw.get("targets") or {}).items():
+        if not isinstance(spec, dict):
+            raise ConfigError(f"{p}: targets.{name} must be a table (a target spec)")
+        try:
+            make_track(spec, site)
+        except TargetSpecError as exc:
+            raise ConfigError(f"{p}: targets.{name}: {exc}") from None
+        out[str(name)] = dict(spec)
+    return out
+
+
+def target_options(base: Scenario, extra: dict[str, dict] | None = None) -> dict[str, dict]:
+    """The target dropdown: the base scenario's own target first, then the catalogue, then `extra`."""
     options: dict[str, dict] = {}
     own = target_label(base.target)
     if base.target.get("kind") != "catalog":
         options[f"{own} ({base.name})"] = dict(base.target)
     for name in CATALOGUE:
         options[name] = {"kind": "catalog", "name": name}
+    for name, spec in (extra or {}).items():
+        options.setdefault(name, spec)
     return options
 
 
@@ -49,12 +72,13 @@ def with_target(base: Scenario, target: dict) -> Scenario:
 
 
 class Controller:
-    def __init__(self, bus: Bus, base: Scenario, notify: Notify, wait_s: float = 30.0):
+    def __init__(self, bus: Bus, base: Scenario, notify: Notify, wait_s: float = 30.0,
+                 extra_targets: dict[str, dict] | None = None):
         self.bus = bus
         self.base = base
         self.notify = notify
         self.wait_s = wait_s
-        self.options = target_options(base)
+        self.options = target_options(base, extra_targets)
         self.worker = Worker("viewer-commands")
 
     # --- the buttons (return at once; the work and its report happen on the worker) ------

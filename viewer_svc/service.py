@@ -24,7 +24,7 @@ from shared.messages import (
 )
 from shared.scenario import load_scenario
 from shared.schema import SchemaError
-from viewer_svc.control import Controller, initial_target
+from viewer_svc.control import Controller, initial_target, load_targets
 from viewer_svc.geometry import ColourScale
 from viewer_svc.model import ViewerModel
 from viewer_svc.panel import Panel
@@ -38,11 +38,12 @@ TRACK_RETRY_S = 10.0  # after the ephemeris failed to answer, wait this long (wa
 
 class ViewerService:
     def __init__(self, rt: ServiceRuntime, config, scenario_path: str, host: str, port: int, rate_hz: float,
-                 environment_map: bool = False):
+                 environment_map: bool = False, targets_path: str | None = None):
         import viser
 
         self.rt = rt
         self.base = load_scenario(scenario_path)
+        extra = load_targets(targets_path, self.base.config.site) if targets_path else {}
         self.model = ViewerModel()
         self.period = 1.0 / max(rate_hz, 0.1)
         self.server = viser.ViserServer(host=host, port=port, label="beamlock", verbose=False)
@@ -53,7 +54,7 @@ class ViewerService:
         self.colours = ColourScale()
         beamwidth = self.base.config.sim.beamwidth_deg
         self.scene = Scene(self.server, beamwidth, self.colours, board_half_deg=max(3.0, 1.5 * beamwidth))
-        self.controller = Controller(rt.bus, self.base, self._notify)
+        self.controller = Controller(rt.bus, self.base, self._notify, extra_targets=extra)
         self.panel = Panel(self.server, self.controller, initial_target(self.base), self.colours,
                            self.base.config.site.utc_offset_hours)
         self.eph_worker = Worker("viewer-ephemeris")
@@ -158,4 +159,5 @@ class ViewerService:
 
 def build(rt: ServiceRuntime, config) -> ViewerService:
     a = rt.args
-    return ViewerService(rt, config, a.scenario, a.host, a.http_port, a.rate, a.environment_map)
+    return ViewerService(rt, config, a.scenario, a.host, a.http_port, a.rate, a.environment_map,
+                         a.targets or None)
