@@ -49,7 +49,7 @@ class ViewerService:
         self.server = viser.ViserServer(host=host, port=port, label="beamlock", verbose=False)
         self.host = host
         self.port = self.server.get_port()
-        # The default environment map costs software renderers seconds per frame; plain lights do.
+        # The default environment map costs software renderers seconds per frame; plain lights do not.
         self.server.scene.configure_environment_map(hdri="warehouse" if environment_map else None)
         self.colours = ColourScale()
         beamwidth = self.base.config.sim.beamwidth_deg
