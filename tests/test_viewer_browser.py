@@ -233,5 +233,5 @@ def test_a_refused_start_is_reported_with_the_stacks_reason(stack, tmp_path):
         bus.close()
     text, ok = seen[0]
     assert not ok and text.startswith("start rejected") and "elevation_limit_deg" in text
-    assert after == before  # the refused start left the running session (Cyg A, above) alone
+    assert after == before  # the refused start left the running session (chosen above) alone
     assert before[1] in ("ACQUIRE", "TRACK")
