@@ -11,7 +11,8 @@ from pathlib import Path
 
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from shared.config import ConfigError
-from shared.paths import DEFAULT_SCENARIO, VIEWER_TARGETS
+from shared.paths import DEFAULT_SCENARIO
+from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
 
 DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", "tcp/127.0.0.1:7447")
 
@@ -28,8 +29,8 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str,
     configuration file, or else the scenario file itself (its [site], [mount], [receiver] and
     [sim] sections), so the run is what the scenario says."""
     service_args = {"sim": ["--scenario", scenario_path],
-                    "viewer": ["--scenario", scenario_path, "--host", getattr(args, "viewer_host", "127.0.0.1"),
-                               "--http-port", str(getattr(args, "viewer_port", 8080))]}
+                    "viewer": ["--scenario", scenario_path, "--host", getattr(args, "viewer_host", DEFAULT_HOST),
+                               "--http-port", str(getattr(args, "viewer_port", DEFAULT_PORT))]}
     if getattr(args, "speed", None) is not None:
         service_args["sim"].extend(["--speed", str(args.speed)])
     sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
@@ -56,7 +57,7 @@ def cmd_up(args) -> int:
 
     scenario = load_scenario(args.scenario, args.seed)
     site = load_config(args.config).site.name if args.config else scenario.config.site.name
-    services = tuple(s for s in STACK if s != "viewer" or not args.no_viewer)
+    services = HEADLESS if args.no_viewer else STACK
     sup = _start_stack(args, endpoint, args.scenario, site, services)
     print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}; logs in {args.log_dir}/",
           file=sys.stderr)
@@ -136,8 +137,7 @@ def cmd_viewer(args) -> int:
     host, port = parse_endpoint(endpoint)
     if not port_open(host, port):
         raise RuntimeError(f"no router at {endpoint}; start a stack with `beamlock up` or give --connect")
-    argv = ["--connect", endpoint, "--site", args.site, "--scenario", args.scenario, "--host", args.host,
-            "--http-port", str(args.port), "--rate", str(args.rate), "--targets", args.targets]
+    argv = ["--connect", endpoint, "--site", args.site, *page_argv(args)]
     print(f"beamlock: viewer of {endpoint} (site {args.site}); its address follows (`viewer on ...`)",
           file=sys.stderr)
     return viewer_main(argv)
@@ -314,19 +314,13 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
     up.add_argument("--log-dir", default=".beamlock/logs")
     up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
-    up.add_argument("--viewer-host", default="127.0.0.1", help="address of the 3D page (0.0.0.0 to expose it)")
-    up.add_argument("--viewer-port", type=int, default=8080, help="port of the 3D page (0: a free one)")
+    up.add_argument("--viewer-host", default=DEFAULT_HOST, help="address of the 3D page (0.0.0.0 to expose it)")
+    up.add_argument("--viewer-port", type=int, default=DEFAULT_PORT, help="port of the 3D page (0: a free one)")
     up.set_defaults(fn=cmd_up)
 
     vw = sub.add_parser("viewer", help="the 3D page (viser) of a running stack, here or elsewhere")
     common(vw)
-    vw.add_argument("--scenario", default=str(DEFAULT_SCENARIO),
-                    help="the scenario the page's Start button runs; must match the stack's configuration")
-    vw.add_argument("--host", default="127.0.0.1", help="address the page is served on (0.0.0.0 to expose it)")
-    vw.add_argument("--port", type=int, default=8080, help="port of the page")
-    vw.add_argument("--rate", type=float, default=4.0, help="page updates per second")
-    vw.add_argument("--targets", default=str(VIEWER_TARGETS),
-                    help="TOML of extra targets (TLEs, RA/Dec...) for the target list; '' for none")
+    add_page_args(vw, port_flag="--port")
     vw.set_defaults(fn=cmd_viewer)
 
     tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")
