@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from services.bus import Bus, BusError, Worker
 from services.runtime import new_id, open_session
 from shared import keys as keymod
-from shared.messages import AgentStart, AgentStatus, Command, Reply, ServiceState, SimLoad
+from shared.messages import AGENT_ENDED, AgentStart, AgentStatus, Command, Reply, ServiceState, SimLoad
 from shared.config import to_dict
 from shared.scenario import Scenario
 from shared.schema import SchemaError, decode_raw, to_jsonable
@@ -122,9 +122,15 @@ def check_stack_config(bus: Bus, scenario: Scenario) -> None:
 
 
 def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "") -> None:
-    """Load the scenario into the simulator, resync the mount, and start the agent's session."""
-    keys = bus.keys
+    """Check the scenario against the running stack, then start its session (start_checked)."""
     check_stack_config(bus, scenario)
+    start_checked(bus, scenario, policy, seed, session_id, model)
+
+
+def start_checked(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "") -> None:
+    """Load a scenario already checked against the stack into the simulator, resync the mount,
+    and start the agent's session."""
+    keys = bus.keys
     raw = scenario.to_dict()
     for what, key, msg in (
         ("sdr", keys.cmd("sdr", "reset"), Command(commander=bus.src, reason="new session")),
@@ -159,11 +165,11 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
             return
         if show_status:
             now = time.monotonic()
-            if tty or now - last_print[0] > 5.0 or st.phase in ("DONE", "STOPPED", "ERROR"):
+            if tty or now - last_print[0] > 5.0 or st.phase in AGENT_ENDED:
                 last_print[0] = now
                 line = format_status_line(st, site.utc_offset_hours)
                 print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
-        if st.phase in ("DONE", "STOPPED", "ERROR"):
+        if st.phase in AGENT_ENDED:
             final.update(st.summary or {"phase": st.phase, "message": st.message})
             done.set()
 

@@ -14,6 +14,7 @@ from shared.schema import Message, SchemaError, message, spec
 ANGLE = 360.0
 MOUNT_STATES = ("IDLE", "SLEWING", "TRACKING", "STOWED", "FAULT")
 AGENT_PHASES = ("IDLE", "PARKED", "ACQUIRE", "TRACK", "DONE", "STOPPED", "ERROR")
+AGENT_ENDED = ("DONE", "STOPPED", "ERROR")  # a session in one of these phases is over
 
 
 # --- generic -------------------------------------------------------------------------

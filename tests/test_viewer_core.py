@@ -5,7 +5,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import ROOT
-
 from shared import coords
 from shared.messages import AgentStatus, AgentStep, MountState, Position
 from shared.scenario import load_scenario
@@ -21,19 +20,34 @@ from viewer_svc.model import (
 )
 
 
+# Quaternion algebra (wxyz), to compose the scene's nested frames as the browser does.
+def quat_rotate(q, v) -> np.ndarray:
+    w, x, y, z = q
+    u = np.array([x, y, z])
+    v = np.asarray(v, dtype=float)
+    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
+
+
+def quat_mul(a, b) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
 @pytest.mark.parametrize("x, y", [(0.0, 0.0), (30.0, 0.0), (0.0, 45.0), (21.83, -16.29), (-60.0, 70.0)])
 def test_nested_mount_frames_point_the_dish_where_coords_says(x, y):
     qy, qx = g.mount_rotations(x, y)
-    dish_axis = g.quat_rotate(g.quat_mul(qy, qx), [0.0, 0.0, 1.0])
+    dish_axis = quat_rotate(quat_mul(qy, qx), [0.0, 0.0, 1.0])
     np.testing.assert_allclose(dish_axis, coords.xy_to_enu(x, y), atol=1e-12)
 
 
 def test_x_axle_rides_on_the_y_frame_and_stays_horizontal_east_west_at_y0():
     # The upper (X) axle is the Y frame's north axis; with Y = 0 it lies along north.
     qy, _ = g.mount_rotations(10.0, 0.0)
-    np.testing.assert_allclose(g.quat_rotate(qy, [0, 1, 0]), [0, 1, 0], atol=1e-12)
+    np.testing.assert_allclose(quat_rotate(qy, [0, 1, 0]), [0, 1, 0], atol=1e-12)
     qy, _ = g.mount_rotations(10.0, 30.0)
-    assert g.quat_rotate(qy, [0, 1, 0])[2] < 0  # tipped with the Y axis
+    assert quat_rotate(qy, [0, 1, 0])[2] < 0  # tipped with the Y axis
 
 
 def test_sky_points_lie_on_the_sphere_at_the_direction():

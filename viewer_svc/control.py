@@ -12,18 +12,18 @@ import time
 from pathlib import Path
 from typing import Callable
 
+from agent_svc.policies import NAMES as POLICIES
 from services.bus import Bus, BusError, Worker
-from services.client import ClientError, check_stack_config, start_track
+from services.client import ClientError, check_stack_config, start_checked
 from services.runtime import new_id
 from shared.astro import CATALOGUE
 from shared.config import ConfigError, read_toml
-from shared.messages import Command, Reply, ServiceState
+from shared.messages import AGENT_ENDED, Command, Reply, ServiceState
 from shared.scenario import Scenario, from_dict
 from shared.targets import TargetSpecError, make_track
-from viewer_svc.model import RUNNING, target_label
+from viewer_svc.model import target_label
 
 log = logging.getLogger(__name__)
-POLICIES = ("fit", "program", "steptrack", "rl", "rl-paper")
 
 Notify = Callable[[str, bool], None]
 
@@ -119,13 +119,13 @@ class Controller:
     def _end_session(self, why: str) -> str:
         """Stop the agent's session, if one runs, and wait until it has ended."""
         sid, phase = self.agent_phase()
-        if not sid or phase not in RUNNING:
+        if not sid or phase in AGENT_ENDED:
             return "no session was running"
         self._request("agent", "stop", Command(commander=self.bus.src, reason=why))
         deadline = time.monotonic() + self.wait_s
         while time.monotonic() < deadline:
             now_sid, now_phase = self.agent_phase()
-            if now_sid != sid or now_phase not in RUNNING:
+            if now_sid != sid or now_phase in AGENT_ENDED:
                 return f"session {sid} {now_phase.lower()}"
             time.sleep(0.1)
         raise ClientError(f"session {sid} did not stop within {self.wait_s:g} s")
@@ -139,7 +139,7 @@ class Controller:
         check_stack_config(self.bus, scenario)  # a start the stack would refuse leaves the running session alone
         ended = self._end_session(f"the viewer starts {target}")
         sid = f"viewer-{target.split()[0].replace('*', '')}-{policy}-{new_id()[:6]}"
-        start_track(self.bus, scenario, policy, scenario.seed, sid)
+        start_checked(self.bus, scenario, policy, scenario.seed, sid)
         return f"tracking {target} with {policy} (session {sid}; {ended})"
 
     def do_stop(self) -> str:

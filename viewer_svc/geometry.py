@@ -40,20 +40,6 @@ def mount_rotations(x_deg: float, y_deg: float) -> tuple[tuple, tuple]:
     return quat_about("x", -y_deg), quat_about("y", x_deg)
 
 
-def quat_rotate(q, v) -> np.ndarray:
-    w, x, y, z = q
-    u = np.array([x, y, z])
-    v = np.asarray(v, dtype=float)
-    return v + 2.0 * np.cross(u, np.cross(u, v) + w * v)
-
-
-def quat_mul(a, b) -> tuple[float, float, float, float]:
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
 def sky_points(x_deg, y_deg, radius: float = SKY_RADIUS) -> np.ndarray:
     """Points on the sky sphere (relative to the axes' intersection), shape (N, 3)."""
     return (coords.xy_to_enu(np.atleast_1d(x_deg), np.atleast_1d(y_deg)) * radius).astype(np.float32)

@@ -19,7 +19,6 @@ from shared.messages import AgentStatus, AgentStep, MountState, Position
 
 MAX_DWELLS = 20_000  # a 24 h session at the paper's timing is ~25,000 dwells; the oldest go first
 MAX_PLOT_POINTS = 4_000
-RUNNING = ("IDLE", "PARKED", "ACQUIRE", "TRACK")
 
 
 def _nan(v) -> float:
@@ -48,7 +47,6 @@ class Snapshot:
     track_y: np.ndarray
     ephemeris_xy: tuple[float, float] | None
     alive: dict[str, list[str]]
-    alive_version: int
     sim_t: float | None
     target_name: str
 
@@ -64,7 +62,6 @@ class ViewerModel:
     map_version: int = 0
     plot_version: int = 0
     track_version: int = 0
-    alive_version: int = 0
     _x: list = field(default_factory=list)
     _y: list = field(default_factory=list)
     _snr: list = field(default_factory=list)
@@ -78,6 +75,10 @@ class ViewerModel:
     _track_x: np.ndarray = field(default_factory=lambda: np.zeros(0))
     _track_y: np.ndarray = field(default_factory=lambda: np.zeros(0))
     _alive: dict = field(default_factory=dict)
+    # The lists as arrays, rebuilt only when their version moved: a frame that changes nothing
+    # copies nothing (the map holds up to MAX_DWELLS points).
+    _map_arrays: tuple = (-1, ())
+    _plot_arrays: tuple = (-1, ())
 
     # --- ingest (worker thread) ------------------------------------------------------------
     def on_mount(self, msg: MountState) -> None:
@@ -112,10 +113,8 @@ class ViewerModel:
             if msg.session_id != self.session_id:
                 self._new_session(msg.session_id)
             self.step = msg
-            # The map around the target: each dwell's offset from where the target was at that
-            # step (the truth in simulation, else the tracker's own estimate).
-            ref_x = msg.true_x_deg if msg.true_x_deg is not None else msg.est_x_deg
-            ref_y = msg.true_y_deg if msg.true_y_deg is not None else msg.est_y_deg
+            # The map around the target: each dwell's offset from where the target was at that step.
+            ref_x, ref_y = reference_xy(msg)
             xs = [*msg.scan_x_deg, msg.aim_x_deg]
             ys = [*msg.scan_y_deg, msg.aim_y_deg]
             snrs = [*msg.scan_snr_db, msg.aim_snr_db]
@@ -159,7 +158,6 @@ class ViewerModel:
         with self.lock:
             inst = self._alive.setdefault(service, set())
             (inst.add if alive else inst.discard)(instance)
-            self.alive_version += 1
 
     # --- read (render thread) --------------------------------------------------------------
     def sim_time(self) -> float | None:
@@ -191,14 +189,34 @@ class ViewerModel:
                 ey = float(np.interp(t, self._track_t, self._track_y))
                 eph = (ex, ey) if math.isfinite(ex) and math.isfinite(ey) else None
             ahead = self._track_t >= (t if t is not None else -math.inf)
+            if self._map_arrays[0] != self.map_version:
+                self._map_arrays = (self.map_version, _frozen(self._x, self._y, self._snr, self._dx, self._dy))
+            if self._plot_arrays[0] != self.plot_version:
+                self._plot_arrays = (self.plot_version, _frozen(self._pt, self._psnr, self._perr))
+            x, y, snr, dx, dy = self._map_arrays[1]
+            pt, psnr, perr = self._plot_arrays[1]
             return Snapshot(
                 mount=self.mount, status=self.status, step=self.step, map_version=self.map_version,
-                dwell_x=np.array(self._x), dwell_y=np.array(self._y), dwell_snr=np.array(self._snr),
-                dwell_dx=np.array(self._dx), dwell_dy=np.array(self._dy), plot_version=self.plot_version,
-                plot_t_h=np.array(self._pt), plot_snr=np.array(self._psnr), plot_err=np.array(self._perr),
+                dwell_x=x, dwell_y=y, dwell_snr=snr, dwell_dx=dx, dwell_dy=dy, plot_version=self.plot_version,
+                plot_t_h=pt, plot_snr=psnr, plot_err=perr,
                 track_version=self.track_version, track_x=self._track_x[ahead], track_y=self._track_y[ahead],
                 ephemeris_xy=eph, alive={k: sorted(v) for k, v in self._alive.items() if v},
-                alive_version=self.alive_version, sim_t=t, target_name=target_label(self.target))
+                sim_t=t, target_name=target_label(self.target))
+
+
+def reference_xy(step: AgentStep) -> tuple[float, float]:
+    """Where the target was at a step: the truth in simulation, else the tracker's own estimate."""
+    if step.true_x_deg is not None and step.true_y_deg is not None:
+        return step.true_x_deg, step.true_y_deg
+    return step.est_x_deg, step.est_y_deg
+
+
+def _frozen(*lists: list) -> tuple[np.ndarray, ...]:
+    """Read-only arrays: snapshots share them until the next change."""
+    out = tuple(np.array(v, float) for v in lists)
+    for a in out:
+        a.flags.writeable = False
+    return out
 
 
 def target_label(spec: dict) -> str:
@@ -254,6 +272,3 @@ def alive_markdown(alive: dict[str, list[str]], expected: tuple[str, ...]) -> st
         lines.append(f"- **{svc}**: " + (f"alive ({', '.join(inst)})" if inst else "**NOT ALIVE**"))
     return "\n".join(lines)
 
-
-def is_running(status: AgentStatus | None) -> bool:
-    return status is not None and status.phase in RUNNING and bool(status.session_id)

@@ -8,11 +8,11 @@ import threading
 import numpy as np
 from viser import uplot
 
+from services.launcher import STACK
 from viewer_svc.control import POLICIES, Controller
 from viewer_svc.geometry import ColourScale
 from viewer_svc.model import Snapshot, alive_markdown, readouts, readouts_markdown
 
-EXPECTED = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer")
 PLOT_PERIOD_S = 1.0
 
 
@@ -83,7 +83,7 @@ class Panel:
         self._set(self.readouts_md, "readouts", readouts_markdown(readouts(snap, self.utc_offset_h)))
         self._set(self.bar_md, "bar", f"{self.colours.lo:g} dB (left) to {self.colours.hi:g} dB (right); "
                                       f"{snap.dwell_snr.size} dwells")
-        self._set(self.alive_md, "alive", alive_markdown(snap.alive, EXPECTED))
+        self._set(self.alive_md, "alive", alive_markdown(snap.alive, STACK))
         if snap.plot_version != self._plot_seen and now - self._plot_t >= PLOT_PERIOD_S and snap.plot_t_h.size:
             self._plot_seen, self._plot_t = snap.plot_version, now
             t = snap.plot_t_h

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from viewer_svc import geometry as g
-from viewer_svc.model import Snapshot
+from viewer_svc.model import Snapshot, reference_xy
 
 TRUE_RGB = (230, 40, 40)
 EPHEMERIS_RGB = (255, 140, 0)
@@ -27,7 +27,7 @@ class Scene:
         self.colours = colours
         self.beamwidth = beamwidth_deg
         self.board_half_deg = board_half_deg
-        self._seen = {"map": -1, "track": (-1, -1)}
+        self._seen: dict = {"map": -1, "track": (-1, -1), "step": False}  # False: nothing drawn yet
         self._last_pose: tuple | None = None
         s = self.s
         s.set_up_direction("+z")
@@ -111,24 +111,9 @@ class Scene:
                 self.y_frame.wxyz = qy
                 self.x_frame.wxyz = qx
                 self._last_pose = pose
-        if step is not None:
-            if step.true_x_deg is not None and step.true_y_deg is not None:
-                p = g.sky_points(step.true_x_deg, step.true_y_deg)[0]
-                self.true_dir.points = np.array([[[0, 0, 0], p * 1.05]], np.float32)
-                self.true_pt.position = tuple(p)
-                self.true_dir.visible = self.true_pt.visible = True
-            self.aim.position = tuple(g.sky_points(step.aim_x_deg, step.aim_y_deg)[0])
-            self.aim.visible = True
-            self.scans.points = g.sky_points(step.scan_x_deg, step.scan_y_deg)
-            self.scans.visible = True
-            ref_x = step.true_x_deg if step.true_x_deg is not None else step.est_x_deg
-            ref_y = step.true_y_deg if step.true_y_deg is not None else step.est_y_deg
-            centre = self._board(np.array([step.aim_x_deg - ref_x]), np.array([step.aim_y_deg - ref_y]))[0]
-            self.fwhm_ring.position = tuple(centre - BOARD_CENTRE)
-            self.fwhm_ring.visible = True
-        else:
-            for h in (self.true_dir, self.true_pt, self.aim, self.scans, self.fwhm_ring):
-                h.visible = False
+        if step is not self._seen["step"]:  # a new step (or none, for a new session): redraw its points
+            self._seen["step"] = step
+            self._draw_step(step)
         if snap.ephemeris_xy is not None:
             p = g.sky_points(*snap.ephemeris_xy)[0]
             self.eph_dir.points = np.array([[[0, 0, 0], p * 1.05]], np.float32)
@@ -143,6 +128,25 @@ class Scene:
         if track != self._seen["track"]:
             self._seen["track"] = track
             self._update_track(snap)
+
+    def _draw_step(self, step) -> None:
+        if step is not None:
+            if step.true_x_deg is not None and step.true_y_deg is not None:
+                p = g.sky_points(step.true_x_deg, step.true_y_deg)[0]
+                self.true_dir.points = np.array([[[0, 0, 0], p * 1.05]], np.float32)
+                self.true_pt.position = tuple(p)
+                self.true_dir.visible = self.true_pt.visible = True
+            self.aim.position = tuple(g.sky_points(step.aim_x_deg, step.aim_y_deg)[0])
+            self.aim.visible = True
+            self.scans.points = g.sky_points(step.scan_x_deg, step.scan_y_deg)
+            self.scans.visible = True
+            ref_x, ref_y = reference_xy(step)
+            centre = self._board(np.array([step.aim_x_deg - ref_x]), np.array([step.aim_y_deg - ref_y]))[0]
+            self.fwhm_ring.position = tuple(centre - BOARD_CENTRE)
+            self.fwhm_ring.visible = True
+        else:
+            for h in (self.true_dir, self.true_pt, self.aim, self.scans, self.fwhm_ring):
+                h.visible = False
 
     def _update_map(self, snap: Snapshot) -> None:
         n = snap.dwell_snr.size

@@ -9,6 +9,7 @@ from agent_svc.policies.steptrack import StepTrackPolicy
 
 POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}
 LEARNED = ("rl", "rl-paper")  # trained models, shipped under models/<name>/
+NAMES = (*POLICIES, *LEARNED)  # every name make_policy takes
 
 
 class UnknownPolicyError(ValueError):
@@ -25,7 +26,7 @@ def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model:
         return RLPolicy(model or MODELS / name, name=name)
     cls = POLICIES.get(name)
     if cls is None:
-        raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join([*POLICIES, *LEARNED])}")
+        raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join(NAMES)}")
     if cls is FitPolicy:
         return FitPolicy(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc))
     return cls(scan_radius_deg=scan_radius_deg)
@@ -36,4 +37,4 @@ def policy_for(name: str, scenario, model: str | None = None) -> Policy:
     return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc, model)
 
 
-__all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "make_policy", "policy_for", "UnknownPolicyError"]
+__all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "LEARNED", "NAMES", "make_policy", "policy_for", "UnknownPolicyError"]
