@@ -45,7 +45,7 @@ def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
 
     summary = run_track(session, scenario.with_seed(seed), policy, seed, show_status=False)
     _, steps, _ = read_session(summary["record"])
-    records = [AgentStep(**{k: v for k, v in s.items()}) for s in steps]
+    records = [AgentStep(**s) for s in steps]
     # The stack records the aim dwells' true error; scans' gains are not asked of the simulator.
     summary["on_source_efficiency"] = None
     return Run(scenario.name, policy, seed, summary, records)
