@@ -38,6 +38,7 @@ RUN pip install . && pip uninstall -y beamlock && rm -rf build beamlock.egg-info
 #    recorded sessions out of the image).
 COPY shared/ shared/
 COPY services/ services/
+COPY beamlock/ beamlock/
 COPY mount_svc/ mount_svc/
 COPY sdr_svc/ sdr_svc/
 COPY ephemeris_svc/ ephemeris_svc/
@@ -49,8 +50,8 @@ COPY models/ models/
 COPY scenarios/ scenarios/
 COPY targets/ targets/
 RUN pip install --no-deps -e . \
-    && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import services.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \
-    && python -m compileall -q shared services mount_svc sdr_svc ephemeris_svc agent_svc sim_svc
+    && python -c "import zenoh, numpy, astropy, sgp4, msgpack; import beamlock.cli, mount_svc.service, sdr_svc.service, ephemeris_svc.service, agent_svc.service, sim_svc.service" \
+    && python -m compileall -q shared services beamlock mount_svc sdr_svc ephemeris_svc agent_svc sim_svc trainer_svc viewer_svc
 
 # A non-root user.  The code stays root-owned (read-only to the services);
 # only what the services write is theirs: sessions/ (the agent's recordings;

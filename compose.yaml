@@ -76,7 +76,7 @@ name: beamlock
 
 x-alive-check: &alive_check |
   import sys
-  from services.client import ClientError, connect, live_services
+  from beamlock.client import ClientError, connect, live_services
   endpoint, site, service = sys.argv[1:4]
   try:
       session = connect(endpoint)

@@ -2,13 +2,19 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
+
+
+def add_args(p) -> None:
+    p.add_argument("--sessions", default=None, metavar="DIR",
+                   help="where session records go (default: $BEAMLOCK_SESSIONS, or sessions/ in the repository)")
+
+
+SERVICE = ServiceSpec("agent", "beamlock agent: the scan/track loop", "agent_svc.service:build", add_args)
 
 
 def main(argv=None) -> int:
-    from agent_svc.service import build
-
-    return run_service("agent", "beamlock agent: the scan/track loop", build, argv)
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

@@ -17,7 +17,7 @@ from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
 from shared.messages import AgentModel, AgentStart, AgentStatus, AgentStep, ModelBlob, ModelQuery, Reply
-from shared.paths import SESSIONS
+from shared.paths import sessions_dir
 from shared.scenario import from_dict
 
 log = logging.getLogger(__name__)
@@ -25,9 +25,9 @@ REGISTRY_PREFIX = "registry:"
 
 
 class AgentService:
-    def __init__(self, rt: ServiceRuntime, config, sessions_dir: Path = SESSIONS):
+    def __init__(self, rt: ServiceRuntime, config, sessions: Path | None = None):
         self.rt = rt
-        self.sessions_dir = Path(sessions_dir)
+        self.sessions_dir = Path(sessions or getattr(rt.args, "sessions", None) or sessions_dir())
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.session: TrackingSession | None = None

@@ -24,7 +24,7 @@ class BusTelescope:
         self._latest: MountState | None = None
         self._sim_truth = True
         self._worker = Worker("agent-mount-state")
-        self._sub = bus.subscribe(self.k.tm("mount", "state"), self._on_state, self._worker, MountState)
+        self._sub = bus.subscribe(self.k.tm("mount", "state"), self._on_state, self._worker)
         self._hb_stop = threading.Event()
         self._hb = threading.Thread(target=self._heartbeat, args=(heartbeat_s,), daemon=True)
         self._hb.start()

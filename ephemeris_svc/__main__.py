@@ -2,13 +2,13 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
+
+SERVICE = ServiceSpec("ephemeris", "beamlock ephemeris service", "ephemeris_svc.service:build_service")
 
 
 def main(argv=None) -> int:
-    from ephemeris_svc.service import build_service
-
-    return run_service("ephemeris", "beamlock ephemeris service", build_service, argv)
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ class Ephemeris:
 class EphemerisService:
     def __init__(self, rt: ServiceRuntime, config):
         self.core = Ephemeris(config.site)
-        rt.bus.serve(rt.keys.query("ephemeris", "position"), self.on_position, rt.worker, PositionQuery)
+        rt.bus.serve(rt.keys.query("ephemeris", "position"), self.on_position, rt.worker)
 
     def on_position(self, parts, env, q: PositionQuery):
         try:

@@ -2,13 +2,13 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
+
+SERVICE = ServiceSpec("mount", "beamlock mount service: limits, states, watchdog", "mount_svc.service:build")
 
 
 def main(argv=None) -> int:
-    from mount_svc.service import build
-
-    return run_service("mount", "beamlock mount service: limits, states, watchdog", build, argv)
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ from typing import Callable
 
 from mount_svc.drivers.base import DriverError, MountDriver
 from mount_svc.safety import Rejected, check_position, resolve_target, within_deadband
-from services.bus import Worker
+from services.bus import InlineWorker, Worker
 from shared import coords
 from shared.config import Config
 from shared.messages import MountGoto, Command, MountState, Reply
@@ -45,7 +45,7 @@ class Snapshot:
 
 class MountCore:
     def __init__(self, driver: MountDriver, config: Config, publish: Callable[[MountState], None],
-                 clock: Callable[[], float] = time.monotonic):
+                 clock: Callable[[], float] = time.monotonic, motion: Worker | InlineWorker | None = None):
         self.driver = driver
         self.mount = config.mount
         self.site = config.site
@@ -57,7 +57,9 @@ class MountCore:
         self._in_motion = False
         self.tracking = False
         self.last_heard = clock()
-        self.motion = Worker("mount-motion")
+        # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
+        # run passes an InlineWorker, which runs each motion before the command returns.
+        self.motion = motion or Worker("mount-motion")
         try:
             pose = driver.read()
             self.snap = Snapshot(commanded=(pose.x_deg, pose.y_deg), measured=(pose.x_deg, pose.y_deg),

@@ -7,7 +7,6 @@ import threading
 from mount_svc.core import MountCore
 from mount_svc.drivers import make_driver
 from services.runtime import ServiceRuntime
-from shared import keys as keymod
 from shared.config import to_dict
 from shared.schema import SchemaError
 
@@ -21,7 +20,7 @@ class MountService:
                                                                               t=m.hw_t or None))
         rt.bus.serve(k.cmd_all("mount"), self._on_command, rt.worker)
         # A killed commander's token disappears within milliseconds: stop at once.
-        self._alive_sub = rt.session.liveliness().declare_subscriber(k.alive_all(), self._on_liveliness)
+        rt.bus.watch_liveliness(k.alive_all(), self._on_liveliness, rt.worker, history=False)
         self._stop = threading.Event()
         self._ticker = threading.Thread(target=self._tick, name="mount-watchdog", daemon=True)
         self._ticker.start()
@@ -33,17 +32,9 @@ class MountService:
             raise SchemaError(f"mount {parts.name}: a payload is required")
         return self.core.handle(parts.name, msg, env.src)
 
-    def _on_liveliness(self, sample) -> None:
-        import zenoh
-
-        if sample.kind != zenoh.SampleKind.DELETE:
-            return
-        try:
-            parts = keymod.parse(str(sample.key_expr))
-        except keymod.KeyError_:
-            return
-        who = f"{parts.service}/{parts.name}"
-        self.rt.worker.submit(lambda: self.core.commander_gone(who))
+    def _on_liveliness(self, parts, alive: bool) -> None:
+        if not alive:
+            self.core.commander_gone(f"{parts.service}/{parts.name}")
 
     def _tick(self) -> None:
         while not self._stop.wait(0.1):
@@ -54,7 +45,6 @@ class MountService:
 
     def close(self) -> None:
         self._stop.set()
-        self._alive_sub.undeclare()
         self.core.close()
 
 

@@ -2,13 +2,13 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
+
+SERVICE = ServiceSpec("sdr", "beamlock SDR service: dwell SNR from IQ samples", "sdr_svc.service:build")
 
 
 def main(argv=None) -> int:
-    from sdr_svc.service import build
-
-    return run_service("sdr", "beamlock SDR service: dwell SNR from IQ samples", build, argv)
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

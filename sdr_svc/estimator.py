@@ -24,7 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-SNR_FLOOR = 1e-6  # linear; -60 dB
+from shared.snr import SNR_FLOOR
+
 
 
 @dataclass(frozen=True)
@@ -64,15 +65,6 @@ def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_b
     carrier = float((power[k] - n * noise) / (n * n))
     snr = max(carrier / noise, SNR_FLOOR)
     return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, k)
-
-
-def simulated_estimate(snr_linear: np.ndarray, n_samples: int, rng: np.random.Generator) -> np.ndarray:
-    """What estimate_snr reads for a true SNR, drawn without making the samples (for the batched
-    training environment): the carrier-noise cross term gives a relative error of
-    sqrt(2 / (N SNR)); the averaged noise floor adds almost nothing; the floor is SNR_FLOOR."""
-    s = np.asarray(snr_linear, dtype=float)
-    est = s + np.sqrt(2.0 * s / n_samples) * rng.standard_normal(s.shape)
-    return np.maximum(est, SNR_FLOOR)
 
 
 class SnrEstimator:

@@ -1,4 +1,8 @@
-"""A service's typed view of the Zenoh bus.
+"""A service's typed view of the bus (Zenoh between processes, memory in unit tests).
+
+Which message a key carries is the subject registry's word (shared/subjects.py):
+publish, subscribe, serve and request take each key's types from it, so a call site
+cannot disagree with the table that docs/PROTOCOL.md is generated from.
 
 Zenoh runs every callback on its own thread and a callback that blocks can
 stall the whole session, so callbacks here only put the query or sample on a
@@ -17,7 +21,9 @@ import time
 from typing import Callable
 
 from shared import keys as keymod
+from shared import subjects
 from shared.messages import Reply
+from services.transport import IncomingQuery, Transport, ZenohTransport, as_transport
 from shared.schema import Envelope, Message, SchemaError, decode, encode
 
 log = logging.getLogger(__name__)
@@ -55,22 +61,43 @@ class Worker:
             self._thread.join(timeout)
 
 
+def _subject(key: str, direction: str) -> subjects.Subject:
+    subject = subjects.subject_for(key)
+    if subject is None or subject.direction != direction:
+        raise ValueError(f"{key} is not a {direction} subject in shared/subjects.py")
+    return subject
+
+
+class InlineWorker:
+    """A Worker that runs each job at once on the caller's thread: for in-process runs, where
+    nothing else is waiting and the order of events must be the caller's."""
+
+    name = "inline"
+
+    def submit(self, fn: Callable[[], None]) -> None:
+        fn()
+
+    def close(self, timeout: float = 2.0) -> None:
+        pass
+
+
 Handler = Callable[[keymod.KeyParts, Envelope | None, Message | None], Message]
 
 
 class Bus:
-    def __init__(self, session, keys: keymod.Keys, service: str, instance: str,
+    """A service's typed view of the bus over a Transport (Zenoh, or memory in tests); a bare
+    zenoh session is wrapped in a ZenohTransport."""
+
+    def __init__(self, link, keys: keymod.Keys, service: str, instance: str,
                  clock: Callable[[], float] = time.time):
-        self.session = session
+        self.transport: Transport = as_transport(link)
         self.keys = keys
         self.service = service
         self.instance = instance
         self.src = f"{service}/{instance}"
         self.clock = clock
         self._seq = itertools.count(1)
-        self._publishers: dict[str, object] = {}
         self._handles: list = []
-        self._lock = threading.Lock()
 
     # --- encoding ------------------------------------------------------------------
     def encode(self, msg: Message, t: float | None = None) -> bytes:
@@ -78,58 +105,51 @@ class Bus:
 
     # --- telemetry -----------------------------------------------------------------
     def publish(self, key: str, msg: Message, t: float | None = None) -> None:
-        with self._lock:
-            pub = self._publishers.get(key)
-            if pub is None:
-                import zenoh
+        """Publish telemetry; the key must be a telemetry subject and msg its type (a bug otherwise)."""
+        subject = _subject(key, "telemetry")
+        subject.check_telemetry(msg, key)
+        # BLOCK (every telemetry subject today): a session record is built from it, so nothing is dropped.
+        self.transport.put(key, self.encode(msg, t), block=subject.qos.congestion == "block")
 
-                # BLOCK: telemetry is small and must not be dropped (a session record is built from it).
-                pub = self.session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
-                self._publishers[key] = pub
-        pub.put(self.encode(msg, t))
-
-    def subscribe(self, key: str, handler: Callable[[str, Envelope, Message], None], worker: Worker,
-                  expect: type[Message] | None = None):
-        """Decode each sample on `worker` and call handler(key, envelope, message)."""
+    def subscribe(self, key: str, handler: Callable[[str, Envelope, Message], None], worker: Worker):
+        """Decode each sample on `worker` as its subject's type and call handler(key, envelope, message)."""
 
         def run(sample_key: str, payload: bytes) -> None:
             try:
-                env, msg = decode(payload, expect)
+                env, msg = decode(payload, subjects.telemetry_type(sample_key))
             except SchemaError as exc:
                 log.warning("dropped a bad sample on %s: %s", sample_key, exc)
                 return
             handler(sample_key, env, msg)
 
-        def callback(sample) -> None:
-            worker.submit(lambda k=str(sample.key_expr), p=sample.payload.to_bytes(): run(k, p))
-
-        sub = self.session.declare_subscriber(key, callback)
+        sub = self.transport.subscribe(key, lambda k, p: worker.submit(lambda: run(k, p)))
         self._handles.append(sub)
         return sub
 
     # --- requests ------------------------------------------------------------------
-    def serve(self, key: str, handler: Handler, worker: Worker, expect: type[Message] | None = None):
+    def serve(self, key: str, handler: Handler, worker: Worker):
         """A queryable whose handler runs on `worker` and returns the reply message.
 
-        A payload that fails validation, a key that does not parse and a handler
-        that raises ValueError are all answered with a rejected Reply naming the
-        reason; nothing else happens.
+        The request's payload is decoded and checked against the subject of the key asked
+        (a wildcard queryable such as cmd/* serves several); a key the registry does not
+        know reaches the handler undecided, so it can name the verbs it has.  A payload
+        that fails validation, a key that does not parse and a handler that raises
+        ValueError are all answered with a rejected Reply naming the reason; nothing else
+        happens.
         """
 
         concrete = "*" not in key
 
-        def run(query) -> None:
+        def run(query: IncomingQuery) -> None:
             # Answer on our own key (a wildcard query then gets one reply per service), or, for a
             # wildcard queryable such as cmd/*, on the concrete key that was asked.
-            qkey = key if concrete else str(query.key_expr)
+            qkey = key if concrete else query.key
             try:
                 parts = keymod.parse(qkey)
-                if query.payload is None:
-                    if expect is not None:
-                        raise SchemaError(f"a {expect.TYPE} payload is required")
-                    env, msg = None, None
-                else:
-                    env, msg = decode(query.payload.to_bytes(), expect)
+                env, msg = (None, None) if query.payload is None else decode(query.payload)
+                subject = subjects.subject_for(qkey)
+                if subject is not None:
+                    subject.check_request(msg, qkey)
                 reply = handler(parts, env, msg)
             except (SchemaError, keymod.KeyError_, ValueError) as exc:
                 reply = Reply(accepted=False, reason=str(exc))
@@ -141,42 +161,64 @@ class Bus:
             finally:
                 query.drop()
 
-        qable = self.session.declare_queryable(key, lambda q: worker.submit(lambda: run(q)))
+        qable = self.transport.serve(key, lambda q: worker.submit(lambda: run(q)))
         self._handles.append(qable)
         return qable
 
-    def request(self, key: str, msg: Message | None = None, *, timeout: float = 10.0,
-                expect: type[Message] | None = None) -> Message:
-        """Send a query and decode its first reply; raises BusError if none came."""
+    def request(self, key: str, msg: Message | None = None, *, timeout: float = 10.0) -> Message:
+        """Send a query and decode its first reply of a type the subject answers with (a typed
+        answer or a Reply); raises BusError if none came within timeout.  A wildcard key (every
+        service's state) has no one subject: any decodable answer is taken."""
+        subject = subjects.subject_for(key)
+        if subject is not None:
+            subject.check_request(msg, key)  # a wrong payload is this caller's bug: never sent
         payload = self.encode(msg) if msg is not None else None
-        replies = self.session.get(key, payload=payload, timeout=timeout)
         errors = []
-        for r in replies:
-            if r.ok is None:
-                errors.append(r.err.payload.to_bytes().decode(errors="replace"))
+        for ok, err in self.transport.get(key, payload, timeout):
+            if ok is None:
+                errors.append(err)
                 continue
             try:
-                _, out = decode(r.ok.payload.to_bytes())
+                _, out = decode(ok)
             except SchemaError as exc:
                 errors.append(str(exc))
                 continue
-            if expect is not None and not isinstance(out, (expect, Reply)):
-                errors.append(f"expected {expect.TYPE}, got {out.TYPE}")
+            if subject is not None and type(out) not in subject.answer_types():
+                errors.append(f"{key} answered with a {out.TYPE}")
                 continue
             return out
         raise BusError(f"no answer on {key} within {timeout:g} s" + (f": {'; '.join(errors)}" if errors else
                        " (is the service running?)"))
 
+    # --- liveliness ----------------------------------------------------------------
+    def declare_token(self, key: str):
+        """A liveliness token: watchers see it while this process is up (and its lease holds)."""
+        token = self.transport.declare_token(key)
+        self._handles.append(token)
+        return token
+
+    def watch_liveliness(self, key: str, on_change: Callable[[keymod.KeyParts, bool], None], worker: Worker,
+                         history: bool = True):
+        """on_change(parts of the token's key, alive) on `worker` for each token coming or going."""
+
+        def cb(token_key: str, alive: bool) -> None:
+            try:
+                parts = keymod.parse(token_key)
+            except keymod.KeyError_:
+                return
+            worker.submit(lambda: on_change(parts, alive))
+
+        sub = self.transport.watch_liveliness(key, cb, history)
+        self._handles.append(sub)
+        return sub
+
     def close(self) -> None:
+        """Undeclare what this Bus declared (the transport itself is closed by its owner)."""
         for h in self._handles:
             try:
                 h.undeclare()
             except Exception:
                 pass
         self._handles.clear()
-        for p in self._publishers.values():
-            try:
-                p.undeclare()
-            except Exception:
-                pass
-        self._publishers.clear()
+        if isinstance(self.transport, ZenohTransport):
+            self.transport.undeclare_publishers()

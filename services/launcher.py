@@ -13,6 +13,10 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from services.zenoh_conf import DEFAULT_ENDPOINT
+from shared.config import DEFAULT_SITE
+from shared.paths import logs_dir
+
 STACK = ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer")
 TRACKING = ("sim", "mount", "sdr", "ephemeris", "agent")  # what a session needs; the trainer is optional
 HEADLESS = tuple(s for s in STACK if s != "viewer")  # stacks started for one run (track, bench): no page
@@ -62,11 +66,11 @@ class Child:
 
 @dataclass
 class Supervisor:
-    endpoint: str = "tcp/127.0.0.1:7447"
-    site: str = "kmitl"
+    endpoint: str = DEFAULT_ENDPOINT
+    site: str = DEFAULT_SITE
     config: str | None = None
     service_args: dict[str, list[str]] = field(default_factory=dict)
-    log_dir: Path = Path(".beamlock/logs")
+    log_dir: Path = field(default_factory=logs_dir)
     services: tuple[str, ...] = STACK
     children: list[Child] = field(default_factory=list)
     stopping: bool = False

@@ -8,12 +8,14 @@ import signal
 import sys
 import threading
 
+from services.zenoh_conf import DEFAULT_ENDPOINT, make_config
+
 
 def router_settings(listen: list[str] | None, config_file: str | None = None) -> dict:
     """Router mode, multicast off; a config file's own listen endpoints stand unless --listen is given."""
     s: dict = {"mode": "router", "scouting": {"multicast": {"enabled": False}}}
     if listen or not config_file:
-        s["listen"] = {"endpoints": listen or ["tcp/127.0.0.1:7447"]}
+        s["listen"] = {"endpoints": listen or [DEFAULT_ENDPOINT]}
     if config_file:
         s["__file__"] = config_file
     return s
@@ -22,10 +24,9 @@ def router_settings(listen: list[str] | None, config_file: str | None = None) ->
 def main(argv=None) -> int:
     import zenoh
 
-    from services.zenoh_conf import make_config
 
     p = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
-    p.add_argument("--listen", "-l", action="append", default=None, help="endpoint (default tcp/127.0.0.1:7447)")
+    p.add_argument("--listen", "-l", action="append", default=None, help=f"endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--zenoh-config", default=None, help="a router JSON5 config (auth, ACL, TLS)")
     args = p.parse_args(argv)
     stop = threading.Event()

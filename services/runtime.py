@@ -1,15 +1,17 @@
 """What every service shares to run: arguments, logging, the session, a liveliness
 token, a state queryable, and a clean shutdown on SIGINT/SIGTERM.
 
-A service module provides a core factory `build(bus, config, args) -> core`
+A service module provides a core factory `build(runtime, config) -> core`
 where the core has `state() -> dict` and `close()`; its `main()` is one call
-to :func:`run_service`.
+to :func:`run_service`.  :func:`start_service` does all of it but the wait, over
+any transport: the unit tests start services on an in-memory bus with it.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import importlib
 import logging
 import os
 import signal
@@ -21,6 +23,7 @@ import uuid
 from typing import Any, Callable, Protocol
 
 from services.bus import Bus, Worker
+from services.transport import Transport, ZenohTransport
 from services.zenoh_conf import add_zenoh_args, make_config, zenoh_settings
 from shared.config import Config, ConfigError, load_config
 from shared.keys import Keys
@@ -58,17 +61,16 @@ def open_session(args: argparse.Namespace | None = None, **overrides):
 
 
 class ServiceRuntime:
-    """Session, token, state queryable and stop event of one service process."""
+    """Transport, bus, token and state queryable of one service (a process, or a unit test's)."""
 
-    def __init__(self, service: str, args: argparse.Namespace, session=None):
+    def __init__(self, service: str, args: argparse.Namespace, transport: Transport | None = None):
         self.service = service
         self.args = args
         self.instance = args.instance or f"{socket.gethostname()}-{os.getpid()}"
         self.keys = Keys(args.site)
         self.started_t = time.time()
-        self.stop_event = threading.Event()
-        self.session = session or open_session(args)
-        self.bus = Bus(self.session, self.keys, service, self.instance)
+        self.transport = transport or ZenohTransport(open_session(args))
+        self.bus = Bus(self.transport, self.keys, service, self.instance)
         self.worker = Worker(f"{service}-worker")
         self._token = None
         self._state_fn: Callable[[], dict] = dict
@@ -77,19 +79,11 @@ class ServiceRuntime:
         """Serve the state queryable and declare the liveliness token (the service is up)."""
         self._state_fn = state_fn
         self.bus.serve(self.keys.state(self.service), self._serve_state, self.worker)
-        self._token = self.session.liveliness().declare_token(self.keys.alive(self.service, self.instance))
+        self._token = self.bus.declare_token(self.keys.alive(self.service, self.instance))
 
     def _serve_state(self, parts, env, msg):
         return ServiceState(service=self.service, instance=self.instance, host=socket.gethostname(),
                             pid=os.getpid(), started_t=self.started_t, state=self._state_fn())
-
-    def install_signals(self) -> None:
-        def on_signal(signum, _frame):
-            log.info("%s: signal %d, shutting down", self.service, signum)
-            self.stop_event.set()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
 
     def close(self) -> None:
         if self._token is not None:
@@ -97,42 +91,107 @@ class ServiceRuntime:
             self._token = None
         self.bus.close()
         self.worker.close()
-        self.session.close()
+        self.transport.close()
+
+
+@dataclasses.dataclass
+class Running:
+    """A started service: its runtime and core (what start_service returns)."""
+
+    runtime: ServiceRuntime
+    core: Any
+
+    def stop(self) -> None:
+        """Close the core, then the runtime: its token goes, as when the process exits."""
+        try:
+            self.core.close()
+        finally:
+            self.runtime.close()
+
+
+def parse_service_args(service: str, description: str, argv: list[str] | None,
+                       extra_args: Callable[[argparse.ArgumentParser], None] | None = None
+                       ) -> tuple[argparse.Namespace, Config]:
+    """The service's flags and its configuration (raises ConfigError with the reason)."""
+    parser = base_parser(service, description)
+    if extra_args:
+        extra_args(parser)
+    args = parser.parse_args(argv)
+    config = load_config(args.config)
+    # One site name: the one that scopes the keys is the one in the configuration.
+    args.site = args.site or config.site.name
+    config = dataclasses.replace(config, site=dataclasses.replace(config.site, name=args.site))
+    return args, config
+
+
+def start_service(service: str, build: Callable[[ServiceRuntime, Config], Core], args: argparse.Namespace,
+                  config: Config, transport: Transport | None = None) -> Running:
+    """Build the core, serve its state and declare its token; a failed build closes the runtime."""
+    rt = ServiceRuntime(service, args, transport)
+    try:
+        core = build(rt, config)
+    except BaseException:
+        rt.close()
+        raise
+    rt.announce(core.state)
+    log.info("%s up as %s on site %s", service, rt.instance, args.site)
+    return Running(rt, core)
+
+
+@dataclasses.dataclass(frozen=True)
+class ServiceSpec:
+    """What `python -m <name>_svc` runs, declared once in its __main__: `main()` for the process,
+    `start()` for the same service in this process over any transport (the unit tests)."""
+
+    name: str
+    description: str
+    build: str  # "module:function" of the core factory, imported only when the service starts
+    extra_args: Callable[[argparse.ArgumentParser], None] | None = None
+
+    def factory(self, rt: ServiceRuntime, config: Config) -> Core:
+        module, _, fn = self.build.partition(":")
+        return getattr(importlib.import_module(module), fn)(rt, config)
+
+    def main(self, argv: list[str] | None = None) -> int:
+        return run_service(self.name, self.description, self.factory, argv, self.extra_args)
+
+    def start(self, argv: list[str] | None = None, transport: Transport | None = None) -> Running:
+        args, config = parse_service_args(self.name, self.description, argv, self.extra_args)
+        return start_service(self.name, self.factory, args, config, transport)
 
 
 def run_service(service: str, description: str, build: Callable[[ServiceRuntime, Config], Core],
                 argv: list[str] | None = None,
                 extra_args: Callable[[argparse.ArgumentParser], None] | None = None) -> int:
     """The whole `main()` of a service process."""
-    parser = base_parser(service, description)
-    if extra_args:
-        extra_args(parser)
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level, service)
     try:
-        config = load_config(args.config)
+        args, config = parse_service_args(service, description, argv, extra_args)
     except ConfigError as exc:
         print(f"{service}: configuration error: {exc}", file=sys.stderr)
         return 2
-    # One site name: the one that scopes the keys is the one in the configuration.
-    args.site = args.site or config.site.name
-    config = dataclasses.replace(config, site=dataclasses.replace(config.site, name=args.site))
-    rt = ServiceRuntime(service, args)
-    rt.install_signals()
-    core: Any = None
+    setup_logging(args.log_level, service)
+    stop = threading.Event()
+    install_signals(service, stop)
     try:
-        core = build(rt, config)
-        rt.announce(core.state)
-        log.info("%s up as %s on site %s", service, rt.instance, args.site)
-        rt.stop_event.wait()
+        running = start_service(service, build, args, config)
     except (ConfigError, ValueError) as exc:
         print(f"{service}: {exc}", file=sys.stderr)
         return 2
+    try:
+        stop.wait()
     finally:
-        if core is not None:
-            core.close()
-        rt.close()
+        running.stop()
     return 0
+
+
+def install_signals(service: str, stop: threading.Event) -> None:
+    """SIGINT and SIGTERM end the service cleanly (its own handlers, in the background too)."""
+    def on_signal(signum, _frame):
+        log.info("%s: signal %d, shutting down", service, signum)
+        stop.set()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
 
 
 def new_id() -> str:

@@ -21,6 +21,7 @@ T = TypeVar("T")
 
 NOISE_PROFILES = ("paper-additive", "paper-multiplicative")
 TIMING_MODELS = ("paper", "servo")
+DEFAULT_SITE = "kmitl"  # the paper's dish at KMITL, Bangkok: the site every key is scoped by unless told
 
 # Table 2 of the paper (the KMITL dish) and Table 4 (its simulation).
 SERVO_PRESETS = {
@@ -35,7 +36,7 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class SiteConfig:
-    name: str = "kmitl"
+    name: str = DEFAULT_SITE
     lat_deg: float = spec(-90.0, 90.0, default=13.730872)
     lon_deg: float = spec(-180.0, 360.0, default=100.787426)
     height_m: float = spec(-500.0, 9000.0, default=5.0)

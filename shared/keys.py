@@ -139,3 +139,22 @@ def parse(key: str) -> KeyParts:
             raise KeyError_(f"{kind} key must end in exactly one name: {key!r}")
         return KeyParts(site, service, kind, _check_chunk(kind, rest[0]))
     raise KeyError_(f"unknown key kind {kind!r} in {key!r}; known: {', '.join(KINDS)}")
+
+
+def intersects(a: str, b: str) -> bool:
+    """Whether two key expressions share a key: `*` is one chunk, `**` any number (Zenoh's rules,
+    without `$*`).  The in-memory bus routes with this as Zenoh's router does."""
+    return _intersects(tuple(str(a).split("/")), tuple(str(b).split("/")))
+
+
+def _intersects(a: tuple[str, ...], b: tuple[str, ...]) -> bool:
+    if not a or not b:
+        rest = a or b
+        return all(c == "**" for c in rest)
+    if a[0] == "**":
+        return _intersects(a[1:], b) or _intersects(a, b[1:])
+    if b[0] == "**":
+        return _intersects(a, b[1:]) or _intersects(a[1:], b)
+    if a[0] == "*" or b[0] == "*" or a[0] == b[0]:
+        return _intersects(a[1:], b[1:])
+    return False

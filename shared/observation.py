@@ -1,4 +1,5 @@
-"""What a learned policy sees: one builder for the live agent and the training environment.
+"""What a learned policy sees: the observation builders, which shared/codec.py sets to each
+protocol's scale for the live agent and the training environment alike.
 
 The paper's observation (section 2.3) has 13 values per step:
 
@@ -19,7 +20,6 @@ environment axis (size 1 live).
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,10 +63,10 @@ class SignalNormaliser:
 
 @dataclass(frozen=True)
 class ObservationBuilder:
-    """Builds the 13-value observation of a batch of steps (the same object serves env and agent)."""
+    """Builds the 13-value observation of a batch of steps, at a codec's scale (shared/codec.py)."""
 
-    max_radius_deg: float = 1.0
-    max_step_deg: float = 1.0
+    max_radius_deg: float
+    max_step_deg: float
     size: int = PAPER_OBS_SIZE
 
     def build(self, scan_uv_deg: np.ndarray, scan_level: np.ndarray, prev_step_uv_deg: np.ndarray,
@@ -98,9 +98,6 @@ class ObservationBuilder:
         return hi
 
 
-PAPER_OBSERVATION = ObservationBuilder()
-
-
 @dataclass(frozen=True)
 class AssistedObservationBuilder(ObservationBuilder):
     """`rl`'s observation: the paper's 13 values plus what the fit tracker predicts, so the network
@@ -117,12 +114,9 @@ class AssistedObservationBuilder(ObservationBuilder):
     def build_assisted(self, scan_uv_deg, scan_level, prev_step_uv_deg, prev_aim_level, radius_factor,
                        pred_uv_deg: np.ndarray, vel_uv_deg_s: np.ndarray) -> np.ndarray:
         n = scan_uv_deg.shape[0]
-        base = ObservationBuilder.build(dataclasses.replace(PAPER_OBSERVATION, max_radius_deg=self.max_radius_deg,
-                                                            max_step_deg=self.max_step_deg),
-                                        scan_uv_deg, scan_level, prev_step_uv_deg, prev_aim_level, radius_factor)
+        # The paper's 13 values at the same scale (this builder's size and bounds are the 17 values').
+        base = ObservationBuilder(self.max_radius_deg, self.max_step_deg).build(
+            scan_uv_deg, scan_level, prev_step_uv_deg, prev_aim_level, radius_factor)
         extra = np.concatenate([np.asarray(pred_uv_deg).reshape(n, 2) / self.max_step_deg,
                                 np.asarray(vel_uv_deg_s).reshape(n, 2) * self.step_s / self.max_step_deg], axis=1)
         return np.clip(np.concatenate([base, extra.astype(np.float32)], axis=1), self.low, self.high)
-
-
-ASSISTED_OBSERVATION = AssistedObservationBuilder(max_radius_deg=1.8)

@@ -2,7 +2,7 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
 from shared.paths import DEFAULT_SCENARIO
 
 
@@ -12,10 +12,11 @@ def _args(p):
                    help="pace the sim clock at N x real time (default: the scenario's; 0 = as fast as possible)")
 
 
-def main(argv=None) -> int:
-    from sim_svc.service import build
+SERVICE = ServiceSpec("sim", "beamlock simulator: mount and SDR hardware, sky and clock", "sim_svc.service:build", _args)
 
-    return run_service("sim", "beamlock simulator: mount and SDR hardware, sky and clock", build, argv, _args)
+
+def main(argv=None) -> int:
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

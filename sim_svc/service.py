@@ -29,12 +29,12 @@ class SimService:
         keys, bus = rt.keys, rt.bus
         # Motion gets its own worker so that a stop reaches the world during a paced slew.
         self.motion = Worker("sim-motion")
-        bus.serve(keys.hw("mount", "goto"), self.on_goto, self.motion, HwGoto)
+        bus.serve(keys.hw("mount", "goto"), self.on_goto, self.motion)
         bus.serve(keys.hw("mount", "stop"), self.on_stop, rt.worker)
         bus.serve(keys.hw("mount", "read"), lambda *_: _pose_msg(self.world.read()), rt.worker)
-        bus.serve(keys.hw("sdr", "iq"), self.on_iq, rt.worker, HwIqRequest)
-        bus.serve(keys.query("sim", "truth"), self.on_truth, rt.worker, TruthQuery)
-        bus.serve(keys.cmd("sim", "load"), self.on_load, rt.worker, SimLoad)
+        bus.serve(keys.hw("sdr", "iq"), self.on_iq, rt.worker)
+        bus.serve(keys.query("sim", "truth"), self.on_truth, rt.worker)
+        bus.serve(keys.cmd("sim", "load"), self.on_load, rt.worker)
 
     def on_goto(self, parts, env, msg: HwGoto):
         return _pose_msg(self.world.goto(msg.x_deg, msg.y_deg, msg.rate_x_deg_s, msg.rate_y_deg_s))

@@ -1,11 +1,15 @@
-"""Shared fixtures: a real Zenoh router and real service processes on free loopback ports.
+"""Shared fixtures: services in this process on an in-memory bus (the fast suite), and a real
+Zenoh router with real service processes on free loopback ports (the `e2e` tests).
 
 Nothing here sleeps for a fixed time to let things settle: helpers wait for a
-port to accept connections or for a liveliness token to appear.
+port to accept connections or for a liveliness token to appear.  Everything a
+run writes (session records, training runs, stack logs) goes under pytest's
+tmp_path, for this process and every process a test starts.
 """
 
 from __future__ import annotations
 
+import importlib
 import os
 import signal
 import subprocess
@@ -22,6 +26,17 @@ sys.path.insert(0, str(ROOT))
 from services.launcher import free_port, port_open  # noqa: E402
 
 SITE = "testsite"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def writes_under_tmp(tmp_path_factory):
+    """$BEAMLOCK_SESSIONS, $BEAMLOCK_RUNS and $BEAMLOCK_LOGS (shared/paths.py) under tmp_path."""
+    base = tmp_path_factory.mktemp("written")
+    mp = pytest.MonkeyPatch()
+    for var in ("BEAMLOCK_SESSIONS", "BEAMLOCK_RUNS", "BEAMLOCK_LOGS"):
+        mp.setenv(var, str(base / var.split("_")[1].lower()))
+    yield base
+    mp.undo()
 
 
 def wait_until(pred, timeout: float = 10.0, what: str = "condition", interval: float = 0.02):
@@ -93,14 +108,14 @@ class Bench:
         return p
 
     def client(self):
-        from services.client import connect
+        from beamlock.client import connect
 
         s = connect(self.endpoint)
         self.sessions.append(s)
         return s
 
     def wait_alive(self, service: str, timeout: float = 30.0, proc: Proc | None = None) -> None:
-        from services.client import live_services
+        from beamlock.client import live_services
 
         s = self.client()
         deadline = time.monotonic() + timeout
@@ -119,6 +134,58 @@ class Bench:
                 pass
         for p in reversed(self.procs):
             p.stop()
+
+
+class MemoryStack:
+    """Services started in this process, each on its own transport of one in-memory hub: the
+    same service code as `python -m <name>_svc`, with no router and no network."""
+
+    def __init__(self):
+        from services.memory import MemoryHub
+
+        self.hub = MemoryHub()
+        self.running: dict[str, object] = {}
+        self.transports: list = []
+
+    def service(self, name: str, *argv: str):
+        spec = importlib.import_module(f"{name}_svc.__main__").SERVICE
+        running = spec.start(["--site", SITE, "--instance", f"{name}-mem", *argv], self.hub.transport())
+        self.running[name] = running
+        return running
+
+    def transport(self):
+        t = self.hub.transport()
+        self.transports.append(t)
+        return t
+
+    def bus(self, name: str = "test"):
+        from services.bus import Bus
+        from shared.keys import Keys
+
+        return Bus(self.transport(), Keys(SITE), "cli", name)
+
+    def stop(self, name: str) -> None:
+        self.running.pop(name).stop()
+
+    def close(self) -> None:
+        for t in self.transports:
+            t.close()
+        for name in reversed(list(self.running)):
+            self.stop(name)
+
+
+@pytest.fixture
+def memory():
+    m = MemoryStack()
+    yield m
+    m.close()
+
+
+@pytest.fixture(scope="module")
+def module_memory():
+    m = MemoryStack()
+    yield m
+    m.close()
 
 
 @pytest.fixture
@@ -175,22 +242,24 @@ def _to_toml(raw: dict) -> str:
 class Collector:
     """Collects decoded messages from a subscription, for waiting on events."""
 
-    def __init__(self, session, key: str):
+    def __init__(self, link, key: str):
+        """link: a zenoh session or a Transport (the memory bus)."""
+        from services.transport import as_transport
         from shared.schema import decode
 
         self.items = []
         self._cond = threading.Condition()
 
-        def on_sample(sample):
+        def on_sample(_key, payload):
             try:
-                _, msg = decode(sample.payload.to_bytes())
+                _, msg = decode(payload)
             except Exception:
                 return
             with self._cond:
                 self.items.append(msg)
                 self._cond.notify_all()
 
-        self.sub = session.declare_subscriber(key, on_sample)
+        self.sub = as_transport(link).subscribe(key, on_sample)
 
     def wait_for(self, pred, timeout: float = 20.0, what: str = "a message"):
         deadline = time.monotonic() + timeout

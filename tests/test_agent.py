@@ -1,5 +1,5 @@
-"""The tracking session in one process (LocalTelescope on a simulated World), and the
-agent service's command validation over a real router."""
+"""The tracking session in one process (LocalTelescope: the mount core on a simulated World),
+and the agent service's command validation on the (in-memory) bus."""
 
 from __future__ import annotations
 
@@ -8,13 +8,12 @@ import pytest
 from conftest import SITE, scenario_file
 from agent_svc.policies import UnknownPolicyError, make_policy, policy_for
 from agent_svc.session import TrackingSession
-from services.bus import Bus
 from shared import coords
 from shared.keys import Keys
 from shared.messages import AgentStart, Command, Reply
 from shared.scenario import load_scenario
 from shared.targets import make_track
-from sim_svc.local import LocalTelescope, run_inprocess
+from beamlock.inprocess import LocalTelescope, run_inprocess
 from sim_svc.world import World
 
 
@@ -85,11 +84,9 @@ def test_unknown_policy_is_a_clear_error():
         make_policy("psychic", 1.0)
 
 
-def test_agent_rejects_bad_starts_and_keeps_running(bench, tmp_path):
-    bench.router()
-    agent = bench.service("agent")
-    s = bench.client()
-    bus = Bus(s, Keys(SITE), "cli", "agent-test")
+def test_agent_rejects_bad_starts_and_keeps_running(memory, tmp_path):
+    agent = memory.service("agent", "--sessions", str(tmp_path / "sessions"))
+    bus = memory.bus("agent-test")
     good = load_scenario(scenario_file(tmp_path)).to_dict()
     k = Keys(SITE)
     r = bus.request(k.cmd("agent", "start"), AgentStart(scenario=good, policy="psychic"))
@@ -101,5 +98,5 @@ def test_agent_rejects_bad_starts_and_keeps_running(bench, tmp_path):
     assert not r.accepted and "unknown verb" in r.reason
     r = bus.request(k.cmd("agent", "stop"), Command(commander=bus.src))
     assert r.accepted and r.reason == "no session running"
-    assert agent.popen.poll() is None
+    assert agent.core.state()["phase"] == "IDLE" and not (tmp_path / "sessions").exists()
     bus.close()

@@ -8,7 +8,7 @@ import math
 import pytest
 
 from conftest import scenario_file
-from services import bench
+from beamlock import bench
 from shared.metrics import error_floor, error_stats, on_source_efficiency
 from shared.scenario import load_scenario
 
@@ -74,7 +74,7 @@ def bench_stack(module_bench):
 
 
 def test_plots_are_written_as_png(short, tmp_path):
-    from services import plots
+    from beamlock import plots
 
     runs = [bench.run_inprocess(short, p, 1) for p in ("fit", "program")]
     rows = bench.aggregate(runs)

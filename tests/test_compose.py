@@ -241,6 +241,7 @@ def _health(argv: list[str], env: dict[str, str]) -> subprocess.CompletedProcess
                           timeout=HEALTH_TIMEOUT_S)
 
 
+@pytest.mark.e2e
 @pytest.mark.parametrize("service", SERVICES)
 def test_service_starts_connects_and_is_healthy(compose, bench, monkeypatch, service):
     endpoint = bench.router()
@@ -260,6 +261,7 @@ def test_service_starts_connects_and_is_healthy(compose, bench, monkeypatch, ser
     assert f"no {service} liveliness token" in gone.stderr
 
 
+@pytest.mark.e2e
 def test_health_check_fails_without_a_router(compose):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
@@ -268,6 +270,7 @@ def test_health_check_fails_without_a_router(compose):
     assert time.monotonic() - t0 < HEALTH_TIMEOUT_S
 
 
+@pytest.mark.e2e
 def test_router_config_serves_a_service(compose, bench):
     """A router started from deploy/router.json5 (listen moved to a free loopback port) serves a service."""
     port = free_port()

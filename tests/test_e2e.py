@@ -23,7 +23,7 @@ FIGURES = ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "steps", "s
 
 
 def beamlock(*args, env=None, timeout=240, check=True) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "services.cli", *args]
+    cmd = [sys.executable, "-m", "beamlock", *args]
     p = subprocess.run(cmd, cwd=ROOT, env=env or os.environ.copy(), capture_output=True, text=True, timeout=timeout)
     if check and p.returncode != 0:
         raise AssertionError(f"{' '.join(args)} exited {p.returncode}\nstdout:\n{p.stdout}\nstderr:\n{p.stderr}")
@@ -84,7 +84,7 @@ def up(tmp_path, short_scenario):
     port = free_port()
     env = dict(os.environ, BEAMLOCK_SITE=SITE)
     log = (tmp_path / "up.log").open("w")
-    proc = subprocess.Popen([sys.executable, "-m", "services.cli", "up", "--no-track", "--port", str(port),
+    proc = subprocess.Popen([sys.executable, "-m", "beamlock", "up", "--no-track", "--port", str(port),
                              "--scenario", str(short_scenario), "--log-dir", str(tmp_path / "logs"), "--viewer-port", "0"],
                             cwd=ROOT, env=env, stdout=log, stderr=subprocess.STDOUT)
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -122,7 +122,7 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     assert "<html" in urllib.request.urlopen(url, timeout=10).read(2000).decode(errors="replace").lower()
 
     # echo shows live, decoded messages while a session runs.
-    echo = subprocess.Popen([sys.executable, "-m", "services.cli", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
+    echo = subprocess.Popen([sys.executable, "-m", "beamlock", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
                              "--count", "20"], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
     track = beamlock("track", "--scenario", str(short_scenario), "--policy", "steptrack", "--connect", endpoint,
                      "--json", "--quiet", env=env)

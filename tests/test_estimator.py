@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sdr_svc.estimator import SNR_FLOOR, SnrEstimate, SnrEstimator, estimate_snr
+from sdr_svc.estimator import SnrEstimate, SnrEstimator, estimate_snr
+from shared.snr import SNR_FLOOR
 
 N = 2048
 BIN = 256

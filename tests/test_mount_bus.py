@@ -1,16 +1,16 @@
-"""The mount over a real router, with the simulator as its hardware: bad commands change
-nothing, and the watchdog stops the dish when the agent is killed."""
+"""The mount service over the bus (in memory), with the simulator service as its hardware:
+bad commands change nothing, a valid goto arrives, and the watchdog stops the dish when its
+commander leaves the bus or goes silent.  The same with real processes and a real router,
+for a killed and a hung agent, is in test_watchdog_e2e.py."""
 
 from __future__ import annotations
 
-import signal
 import time
 
 import msgpack
 import pytest
 
 from conftest import SITE, Collector, scenario_file, wait_until
-from services.bus import Bus
 from shared.keys import Keys
 from shared.messages import Command, MountGoto, Reply, ServiceState
 from shared.scenario import load_scenario
@@ -19,25 +19,24 @@ from shared.schema import decode
 KEYS = Keys(SITE)
 
 
-def raw_query(session, key: str, payload: bytes | None):
-    replies = list(session.get(key, payload=payload, timeout=5.0))
+def raw_query(transport, key: str, payload: bytes | None):
+    replies = [ok for ok, _ in transport.get(key, payload, 5.0) if ok is not None]
     assert replies, f"no reply on {key}"
-    _, msg = decode(replies[0].ok.payload.to_bytes())
+    _, msg = decode(replies[0])
     return msg
 
 
-def sim_moves(session) -> int:
-    st = raw_query(session, KEYS.state("sim"), None)
+def sim_moves(transport) -> int:
+    st = raw_query(transport, KEYS.state("sim"), None)
     assert isinstance(st, ServiceState)
     return st.state["moves"]
 
 
 @pytest.fixture(scope="module")
-def mount_stack(module_bench):
-    module_bench.router()
-    module_bench.service("sim")
-    module_bench.service("mount")
-    return module_bench
+def mount_stack(module_memory):
+    module_memory.service("sim")
+    module_memory.service("mount")
+    return module_memory
 
 
 def envelope(body: dict, mtype: str = "mount.goto") -> bytes:
@@ -60,26 +59,25 @@ BAD = [
 
 @pytest.mark.parametrize("verb,payload,reason", BAD, ids=[b[2] for b in BAD])
 def test_rejected_commands_do_not_move_the_dish(mount_stack, verb, payload, reason):
-    s = mount_stack.client()
-    moves = sim_moves(s)
-    reply = raw_query(s, KEYS.cmd("mount", verb), payload)
+    t = mount_stack.transport()
+    moves = sim_moves(t)
+    reply = raw_query(t, KEYS.cmd("mount", verb), payload)
     assert isinstance(reply, Reply) and not reply.accepted
     assert reason in reply.reason
-    st = raw_query(s, KEYS.state("mount"), None).state
+    st = raw_query(t, KEYS.state("mount"), None).state
     assert st["state"] in ("IDLE", "STOWED") and not st["tracking"]
-    assert sim_moves(s) == moves
+    assert sim_moves(t) == moves
 
 
 def test_a_valid_goto_moves_and_arrives(mount_stack):
-    s = mount_stack.client()
-    bus = Bus(s, KEYS, "cli", "goto-test")
-    states = Collector(s, KEYS.tm("mount", "state"))
-    moves = sim_moves(s)
+    bus = mount_stack.bus("goto-test")
+    states = Collector(bus.transport, KEYS.tm("mount", "state"))
+    moves = sim_moves(bus.transport)
     r = bus.request(KEYS.cmd("mount", "goto"), MountGoto(commander=bus.src, x_deg=5.0, y_deg=10.0, track=False))
     assert r.accepted
     st = states.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived, what="arrival")
     assert st.measured_x_deg == pytest.approx(5.0, abs=0.05) and st.measured_y_deg == pytest.approx(10.0, abs=0.05)
-    assert sim_moves(s) == moves + 1
+    assert sim_moves(bus.transport) == moves + 1
     assert bus.request(KEYS.cmd("mount", "stow"), Command(commander=bus.src)).accepted
     states.wait_for(lambda m: m.state == "STOWED", what="stowed")
     states.close()
@@ -87,44 +85,59 @@ def test_a_valid_goto_moves_and_arrives(mount_stack):
 
 
 @pytest.fixture
-def tracking_stack(bench, tmp_path):
-    bench.router()
-    # Paced at 500x real time: the slew from stow takes ~1 s of wall time, then the session is mid-track.
-    bench.service("sim", "--speed", "500")
-    bench.service("mount")
-    bench.service("sdr")
-    bench.service("ephemeris")
-    agent = bench.service("agent")
-    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-22T03:00:00+07:00"})
-    return bench, agent, load_scenario(path)
+def tracking_stack(memory, tmp_path):
+    # The mount's watchdog at 1 s (scenario [mount]); the sim paced at 500x real time, so the
+    # slew from stow takes ~1 s of wall time and then the session is mid-track.
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-22T03:00:00+07:00"},
+                         mount={"watchdog_s": 1.0})
+    memory.service("sim", "--speed", "500", "--scenario", str(path), "--config", str(path))
+    for name in ("mount", "sdr", "ephemeris", "agent"):
+        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
+    return memory, load_scenario(path)
 
 
-def start_session(bench, scenario):
-    from services.client import start_track
+def start_session(memory, scenario):
+    from services.control import start_track
 
-    s = bench.client()
-    bus = Bus(s, KEYS, "cli", "watchdog-test")
-    states = Collector(s, KEYS.tm("mount", "state"))
+    bus = memory.bus("watchdog-test")
+    states = Collector(bus.transport, KEYS.tm("mount", "state"))
     start_track(bus, scenario, "fit", 1, "watchdog-test")
     states.wait_for(lambda m: m.state == "TRACKING", timeout=30, what="a tracking mount")
-    return s, states
+    return bus, states
 
 
-@pytest.mark.parametrize("sig,within_s", [(signal.SIGKILL, 1.5), (signal.SIGSTOP, 8.0)], ids=["kill", "hang"])
-def test_watchdog_stops_the_dish_when_the_agent_dies(tracking_stack, sig, within_s):
-    bench, agent, scenario = tracking_stack
-    s, states = start_session(bench, scenario)
-    killed = time.monotonic()
-    agent.popen.send_signal(sig)
-    halt = states.wait_for(lambda m: "watchdog" in m.reason, timeout=within_s, what="the watchdog's stop")
-    assert halt.state == "IDLE"
-    assert time.monotonic() - killed < within_s
-    # Nothing moves afterwards: no new motion reaches the simulator over the next second.
-    wait_until(lambda: raw_query(s, KEYS.state("mount"), None).state["state"] == "IDLE", 5, "mount idle")
-    moves = sim_moves(s)
-    deadline = time.monotonic() + 1.0
+def assert_nothing_moves(transport, for_s: float = 0.5) -> None:
+    wait_until(lambda: raw_query(transport, KEYS.state("mount"), None).state["state"] == "IDLE", 5, "mount idle")
+    moves = sim_moves(transport)
+    deadline = time.monotonic() + for_s
     while time.monotonic() < deadline:
-        assert sim_moves(s) == moves
-    if sig == signal.SIGSTOP:
-        agent.popen.send_signal(signal.SIGCONT)
+        assert sim_moves(transport) == moves
+
+
+def test_watchdog_stops_the_dish_when_the_commander_leaves_the_bus(tracking_stack):
+    memory, scenario = tracking_stack
+    bus, states = start_session(memory, scenario)
+    left = time.monotonic()
+    memory.running["agent"].runtime.transport.close()  # the agent's link goes, and its token with it
+    halt = states.wait_for(lambda m: "left the bus" in m.reason, timeout=2.0, what="the watchdog's stop")
+    assert halt.state == "IDLE" and time.monotonic() - left < 2.0
+    assert_nothing_moves(bus.transport)
+    states.close()
+
+
+def test_watchdog_stops_the_dish_when_the_commander_goes_silent(memory, tmp_path):
+    # A commander that starts tracking and then sends nothing: no heartbeat, token still there.
+    path = scenario_file(tmp_path, mount={"watchdog_s": 1.0})
+    memory.service("sim", "--scenario", str(path), "--config", str(path))
+    memory.service("mount", "--config", str(path))
+    bus = memory.bus("silent-commander")
+    states = Collector(bus.transport, KEYS.tm("mount", "state"))
+    r = bus.request(KEYS.cmd("mount", "goto"), MountGoto(commander=bus.src, x_deg=5.0, y_deg=10.0, track=True))
+    states.wait_for(lambda m: m.cmd_id == r.cmd_id and m.state == "TRACKING", what="tracking")
+    silent = time.monotonic()
+    halt = states.wait_for(lambda m: "silent for more than 1 s" in m.reason, timeout=5.0, what="the watchdog's stop")
+    assert halt.state == "IDLE" and 0.9 <= time.monotonic() - silent < 5.0
+    # Another commander may now use the mount: the session was ended, not just paused.
+    other = memory.bus("next-commander")
+    assert other.request(KEYS.cmd("mount", "goto"), MountGoto(commander=other.src, x_deg=6.0, y_deg=10.0)).accepted
     states.close()

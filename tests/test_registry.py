@@ -1,12 +1,12 @@
-"""The model registry on the bus, loading models from it, and switching models mid-session."""
+"""The model registry on the (in-memory) bus, loading models from it, and switching models mid-session."""
 
 from __future__ import annotations
 
 import pytest
 
 from conftest import SITE, Collector, scenario_file
-from services.bus import Bus
-from services.client import run_track, start_track
+from beamlock.client import run_track
+from services.control import start_track
 from shared.keys import Keys
 from shared.messages import AgentModel, Command, ModelBlob, ModelList, ModelQuery, Reply
 from shared.scenario import load_scenario
@@ -28,17 +28,16 @@ def test_registry_lists_the_shipped_models_with_their_cards():
 
 
 @pytest.fixture(scope="module")
-def stack(module_bench):
-    b = module_bench
-    b.router()
-    b.service("sim", "--speed", "0")
+def stack(module_memory):
+    m = module_memory
+    m.service("sim", "--speed", "0")
     for name in ("mount", "sdr", "ephemeris", "agent", "trainer"):
-        b.service(name)
-    return b
+        m.service(name)
+    return m
 
 
 def test_models_are_listed_and_fetched_over_the_bus(stack):
-    bus = Bus(stack.client(), KEYS, "cli", "registry-test")
+    bus = stack.bus("registry-test")
     listing = bus.request(KEYS.query("trainer", "models"))
     assert isinstance(listing, ModelList) and {"rl", "rl-paper"} <= {m["name"] for m in listing.models}
     blob = bus.request(KEYS.query("trainer", "model"), ModelQuery(name="rl"))
@@ -51,7 +50,7 @@ def test_models_are_listed_and_fetched_over_the_bus(stack):
 def test_a_model_from_the_registry_tracks_like_the_same_model_from_its_file(stack, tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
     sc = load_scenario(path)
-    s = stack.client()
+    s = stack.transport()
     from_file = run_track(s, sc, "rl", 7, show_status=False, model=str(MODELS / "rl"))
     from_registry = run_track(s, sc, "rl", 7, show_status=False, model="registry:rl")
     assert from_file["phase"] == from_registry["phase"] == "DONE"
@@ -62,8 +61,8 @@ def test_a_model_from_the_registry_tracks_like_the_same_model_from_its_file(stac
 def test_bad_models_are_refused_and_the_session_keeps_its_model(stack, tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-22T01:00:00+07:00"})
     sc = load_scenario(path)
-    s = stack.client()
-    bus = Bus(s, KEYS, "cli", "switch-test")
+    bus = stack.bus("switch-test")
+    s = bus.transport
     # Unknown names and unusable files are refused at start...
     for bad in ("registry:nope", str(tmp_path / "missing")):
         with pytest.raises(Exception, match="unknown model|no model file"):

@@ -1,7 +1,9 @@
-"""The training environment, the learned-policy adapter, and a smoke training."""
+"""The training environment, the learned-policy adapter and its codec, and a smoke training."""
 
 from __future__ import annotations
 
+import json
+import shutil
 import warnings
 
 import numpy as np
@@ -14,14 +16,18 @@ import gymnasium as gym  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 
 from agent_svc.policies import make_policy  # noqa: E402
+from agent_svc.policies.base import Dwell, StepInput  # noqa: E402
 from agent_svc.policies.rl import ModelError, RLPolicy  # noqa: E402
 from conftest import scenario_file  # noqa: E402
-from sdr_svc.estimator import estimate_snr, simulated_estimate  # noqa: E402
-from shared.observation import PAPER_OBSERVATION  # noqa: E402
+from sdr_svc.estimator import estimate_snr  # noqa: E402
+from shared import coords  # noqa: E402
+from shared.codec import ASSISTED, CODECS, PAPER, AssistedCodec, codec_from_env, from_card  # noqa: E402
+from shared.paths import MODELS  # noqa: E402
+from shared.snr import simulated_estimate  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 from trainer_svc.env import EnvConfig, TrackBatch, eq4_reward  # noqa: E402
 from trainer_svc.gym_env import ENV_ID, TrackEnv, TrackVecEnv  # noqa: E402
-from trainer_svc.networks import count_parameters, paper_policy_kwargs  # noqa: E402
+from agent_svc.policies.networks import count_parameters, paper_policy_kwargs  # noqa: E402
 from trainer_svc.train import cosine_schedule, evaluate, save_policy  # noqa: E402
 
 
@@ -86,12 +92,118 @@ def test_on_axis_dwells_match_the_simulators_statistics():
     assert np.mean(sim) == pytest.approx(np.mean(real), rel=0.01)
 
 
-def test_the_observation_builder_is_one_object_in_env_and_agent(tmp_path):
-    env = TrackVecEnv(2, seed=0)
-    model = PPO("MlpPolicy", env, n_steps=16, batch_size=32, device="cpu")
-    save_policy(model, tmp_path / "m", {"policy": "rl-paper"})
-    agent_policy = RLPolicy(tmp_path / "m")
-    assert env.batch.builder is PAPER_OBSERVATION and agent_policy.builder is PAPER_OBSERVATION
+class Scripted:
+    """A network stand-in: answers the given actions in turn and keeps the observations it was shown."""
+
+    def __init__(self, actions):
+        self.actions, self.seen = list(actions), []
+
+    def predict(self, obs, deterministic=True):
+        self.seen.append(obs.copy())
+        return self.actions[len(self.seen) - 1][None], None
+
+
+def recorded_dwells(batch: TrackBatch) -> list[Dwell]:
+    """What the env's encoders and receiver say at each dwell of its first dish, as the live agent gets it."""
+    log, dwell = [], batch._dwell
+
+    def logged(commanded, t_mid):
+        enc, snr, err = dwell(commanded, t_mid)
+        log.append(Dwell(float(enc[0, 0]), float(enc[0, 1]), float(snr[0]), 0.0, float(t_mid[0])))
+        return enc, snr, err
+
+    batch._dwell = logged
+    return log
+
+
+@pytest.mark.parametrize("name, mode", [("rl-paper", "paper"), ("rl", "assisted")])
+def test_the_live_policy_and_the_env_observe_and_decide_alike(name, mode):
+    # The env's dwells fed to the live policy (the shipped model, its net answering the env's actions):
+    # the same observation values, the same aims and scan radii, bit for bit.
+    batch = TrackBatch(1, EnvConfig(mode=mode), seed=5)
+    log = recorded_dwells(batch)
+    actions = np.random.default_rng(2).uniform(-1.0, 1.0, size=(12, 3))
+    pol = make_policy(name, 1.0)
+    pol.net = Scripted(actions)
+    obs = batch.reset()
+    pol.reset(float(batch.aim[0, 0]), float(batch.aim[0, 1]), 0.0)
+    for a in actions:
+        aim_dwell, scans = log[-4], log[-3:]
+        plan = pol.scan_plan(scans[0].t)
+        assert (plan.x_deg, plan.y_deg, plan.radius_deg) == (*batch.aim[0], batch.radius_deg[0])
+        t_aim = batch.t[0] + batch.move_s + batch.dwell_s / 2
+        aim = pol.aim(StepInput(scans, aim_dwell, t_aim, None, batch.cfg.sim.beamwidth_deg))
+        np.testing.assert_array_equal(pol.net.seen[-1], obs)
+        obs = batch.step(a[None])[0]
+        assert aim == tuple(batch.aim[0]) and pol.radius_factor == batch.radius_factor[0]
+        np.testing.assert_array_equal(pol.prev_step_uv, batch.prev_step_uv[0])
+    assert len(pol.net.seen) == len(actions) and len({float(o[0, 12]) for o in pol.net.seen}) > 1
+
+
+def test_codecs_come_from_env_configs_and_refuse_wrong_values():
+    assert EnvConfig().codec() == PAPER and EnvConfig(mode="assisted").codec() == ASSISTED
+    tuned = codec_from_env({"mode": "assisted", "residual_deg": 0.02, "radius_range_deg": [0.4, 2.0], "tau_s": 9.0})
+    assert tuned == AssistedCodec(residual_deg=0.02, radius_range_deg=(0.4, 2.0))
+    assert tuned.builder.max_radius_deg == 2.0 == tuned.largest_radius_deg
+    assert codec_from_env({}) == PAPER and codec_from_env({}, "assisted") == ASSISTED
+    for env, why in [({"mode": "rl"}, "unknown env mode 'rl'"), ({"max_step_deg": 0}, "max_step_deg must be positive"),
+                     ({"min_radius_factor": 1.5}, r"min_radius_factor must be in \[0, 1\]"),
+                     ({"max_radius_deg": "1"}, "max_radius_deg must be a finite number"),
+                     ({"mode": "assisted", "radius_range_deg": [1.8, 0.5]}, "lo < hi")]:
+        with pytest.raises(ValueError, match=why):
+            codec_from_env(env)
+    for name, mode in (("rl", "assisted"), ("rl-paper", "paper")):  # the shipped cards: trained at the defaults
+        assert from_card(json.loads((MODELS / name / "card.json").read_text()), mode) == CODECS[mode]()
+
+
+def model_dir(path, name: str, card: dict | None):
+    """A model directory at path: the shipped weights of `name` and the given card.json (None: no card)."""
+    path.mkdir(parents=True)
+    shutil.copy(MODELS / name / "policy.pt", path / "policy.pt")
+    if card is not None:
+        (path / "card.json").write_text(json.dumps(card))
+    return path
+
+
+def test_a_models_card_sets_its_codec_and_the_defaults_stand_in_without_one(tmp_path):
+    card = {"policy": "rl", "env": {"mode": "assisted", "residual_deg": 0.02}}
+    pol = make_policy("rl", 1.0, model=str(model_dir(tmp_path / "tuned", "rl", card)))
+    assert pol.codec.residual_deg == 0.02
+    pol.net = Scripted([np.array([1.0, 1.0, 0.3])])
+    pol.reset(10.0, 20.0, 0.0)
+    scans = [Dwell(10.0 + 0.5 * np.cos(a), 20.0 + 0.5 * np.sin(a), 600.0, 27.8, 4.0 * k)
+             for k, a in enumerate(np.radians([90.0, 210.0, 330.0]))]
+    x, y = pol.aim(StepInput(scans, Dwell(10.0, 20.0, 900.0, 29.5, -3.0), 20.0, None, 2.0))
+    u, v = coords.local_offsets(*pol.pred[0], x, y)  # the full correction, on both axes
+    assert u == pytest.approx(0.02, abs=1e-12) and v == pytest.approx(0.02, abs=1e-12)
+    for i, card in enumerate([None, {"policy": "rl"}]):
+        assert make_policy("rl", 1.0, model=str(model_dir(tmp_path / f"plain{i}", "rl", card))).codec == ASSISTED
+
+
+def test_a_card_of_another_mode_or_with_wrong_values_is_a_clear_error(tmp_path):
+    cases = [("rl", {"env": {"mode": "paper"}}, "env mode 'paper' where 'assisted' is needed"),
+             ("rl-paper", {"env": {"mode": "assisted"}}, "env mode 'assisted' where 'paper' is needed"),
+             ("rl", {"env": {"residual_deg": -0.1}}, "residual_deg must be positive")]
+    for i, (name, card, why) in enumerate(cases):
+        with pytest.raises(ModelError, match=why):
+            make_policy(name, 1.0, model=str(model_dir(tmp_path / str(i), name, card)))
+    junk = model_dir(tmp_path / "junk", "rl", None)
+    (junk / "card.json").write_text("{not json")
+    with pytest.raises(ModelError, match="card.json"):
+        make_policy("rl", 1.0, model=str(junk))
+
+
+def test_a_swap_takes_the_new_models_codec_and_a_refused_one_changes_nothing(tmp_path):
+    pol = make_policy("rl", 1.0)
+    wide = {"env": {"mode": "assisted", "residual_deg": 0.02, "radius_range_deg": [0.4, 2.0]}}
+    pol.swap_model(model_dir(tmp_path / "wide", "rl", wide))
+    assert pol.codec.residual_deg == 0.02 and pol.max_scan_radius_deg == 2.0
+    net, codec = pol.net, pol.codec
+    with pytest.raises(ModelError, match="env mode 'paper'"):
+        pol.swap_model(model_dir(tmp_path / "mislabelled", "rl", {"env": {"mode": "paper"}}))
+    with pytest.raises(ModelError, match="expects observations of shape"):
+        pol.swap_model(MODELS / "rl-paper")  # the paper's 13 values: its weights say so before its card
+    assert pol.net is net and pol.codec is codec
 
 
 def test_paper_network_has_about_400k_parameters():
@@ -143,7 +255,7 @@ def test_a_learned_policy_runs_a_session_through_the_same_loop(tmp_path):
     pol = make_policy("rl-paper", 1.0, model=str(tmp_path / "m"))
     assert isinstance(pol, rl.RLPolicy)
     from agent_svc.session import TrackingSession
-    from sim_svc.local import LocalTelescope
+    from beamlock.inprocess import LocalTelescope
     from sim_svc.world import World
 
     result = TrackingSession(sc, pol, LocalTelescope(World(sc, speed=0.0), sc)).run()
@@ -151,32 +263,28 @@ def test_a_learned_policy_runs_a_session_through_the_same_loop(tmp_path):
     assert all(s.error_deg is not None for s in result.steps)
 
 
-ASSISTED = EnvConfig(mode="assisted", kind_weights=(0.5, 0.5, 0.0, 0.0), sigma_v_range=(0.002, 0.01),
+ASSISTED_ENV = EnvConfig(mode="assisted", kind_weights=(0.5, 0.5, 0.0, 0.0), sigma_v_range=(0.002, 0.01),
                      start_offset_deg=0.2, episode_steps=48)
 
 
 def test_assisted_env_with_no_correction_tracks_like_fit():
-    from shared.observation import ASSISTED_OBSERVATION
-
-    b = TrackBatch(6, ASSISTED, seed=4)
-    assert b.builder is ASSISTED_OBSERVATION
+    b = TrackBatch(6, ASSISTED_ENV, seed=4)
     obs = b.reset()
-    assert obs.shape == (6, ASSISTED_OBSERVATION.size)
-    errors = [b.step(np.zeros((6, 3)))[2] for _ in range(ASSISTED.episode_steps)]
+    assert b.codec == ASSISTED and obs.shape == (6, 17)
+    errors = [b.step(np.zeros((6, 3)))[2] for _ in range(ASSISTED_ENV.episode_steps)]
     assert np.mean(errors[10:]) < 0.03  # the fit tracker alone, at a 1.15 deg scan radius
 
 
-def test_rl_policy_is_built_on_the_same_assisted_builder_and_runs_a_session(tmp_path):
+def test_rl_policy_is_built_on_the_envs_assisted_codec_and_runs_a_session(tmp_path):
     from agent_svc.policies.rl import AssistedRLPolicy
     from agent_svc.session import TrackingSession
-    from shared.observation import ASSISTED_OBSERVATION
-    from sim_svc.local import LocalTelescope
+    from beamlock.inprocess import LocalTelescope
     from sim_svc.world import World
 
-    env = TrackVecEnv(2, ASSISTED, seed=0)
+    env = TrackVecEnv(2, ASSISTED_ENV, seed=0)
     save_policy(PPO("MlpPolicy", env, n_steps=16, batch_size=32, device="cpu"), tmp_path / "rl", {"policy": "rl"})
     pol = make_policy("rl", 1.0, model=str(tmp_path / "rl"))
-    assert isinstance(pol, AssistedRLPolicy) and pol.builder is ASSISTED_OBSERVATION is env.batch.builder
+    assert isinstance(pol, AssistedRLPolicy) and pol.codec == env.batch.codec
     with pytest.raises(ModelError, match="expects observations of shape"):
         RLPolicy(tmp_path / "rl")  # a 17-value model offered to the paper's 13-value policy
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
@@ -185,3 +293,20 @@ def test_rl_policy_is_built_on_the_same_assisted_builder_and_runs_a_session(tmp_
     errors = [s.error_deg for s in result.steps]
     assert result.phase == "DONE" and len(errors) > 40
     assert np.mean(errors[10:]) < 0.05  # an untrained correction is tiny: the fit inside carries it
+
+
+def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(tmp_path, monkeypatch):
+    import trainer_svc.train as training
+
+    monkeypatch.setenv("BEAMLOCK_RUNS", str(tmp_path / "runs"))
+    small = {"n_envs": 2, "n_steps": 16, "batch_size": 32, "n_epochs": 1,
+             "env": {"residual_deg": 0.02, "episode_steps": 8}}
+    training.train("rl", timesteps=32, eval_every=32, out=tmp_path / "m", run_name="smoke", progress=False,
+                   overrides=small, eval_envs=2)
+    card = json.loads((tmp_path / "m" / "card.json").read_text())
+    env = card["env"]
+    assert (env["mode"], env["reward"], env["residual_deg"], env["episode_steps"]) == ("assisted", "linear", 0.02, 8)
+    assert env["radius_range_deg"] == [0.5, 1.8] and env["sim"]["beamwidth_deg"] == 2.0
+    assert "- **env**: {" in (tmp_path / "m" / "CARD.md").read_text()
+    assert json.loads((tmp_path / "runs" / "smoke" / "checkpoints" / "32" / "card.json").read_text())["env"] == env
+    assert make_policy("rl", 1.0, model=str(tmp_path / "m")).codec == AssistedCodec(residual_deg=0.02)

@@ -7,14 +7,17 @@ import subprocess
 import sys
 
 import optuna
+import pytest
 
 from conftest import ROOT
 from trainer_svc.tune import make_storage
 
+pytestmark = pytest.mark.e2e  # worker and trainer processes, and a router
+
 
 def test_two_workers_share_one_study_and_prune_on_mae(tmp_path):
     journal = tmp_path / "study.journal"
-    argv = [sys.executable, "-m", "services.cli", "tune", "--policy", "rl-paper", "--study", "shared",
+    argv = [sys.executable, "-m", "beamlock", "tune", "--policy", "rl-paper", "--study", "shared",
             "--storage", f"journal:{journal}", "--trials", "2", "--timesteps", "1024", "--prune-above", "0.5"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     workers = [subprocess.Popen(argv + ["--seed", str(k)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -38,7 +41,7 @@ def test_training_progress_is_published_on_the_bus(bench, tmp_path):
 
     endpoint = bench.router()
     progress = Collector(bench.client(), Keys(SITE).tm("trainer", "progress"))
-    p = subprocess.run([sys.executable, "-m", "services.cli", "train", "--policy", "rl-paper", "--timesteps", "2048",
+    p = subprocess.run([sys.executable, "-m", "beamlock", "train", "--policy", "rl-paper", "--timesteps", "2048",
                         "--eval-every", "1024", "--quiet", "--out", str(tmp_path / "m"), "--connect", endpoint,
                         "--site", SITE], cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert p.returncode == 0, p.stdout + p.stderr

@@ -17,7 +17,7 @@ from urllib.parse import urlparse
 
 import numpy as np
 import pytest
-from conftest import ROOT, SITE, Bench, Collector, scenario_file, wait_until
+from conftest import SITE, Bench, Collector, scenario_file, wait_until
 
 from shared.keys import Keys
 from viewer_svc.geometry import ColourScale
@@ -27,7 +27,7 @@ pytestmark = pytest.mark.e2e
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
-ARTIFACTS = Path(os.environ.get("BEAMLOCK_ARTIFACTS", ROOT / "test-artifacts"))
+ARTIFACTS = os.environ.get("BEAMLOCK_ARTIFACTS")  # where to keep the screenshot (default: the test's tmp_path)
 SPEED = "40"  # sim seconds per wall second: a step every ~0.35 s, the session outlasts the module
 
 
@@ -114,7 +114,7 @@ def click_start_and_wait_for_track(pg, agent_status, target="M33"):
                                  60, f"a viewer session tracking {target}")
 
 
-def test_start_renders_the_scene_and_the_snr_map_and_the_readouts_run(stack, page):
+def test_start_renders_the_scene_and_the_snr_map_and_the_readouts_run(stack, page, tmp_path):
     b, session, url = stack
     before = canvas(page)
     assert before.std() > 20, "the 3D canvas is blank"
@@ -132,9 +132,10 @@ def test_start_renders_the_scene_and_the_snr_map_and_the_readouts_run(stack, pag
     wait_until(lambda: readout(page, "time") != t1 and readout(page, "X / Y") != x1, 20, "the readouts to change")
     wait_until(lambda: np.abs(canvas(page) - shot1).mean() > 0.05, 20, "the scene to change as the dish moves")
     assert readout(page, "SNR").endswith("dB") and readout(page, "pointing error").endswith("°")
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / "viewer-track.png"))
-    assert (ARTIFACTS / "viewer-track.png").stat().st_size > 20_000
+    shots = Path(ARTIFACTS) if ARTIFACTS else tmp_path
+    shots.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(shots / "viewer-track.png"))
+    assert (shots / "viewer-track.png").stat().st_size > 20_000
 
 
 def test_every_service_is_listed_alive(page):

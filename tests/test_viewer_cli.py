@@ -8,13 +8,17 @@ import subprocess
 import sys
 import urllib.request
 
+import pytest
+
 from conftest import ROOT, SITE, wait_until
 from services.launcher import free_port
+
+pytestmark = pytest.mark.e2e  # the CLI as a process, with a router
 
 
 def test_viewer_without_a_router_says_so(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    r = subprocess.run([sys.executable, "-m", "services.cli", "viewer", "--connect", endpoint], cwd=ROOT,
+    r = subprocess.run([sys.executable, "-m", "beamlock", "viewer", "--connect", endpoint], cwd=ROOT,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and f"no router at {endpoint}" in r.stderr and "Traceback" not in r.stderr
 
@@ -22,7 +26,7 @@ def test_viewer_without_a_router_says_so(tmp_path):
 def test_viewer_connects_serves_its_page_and_stops_cleanly(bench):
     endpoint = bench.router()
     port = free_port()
-    proc = bench.spawn("viewer-cli", [sys.executable, "-m", "services.cli", "viewer", "--connect", endpoint, "--site",
+    proc = bench.spawn("viewer-cli", [sys.executable, "-m", "beamlock", "viewer", "--connect", endpoint, "--site",
                                       SITE, "--port", str(port), "--rate", "1"])
     bench.wait_alive("viewer", proc=proc)
     url = wait_until(lambda: re.search(r"viewer on (http://127\.0\.0\.1:\d+/)", proc.output()), 30,
@@ -38,7 +42,7 @@ def test_viewer_with_a_bad_targets_file_says_which_and_why(bench, tmp_path):
     endpoint = bench.router()
     bad = tmp_path / "targets.toml"
     bad.write_text('[targets."Nowhere"]\nkind = "comet"\n')
-    r = subprocess.run([sys.executable, "-m", "services.cli", "viewer", "--connect", endpoint, "--site", SITE,
+    r = subprocess.run([sys.executable, "-m", "beamlock", "viewer", "--connect", endpoint, "--site", SITE,
                         "--port", str(free_port()), "--targets", str(bad)], cwd=ROOT, capture_output=True, text=True,
                        timeout=60)
     assert r.returncode == 2 and "targets.Nowhere" in r.stderr and "comet" in r.stderr

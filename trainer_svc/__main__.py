@@ -2,17 +2,18 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
 
 
 def _args(p):
     p.add_argument("--models", default=None, help="registry directory (default: the repository's models/)")
 
 
-def main(argv=None) -> int:
-    from trainer_svc.service import build
+SERVICE = ServiceSpec("trainer", "beamlock trainer service: model registry", "trainer_svc.service:build", _args)
 
-    return run_service("trainer", "beamlock trainer service: model registry", build, argv, _args)
+
+def main(argv=None) -> int:
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

@@ -2,14 +2,17 @@
 
 Built from the same pieces as the simulator and the live agent: shared.coords
 (sky offsets, separations), shared.beam (the Gaussian beam), shared.noise (the
-paper's noise profiles), shared.observation (the scan pattern, the signal
-normaliser and the observation builder), and the SDR estimator's statistics
-(sdr_svc.estimator.simulated_estimate), batched over environments with numpy
-so that training sees tens of thousands of steps a second.
+paper's noise profiles), shared.observation (the scan pattern and the signal
+normaliser), shared.codec (what an action means and how a step becomes the
+observation: the live agent decodes and encodes with the same codec), the fit
+tracker for the `assisted` mode (agent_svc.policies.fit) and the SDR
+estimator's statistics (shared.snr.simulated_estimate), batched over
+environments with numpy so that training sees tens of thousands of steps a second.
 
 One step (paper timing, 14 s): the dish goes to the aim point the action
-chose (displacement in sky offsets from the previous aim, at most max_step
-per axis) and dwells there; the reward is Eq. 4 on that dwell's true pointing
+chose (`paper`: displacement in sky offsets from the previous aim, at most
+max_step per axis; `assisted`: a correction of the fit tracker's prediction)
+and dwells there; the reward is Eq. 4 (or linear) on that dwell's true pointing
 error; then the dish scans three points on a circle of the chosen radius
 around the aim, which is what the next observation shows.
 
@@ -26,15 +29,17 @@ Episodes end by truncation at `episode_steps`, never by termination.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from sdr_svc.estimator import simulated_estimate
+from shared.snr import simulated_estimate
 from shared import beam, coords
+from shared.codec import ASSISTED, PAPER, AssistedCodec, Codec, codec_from_env
 from shared.config import ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
-from shared.observation import ASSISTED_OBSERVATION, PAPER_OBSERVATION, SignalNormaliser, scan_offsets_uv
+from shared.observation import SignalNormaliser, scan_offsets_uv
 
 SIDEREAL_DEG_S = 360.0 / 86164.0905
 KINDS = ("sidereal", "random_walk", "drift", "fixed")
@@ -42,10 +47,14 @@ KINDS = ("sidereal", "random_walk", "drift", "fixed")
 
 @dataclass(frozen=True)
 class EnvConfig:
+    """The environment's configuration.  The action's scale (the radius, step, residual and radius
+    range fields) is the codec's (shared/codec.py declares the defaults), kept flat here so that
+    hyperparams.yaml and tuning override it like any other field; a model's card saves all of it."""
+
     episode_steps: int = 256
-    max_radius_deg: float = 1.0
-    min_radius_factor: float = 0.05
-    max_step_deg: float = 1.0
+    max_radius_deg: float = PAPER.max_radius_deg
+    min_radius_factor: float = PAPER.min_radius_factor
+    max_step_deg: float = PAPER.max_step_deg
     start_offset_deg: float = 0.5
     kind_weights: tuple[float, float, float, float] = (0.4, 0.4, 0.15, 0.05)
     sigma_v_range: tuple[float, float] = (0.002, 0.025)
@@ -56,13 +65,17 @@ class EnvConfig:
     # `paper`: the action is the aim displacement from the previous aim and the radius factor.
     # `assisted` (the `rl` policy): the fit tracker runs alongside; the action corrects its
     # prediction by up to residual_deg and picks the scan radius in radius_range_deg.
-    mode: str = "paper"
-    residual_deg: float = 0.05
-    radius_range_deg: tuple[float, float] = (0.5, 1.8)
+    mode: str = PAPER.mode
+    residual_deg: float = ASSISTED.residual_deg
+    radius_range_deg: tuple[float, float] = ASSISTED.radius_range_deg
     reward: str = "eq4"  # or "linear": -100 D (deg), which keeps falling outside the beam
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
+
+    def codec(self) -> Codec:
+        """The codec of this mode at this scale (a model's card rebuilds it from the same fields)."""
+        return codec_from_env(dataclasses.asdict(self))
 
 
 def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
@@ -82,8 +95,8 @@ class TrackBatch:
 
     def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None):
         self.n, self.cfg = n, cfg
-        self.assisted = cfg.mode == "assisted"
-        self.builder = ASSISTED_OBSERVATION if self.assisted else PAPER_OBSERVATION
+        self.codec = cfg.codec()
+        self.assisted = isinstance(self.codec, AssistedCodec)
         if self.assisted:
             from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 
@@ -106,14 +119,14 @@ class TrackBatch:
         self.aim = np.zeros((n, 2))      # commanded aim X/Y
         self.prev_step_uv = np.zeros((n, 2))
         self.aim_level_raw = z.copy()
-        self.radius_factor = np.ones(n)
-        self.radius_deg = np.full(n, cfg.max_radius_deg)
+        self.radius_factor = np.full(n, self.codec.initial_radius_factor)
+        self.radius_deg = self.codec.radius_deg(self.radius_factor)
         self.aim_enc = np.zeros((n, 2))
         self.aim_t = z.copy()
         self.pred = np.zeros((n, 2))
         self.pred_vel = np.zeros((n, 2))
         self.last_error = z.copy()
-        self.last_obs = np.zeros((n, self.builder.size), dtype=np.float32)
+        self.last_obs = np.zeros((n, self.codec.builder.size), dtype=np.float32)
 
     # --- targets -------------------------------------------------------------------------
     def _draw_targets(self, idx: np.ndarray) -> None:
@@ -183,7 +196,6 @@ class TrackBatch:
     def _scan(self) -> np.ndarray:
         """Scan around the current aim; returns the observation."""
         uv = scan_offsets_uv(self.radius_deg)                     # (n, 3, 2)
-        enc_uv = np.empty_like(uv)
         enc_xy = np.empty_like(uv)
         t_mid = np.empty((self.n, 3))
         levels = np.empty((self.n, 3))
@@ -194,20 +206,14 @@ class TrackBatch:
             t_mid[:, k] = self.t
             self.t = self.t + self.dwell_s / 2
             enc_xy[:, k] = enc
-            enc_uv[:, k] = np.stack(coords.local_offsets(self.aim[:, 0], self.aim[:, 1], enc[:, 0], enc[:, 1]), -1)
             levels[:, k] = snr
-        self.norm.update(levels)
-        self.norm.update(self.aim_level_raw[:, None])
-        args = (enc_uv, self.norm(levels), self.prev_step_uv, self.norm(self.aim_level_raw), self.radius_factor)
+        fit = {}
         if self.assisted:
             self._assist(enc_xy, levels, t_mid)
-            pu, pv = coords.local_offsets(self.aim[:, 0], self.aim[:, 1], self.pred[:, 0], self.pred[:, 1])
-            vel_uv = self.pred_vel * np.stack([np.ones(self.n), np.cos(np.radians(self.aim[:, 0]))], axis=-1)
-            obs = self.builder.build_assisted(*args, np.stack([pu, pv], axis=-1), vel_uv)
-        else:
-            obs = self.builder.build(*args)
-        self.last_obs = obs
-        return obs
+            fit = {"pred": self.pred, "velocity": self.pred_vel}
+        self.last_obs = self.codec.encode(self.aim, enc_xy, levels, self.aim_level_raw, self.norm, self.prev_step_uv,
+                                          self.radius_factor, **fit)
+        return self.last_obs
 
     def _assist(self, enc_xy: np.ndarray, levels: np.ndarray, t_mid: np.ndarray) -> None:
         """The fit tracker's prediction for the coming aim, from this scan and the last aim dwell."""
@@ -234,8 +240,8 @@ class TrackBatch:
         off = self.rng.uniform(-self.cfg.start_offset_deg, self.cfg.start_offset_deg, size=(self.n, 2))
         self.aim = self._clamp(self.target_xy(self.t) + off)
         self.prev_step_uv[:] = 0.0
-        self.radius_factor[:] = 1.0 if not self.assisted else 0.5
-        self.radius_deg[:] = self._radius(self.radius_factor)
+        self.radius_factor[:] = self.codec.initial_radius_factor
+        self.radius_deg[:] = self.codec.radius_deg(self.radius_factor)
         if self.assisted:
             for i, fit in enumerate(self.fits):
                 fit.reset(float(self.aim[i, 0]), float(self.aim[i, 1]), float(self.t[i]))
@@ -246,27 +252,11 @@ class TrackBatch:
         self.t = self.t + self.dwell_s / 2
         return self._scan()
 
-    def _radius(self, factor: np.ndarray) -> np.ndarray:
-        if self.assisted:
-            lo, hi = self.cfg.radius_range_deg
-            return lo + factor * (hi - lo)
-        return self.cfg.max_radius_deg * factor
-
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Apply actions (n, 3) in [-1, 1]: the aim displacement (u, v) in units of max_step and
-        the next scan radius, (a + 1) / 2 of max_radius; returns (obs, reward, error_deg, truncated)."""
-        a = np.clip(np.asarray(action, dtype=float), -1.0, 1.0)
-        old = self.aim
-        if self.assisted:
-            duv = a[:, :2] * self.cfg.residual_deg
-            base = self.pred
-        else:
-            duv = a[:, :2] * self.cfg.max_step_deg
-            base = self.aim
-        self.aim = self._clamp(np.stack(coords.from_local_offsets(base[:, 0], base[:, 1], duv[:, 0], duv[:, 1]), -1))
-        self.prev_step_uv = np.stack(coords.local_offsets(old[:, 0], old[:, 1], self.aim[:, 0], self.aim[:, 1]), -1)
-        self.radius_factor = np.clip((a[:, 2] + 1.0) / 2.0, self.cfg.min_radius_factor, 1.0)
-        self.radius_deg = self._radius(self.radius_factor)
+        """Apply actions (n, 3) in [-1, 1] as the codec decodes them (the aim, within the mount's
+        limits, and the next scan radius); returns (obs, reward, error_deg, truncated)."""
+        self.aim, self.prev_step_uv, self.radius_factor, self.radius_deg = self.codec.decode(
+            action, self.aim, self.pred if self.assisted else None, clamp=self._clamp)
         self.t = self.t + self.move_s + self.dwell_s / 2
         self.aim_enc, snr, err = self._dwell(self.aim, self.t)
         self.aim_t = self.t.copy()

@@ -18,7 +18,7 @@ ACTION_SPACE = spaces.Box(low=-1.0, high=1.0, shape=(3,), dtype=np.float32)
 
 
 def observation_space(batch: TrackBatch) -> spaces.Box:
-    return spaces.Box(low=batch.builder.low, high=batch.builder.high, dtype=np.float32)
+    return spaces.Box(low=batch.codec.builder.low, high=batch.codec.builder.high, dtype=np.float32)
 
 
 class TrackEnv(gym.Env):

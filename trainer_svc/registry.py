@@ -6,9 +6,7 @@ import json
 import re
 from pathlib import Path
 
-from shared.paths import ROOT
-
-MODELS = ROOT / "models"
+from shared.paths import MODELS
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 

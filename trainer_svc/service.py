@@ -14,7 +14,7 @@ class TrainerService:
             registry = ModelRegistry(models) if models else ModelRegistry()
         self.registry = registry
         rt.bus.serve(rt.keys.query("trainer", "models"), lambda *_: ModelList(models=self.registry.list()), rt.worker)
-        rt.bus.serve(rt.keys.query("trainer", "model"), self.on_model, rt.worker, ModelQuery)
+        rt.bus.serve(rt.keys.query("trainer", "model"), self.on_model, rt.worker)
 
     def on_model(self, parts, env, q: ModelQuery):
         try:

@@ -1,4 +1,7 @@
-"""Training: PPO on the batched environment, evaluated in degrees, saved with its card."""
+"""Training: PPO on the batched environment, evaluated in degrees, saved with its card.
+
+The card carries the env config the model was trained with ("env"): the agent rebuilds the
+model's codec (shared/codec.py) from it, so the model runs at the scale it learned."""
 
 from __future__ import annotations
 
@@ -15,11 +18,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from shared.paths import ROOT
+from shared.paths import runs_dir
 
 HYPERPARAMS = Path(__file__).with_name("hyperparams.yaml")
-MODELS = ROOT / "models"
-RUNS = ROOT / "runs"
 EVAL_SEED = 10_000  # held out: training seeds are below it
 
 
@@ -57,17 +58,22 @@ def evaluate(policy, n_envs: int = 8, episodes: int = 1, seed: int = EVAL_SEED, 
 
 
 def save_policy(model, directory: Path, card: dict) -> Path:
-    """Policy weights only (no optimiser state), with a JSON card and a readable one."""
+    """Policy weights only (no optimiser state), with its cards."""
     directory.mkdir(parents=True, exist_ok=True)
     path = directory / "policy.pt"
     model.policy.save(str(path))
+    write_card(directory, card)
+    return path
+
+
+def write_card(directory: Path, card: dict) -> None:
+    """card.json and a readable CARD.md."""
     (directory / "card.json").write_text(json.dumps(card, indent=2, default=str))
     lines = [f"# model card: {card['policy']}", ""] + [f"- **{k}**: {v}" for k, v in card.items() if k != "eval"]
     if card.get("eval"):
         lines += ["", "## evaluation (held-out seeds, deterministic)", ""]
         lines += [f"- {k}: {v}" for k, v in card["eval"].items()]
     (directory / "CARD.md").write_text("\n".join(lines) + "\n")
-    return path
 
 
 def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
@@ -84,7 +90,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     from stable_baselines3.common.vec_env import VecNormalize
 
     from trainer_svc.gym_env import TrackVecEnv
-    from trainer_svc.networks import count_parameters, paper_policy_kwargs
+    from agent_svc.policies.networks import count_parameters, paper_policy_kwargs
 
     torch.set_num_threads(threads)
     hp = load_hyperparams(policy)
@@ -98,7 +104,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
     policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {"net_arch": [64, 64]}
     run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
-    run_dir = RUNS / run_name
+    run_dir = runs_dir() / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     out = Path(out) if out else run_dir / "model"
     argv = ["beamlock", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(("cli.py", "beamlock")) else sys.argv
@@ -132,7 +138,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
                 for k in ("mae_deg", "max_deg", "mean_reward"):
                     self.logger.record(f"eval/{k}", result[k])
                 ckpt = run_dir / "checkpoints" / f"{self.num_timesteps}"
-                save_policy(self.model, ckpt, {"policy": policy, **result})
+                save_policy(self.model, ckpt, {"policy": policy, "env": config["env"], **result})
                 if isinstance(venv, VecNormalize):
                     venv.save(str(ckpt / "vecnormalize.pkl"))  # the return statistics, to resume training
                 if on_eval is not None:
@@ -147,7 +153,7 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
             "wall_s": round(wall, 1), "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} torch thread(s), device {device}",
             "parameters": count_parameters(model.policy), "hyperparameters": config["hyperparameters"],
-            "eval": final, "history": history}
+            "env": config["env"], "eval": final, "history": history}
     save_policy(model, out, card)
     (run_dir / "history.json").write_text(json.dumps(history, indent=2))
     return card

@@ -17,7 +17,8 @@ import os
 import socket
 from pathlib import Path
 
-from trainer_svc.train import RUNS, load_hyperparams, train
+from shared.paths import MODELS, runs_dir
+from trainer_svc.train import load_hyperparams, train
 
 
 def make_storage(url: str):
@@ -101,15 +102,14 @@ def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int
 
 
 def train_best(policy: str, storage: str, study_name: str, timesteps: int, name: str) -> dict:
-    """Train the best trial's configuration at full length and register it as models/<name>/."""
+    """Train the best trial's configuration at full length and register it as models/<name>/ (its card
+    keeps the tuned env, e.g. residual_deg, which the agent then runs it with)."""
     import optuna
 
     study = optuna.load_study(study_name=study_name, storage=make_storage(storage))
     params = study.best_trial.user_attrs["params"]
-    from trainer_svc.registry import MODELS
-
     return train(policy, timesteps=timesteps, overrides=params, out=MODELS / name, progress=True)
 
 
 def default_storage(study_name: str) -> str:
-    return f"journal:{RUNS / 'tune' / (study_name + '.journal')}"
+    return f"journal:{runs_dir() / 'tune' / (study_name + '.journal')}"

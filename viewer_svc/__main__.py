@@ -2,7 +2,7 @@
 
 import sys
 
-from services.runtime import run_service
+from services.runtime import ServiceSpec
 from viewer_svc.options import add_page_args
 
 
@@ -12,10 +12,11 @@ def add_args(p) -> None:
                    help="image-based lighting (slow on software-rendered browsers)")
 
 
-def main(argv=None) -> int:
-    from viewer_svc.service import build
+SERVICE = ServiceSpec("viewer", "beamlock viewer: the 3D page", "viewer_svc.service:build", add_args)
 
-    return run_service("viewer", "beamlock viewer: the 3D page", build, argv, extra_args=add_args)
+
+def main(argv=None) -> int:
+    return SERVICE.main(argv)
 
 
 if __name__ == "__main__":

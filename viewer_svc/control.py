@@ -12,13 +12,13 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from agent_svc.policies import NAMES as POLICIES
 from services.bus import Bus, BusError, Worker
-from services.client import ClientError, check_stack_config, start_checked
+from services.control import ClientError, check_stack_config, start_checked
 from services.runtime import new_id
 from shared.astro import CATALOGUE
 from shared.config import ConfigError, read_toml
 from shared.messages import AGENT_ENDED, Command, Reply, ServiceState
+from shared.policies import NAMES as POLICIES
 from shared.scenario import Scenario, from_dict
 from shared.targets import TargetSpecError, make_track
 from viewer_svc.model import target_label

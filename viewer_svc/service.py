@@ -12,16 +12,8 @@ import numpy as np
 
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime
-from shared import keys as keymod
 from shared.config import to_dict
-from shared.messages import (
-    AgentStatus,
-    AgentStep,
-    MountState,
-    Position,
-    PositionQuery,
-    ServiceState,
-)
+from shared.messages import AgentStatus, Position, PositionQuery, ServiceState
 from shared.scenario import load_scenario
 from shared.schema import SchemaError
 from viewer_svc.control import Controller, initial_target, load_targets
@@ -62,10 +54,11 @@ class ViewerService:
         self._track_failed_at = -float("inf")
         self._stop = threading.Event()
         k, bus = rt.keys, rt.bus
-        bus.subscribe(k.tm("mount", "state"), lambda key, env, m: self.model.on_mount(m), rt.worker, MountState)
-        bus.subscribe(k.tm("agent", "step"), lambda key, env, m: self.model.on_step(m), rt.worker, AgentStep)
-        bus.subscribe(k.tm("agent", "status"), self._on_status, rt.worker, AgentStatus)
-        self._alive_sub = rt.session.liveliness().declare_subscriber(k.alive_all(), self._on_alive, history=True)
+        bus.subscribe(k.tm("mount", "state"), lambda key, env, m: self.model.on_mount(m), rt.worker)
+        bus.subscribe(k.tm("agent", "step"), lambda key, env, m: self.model.on_step(m), rt.worker)
+        bus.subscribe(k.tm("agent", "status"), self._on_status, rt.worker)
+        bus.watch_liveliness(k.alive_all(), lambda parts, alive: self.model.on_alive(parts.service, parts.name, alive),
+                             rt.worker)
         self._prime()
         self._thread = threading.Thread(target=self._render_loop, name="viewer-render", daemon=True)
         self._thread.start()
@@ -82,15 +75,6 @@ class ViewerService:
     def _on_status(self, key, env, msg: AgentStatus) -> None:
         if self.model.on_status(msg):
             self._request_track()
-
-    def _on_alive(self, sample) -> None:
-        import zenoh
-
-        try:
-            p = keymod.parse(str(sample.key_expr))
-        except keymod.KeyError_:
-            return
-        self.model.on_alive(p.service, p.name, sample.kind != zenoh.SampleKind.DELETE)
 
     def _prime(self) -> None:
         """What is already there when the viewer starts: the agent's current session, if any."""
@@ -151,7 +135,6 @@ class ViewerService:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
-        self._alive_sub.undeclare()
         self.controller.close()
         self.eph_worker.close()
         self.server.stop()

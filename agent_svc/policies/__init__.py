@@ -6,10 +6,10 @@ from agent_svc.policies.base import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
+from shared.paths import MODELS
+from shared.policies import LEARNED, NAMES
 
-POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}
-LEARNED = ("rl", "rl-paper")  # trained models, shipped under models/<name>/
-NAMES = (*POLICIES, *LEARNED)  # every name make_policy takes
+POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}  # shared.policies.CLASSICAL
 
 
 class UnknownPolicyError(ValueError):
@@ -18,11 +18,11 @@ class UnknownPolicyError(ValueError):
 
 def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None) -> Policy:
     if name in LEARNED:
-        from agent_svc.policies.rl import MODELS, AssistedRLPolicy, RLPolicy
+        from agent_svc.policies.rl import AssistedRLPolicy, RLPolicy
 
+        # Each model runs at the scale it was trained at: its card's env rebuilds its codec.
         if name == "rl":
             return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc)
-        # The paper's observation is in units of its 1 deg radius and step: the model was trained on those.
         return RLPolicy(model or MODELS / name, name=name)
     cls = POLICIES.get(name)
     if cls is None:

@@ -9,16 +9,13 @@ import time
 from dataclasses import dataclass
 
 from services.bus import Bus, BusError, Worker
+from services.control import ClientError, start_track
 from services.runtime import new_id, open_session
+from services.transport import as_transport
 from shared import keys as keymod
-from shared.messages import AGENT_ENDED, AgentStart, AgentStatus, Command, Reply, ServiceState, SimLoad
-from shared.config import to_dict
+from shared.messages import AGENT_ENDED, AgentStatus, Command, ServiceState
 from shared.scenario import Scenario
-from shared.schema import SchemaError, decode_raw, to_jsonable
-
-
-class ClientError(RuntimeError):
-    """Something the user can fix: says what and how."""
+from shared.schema import SchemaError, decode, decode_raw, to_jsonable
 
 
 def connect(endpoint: str, timeout_ms: int = 3000):
@@ -35,44 +32,42 @@ class Alive:
     key: str
 
 
-def live_services(session, site: str, wait_s: float = 1.0, need: tuple[str, ...] = ()) -> dict[str, list[Alive]]:
-    """Liveliness tokens seen within wait_s (returns early once every service in `need` is seen)."""
+def live_services(link, site: str, wait_s: float = 1.0, need: tuple[str, ...] = ()) -> dict[str, list[Alive]]:
+    """Liveliness tokens seen within wait_s (returns early once every service in `need` is seen).
+    `link` is a zenoh session or any Transport (the unit tests' memory bus)."""
     found: dict[str, list[Alive]] = {}
     lock = threading.Lock()
     done = threading.Event()
 
-    def on_token(sample) -> None:
-        import zenoh
-
+    def on_token(key: str, alive: bool) -> None:
         try:
-            p = keymod.parse(str(sample.key_expr))
+            p = keymod.parse(key)
         except keymod.KeyError_:
             return
         with lock:
             lst = found.setdefault(p.service, [])
-            if sample.kind == zenoh.SampleKind.DELETE:
+            if not alive:
                 found[p.service] = [a for a in lst if a.instance != p.name]
             elif all(a.instance != p.name for a in lst):
-                lst.append(Alive(p.service, p.name, str(sample.key_expr)))
+                lst.append(Alive(p.service, p.name, key))
             if need and all(found.get(s) for s in need):
                 done.set()
 
-    sub = session.liveliness().declare_subscriber(keymod.Keys(site).alive_all(), on_token, history=True)
+    sub = as_transport(link).watch_liveliness(keymod.Keys(site).alive_all(), on_token, history=True)
     done.wait(wait_s)
     sub.undeclare()
     with lock:
         return {k: list(v) for k, v in found.items() if v}
 
 
-def service_states(session, site: str, timeout: float = 2.0) -> list[ServiceState]:
+def service_states(link, site: str, timeout: float = 2.0) -> list[ServiceState]:
+    """Every service's state on the site (one get on the state wildcard, one reply each)."""
     out = []
-    for r in session.get(keymod.Keys(site).state_all(), timeout=timeout):
-        if r.ok is None:
+    for ok, _err in as_transport(link).get(keymod.Keys(site).state_all(), None, timeout):
+        if ok is None:
             continue
         try:
-            from shared.schema import decode
-
-            _, msg = decode(r.ok.payload.to_bytes())
+            _, msg = decode(ok)
         except SchemaError:
             continue
         if isinstance(msg, ServiceState):
@@ -97,54 +92,6 @@ def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
     snr = f"{st.snr_db:5.1f} dB" if st.snr_db is not None else "-"
     sign = "+" if utc_offset_h >= 0 else "-"
     return f"{t} UTC{sign}{abs(utc_offset_h):g}  {st.phase:<8} step {st.step:>5}  error {err:>12}  SNR {snr}"
-
-
-def check_stack_config(bus: Bus, scenario: Scenario) -> None:
-    """Refuse a scenario whose [site], [mount] or [receiver] differ from what the running mount and
-    SDR were started with: a run must be what its scenario file says."""
-    keys = bus.keys
-    wanted = {("mount", "mount"): scenario.config.mount, ("mount", "site"): scenario.config.site,
-              ("sdr", "receiver"): scenario.config.receiver}
-    problems = []
-    for (service, section), cfg in wanted.items():
-        try:
-            st = bus.request(keys.state(service), timeout=10.0)
-        except BusError as exc:
-            raise ClientError(f"{service}: {exc}") from None
-        have = st.state.get(section, {}) if isinstance(st, ServiceState) else {}
-        diff = [f"{k} = {have.get(k)!r} (scenario: {v!r})" for k, v in to_dict(cfg).items() if have.get(k) != v]
-        if diff:
-            problems.append(f"[{section}] of the running {service}: " + ", ".join(diff))
-    if problems:
-        raise ClientError("the running stack is configured differently from the scenario; restart it with "
-                          "`beamlock up --config SCENARIO` or let `beamlock track` start its own:\n  "
-                          + "\n  ".join(problems))
-
-
-def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "") -> None:
-    """Check the scenario against the running stack, then start its session (start_checked)."""
-    check_stack_config(bus, scenario)
-    start_checked(bus, scenario, policy, seed, session_id, model)
-
-
-def start_checked(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "") -> None:
-    """Load a scenario already checked against the stack into the simulator, resync the mount,
-    and start the agent's session."""
-    keys = bus.keys
-    raw = scenario.to_dict()
-    for what, key, msg in (
-        ("sdr", keys.cmd("sdr", "reset"), Command(commander=bus.src, reason="new session")),
-        ("simulator", keys.cmd("sim", "load"), SimLoad(scenario=raw, seed=seed)),
-        ("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason="new session")),
-        ("agent", keys.cmd("agent", "start"), AgentStart(scenario=raw, policy=policy, seed=seed,
-                                                          session_id=session_id, model=model)),
-    ):
-        try:
-            reply = bus.request(key, msg, timeout=30.0)
-        except BusError as exc:
-            raise ClientError(f"{what}: {exc}") from None
-        if not isinstance(reply, Reply) or not reply.accepted:
-            raise ClientError(f"{what} refused: {getattr(reply, 'reason', reply)}")
 
 
 def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
@@ -173,7 +120,7 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
             final.update(st.summary or {"phase": st.phase, "message": st.message})
             done.set()
 
-    bus.subscribe(keys.tm("agent", "status"), on_status, worker, AgentStatus)
+    bus.subscribe(keys.tm("agent", "status"), on_status, worker)
     wall0 = time.perf_counter()
     try:
         start_track(bus, scenario, policy, seed, sid, model)
@@ -194,16 +141,15 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
     return final
 
 
-def echo(session, keyexpr: str, count: int = 0, out=sys.stdout, stop: threading.Event | None = None) -> int:
+def echo(link, keyexpr: str, count: int = 0, out=sys.stdout, stop: threading.Event | None = None) -> int:
     """Print each sample on keyexpr as one JSON line; returns how many were printed."""
     stop = stop or threading.Event()
     n = [0]
     lock = threading.Lock()
 
-    def on_sample(sample) -> None:
-        key = str(sample.key_expr)
+    def on_sample(key: str, payload: bytes) -> None:
         try:
-            env, body = decode_raw(sample.payload.to_bytes())
+            env, body = decode_raw(payload)
             line = {"key": key, "type": env.type, "t": env.t, "src": env.src, "seq": env.seq,
                     "body": to_jsonable(body)}
         except SchemaError as exc:
@@ -217,7 +163,7 @@ def echo(session, keyexpr: str, count: int = 0, out=sys.stdout, stop: threading.
             if count and n[0] >= count:
                 stop.set()
 
-    sub = session.declare_subscriber(keyexpr, on_sample)
+    sub = as_transport(link).subscribe(keyexpr, on_sample)
     try:
         while not stop.wait(0.2):
             pass

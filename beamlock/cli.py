@@ -10,15 +10,16 @@ import time
 from pathlib import Path
 
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
-from shared.config import ConfigError
-from shared.paths import DEFAULT_SCENARIO
+from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
+from shared.config import DEFAULT_SITE, ConfigError
+from shared.paths import DEFAULT_SCENARIO, logs_dir
 from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
 
-DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", "tcp/127.0.0.1:7447")
+DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", ZENOH_DEFAULT_ENDPOINT)
 
 
 def _client():
-    from services import client  # zenoh is imported only by verbs that talk to the bus
+    from beamlock import client  # zenoh is imported only by verbs that talk to the bus
 
     return client
 
@@ -241,10 +242,10 @@ def cmd_train(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from services import bench
+    from beamlock import bench
 
     if args.perf:
-        from trainer_svc.perf import decision_latency, env_throughput
+        from beamlock.perf import decision_latency, env_throughput
 
         rows = decision_latency() + env_throughput() + env_throughput((8,), mode="assisted") + bench.perf_stack()
         print(bench.format_perf(rows))
@@ -263,7 +264,7 @@ def cmd_bench(args) -> int:
 
 
 def cmd_perf(args) -> int:
-    from trainer_svc.perf import main as perf_main
+    from beamlock.perf import main as perf_main
 
     rows = perf_main(quiet=args.json)
     if args.json:
@@ -297,7 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="verb", required=True)
 
     def common(sp, connect=True):
-        sp.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
+        sp.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
         if connect:
             sp.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
                             help=f"router endpoint (default {DEFAULT_ENDPOINT})")
@@ -312,7 +313,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--speed", type=float, default=None, help="pace the sim clock at N x real time")
     up.add_argument("--no-track", action="store_true", help="start the services only")
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
-    up.add_argument("--log-dir", default=".beamlock/logs")
+    up.add_argument("--log-dir", default=str(logs_dir()), help="service logs (default $BEAMLOCK_LOGS or .beamlock/logs)")
     up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
     up.add_argument("--viewer-host", default=DEFAULT_HOST, help="address of the 3D page (0.0.0.0 to expose it)")
     up.add_argument("--viewer-port", type=int, default=DEFAULT_PORT, help="port of the 3D page (0: a free one)")
@@ -334,7 +335,7 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "(default: the shipped models/<policy>)")
     tr.add_argument("--quiet", "-q", action="store_true", help="no live status line")
     tr.add_argument("--speed", type=float, default=None)
-    tr.add_argument("--log-dir", default=".beamlock/logs")
+    tr.add_argument("--log-dir", default=str(logs_dir()), help="logs of a stack track starts")
     tr.set_defaults(fn=cmd_track, config=None)
 
     tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
@@ -343,17 +344,17 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--seed", type=int, default=0)
     tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
     tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
-    tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model)")
+    tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model; runs/ is $BEAMLOCK_RUNS if set)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
-    tn.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
+    tn.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
     tn.set_defaults(fn=cmd_train)
 
     tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
     tu.add_argument("--policy", choices=("rl", "rl-paper"), default="rl")
     tu.add_argument("--study", default="beamlock")
     tu.add_argument("--storage", default=None,
-                    help="journal:PATH (default runs/tune/<study>.journal), an RDB URL, or grpc://HOST:PORT")
+                    help="journal:PATH (default runs/tune/<study>.journal; runs/ is $BEAMLOCK_RUNS if set), an RDB URL, or grpc://HOST:PORT")
     tu.add_argument("--trials", type=int, default=20, help="trials this worker runs")
     tu.add_argument("--timesteps", type=int, default=50_000, help="training steps per trial")
     tu.add_argument("--prune-above", type=float, default=None, metavar="DEG",
@@ -363,7 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="train the best trial's config for --timesteps and register it as models/NAME")
     tu.add_argument("--json", action="store_true")
     tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
-    tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", "kmitl"))
+    tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
     tu.set_defaults(fn=cmd_tune)
 
     bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")
@@ -404,7 +405,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from services.client import ClientError
+    from beamlock.client import ClientError
 
     try:
         return args.fn(args)

@@ -32,7 +32,7 @@ class Run:
 
 
 def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
-    from sim_svc import local
+    from beamlock import inprocess as local
 
     summary = local.run_inprocess(scenario, policy, seed, session_id=f"bench-{scenario.name}-{policy}-{seed}")
     return Run(scenario.name, policy, seed, summary, summary.pop("_result").steps)
@@ -40,7 +40,7 @@ def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
 
 def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
     from agent_svc.recorder import read_session
-    from services.client import run_track
+    from beamlock.client import run_track
     from shared.messages import AgentStep
 
     summary = run_track(session, scenario.with_seed(seed), policy, seed, show_status=False)
@@ -130,7 +130,7 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
     rows = aggregate(runs)
     pngs = []
     if plots:
-        from services.plots import write_all
+        from beamlock.plots import write_all
 
         pngs = [str(p) for p in write_all(runs, rows, loaded, plots)]
     return {"plots": pngs, "mode": "stack" if stack else "inprocess", "seeds": seeds,
@@ -152,7 +152,7 @@ def _scenario_path(name: str) -> Path:
 
 def _stack(endpoint: str | None, loaded: dict[str, Scenario]):
     """A running stack at endpoint, or one started here (for the first scenario's site)."""
-    from services import client
+    from beamlock import client
     from services.launcher import HEADLESS, TRACKING, Supervisor, free_port
 
     sup = None
@@ -181,7 +181,7 @@ def perf_stack(hours=(1, 2, 4, 8), rounds: int = 300) -> list[dict]:
     the four-hour session's wall time (target 60 s), and wall time against session length."""
     import statistics
 
-    from services import client
+    from beamlock import client
     from services.bus import Bus
     from services.launcher import TRACKING, Supervisor, free_port
     from shared.keys import Keys

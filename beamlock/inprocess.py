@@ -1,0 +1,118 @@
+"""A whole session in one process: the agent's loop, the real mount core and the SDR's
+estimator, wired straight to a simulated World with no bus.
+
+The mount is `mount_svc.core.MountCore` itself, over a driver on the World (the
+same world the simulator service serves to the mount's `sim` driver), with its
+motions run inline: every goto goes through the mount's validation, deadband and
+state machine, as on the stack.  So in-process runs and stack runs of one
+scenario and seed take the same steps (tests/test_bench.py holds them equal).
+"""
+
+from __future__ import annotations
+
+import time
+
+from agent_svc.policies import policy_for
+from agent_svc.session import Arrival, Ephemeris, Measurement, TrackingSession, TrackingStopped
+from mount_svc.core import MountCore
+from mount_svc.drivers.base import DriverPose
+from sdr_svc.estimator import SnrEstimator
+from services.bus import InlineWorker
+from shared.messages import Command, MountGoto, MountState, Reply
+from shared.metrics import on_source_efficiency
+from shared.scenario import Scenario
+from shared.targets import make_track
+from sim_svc.world import World
+
+COMMANDER = "agent/inprocess"
+
+
+class WorldMountDriver:
+    """The mount driver interface (mount_svc.drivers.base.MountDriver) straight on a World:
+    what sim_svc serves on the bus to the `sim` driver, without the bus."""
+
+    def __init__(self, world: World):
+        self.world = world
+
+    def goto(self, x_deg, y_deg, rate_x_deg_s, rate_y_deg_s) -> DriverPose:
+        p = self.world.goto(x_deg, y_deg, rate_x_deg_s, rate_y_deg_s)
+        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
+
+    def stop(self) -> None:
+        self.world.stop()
+
+    def read(self) -> DriverPose:
+        p = self.world.read()
+        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
+
+    def close(self) -> None:
+        pass
+
+
+class LocalTelescope:
+    """The session's telescope (agent_svc.session.Telescope) on the mount core and a World."""
+
+    def __init__(self, world: World, scenario: Scenario):
+        self.world = world
+        self.cfg = scenario.config
+        self.ephem = make_track(scenario.target, scenario.config.site)
+        self._states: list[MountState] = []
+        self.mount = MountCore(WorldMountDriver(world), scenario.config, self._states.append,
+                               motion=InlineWorker())
+        r = scenario.config.receiver
+        self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
+        self.gains: list[float] = []  # the true beam gain of every scan and aim dwell (on-source efficiency)
+
+    def _command(self, verb: str, msg) -> MountState:
+        """One mount command; with inline motions the last state published is its outcome."""
+        self._states.clear()
+        reply: Reply = self.mount.handle(verb, msg, COMMANDER)
+        if not reply.accepted:
+            raise TrackingStopped(f"mount rejected {verb}: {reply.reason}")
+        st = self._states[-1]
+        if not st.arrived or st.cmd_id != reply.cmd_id:
+            raise TrackingStopped(f"mount stopped: {st.state} ({st.reason})")
+        return st
+
+    def goto(self, x_deg, y_deg) -> Arrival:
+        st = self._command("goto", MountGoto(commander=COMMANDER, x_deg=x_deg, y_deg=y_deg, track=True))
+        return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
+
+    def stow(self) -> None:
+        self._command("stow", Command(commander=COMMANDER, reason="target below limit"))
+
+    def dwell(self, duration_s, label) -> Measurement:
+        block = self.world.iq(duration_s)
+        est = self.estimator(block.iq, block.carrier_bin)
+        if label in ("scan", "aim"):
+            self.gains.append(self.world.truth(0.5 * (block.t_start + block.t_end)).gain)
+        return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end)
+
+    def ephemeris(self, t) -> Ephemeris:
+        x, y = self.ephem.xy_at(t)
+        _, el = self.ephem.azel([t])
+        return Ephemeris(x, y, float(el[0]), bool(el[0] >= self.cfg.site.elevation_limit_deg))
+
+    def truth(self, t):
+        s = self.world.truth(t)
+        return s.target_x_deg, s.target_y_deg, s.error_deg
+
+    def close(self) -> None:
+        self.mount.close()
+
+
+def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None, on_step=None,
+                  session_id: str = "inprocess") -> dict:
+    """One session entirely in this process; returns the same summary as a stack run, plus the
+    on-source efficiency and the session's result (under "_result")."""
+    scenario = scenario.with_seed(seed)
+    world = World(scenario, speed=0.0)
+    policy = policy_for(policy_name, scenario)
+    telescope = LocalTelescope(world, scenario)
+    wall0 = time.perf_counter()
+    try:
+        result = TrackingSession(scenario, policy, telescope, session_id, on_step).run()
+    finally:
+        telescope.close()
+    summary = result.summary(scenario, policy_name, scenario.seed, time.perf_counter() - wall0)
+    return summary | {"on_source_efficiency": on_source_efficiency(telescope.gains), "_result": result}

@@ -1,0 +1,134 @@
+"""What the Bus needs of a network, as one small interface with two implementations:
+Zenoh (here) for the services' real links, and memory (services/memory.py) so every
+service core and adapter is tested in one process with no router.
+
+The interface is Zenoh's model, cut to what beamlock uses: puts, subscribers,
+queryables and gets with a bounded wait, liveliness tokens and their watchers.
+Callbacks must return at once (the Bus only queues work on them), as in Zenoh,
+where a callback that blocks stalls the session.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Callable, Iterator, Protocol
+
+
+class Handle(Protocol):
+    def undeclare(self) -> None: ...
+
+
+class IncomingQuery(Protocol):
+    """A request as a queryable sees it."""
+
+    key: str                  # the key the requester asked (may be a wildcard)
+    payload: bytes | None     # None: the request carried no payload
+
+    def reply(self, key: str, payload: bytes) -> None: ...
+    def drop(self) -> None:
+        """Done answering: the requester stops waiting for this queryable."""
+
+
+# A get's replies: (payload, None) for an answer, (None, text) for an error reply.
+ReplyItem = tuple[bytes | None, str | None]
+
+
+class Transport:
+    """Base of the two transports; Bus accepts one of these (or a bare zenoh session)."""
+
+    def put(self, key: str, payload: bytes, block: bool = True) -> None:
+        raise NotImplementedError
+
+    def subscribe(self, key: str, on_sample: Callable[[str, bytes], None]) -> Handle:
+        raise NotImplementedError
+
+    def serve(self, key: str, on_query: Callable[[IncomingQuery], None]) -> Handle:
+        raise NotImplementedError
+
+    def get(self, key: str, payload: bytes | None, timeout: float) -> Iterator[ReplyItem]:
+        raise NotImplementedError
+
+    def declare_token(self, key: str) -> Handle:
+        raise NotImplementedError
+
+    def watch_liveliness(self, key: str, on_change: Callable[[str, bool], None], history: bool = True) -> Handle:
+        """on_change(token key, alive) for each token appearing or going; with history, the tokens
+        already there are reported first."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        raise NotImplementedError
+
+
+class _ZenohQuery:
+    def __init__(self, query):
+        self._q = query
+        self.key = str(query.key_expr)
+        self.payload = None if query.payload is None else query.payload.to_bytes()
+
+    def reply(self, key: str, payload: bytes) -> None:
+        self._q.reply(key, payload)
+
+    def drop(self) -> None:
+        self._q.drop()
+
+
+class ZenohTransport(Transport):
+    """A zenoh.Session behind the Transport interface."""
+
+    def __init__(self, session):
+        self.session = session
+        self._publishers: dict[tuple[str, bool], object] = {}
+        self._lock = threading.Lock()
+
+    def put(self, key: str, payload: bytes, block: bool = True) -> None:
+        with self._lock:  # one publisher per key, declared on first use
+            pub = self._publishers.get((key, block))
+            if pub is None:
+                import zenoh
+
+                cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
+                pub = self._publishers[(key, block)] = self.session.declare_publisher(key, congestion_control=cc)
+        pub.put(payload)
+
+    def subscribe(self, key, on_sample):
+        return self.session.declare_subscriber(
+            key, lambda s: on_sample(str(s.key_expr), s.payload.to_bytes()))
+
+    def serve(self, key, on_query):
+        return self.session.declare_queryable(key, lambda q: on_query(_ZenohQuery(q)))
+
+    def get(self, key, payload, timeout):
+        for r in self.session.get(key, payload=payload, timeout=timeout):
+            if r.ok is None:
+                yield None, r.err.payload.to_bytes().decode(errors="replace")
+            else:
+                yield r.ok.payload.to_bytes(), None
+
+    def declare_token(self, key):
+        return self.session.liveliness().declare_token(key)
+
+    def watch_liveliness(self, key, on_change, history=True):
+        import zenoh
+
+        def cb(sample) -> None:
+            on_change(str(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
+
+        return self.session.liveliness().declare_subscriber(key, cb, history=history)
+
+    def undeclare_publishers(self) -> None:
+        for p in self._publishers.values():
+            try:
+                p.undeclare()
+            except Exception:
+                pass
+        self._publishers.clear()
+
+    def close(self) -> None:
+        self.undeclare_publishers()
+        self.session.close()
+
+
+def as_transport(link) -> Transport:
+    """A Transport as it is, or a zenoh session wrapped in one."""
+    return link if isinstance(link, Transport) else ZenohTransport(link)

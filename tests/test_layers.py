@@ -1,0 +1,33 @@
+"""The layers are a contract: `lint-imports` checks pyproject.toml's [tool.importlinter]
+contracts (tools on top, services in the middle, runtime and vocabulary at the ground; no
+service imports another, but the trainer may import what the agent runs)."""
+
+from __future__ import annotations
+
+import re
+
+from conftest import ROOT
+
+
+def test_the_import_contracts_hold(monkeypatch, capsys):
+    from importlinter.cli import lint_imports
+
+    monkeypatch.chdir(ROOT)
+    code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert re.search(r"Contracts: (\d+) kept, 0 broken", out).group(1) == "3", out
+
+
+def test_no_service_imports_another_but_the_trainer_the_agent():
+    """The same rule read straight off the sources, as a second pair of eyes on the contract."""
+    services = ("agent_svc", "mount_svc", "sdr_svc", "ephemeris_svc", "sim_svc", "trainer_svc", "viewer_svc")
+    found = []
+    for svc in services:
+        for path in (ROOT / svc).rglob("*.py"):
+            for n, line in enumerate(path.read_text().splitlines(), 1):
+                m = re.match(r"\s*(?:from|import)\s+(\w+)", line)
+                if m and m.group(1) in services + ("beamlock",) and m.group(1) != svc:
+                    if not (svc == "trainer_svc" and m.group(1) == "agent_svc"):
+                        found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)
