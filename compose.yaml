@@ -164,7 +164,7 @@ services:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "agent"]
     volumes:
-      - sessions:/app/sessions    # the agent's session recordings (shared/paths.py SESSIONS)
+      - sessions:/app/sessions    # the agent's session recordings (shared/paths.py sessions_dir())
 
   trainer:
     <<: *beamlock

@@ -1,4 +1,4 @@
-"""The `beamlock` command: up, track, status, echo."""
+"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf."""
 
 from __future__ import annotations
 

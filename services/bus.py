@@ -108,8 +108,8 @@ class Bus:
         """Publish telemetry; the key must be a telemetry subject and msg its type (a bug otherwise)."""
         subject = _subject(key, "telemetry")
         subject.check_telemetry(msg, key)
-        # BLOCK (every telemetry subject today): a session record is built from it, so nothing is dropped.
-        self.transport.put(key, self.encode(msg, t), block=subject.qos.congestion == "block")
+        # With the subject's QoS: BLOCK for all telemetry today, since session records are built from it.
+        self.transport.put(key, self.encode(msg, t), subject.qos)
 
     def subscribe(self, key: str, handler: Callable[[str, Envelope, Message], None], worker: Worker):
         """Decode each sample on `worker` as its subject's type and call handler(key, envelope, message)."""

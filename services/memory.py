@@ -20,6 +20,7 @@ from typing import Callable
 
 from services.transport import ReplyItem, Transport
 from shared.keys import intersects
+from shared.subjects import QoS
 
 
 @dataclass
@@ -112,7 +113,8 @@ class MemoryTransport(Transport):
         return _Handle(undeclare)
 
     # --- pub/sub ---------------------------------------------------------------------------
-    def put(self, key: str, payload: bytes, block: bool = True) -> None:
+    def put(self, key: str, payload: bytes, qos: QoS = QoS()) -> None:
+        # In one process nothing is congested and nothing overtakes: the QoS has no effect here.
         if self.closed:
             return  # a closed link: nothing is sent, nothing raised (Zenoh's put never raises either)
         for sub in self.hub._matching(self.hub.subscribers, key):

@@ -13,6 +13,8 @@ from __future__ import annotations
 import threading
 from typing import Callable, Iterator, Protocol
 
+from shared.subjects import QoS
+
 
 class Handle(Protocol):
     def undeclare(self) -> None: ...
@@ -36,7 +38,8 @@ ReplyItem = tuple[bytes | None, str | None]
 class Transport:
     """Base of the two transports; Bus accepts one of these (or a bare zenoh session)."""
 
-    def put(self, key: str, payload: bytes, block: bool = True) -> None:
+    def put(self, key: str, payload: bytes, qos: QoS = QoS()) -> None:
+        """Publish; qos is the subject's (shared/subjects.py): congestion control, priority, express."""
         raise NotImplementedError
 
     def subscribe(self, key: str, on_sample: Callable[[str, bytes], None]) -> Handle:
@@ -78,17 +81,19 @@ class ZenohTransport(Transport):
 
     def __init__(self, session):
         self.session = session
-        self._publishers: dict[tuple[str, bool], object] = {}
+        self._publishers: dict[tuple[str, QoS], object] = {}
         self._lock = threading.Lock()
 
-    def put(self, key: str, payload: bytes, block: bool = True) -> None:
-        with self._lock:  # one publisher per key, declared on first use
-            pub = self._publishers.get((key, block))
+    def put(self, key: str, payload: bytes, qos: QoS = QoS()) -> None:
+        with self._lock:  # one publisher per key, declared on first use with the subject's QoS
+            pub = self._publishers.get((key, qos))
             if pub is None:
                 import zenoh
 
-                cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-                pub = self._publishers[(key, block)] = self.session.declare_publisher(key, congestion_control=cc)
+                cc = zenoh.CongestionControl.BLOCK if qos.congestion == "block" else zenoh.CongestionControl.DROP
+                pub = self._publishers[(key, qos)] = self.session.declare_publisher(
+                    key, congestion_control=cc, priority=getattr(zenoh.Priority, qos.priority.upper()),
+                    express=qos.express)
         pub.put(payload)
 
     def subscribe(self, key, on_sample):
