@@ -50,7 +50,7 @@ class AgentService:
         return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: start, stop, model")
 
     def resolve_model(self, spec: str) -> str:
-        """A model path, fetching registry:NAME from trainer_svc into a local file first."""
+        """A model path, fetching registry:NAME from the model registry (the trainer service) into a local file first."""
         if not spec.startswith(REGISTRY_PREFIX):
             return spec
         name = spec[len(REGISTRY_PREFIX):]

@@ -60,6 +60,8 @@ class MountCore:
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
         # run passes an InlineWorker, which runs each motion before the command returns.
         self.motion = motion or Worker("mount-motion")
+        self._azel_of: tuple[float, float] | None = None  # the reading _azel converts
+        self._azel = (0.0, 90.0)
         try:
             pose = driver.read()
             self.snap = Snapshot(commanded=(pose.x_deg, pose.y_deg), measured=(pose.x_deg, pose.y_deg),
@@ -68,12 +70,19 @@ class MountCore:
             self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}")
 
     # --- reporting -----------------------------------------------------------------
+    def _measured_azel(self, xy: tuple[float, float]) -> tuple[float, float]:
+        # Most states of a move (commanded, SLEWING) repeat the last reading: convert each once.
+        if self._azel_of != xy:
+            az, el = coords.xy_to_azel(*xy)
+            self._azel_of, self._azel = xy, (float(az), float(el))
+        return self._azel
+
     def message(self) -> MountState:
         s = self.snap
-        az, el = coords.xy_to_azel(*s.measured)
+        az, el = self._measured_azel(s.measured)
         return MountState(state=s.state, reason=s.reason, commanded_x_deg=s.commanded[0],
                           commanded_y_deg=s.commanded[1], measured_x_deg=s.measured[0],
-                          measured_y_deg=s.measured[1], measured_az_deg=float(az), measured_el_deg=float(el),
+                          measured_y_deg=s.measured[1], measured_az_deg=az, measured_el_deg=el,
                           arrived=s.arrived, cmd_id=s.cmd_id, commander=s.commander, hw_t=s.hw_t)
 
     def _set(self, **changes) -> None:
