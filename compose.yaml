@@ -13,6 +13,8 @@
 #   BEAMLOCK_LOG          log level of the services                 (default INFO)
 #   BEAMLOCK_VIEWER_PORT  port of the viewer's page, published too   (default 8080)
 #   BEAMLOCK_VIEWER_HOST  address the page binds in its container    (default 0.0.0.0)
+#   BEAMLOCK_USER, BEAMLOCK_PASSWORD_FILE, BEAMLOCK_TLS_ROOT_CA, BEAMLOCK_TLS_CERT, BEAMLOCK_TLS_KEY
+#                         the services' login and TLS files, for a secured router (below)
 #
 # Profiles are the host roles of DESIGN.md section 7; every service is also
 # in `all`:
@@ -65,7 +67,23 @@
 #           volumes: ["./site.toml:/etc/beamlock/site.toml:ro"]
 #
 # This router configuration (deploy/router.json5) is plain TCP without
-# authentication: for a closed network only.
+# authentication: for a closed network only.  For logins, access control and
+# TLS (docs/SECURITY.md), add deploy/compose.secure.yaml, which swaps the
+# router's configuration for $BEAMLOCK_ROUTER_CONFIG (default
+# ./deploy/router-secure.json5; or ./deploy/router-tls.json5,
+# ./deploy/router-mtls.json5) and logs each service in:
+#
+#   docker compose -f compose.yaml -f deploy/compose.secure.yaml --profile all up -d
+#       (or COMPOSE_FILE=compose.yaml:deploy/compose.secure.yaml in .env)
+#
+# The services read their login from the environment below: BEAMLOCK_USER
+# (default empty: no login, and the password file is not read; deploy/router.json5
+# refuses a session that offers one) and
+# BEAMLOCK_PASSWORD_FILE (default /run/secrets/beamlock_password, where
+# deploy/compose.secure.yaml mounts each one's docker secret); for a tls/
+# $BEAMLOCK_ROUTER, BEAMLOCK_TLS_ROOT_CA (and BEAMLOCK_TLS_CERT /
+# BEAMLOCK_TLS_KEY for mutual TLS), default empty.  The same variables give
+# `docker compose exec <service> beamlock ...` that service's login.
 #
 # Health checks: each service's check opens a Zenoh session to the router and
 # looks for that service's liveliness token on the site (the token goes within
@@ -109,6 +127,12 @@ x-beamlock: &beamlock
     BEAMLOCK_CONNECT: ${BEAMLOCK_ROUTER:-tcp/router:7447}
     BEAMLOCK_SITE: ${BEAMLOCK_SITE:-kmitl}
     BEAMLOCK_LOG: ${BEAMLOCK_LOG:-INFO}
+    # The login for a router with access control (services/zenoh_conf.py reads these; see above).
+    BEAMLOCK_USER: ${BEAMLOCK_USER:-}
+    BEAMLOCK_PASSWORD_FILE: ${BEAMLOCK_PASSWORD_FILE:-/run/secrets/beamlock_password}
+    BEAMLOCK_TLS_ROOT_CA: ${BEAMLOCK_TLS_ROOT_CA:-}
+    BEAMLOCK_TLS_CERT: ${BEAMLOCK_TLS_CERT:-}
+    BEAMLOCK_TLS_KEY: ${BEAMLOCK_TLS_KEY:-}
 
 services:
   router:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import logging
 import tempfile
 import threading
@@ -11,8 +12,9 @@ from pathlib import Path
 
 from agent_svc.policies import policy_for
 from agent_svc.recorder import SessionRecorder
+from agent_svc.stack import StackRefused, check_stack, prepare_stack
 from agent_svc.session import TrackingSession
-from agent_svc.telescope import BusTelescope
+from agent_svc.telescope import OUTAGE_BUDGET_S, BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
@@ -22,6 +24,9 @@ from shared.scenario import from_dict
 
 log = logging.getLogger(__name__)
 REGISTRY_PREFIX = "registry:"
+FILE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
+ENDED_KEPT = 16  # final statuses kept for clients that ask after the session (state's "ended")
+PREEMPT_WAIT_S = 30.0  # a stopped session ends at its next move or dwell: a step at most
 
 
 class AgentService:
@@ -31,6 +36,7 @@ class AgentService:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.session: TrackingSession | None = None
+        self.ended: dict[str, dict] = {}
         self.status = AgentStatus(session_id="", phase="IDLE", policy="", t=0.0, step=0, error_deg=None,
                                   snr_db=None)
         rt.bus.serve(rt.keys.cmd_all("agent"), self.on_command, rt.worker)
@@ -65,28 +71,50 @@ class AgentService:
     def switch_model(self, spec: str) -> Reply:
         """Swap the running session's model between steps; a bad model leaves the current one."""
         session = self.session
-        if session is None or self._thread is None or not self._thread.is_alive():
+        if session is None or not self.running():
             return Reply(accepted=False, reason="no session running")
         swap = getattr(session.policy, "swap_model", None)
         if swap is None:
             return Reply(accepted=False, reason=f"policy {session.policy.name!r} has no model to switch")
         try:
             swap(self.resolve_model(spec))
-        except (ValueError, BusError) as exc:
+        except (ValueError, BusError, OSError) as exc:
             return Reply(accepted=False, reason=f"model not switched: {exc}")
         log.info("session %s now uses model %s", self.status.session_id, spec)
         return Reply(accepted=True, reason=f"switched to {spec}")
 
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
     def start(self, msg: AgentStart) -> Reply:
-        if self._thread is not None and self._thread.is_alive():
-            return Reply(accepted=False, reason=f"a session ({self.status.session_id}) is running; stop it first")
+        """One atomic start: everything is checked (no session running, or preempt asked; the
+        scenario, policy and model; the scenario against the running stack) before anything is
+        touched; then the running session (preempt) ends, the stack is prepared and the new
+        session starts.  A refused start changes nothing."""
+        if self.running() and not msg.preempt:
+            return Reply(accepted=False, reason=f"a session ({self.status.session_id}) is running; stop it first "
+                                                "(or start with preempt)")
         try:
             scenario = from_dict(msg.scenario).with_seed(msg.seed)
             policy = policy_for(msg.policy, scenario, self.resolve_model(msg.model) if msg.model else None)
-        except (ValueError, BusError) as exc:  # a bad scenario, an unknown policy or model, an unusable file
+            states = check_stack(self.rt.bus, scenario)
+        except (ValueError, BusError, OSError) as exc:  # a bad scenario, policy or model (an unreadable path), another stack
             return Reply(accepted=False, reason=str(exc))
         sid = msg.session_id or f"{time.strftime('%Y%m%dT%H%M%S')}-{new_id()[:6]}"
-        path = Path(msg.record_path) if msg.record_path else self.sessions_dir / f"{sid}.jsonl"
+        # Both name files in the sessions folder: a name, never a path ("../x" would write elsewhere).
+        for what, name in (("session_id", sid), ("record_path", msg.record_path or f"{sid}.jsonl")):
+            if not FILE_NAME.fullmatch(name):
+                return Reply(accepted=False, reason=f"{what} {name[:60]!r} must be a file name of letters, digits, "
+                                                    "'_', '.' and '-' (not starting with '.')")
+        path = self.sessions_dir / (msg.record_path or f"{sid}.jsonl")
+        if self.running():
+            ended = self._end_running(f"preempted by session {sid}")
+            if ended is not None:
+                return Reply(accepted=False, reason=ended)
+        try:
+            prepare_stack(self.rt.bus, scenario, scenario.seed, states, f"new session {sid}")
+        except StackRefused as exc:
+            return Reply(accepted=False, reason=f"the stack could not be prepared: {exc}")
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path),
                                         name="agent-session", daemon=True)
@@ -96,8 +124,16 @@ class AgentService:
         self._thread.start()
         return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)})
 
+    def _end_running(self, why: str) -> str | None:
+        """Stop the running session and wait (bounded) until it has ended; None, or why not."""
+        sid, thread = self.status.session_id, self._thread
+        self._stop.set()
+        log.info("session %s: %s", sid, why)
+        thread.join(PREEMPT_WAIT_S)
+        return None if not thread.is_alive() else f"session {sid} did not end within {PREEMPT_WAIT_S:g} s"
+
     def stop(self, why: str) -> Reply:
-        if self._thread is None or not self._thread.is_alive():
+        if not self.running():
             return Reply(accepted=True, reason="no session running")
         self._stop.set()
         return Reply(accepted=True, reason=why)
@@ -110,7 +146,8 @@ class AgentService:
 
     def _run(self, scenario, policy, seed, sid, path) -> None:
         bus = self.rt.bus
-        tel = BusTelescope(bus, scenario.target, to_dict(scenario.config.site))
+        tel = BusTelescope(bus, scenario.target, to_dict(scenario.config.site), stop_event=self._stop,
+                           outage_budget_s=getattr(self.rt.args, "outage_budget", OUTAGE_BUDGET_S))
         rec = SessionRecorder(path, sid, scenario.to_dict(), policy.name, seed)
         wall0 = time.perf_counter()
         last_status = [0.0]
@@ -141,6 +178,7 @@ class AgentService:
         finally:
             tel.stop_mount(f"session {sid} ended")
             tel.close()
+        result.outages = list(tel.outages)
         summary = result.summary(scenario, policy.name, seed, time.perf_counter() - wall0)
         summary["record"] = str(path)
         summary["session_id"] = sid
@@ -149,10 +187,15 @@ class AgentService:
         self._publish_status(phase=result.phase, t=session.t, step=len(result.steps),
                              error_deg=last.error_deg if last else None, snr_db=last.aim_snr_db if last else None,
                              message=result.message, summary=summary)
+        # Kept for the session's client, which may ask after a newer session has started (preempt).
+        self.ended[sid] = self.status.to_body()
+        while len(self.ended) > ENDED_KEPT:
+            self.ended.pop(next(iter(self.ended)))
         log.info("session %s %s: %s", sid, result.phase, {k: summary[k] for k in ("mae_deg", "max_deg", "steps")})
 
     def state(self) -> dict:
-        return self.status.to_body()
+        """The current (or last) session's status, and the last sessions' final ones by id."""
+        return self.status.to_body() | {"ended": dict(self.ended)}
 
     def close(self) -> None:
         self._stop.set()

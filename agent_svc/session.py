@@ -20,10 +20,26 @@ from shared.observation import scan_offsets_uv
 from shared.scenario import Scenario
 
 RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
+CLOCK_SLACK_S = 1.0     # a dwell starting this much before the session's time: the clock went back (hosts
+                        # in sync differ by milliseconds; a reloaded simulator goes back by hours)
 
 
 class TrackingStopped(RuntimeError):
     """The session was stopped (by command, by the mount, or by a rejected move)."""
+
+
+class ServiceLost(TrackingStopped):
+    """A service the session needs stayed away longer than the session's outage budget."""
+
+
+class StepInterrupted(Exception):
+    """A service was away during the step and is back: the step's dwells are stale, so the session
+    abandons the step (it counts as lost; nothing partial is recorded) and does it again."""
+
+
+class WorldDisturbed(TrackingStopped):
+    """Something outside the session changed its world (the clock went back: the simulator was
+    reloaded under it); its figures would be about two worlds, so it ends in ERROR, never DONE."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +81,8 @@ class SessionResult:
     message: str = ""
     rise_t: float | None = None
     acquire_steps: int = 0
+    steps_lost: int = 0                                       # abandoned (and redone) for an outage
+    outages: list[dict] = field(default_factory=list)        # what was away, and for how long
 
     def summary(self, scenario: Scenario, policy: str, seed: int, wall_s: float) -> dict:
         scored = [s for s in self.steps if s.scored]
@@ -73,7 +91,8 @@ class SessionResult:
         return {**{k: v for k, v in stats.items() if k != "n"}, "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
                 "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
-                "rise_t": self.rise_t, "message": self.message}
+                "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
+                "outages": list(self.outages)}
 
 
 class TrackingSession:
@@ -105,6 +124,9 @@ class TrackingSession:
 
     def _dwell(self, label: str, x: float, y: float, duration_s: float | None = None) -> Dwell:
         m = self.tel.dwell(duration_s or self.dwell_s, label)
+        if m.t_start < self.t - CLOCK_SLACK_S:
+            raise WorldDisturbed(f"the clock went back from {self.t:.3f} to {m.t_start:.3f} during the session "
+                                 "(the world was reloaded under it)")
         self.t = m.t_end
         return Dwell(x, y, m.snr_linear, m.snr_db, 0.5 * (m.t_start + m.t_end))
 
@@ -138,37 +160,44 @@ class TrackingSession:
         try:
             while self.t < sc.t_end:
                 self._check_stop()
-                t_next = self.t + self.aim_lead_s
-                if agent.knowledge == "start" and known_start is not None:
-                    ex, ey = known_start.x_deg, known_start.y_deg
-                    el = float(coords.elevation_of_xy(*self.policy.estimate()))
-                    eph = Ephemeris(ex, ey, el, el >= self.cfg.site.elevation_limit_deg)
-                else:
-                    eph = self.tel.ephemeris(t_next)
-                if not self._ready_to_track(eph):
-                    if self.phase in ("ACQUIRE", "TRACK"):
-                        self.result.message = "target set below the elevation limit"
-                    if self.phase != "PARKED":
-                        self.phase = "PARKED"
-                        self.tel.stow()
-                    # Keep measuring while parked: it passes the time and the record stays continuous.
-                    self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
-                    self.on_park(self.t)
-                    continue
-                if self.phase not in ("ACQUIRE", "TRACK"):
-                    eph, first = self._acquire(eph)
-                    if agent.knowledge == "start" and known_start is None:
-                        known_start = eph
-                    self.result.rise_t = self.result.rise_t or self.t
-                    self.phase, tracked, prev_aim = "ACQUIRE", 0, first
-                step = self._step(step_no, eph, prev_aim)
-                prev_aim = step[1]
-                step_no += 1
-                tracked += 1
-                if self.phase == "ACQUIRE" and tracked >= agent.acquire_steps:
-                    self.phase = "TRACK"
-                    self.result.acquire_steps = tracked
+                try:
+                    t_next = self.t + self.aim_lead_s
+                    if agent.knowledge == "start" and known_start is not None:
+                        ex, ey = known_start.x_deg, known_start.y_deg
+                        el = float(coords.elevation_of_xy(*self.policy.estimate()))
+                        eph = Ephemeris(ex, ey, el, el >= self.cfg.site.elevation_limit_deg)
+                    else:
+                        eph = self.tel.ephemeris(t_next)
+                    if not self._ready_to_track(eph):
+                        if self.phase in ("ACQUIRE", "TRACK"):
+                            self.result.message = "target set below the elevation limit"
+                        if self.phase != "PARKED":
+                            self.phase = "PARKED"
+                            self.tel.stow()
+                        # Keep measuring while parked: it passes the time and the record stays continuous.
+                        self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
+                        self.on_park(self.t)
+                        continue
+                    if self.phase not in ("ACQUIRE", "TRACK"):
+                        eph, first = self._acquire(eph)
+                        if agent.knowledge == "start" and known_start is None:
+                            known_start = eph
+                        self.result.rise_t = self.result.rise_t or self.t
+                        self.phase, tracked, prev_aim = "ACQUIRE", 0, first
+                    step = self._step(step_no, eph, prev_aim)
+                    prev_aim = step[1]
+                    step_no += 1
+                    tracked += 1
+                    if self.phase == "ACQUIRE" and tracked >= agent.acquire_steps:
+                        self.phase = "TRACK"
+                        self.result.acquire_steps = tracked
+                except StepInterrupted:
+                    # A service was away mid-step (its outage is in tel.outages): the step's dwells are
+                    # stale, so it is dropped, not recorded, and the loop does it again.
+                    self.result.steps_lost += 1
             self.result.phase = "DONE"
+        except (WorldDisturbed, ServiceLost) as exc:
+            self.result.phase, self.result.message = "ERROR", str(exc)
         except TrackingStopped as exc:
             self.result.phase, self.result.message = "STOPPED", str(exc)
         return self.result

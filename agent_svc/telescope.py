@@ -1,42 +1,92 @@
 """The session's telescope over the bus: mount commands, SDR dwells, the ephemeris,
-and (in simulation) the truth.  Waits on "arrived" and "measured" events, never sleeps."""
+and (in simulation) the truth.  Waits on "arrived" and "measured" events; sleeps only to back
+off while a lost service comes back."""
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import logging
 import threading
+import time
 
-from agent_svc.session import Arrival, Ephemeris, Measurement, TrackingStopped
+from agent_svc.session import Arrival, Ephemeris, Measurement, ServiceLost, StepInterrupted, TrackingStopped
 from services.bus import Bus, BusError, Worker
 from shared.messages import (DwellRequest, MountGoto, Command, MountState, Position, PositionQuery,
                              Reply, SnrMeasurement, Truth, TruthQuery)
 
+log = logging.getLogger(__name__)
+
+
+STATE_POLL_S = 1.0       # with no mount telemetry for this long during a move, ask the mount's state
+OUTAGE_BUDGET_S = 30.0   # how long a session waits for a lost service to come back before it ends in ERROR
+RETRY_S = (0.1, 0.2, 0.5, 1.0)  # back-off between tries while a service is away
+
+
+class _Outage(Exception):
+    """A service did not answer, or left, or the mount halted on its watchdog: worth waiting out."""
+
 
 class BusTelescope:
+    """Every request that can fail is tried again, within OUTAGE_BUDGET_S, while its service is away
+    (restarting, or a link is down); once it answers again the step in progress is abandoned
+    (StepInterrupted: the session redoes it and counts it lost), and past the budget the session
+    ends in ERROR (ServiceLost), saying what it waited for and how long."""
+
     def __init__(self, bus: Bus, target: dict, site: dict, arrival_timeout_s: float = 3600.0,
-                 heartbeat_s: float = 1.0):
+                 heartbeat_s: float = 1.0, stop_event: threading.Event | None = None,
+                 outage_budget_s: float = OUTAGE_BUDGET_S):
         self.bus = bus
         self.k = bus.keys
         self.target = target
         self.site = site
         self.timeout = arrival_timeout_s
+        self.stop_event = stop_event or threading.Event()
+        self.outage_budget_s = outage_budget_s
+        self.outages: list[dict] = []  # {"what", "wall_s"} of each outage waited out
         self._cond = threading.Condition()
         self._states: dict[int, MountState] = {}
         self._latest: MountState | None = None
+        self._mount_left = 0  # bumped when a mount's liveliness token goes (it was killed or cut off)
         self._sim_truth = True
         self._worker = Worker("agent-mount-state")
         self._sub = bus.subscribe(self.k.tm("mount", "state"), self._on_state, self._worker)
+        self._alive = bus.watch_liveliness(self.k.alive_all(), self._on_alive, self._worker, history=False)
         self._hb_stop = threading.Event()
         self._hb = threading.Thread(target=self._heartbeat, args=(heartbeat_s,), daemon=True)
         self._hb.start()
 
     def _on_state(self, key, env, st: MountState) -> None:
         with self._cond:
-            self._latest = st
-            if st.cmd_id:
-                self._states[st.cmd_id] = st
-                if len(self._states) > 64:
-                    self._states.pop(min(self._states))
-            self._cond.notify_all()
+            self._on_state_locked(st)
+
+    def _on_state_locked(self, st: MountState) -> None:
+        if self._latest is not None and st.cmd_id < self._latest.cmd_id:
+            return  # an older report (a poll answered after newer telemetry)
+        self._latest = st
+        if st.cmd_id:
+            self._states[st.cmd_id] = st
+            if len(self._states) > 64:
+                self._states.pop(min(self._states))
+        self._cond.notify_all()
+
+    def _poll_mount(self) -> MountState | None:
+        """The mount's current report, from its state queryable; None if it does not answer."""
+        try:
+            st = self.bus.request(self.k.state("mount"), timeout=STATE_POLL_S)
+        except BusError:
+            return None
+        fields = {f.name for f in dataclasses.fields(MountState)}
+        try:
+            return MountState(**{k: v for k, v in st.state.items() if k in fields}).validate()
+        except (TypeError, ValueError):
+            return None
+
+    def _on_alive(self, parts, alive: bool) -> None:
+        if parts.service == "mount" and not alive:
+            with self._cond:
+                self._mount_left += 1
+                self._cond.notify_all()
 
     def _heartbeat(self, period: float) -> None:
         while not self._hb_stop.wait(period):
@@ -45,38 +95,82 @@ class BusTelescope:
             except BusError:
                 pass
 
-    def _command(self, verb: str, msg) -> Reply:
+    # --- outages ---------------------------------------------------------------------------
+    def _call(self, what: str, fn):
+        """fn(), waiting out an outage of its service (see the class); a refusal is not an outage."""
         try:
-            reply = self.bus.request(self.k.cmd("mount", verb), msg, timeout=10.0)
-        except BusError as exc:
-            raise TrackingStopped(f"mount {verb}: {exc}") from None
+            return fn()
+        except (BusError, _Outage) as exc:
+            first = exc
+        t0 = time.monotonic()
+        log.warning("%s: %s; waiting up to %g s for it to come back", what, first, self.outage_budget_s)
+        for attempt in itertools.count():
+            waited = time.monotonic() - t0
+            if waited > self.outage_budget_s:
+                raise ServiceLost(f"{what}: no answer for {waited:.1f} s, more than the session's "
+                                  f"{self.outage_budget_s:g} s budget (first: {first})")
+            if self.stop_event.wait(RETRY_S[min(attempt, len(RETRY_S) - 1)]):
+                raise TrackingStopped("stopped by command")
+            try:
+                fn()
+            except (BusError, _Outage):
+                continue
+            waited = time.monotonic() - t0
+            self.outages.append({"what": what, "wall_s": round(waited, 3)})
+            log.warning("%s: back after %.1f s; redoing the step", what, waited)
+            raise StepInterrupted(f"{what} was away for {waited:.1f} s")
+
+    # --- mount -----------------------------------------------------------------------------
+    def _command(self, verb: str, msg) -> Reply:
+        reply = self.bus.request(self.k.cmd("mount", verb), msg, timeout=10.0)
         if not isinstance(reply, Reply) or not reply.accepted:
             raise TrackingStopped(f"mount rejected {verb}: {getattr(reply, 'reason', reply)}")
         return reply
 
-    def _wait_arrival(self, cmd_id: int) -> MountState:
+    def _wait_arrival(self, cmd_id: int, left: int) -> MountState:
         def done():
             st = self._states.get(cmd_id)
             if st is None and self._latest is not None and self._latest.cmd_id > cmd_id:
                 return self._latest  # superseded (e.g. a stop) before we saw ours
             return st if st is not None and (st.arrived or st.state in ("IDLE", "FAULT")) else None
 
+        deadline = time.monotonic() + self.timeout
         with self._cond:
-            if not self._cond.wait_for(lambda: done() is not None, timeout=self.timeout):
-                raise TrackingStopped(f"mount did not report arrival of command {cmd_id}")
+            while not self._cond.wait_for(lambda: done() is not None or self._mount_left != left,
+                                          timeout=STATE_POLL_S):
+                # No word for a while: telemetry may have been lost on a cut link, so ask the mount's
+                # state (what a late joiner does) and take that as its report.
+                if time.monotonic() > deadline:
+                    raise TrackingStopped(f"mount did not report arrival of command {cmd_id} within "
+                                          f"{self.timeout:g} s")
+                self._cond.release()
+                try:
+                    polled = self._poll_mount()
+                finally:
+                    self._cond.acquire()
+                if polled is not None:
+                    self._on_state_locked(polled)
+            if done() is None:
+                raise _Outage(f"the mount left the bus during command {cmd_id}")
             st = done()
         if not st.arrived or st.cmd_id != cmd_id:
+            if "watchdog" in st.reason:  # it lost us (a cut link, a restarted router): take it up again
+                raise _Outage(f"the mount halted on its watchdog ({st.reason})")
             raise TrackingStopped(f"mount stopped: {st.state} ({st.reason})")
         return st
 
+    def _move(self, verb: str, msg) -> MountState:
+        left = self._mount_left
+        return self._wait_arrival(self._command(verb, msg).cmd_id, left)
+
     def goto(self, x_deg: float, y_deg: float) -> Arrival:
-        reply = self._command("goto", MountGoto(commander=self.bus.src, x_deg=x_deg, y_deg=y_deg, track=True))
-        st = self._wait_arrival(reply.cmd_id)
+        msg = MountGoto(commander=self.bus.src, x_deg=x_deg, y_deg=y_deg, track=True)
+        st = self._call("mount goto", lambda: self._move("goto", msg))
         return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
 
     def stow(self) -> None:
-        reply = self._command("stow", Command(commander=self.bus.src, reason="target below limit"))
-        self._wait_arrival(reply.cmd_id)
+        self._call("mount stow", lambda: self._move("stow", Command(commander=self.bus.src,
+                                                                    reason="target below limit")))
 
     def stop_mount(self, reason: str) -> None:
         try:
@@ -85,24 +179,27 @@ class BusTelescope:
         except BusError:
             pass
 
-    def dwell(self, duration_s: float, label: str) -> Measurement:
-        try:
-            m = self.bus.request(self.k.cmd("sdr", "dwell"), DwellRequest(duration_s=duration_s, label=label),
-                                 timeout=max(30.0, 3 * duration_s))
-        except BusError as exc:
-            raise TrackingStopped(f"sdr dwell: {exc}") from None
+    # --- receiver, ephemeris, truth ------------------------------------------------------------
+    def _dwell_once(self, duration_s: float, label: str) -> SnrMeasurement:
+        m = self.bus.request(self.k.cmd("sdr", "dwell"), DwellRequest(duration_s=duration_s, label=label),
+                             timeout=max(30.0, 3 * duration_s))
         if not isinstance(m, SnrMeasurement):
             raise TrackingStopped(f"sdr rejected the dwell: {getattr(m, 'reason', m)}")
+        return m
+
+    def dwell(self, duration_s: float, label: str) -> Measurement:
+        m = self._call("sdr dwell", lambda: self._dwell_once(duration_s, label))
         return Measurement(m.snr_linear, m.snr_db, m.t_start, m.t_end)
 
-    def ephemeris(self, t: float) -> Ephemeris:
-        try:
-            p = self.bus.request(self.k.query("ephemeris", "position"),
-                                 PositionQuery(target=self.target, times=[t], site=self.site), timeout=30.0)
-        except BusError as exc:
-            raise TrackingStopped(f"ephemeris: {exc}") from None
+    def _position_once(self, t: float) -> Position:
+        p = self.bus.request(self.k.query("ephemeris", "position"),
+                             PositionQuery(target=self.target, times=[t], site=self.site), timeout=30.0)
         if not isinstance(p, Position):
             raise TrackingStopped(f"ephemeris rejected the query: {getattr(p, 'reason', p)}")
+        return p
+
+    def ephemeris(self, t: float) -> Ephemeris:
+        p = self._call("ephemeris", lambda: self._position_once(t))
         return Ephemeris(p.x_deg[0], p.y_deg[0], p.el_deg[0], p.above_limit[0])
 
     def truth(self, t: float):
@@ -120,4 +217,5 @@ class BusTelescope:
     def close(self) -> None:
         self._hb_stop.set()
         self._sub.undeclare()
+        self._alive.undeclare()
         self._worker.close()

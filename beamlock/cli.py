@@ -1,10 +1,11 @@
-"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf."""
+"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 from pathlib import Path
@@ -79,10 +80,11 @@ def cmd_up(args) -> int:
         print("beamlock: stack is up; Ctrl-C stops everything", file=sys.stderr)
         while True:
             time.sleep(3600)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt:  # SIGINT or SIGTERM (main() sets both)
         print("\nbeamlock: stopping", file=sys.stderr)
         return 0
     finally:
+        _ignore_stop_signals("still stopping the stack")
         if session is not None:
             session.close()
         sup.stop()
@@ -108,7 +110,11 @@ def cmd_track(args) -> int:
     endpoint = args.connect or DEFAULT_ENDPOINT
     host, port = parse_endpoint(endpoint)
     sup = None
-    if not port_open(host, port):
+    running = port_open(host, port)
+    if running and args.speed is not None:
+        raise client.ClientError(f"--speed paces the simulator of a stack that track starts itself; the stack at "
+                                 f"{endpoint} runs at its own pace (start it with `beamlock up --speed N`)")
+    if not running:
         if args.connect:
             raise client.ClientError(f"no router at {endpoint}")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -120,6 +126,8 @@ def cmd_track(args) -> int:
         summary = client.run_track(session, scenario, args.policy, scenario.seed, show_status=not args.quiet,
                                    model=args.model)
     finally:
+        if sup:
+            _ignore_stop_signals("still stopping the stack")
         session.close()
         if sup:
             sup.stop()
@@ -189,6 +197,11 @@ def cmd_echo(args) -> int:
         pass
     finally:
         session.close()
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # The reader left: point stdout at /dev/null so the interpreter's own flush at exit is quiet.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     return 0
 
 
@@ -388,6 +401,10 @@ def build_parser() -> argparse.ArgumentParser:
     pf.add_argument("--json", action="store_true")
     pf.set_defaults(fn=cmd_perf)
 
+    ce = sub.add_parser("certs", help="a test CA and leaf certificates for a TLS router and its clients "
+                                      "(docs/SECURITY.md); `beamlock certs --help` for the flags", add_help=False)
+    ce.add_argument("rest", nargs=argparse.REMAINDER)  # main() hands `certs ...` to beamlock.certs whole
+
     st = sub.add_parser("status", help="which services are alive, where, since when")
     common(st)
     st.add_argument("--wait", type=float, default=1.0, help="seconds to collect liveliness tokens")
@@ -403,8 +420,34 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _stop_on_signals() -> None:
+    """SIGINT and SIGTERM both end a verb as Ctrl-C does (KeyboardInterrupt), whatever the shell
+    set before: a `beamlock up &` in a script inherits SIGINT ignored, and SIGTERM would kill it
+    before it stopped its stack."""
+    def stop(signum, _frame):
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+
+
+def _ignore_stop_signals(why: str) -> None:
+    """While a stack is being stopped, another signal must not cut the stop short."""
+    def note(signum, _frame):
+        print(f"beamlock: {why} ({signal.Signals(signum).name} ignored)", file=sys.stderr)
+
+    signal.signal(signal.SIGINT, note)
+    signal.signal(signal.SIGTERM, note)
+
+
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["certs"]:  # its own flags, parsed by beamlock.certs
+        from beamlock.certs import main as certs_main
+
+        return certs_main(argv[1:], prog="beamlock certs")
     args = build_parser().parse_args(argv)
+    _stop_on_signals()
     from beamlock.client import ClientError
 
     try:

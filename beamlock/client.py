@@ -9,8 +9,9 @@ import time
 from dataclasses import dataclass
 
 from services.bus import Bus, BusError, Worker
-from services.control import ClientError, start_track
-from services.runtime import new_id, open_session
+from services.control import AGENT_SILENCE_S, ClientError, follow_session, start_track
+from services.runtime import new_id
+from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
 from services.transport import as_transport
 from shared import keys as keymod
 from shared.messages import AGENT_ENDED, AgentStatus, Command, ServiceState
@@ -18,11 +19,21 @@ from shared.scenario import Scenario
 from shared.schema import SchemaError, decode, decode_raw, to_jsonable
 
 
-def connect(endpoint: str, timeout_ms: int = 3000):
+def connect(endpoint: str):
+    """A client session on the router at endpoint (credentials and TLS from the environment, as
+    services.zenoh_conf reads them); a ClientError that says which of no router, a refused login
+    or a failed TLS handshake it was."""
     try:
-        return open_session(mode="client", connect=[endpoint], wait_for_router=False)
+        settings = zenoh_settings(mode="client", connect=[endpoint], wait_for_router=False)
+    except ValueError as exc:
+        raise ClientError(str(exc)) from None
+    import zenoh
+
+    try:
+        return zenoh.open(make_config(settings))
     except Exception as exc:
-        raise ClientError(f"no zenoh router at {endpoint} ({exc}); start one with `beamlock up`") from None
+        why = open_error_reason(settings, exc)
+        raise ClientError(why + ("; start one with `beamlock up`" if why.startswith("no zenoh router") else "")) from None
 
 
 @dataclass
@@ -63,7 +74,7 @@ def live_services(link, site: str, wait_s: float = 1.0, need: tuple[str, ...] = 
 def service_states(link, site: str, timeout: float = 2.0) -> list[ServiceState]:
     """Every service's state on the site (one get on the state wildcard, one reply each)."""
     out = []
-    for ok, _err in as_transport(link).get(keymod.Keys(site).state_all(), None, timeout):
+    for ok, _err, _replier in as_transport(link).get(keymod.Keys(site).state_all(), None, timeout):
         if ok is None:
             continue
         try:
@@ -95,14 +106,14 @@ def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
 
 
 def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
-              timeout_s: float = 3600.0, model: str = "") -> dict:
-    """Load the scenario into the simulator, start the agent, follow its status, return the summary."""
+              timeout_s: float = 3600.0, model: str = "", silence_s: float = AGENT_SILENCE_S) -> dict:
+    """Start the session on the agent, show its live status, and return its summary as the agent that
+    runs it reports it (services.control: published statuses are only hints)."""
     site = scenario.config.site
     keys = keymod.Keys(site.name)
     bus = Bus(session, keys, "cli", f"track-{new_id()[:6]}")
     worker = Worker("cli-status")
-    final: dict = {}
-    done = threading.Event()
+    hint = threading.Event()
     sid = f"{scenario.name}-{policy}-{seed}-{new_id()[:6]}"
     tty = show_status and sys.stderr.isatty()
     last_print = [0.0]
@@ -117,15 +128,14 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
                 line = format_status_line(st, site.utc_offset_hours)
                 print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
         if st.phase in AGENT_ENDED:
-            final.update(st.summary or {"phase": st.phase, "message": st.message})
-            done.set()
+            hint.set()
 
     bus.subscribe(keys.tm("agent", "status"), on_status, worker)
     wall0 = time.perf_counter()
     try:
-        start_track(bus, scenario, policy, seed, sid, model)
-        if not done.wait(timeout_s):
-            raise ClientError(f"the session did not finish within {timeout_s:g} s")
+        agent_id = start_track(bus, scenario, policy, seed, sid, model)
+        body = follow_session(bus, agent_id, sid, hint, timeout_s, silence_s)
+        final = dict(body.get("summary") or {"phase": body.get("phase"), "message": body.get("message", "")})
     except KeyboardInterrupt:
         try:
             bus.request(keys.cmd("agent", "stop"), Command(commander=bus.src, reason="Ctrl-C"), timeout=5.0)
@@ -157,8 +167,12 @@ def echo(link, keyexpr: str, count: int = 0, out=sys.stdout, stop: threading.Eve
         with lock:
             if stop.is_set():
                 return
-            out.write(json.dumps(line) + "\n")
-            out.flush()
+            try:
+                out.write(json.dumps(line) + "\n")
+                out.flush()
+            except BrokenPipeError:  # the reader went away (`beamlock echo ... | head`): stop quietly
+                stop.set()
+                return
             n[0] += 1
             if count and n[0] >= count:
                 stop.set()

@@ -52,7 +52,9 @@ class MountCore:
         self.publish = publish
         self.clock = clock
         self._lock = threading.RLock()
-        self._ids = itertools.count(1)
+        # Command ids never repeat across restarts: they start at the wall clock in microseconds, so
+        # a client waiting on an id the last instance gave cannot take a new instance's for it.
+        self._ids = itertools.count(time.time_ns() // 1000)
         self._generation = 0  # bumped by stop: queued or running motions of older generations are void
         self._in_motion = False
         self.tracking = False

@@ -108,7 +108,7 @@ class Bus:
         """Publish telemetry; the key must be a telemetry subject and msg its type (a bug otherwise)."""
         subject = _subject(key, "telemetry")
         subject.check_telemetry(msg, key)
-        # With the subject's QoS: BLOCK for all telemetry today, since session records are built from it.
+        # With the subject's QoS: DROP for telemetry (a cut-off subscriber must not stall the publisher).
         self.transport.put(key, self.encode(msg, t), subject.qos)
 
     def subscribe(self, key: str, handler: Callable[[str, Envelope, Message], None], worker: Worker):
@@ -165,16 +165,40 @@ class Bus:
         self._handles.append(qable)
         return qable
 
-    def request(self, key: str, msg: Message | None = None, *, timeout: float = 10.0) -> Message:
-        """Send a query and decode its first reply of a type the subject answers with (a typed
-        answer or a Reply); raises BusError if none came within timeout.  A wildcard key (every
-        service's state) has no one subject: any decodable answer is taken."""
+    def request(self, key: str, msg: Message | None = None, *, timeout: float = 10.0,
+                replier: str | None = None) -> Message:
+        """Send a query and decode its first good answer (see ask)."""
+        return self.ask(key, msg, timeout=timeout, replier=replier)[0]
+
+    def ask(self, key: str, msg: Message | None = None, *, timeout: float = 10.0,
+            replier: str | None = None) -> tuple[Message, str]:
+        """The first answer of a type the subject answers with (a typed answer or a Reply), and the
+        id of who gave it; with `replier`, answers from anyone else are ignored (a result is
+        trusted only from the service that owns it).  A wildcard key (every service's state) has
+        no one subject: any decodable answer is taken.  Raises BusError, saying how long it
+        waited, when no such answer came within timeout."""
+        t0 = time.monotonic()
+        errors: list[str] = []
+        for out, who in self._answers(key, msg, timeout, errors):
+            if replier is None or who == replier:
+                return out, who
+            errors.append(f"ignored an answer from {who}, not the {replier} asked")
+        waited = time.monotonic() - t0
+        why = "; ".join(errors) if errors else (
+            f"waited the whole {timeout:g} s" if waited >= 0.95 * timeout else
+            f"nothing serves it (timeout {timeout:g} s): is the service running?")
+        raise BusError(f"no answer on {key} after {waited:.1f} s ({why})")
+
+    def answers(self, key: str, msg: Message | None = None, *, timeout: float = 10.0) -> list[tuple[Message, str]]:
+        """Every good answer, with who gave it, once each replier is done (or timeout passed)."""
+        return list(self._answers(key, msg, timeout, []))
+
+    def _answers(self, key: str, msg: Message | None, timeout: float, errors: list[str]):
         subject = subjects.subject_for(key)
         if subject is not None:
             subject.check_request(msg, key)  # a wrong payload is this caller's bug: never sent
         payload = self.encode(msg) if msg is not None else None
-        errors = []
-        for ok, err in self.transport.get(key, payload, timeout):
+        for ok, err, who in self.transport.get(key, payload, timeout):
             if ok is None:
                 errors.append(err)
                 continue
@@ -186,9 +210,7 @@ class Bus:
             if subject is not None and type(out) not in subject.answer_types():
                 errors.append(f"{key} answered with a {out.TYPE}")
                 continue
-            return out
-        raise BusError(f"no answer on {key} within {timeout:g} s" + (f": {'; '.join(errors)}" if errors else
-                       " (is the service running?)"))
+            yield out, who
 
     # --- liveliness ----------------------------------------------------------------
     def declare_token(self, key: str):

@@ -79,8 +79,10 @@ class Supervisor:
         child.log_path = self.log_dir / f"{child.name}.log"
         log = child.log_path.open("a")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
+        # Each child in its own process group: a Ctrl-C at the terminal reaches the launcher alone,
+        # which then stops the services and the router in order (and does not restart them).
         child.proc = subprocess.Popen(child.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                      env=env, preexec_fn=_die_with_parent)
+                                      env=env, preexec_fn=_die_with_parent, process_group=0)
         log.close()
         child.started = time.monotonic()
 

@@ -15,6 +15,7 @@ import itertools
 import queue
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -76,16 +77,18 @@ class MemoryHub:
 
 @dataclass
 class _Query:
-    """One queryable's view of a get; replies go to the requester's queue."""
+    """One queryable's view of a get; replies go to the requester's queue, with the answering
+    transport's id (what Zenoh's replier id is over a router)."""
 
     key: str
     payload: bytes | None
     _out: queue.Queue
+    _replier: str
     _done: bool = field(default=False)
 
     def reply(self, key: str, payload: bytes) -> None:
         if not self._done:
-            self._out.put((bytes(payload), None))
+            self._out.put(ReplyItem(bytes(payload), None, self._replier))
 
     def drop(self) -> None:
         if not self._done:
@@ -96,6 +99,7 @@ class _Query:
 class MemoryTransport(Transport):
     def __init__(self, hub: MemoryHub):
         self.hub = hub
+        self._id = uuid.uuid4().hex
         self._mine: list[tuple[list[_Entry], _Entry]] = []
         self.closed = False
 
@@ -111,6 +115,10 @@ class MemoryTransport(Transport):
             if self.hub._remove(table, entry) and on_remove is not None:
                 on_remove()
         return _Handle(undeclare)
+
+    @property
+    def id(self) -> str:
+        return self._id
 
     # --- pub/sub ---------------------------------------------------------------------------
     def put(self, key: str, payload: bytes, qos: QoS = QoS()) -> None:
@@ -134,7 +142,7 @@ class MemoryTransport(Transport):
         # A closed link reaches nobody: the requester sees no answer, as over a cut network.
         targets = [] if self.closed else self.hub._matching(self.hub.queryables, key)
         for q in targets:
-            q.callback(_Query(key, None if payload is None else bytes(payload), out))
+            q.callback(_Query(key, None if payload is None else bytes(payload), out, q.owner.id))
         return self._replies(out, len(targets), time.monotonic() + timeout)
 
     @staticmethod

@@ -11,7 +11,7 @@ where a callback that blocks stalls the session.
 from __future__ import annotations
 
 import threading
-from typing import Callable, Iterator, Protocol
+from typing import Callable, Iterator, NamedTuple, Protocol
 
 from shared.subjects import QoS
 
@@ -31,8 +31,16 @@ class IncomingQuery(Protocol):
         """Done answering: the requester stops waiting for this queryable."""
 
 
-# A get's replies: (payload, None) for an answer, (None, text) for an error reply.
-ReplyItem = tuple[bytes | None, str | None]
+class ReplyItem(NamedTuple):
+    """One answer to a get: a payload, or an error text, and who answered.
+
+    `replier` is the answering session's id as the network states it (Zenoh's replier id:
+    the router forwards it, a sender cannot choose it), so a client that got its session
+    from one agent can take the session's result from that agent alone."""
+
+    payload: bytes | None
+    error: str | None
+    replier: str
 
 
 class Transport:
@@ -57,6 +65,11 @@ class Transport:
     def watch_liveliness(self, key: str, on_change: Callable[[str, bool], None], history: bool = True) -> Handle:
         """on_change(token key, alive) for each token appearing or going; with history, the tokens
         already there are reported first."""
+        raise NotImplementedError
+
+    @property
+    def id(self) -> str:
+        """This end's id, as the repliers it answers for are known (ReplyItem.replier)."""
         raise NotImplementedError
 
     def close(self) -> None:
@@ -105,10 +118,11 @@ class ZenohTransport(Transport):
 
     def get(self, key, payload, timeout):
         for r in self.session.get(key, payload=payload, timeout=timeout):
+            replier = str(r.replier_id.zid) if r.replier_id is not None else ""
             if r.ok is None:
-                yield None, r.err.payload.to_bytes().decode(errors="replace")
+                yield ReplyItem(None, r.err.payload.to_bytes().decode(errors="replace"), replier)
             else:
-                yield r.ok.payload.to_bytes(), None
+                yield ReplyItem(r.ok.payload.to_bytes(), None, replier)
 
     def declare_token(self, key):
         return self.session.liveliness().declare_token(key)
@@ -120,6 +134,10 @@ class ZenohTransport(Transport):
             on_change(str(sample.key_expr), sample.kind != zenoh.SampleKind.DELETE)
 
         return self.session.liveliness().declare_subscriber(key, cb, history=history)
+
+    @property
+    def id(self) -> str:
+        return str(self.session.zid())
 
     def undeclare_publishers(self) -> None:
         for p in self._publishers.values():

@@ -9,12 +9,24 @@ from __future__ import annotations
 
 from typing import Any
 
-from shared.schema import Message, SchemaError, message, spec
+from shared.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
 
 ANGLE = 360.0
 MOUNT_STATES = ("IDLE", "SLEWING", "TRACKING", "STOWED", "FAULT")
 AGENT_PHASES = ("IDLE", "PARKED", "ACQUIRE", "TRACK", "DONE", "STOPPED", "ERROR")
 AGENT_ENDED = ("DONE", "STOPPED", "ERROR")  # a session in one of these phases is over
+
+# Limits other than the schema's defaults (256 characters a string, 16 KiB a map, 1024 items a list;
+# shared/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 8 KiB
+# (a shipped scenario is 1.4 KB); a reason may quote such input (a repr can be 4 times longer), so it
+# holds 64 KiB; the texts that quote a reason hold one more note; a state holds a service's last status.
+INPUT_MAP_BYTES = 8 * 1024
+REASON_LEN = 64 * 1024
+QUOTING_LEN = REASON_LEN + 4096  # mount.state's reason (a halt, a driver's error) and agent.status's message
+PATH_LEN = 4096  # PATH_MAX: a file or directory on the agent's host
+NOTE_LEN = 1024  # an operator's note, appended to the mount's halt reason
+TIMES_LEN = 100_000  # entries of an ephemeris query and of its answer
+IQ_LEN = 8 * (1 << 20)  # bytes of the largest IQ block: 2**20 complex64 samples (ReceiverConfig's maximum)
 
 
 # --- generic -------------------------------------------------------------------------
@@ -24,7 +36,7 @@ class Reply(Message):
     """The answer to every command: accepted or rejected, and why."""
 
     accepted: bool
-    reason: str = spec(default="")
+    reason: str = spec(default="", max_len=REASON_LEN)
     cmd_id: int = spec(0, None, default=0)
     data: dict = spec(default={})
 
@@ -38,7 +50,7 @@ class ServiceState(Message):
     host: str
     pid: int = spec(0, None)
     started_t: float = spec(0, None)
-    state: dict = spec(default={})
+    state: dict = spec(default={}, max_bytes=16 * MAX_MAP_BYTES)
 
 
 # --- mount ---------------------------------------------------------------------------
@@ -47,7 +59,7 @@ class ServiceState(Message):
 class MountGoto(Message):
     """Point the dish at X/Y or at Az/El (exactly one pair)."""
 
-    commander: str
+    commander: str = spec(max_len=MAX_SRC_LEN)
     x_deg: float | None = spec(-ANGLE, ANGLE, default=None)
     y_deg: float | None = spec(-ANGLE, ANGLE, default=None)
     az_deg: float | None = spec(-ANGLE, ANGLE, default=None)
@@ -69,15 +81,15 @@ class MountGoto(Message):
 class Command(Message):
     """A verb with no arguments but who sends it (mount stop, stow, home, heartbeat; agent stop)."""
 
-    commander: str
-    reason: str = spec(default="")
+    commander: str = spec(max_len=MAX_SRC_LEN)
+    reason: str = spec(default="", max_len=NOTE_LEN)
     cmd_id: int = spec(0, None, default=0)
 
 
 @message("mount.state")
 class MountState(Message):
     state: str = spec(choices=MOUNT_STATES)
-    reason: str
+    reason: str = spec(max_len=QUOTING_LEN)
     commanded_x_deg: float
     commanded_y_deg: float
     measured_x_deg: float
@@ -86,7 +98,7 @@ class MountState(Message):
     measured_el_deg: float
     arrived: bool
     cmd_id: int = spec(0, None)
-    commander: str
+    commander: str = spec(max_len=MAX_SRC_LEN)
     hw_t: float = spec(doc="hardware time of the reading")
 
 
@@ -120,28 +132,28 @@ class SnrMeasurement(Message):
 class PositionQuery(Message):
     """Where is `target` at `times`?  The target is a target spec map (see shared.targets)."""
 
-    target: dict
-    times: list[float]
-    site: dict | None = spec(default=None, doc="a [site] table; default: the service's own site")
+    target: dict = spec(max_bytes=INPUT_MAP_BYTES)
+    times: list[float] = spec(max_items=TIMES_LEN)
+    site: dict | None = spec(default=None, max_bytes=INPUT_MAP_BYTES, doc="a [site] table; default: the service's own site")
 
     def check(self) -> None:
         if not self.times:
             raise SchemaError("ephemeris.position_query: field 'times' must not be empty")
-        if len(self.times) > 100_000:
-            raise SchemaError("ephemeris.position_query: field 'times' has more than 100000 entries")
+        if len(self.times) > TIMES_LEN:
+            raise SchemaError(f"ephemeris.position_query: field 'times' has more than {TIMES_LEN} entries")
 
 
 @message("ephemeris.position")
 class Position(Message):
-    target: str
-    times: list[float]
-    ra_deg: list[float] | None
-    dec_deg: list[float] | None
-    az_deg: list[float]
-    el_deg: list[float]
-    x_deg: list[float]
-    y_deg: list[float]
-    above_limit: list[bool]
+    target: str = spec(max_len=INPUT_MAP_BYTES, doc="the target spec's name: as long as the spec allows")
+    times: list[float] = spec(max_items=TIMES_LEN)
+    ra_deg: list[float] | None = spec(max_items=TIMES_LEN)
+    dec_deg: list[float] | None = spec(max_items=TIMES_LEN)
+    az_deg: list[float] = spec(max_items=TIMES_LEN)
+    el_deg: list[float] = spec(max_items=TIMES_LEN)
+    x_deg: list[float] = spec(max_items=TIMES_LEN)
+    y_deg: list[float] = spec(max_items=TIMES_LEN)
+    above_limit: list[bool] = spec(max_items=TIMES_LEN)
     el_limit_deg: float
 
 
@@ -183,12 +195,12 @@ class HwIq(Message):
     t_end: float
     sample_rate_hz: float = spec(1.0, None)
     carrier_bin: int = spec(0, None)
-    iq: bytes = spec(doc="complex64 little-endian samples")
+    iq: bytes = spec(doc="complex64 little-endian samples", max_len=IQ_LEN)
 
 
 @message("sim.load")
 class SimLoad(Message):
-    scenario: dict
+    scenario: dict = spec(max_bytes=INPUT_MAP_BYTES)
     seed: int = spec(0, 2**32 - 1)
 
 
@@ -213,19 +225,20 @@ class Truth(Message):
 
 @message("agent.start")
 class AgentStart(Message):
-    scenario: dict
+    scenario: dict = spec(max_bytes=INPUT_MAP_BYTES)
     policy: str
     seed: int | None = spec(0, 2**32 - 1, default=None, doc="default: the scenario's seed")
-    record_path: str = spec(default="")
-    session_id: str = spec(default="")
-    model: str = spec(default="", doc="learned policies: a model file or registry:NAME; default models/<policy>")
+    record_path: str = spec(default="", max_len=PATH_LEN)
+    session_id: str = spec(default="", max_len=MAX_SRC_LEN)
+    model: str = spec(default="", max_len=PATH_LEN, doc="learned policies: a model file or registry:NAME; default models/<policy>")
+    preempt: bool = spec(default=False, doc="stop a running session first (else a running session refuses this start)")
 
 
 @message("agent.model")
 class AgentModel(Message):
     """Switch the running session's learned policy to another model, between steps."""
 
-    model: str = spec(doc="a model file or directory, or registry:NAME (fetched from trainer_svc)")
+    model: str = spec(doc="a model file or directory, or registry:NAME (fetched from trainer_svc)", max_len=PATH_LEN)
 
 
 @message("trainer.model_query")
@@ -241,8 +254,8 @@ class ModelList(Message):
 @message("trainer.model")
 class ModelBlob(Message):
     name: str
-    card: dict
-    weights: bytes
+    card: dict = spec(max_bytes=4 * MAX_MAP_BYTES)
+    weights: bytes = spec(max_len=MAX_PAYLOAD_BYTES, doc="bounded by the payload's own limit")
 
 
 @message("trainer.progress")
@@ -291,7 +304,7 @@ class AgentStatus(Message):
     step: int
     error_deg: float | None
     snr_db: float | None
-    message: str = spec(default="")
+    message: str = spec(default="", max_len=QUOTING_LEN)
     summary: dict = spec(default={})
     scenario: str = spec(default="", doc="the session's scenario name")
     target: dict = spec(default={}, doc="the session's target spec (shared.targets), for viewers")

@@ -117,7 +117,10 @@ def from_dict(raw: dict, source: str = "") -> Scenario:
     meta = dataclasses.replace(meta, start=_iso(t0), end=_iso(t1))
     config = load_config(data={k: raw[k] for k in ("site", "mount", "receiver", "sim") if k in raw})
     agent = build(AgentConfig, raw.get("agent"), "agent")
-    target = dict(raw.get("target") or {})
+    target = raw.get("target") or {}
+    if not isinstance(target, dict):
+        raise ConfigError(f"[target] must be a table (a target spec), got {type(target).__name__}")
+    target = dict(target)
     if not target:
         raise ConfigError("[target] is missing: say what to track (see docs/SCENARIOS.md)")
     if target.get("kind") == "random_walk":

@@ -216,6 +216,13 @@ def _build(k: keymod.Keys, segs: list[str]) -> str:
 
 # --- the table ---------------------------------------------------------------------------------
 
+# Telemetry is dropped, not queued, when a subscriber's link is congested: with BLOCK, one cut-off
+# subscriber (a control PC whose link went down) stalls every publisher behind the router until its
+# lease lapses, the mount's halt included.  Nothing depends on every sample: the agent asks the
+# mount's state when its reports stop, clients take results from the agent's answers, and the
+# session record is the agent's own file.
+TELEMETRY = QoS(congestion="drop")
+
 _MOUNT_CMD = dict(direction="command", owner="mount", declared_on="mount/cmd/*")
 _SDR_CMD = dict(direction="command", owner="sdr", declared_on="sdr/cmd/*")
 _AGENT_CMD = dict(direction="command", owner="agent", declared_on="agent/cmd/*")
@@ -230,8 +237,8 @@ SUBJECTS: tuple[Subject, ...] = (
                  "is on arrival)"),
     Subject("mount/cmd/stop", payload=(Command,), replies=(Reply,), **_MOUNT_CMD,
             answer_note=" (`reason` = the halt's reason)",
-            used_by="agent (when a session ends); CLI and viewer (`start_checked`, before each session); "
-                    "an operator",
+            used_by="agent (when a session ends, and before each session: `agent_svc/stack.py` "
+                    "`prepare_stack`); an operator",
             rate="per session, or on demand"),
     Subject("mount/cmd/stow", payload=(Command,), replies=(Reply,), **_MOUNT_CMD,
             answer_note=" (`cmd_id`)",
@@ -247,7 +254,7 @@ SUBJECTS: tuple[Subject, ...] = (
             used_by="agent (`BusTelescope` thread); `beamlock bench --perf` (300 in a row, as `cli/perf`, "
                     "to time the round trip)",
             rate="1 Hz wall clock, during a session"),
-    Subject("mount/tm/state", "telemetry", payload=(MountState,), owner="mount",
+    Subject("mount/tm/state", "telemetry", qos=TELEMETRY, payload=(MountState,), owner="mount",
             used_by="agent (waits on arrivals by `cmd_id`); viewer (the dish pose and readouts); "
                     "`beamlock echo`",
             rate="on change: once at start, then at every change. An accepted goto gives 3 (the new "
@@ -263,9 +270,9 @@ SUBJECTS: tuple[Subject, ...] = (
                  "time) while parked"),
     Subject("sdr/cmd/reset", payload=(Command,), payload_optional=True, replies=(Reply,), **_SDR_CMD,
             answer_note=" (`reason` = `noise floor reset`). It clears the averaged noise floor",
-            used_by="CLI and viewer (`start_checked`, before each session)",
+            used_by="agent (`prepare_stack`, before each session)",
             rate="per session"),
-    Subject("sdr/tm/snr", "telemetry", payload=(SnrMeasurement,), owner="sdr",
+    Subject("sdr/tm/snr", "telemetry", qos=TELEMETRY, payload=(SnrMeasurement,), owner="sdr",
             payload_note=" (the same message as the dwell's answer)",
             used_by="nothing in the code; `beamlock echo`",
             rate="per dwell"),
@@ -283,7 +290,7 @@ SUBJECTS: tuple[Subject, ...] = (
     # --- simulator ---
     Subject("sim/cmd/load", "command", payload=(SimLoad,), replies=(Reply,), owner="sim",
             answer_note=" (`data.t`: the sim clock after loading; rejected: `scenario rejected: <why>`)",
-            used_by="CLI and viewer (`start_checked`)",
+            used_by="agent (`prepare_stack`, before each session, when the mount's driver is `sim`)",
             rate="per session"),
     Subject("sim/query/truth", "query", payload=(TruthQuery,), replies=(Truth,), owner="sim",
             used_by="agent (`BusTelescope.truth`; after one unanswered query, no more in that session)",
@@ -302,9 +309,10 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per dwell"),
     # --- agent ---
     Subject("agent/cmd/start", payload=(AgentStart,), replies=(Reply,), **_AGENT_CMD,
-            answer_note=" (`data`: `session_id`, `record`); rejected while a session runs, or for a bad "
-                        "scenario, policy or model",
-            used_by="CLI and viewer (`start_checked`)",
+            answer_note=" (`data`: `session_id`, `record`); rejected, with nothing changed, while a session "
+                        "runs (unless `preempt`), for a bad scenario, policy or model, or a scenario the running "
+                        "stack is not configured for",
+            used_by="CLI and viewer (`services/control.py` `start_track`; the viewer's Start with `preempt`)",
             rate="per session"),
     Subject("agent/cmd/stop", payload=(Command,), payload_optional=True, replies=(Reply,), **_AGENT_CMD,
             answer_note=", accepted: `stop from <src>`, or `no session running`",
@@ -316,10 +324,10 @@ SUBJECTS: tuple[Subject, ...] = (
                         "`policy 'fit' has no model to switch` or `model not switched: <why>`",
             used_by="nothing in the code; an operator (`docs/OPERATIONS.md` section 5)",
             rate="on demand"),
-    Subject("agent/tm/step", "telemetry", payload=(AgentStep,), owner="agent",
+    Subject("agent/tm/step", "telemetry", qos=TELEMETRY, payload=(AgentStep,), owner="agent",
             used_by="viewer (scan and aim points, the SNR map, the plots); `beamlock echo`",
             rate="per step"),
-    Subject("agent/tm/status", "telemetry", payload=(AgentStatus,), owner="agent",
+    Subject("agent/tm/status", "telemetry", qos=TELEMETRY, payload=(AgentStatus,), owner="agent",
             used_by="CLI (`run_track`: the live line and the final summary); viewer (the readouts; a new "
                     "target fetches the predicted track)",
             rate="per step and per park dwell, together at most 5 per second of wall time; once more when the "
@@ -333,7 +341,7 @@ SUBJECTS: tuple[Subject, ...] = (
             used_by="agent (`AgentService.resolve_model`, for a `registry:NAME` model in `agent.start` or "
                     "`agent.model`; timeout 30 s)",
             rate="per `registry:` model, at a session's start or a switch"),
-    Subject("trainer/tm/progress", "telemetry", payload=(TrainingProgress,),
+    Subject("trainer/tm/progress", "telemetry", qos=TELEMETRY, payload=(TrainingProgress,),
             owner="the `beamlock train` or `beamlock tune` process, when given `--connect` (source "
                   "`trainer/cli-<6 hex>`, no liveliness token); not the trainer service",
             used_by="nothing in the code; `beamlock echo`",
@@ -343,11 +351,13 @@ SUBJECTS: tuple[Subject, ...] = (
     Subject("<service>/state", "query", payload_optional=True, replies=(ServiceState,),
             owner="each service (`ServiceRuntime.announce`)",
             used_by="CLI: `beamlock status` sends one get on `beamlock/<site>/*/state` (`Keys.state_all()`), "
-                    "and `beamlock up` reads the viewer's `url` that way; `check_stack_config` (CLI and viewer, "
-                    "before each session) asks `mount/state` twice and `sdr/state` once, to compare their "
-                    "configuration with the scenario's (section 7); viewer: `agent/state` at start, and every "
-                    "0.1 s while a button waits for a session to end",
-            rate="on demand; 3 per session"),
+                    "and `beamlock up` reads the viewer's `url` that way; the agent (`agent_svc/stack.py` "
+                    "`check_stack`, before each session) asks `mount/state` and `sdr/state`, to compare their "
+                    "configuration with the scenario's (section 7); the CLI (`follow_session`) asks "
+                    "`agent/state` of the agent that accepted its session, every second and on each ended "
+                    "status; viewer: `agent/state` at start, before a Start, and every 0.1 s while Stop or "
+                    "Stow waits for a session to end",
+            rate="on demand; 2 per session start, 1 a second while the CLI follows a session"),
     Subject("alive/<service>/<instance>", "liveliness",
             owner="each service, declared once it is up (`ServiceRuntime.announce`)",
             used_by="mount (a DELETE from its current commander halts the dish); viewer (the services it "

@@ -29,6 +29,10 @@ from shared.config import SiteConfig
 
 TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "random_walk")
 GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
+# One request may ask for a span of times this long at most: the grid costs ~44 us a point, and a
+# hostile or mistaken query over years would tie up the service (and its memory) for minutes.
+MAX_REQUEST_SPAN_S = 7 * 86400.0
+MAX_WALK_S = 3 * 86400.0  # a random walk is integrated on a 1 s grid (~1 us a step): at most three days of it
 
 
 class TargetSpecError(ValueError):
@@ -81,18 +85,35 @@ class TargetTrack:
 
     def _ensure_grid(self, t: np.ndarray) -> None:
         lo, hi = float(t.min()), float(t.max())
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise TargetSpecError(f"target {self.name!r}: times must be finite")
         if self._times is not None and self._times[0] <= lo and hi <= self._times[-1]:
             return
         if self._grid_builder is None:
             raise TargetSpecError(f"target {self.name!r}: time {lo if self._times is None or lo < self._times[0] else hi}"
                                   " is outside its defined span")
-        # Extend to cover the request, with margin so a session builds it once.
+        if hi - lo > MAX_REQUEST_SPAN_S:
+            raise TargetSpecError(f"target {self.name!r}: the times asked span {(hi - lo) / 86400:.3g} days; at most "
+                                  f"{MAX_REQUEST_SPAN_S / 86400:g} days in one request")
+        # Extend to cover the request, with margin so a session builds it once; only the new part
+        # is computed.  Far from the grid (another day), start a new one rather than fill the gap.
         start = math.floor((lo - 3600.0) / GRID_S) * GRID_S
         end = math.ceil((hi + 6 * 3600.0) / GRID_S) * GRID_S
-        if self._times is not None:
-            start, end = min(start, self._times[0]), max(end, self._times[-1])
-        grid = np.arange(start, end + GRID_S, GRID_S)
-        self._times, self._enu = grid, self._grid_builder(grid)
+        old = self._times
+        if old is None or start > old[-1] + 86400.0 or end < old[0] - 86400.0:
+            grid = np.arange(start, end + GRID_S, GRID_S)
+            self._times, self._enu = grid, self._grid_builder(grid)
+            return
+        before = np.arange(start, old[0], GRID_S) if start < old[0] else np.empty(0)
+        after = old[-1] + GRID_S * np.arange(1, int(round((end - old[-1]) / GRID_S)) + 1) if end > old[-1] else np.empty(0)
+        parts_t, parts_enu = [old], [self._enu]
+        if before.size:
+            parts_t.insert(0, before)
+            parts_enu.insert(0, self._grid_builder(before))
+        if after.size:
+            parts_t.append(after)
+            parts_enu.append(self._grid_builder(after))
+        self._times, self._enu = np.concatenate(parts_t), np.concatenate(parts_enu)
 
     def xy(self, times) -> tuple[np.ndarray, np.ndarray]:
         return coords.enu_to_xy(self.enu(times))
@@ -120,7 +141,7 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     tau = _num(spec, "tau_s", lo=1e-3, hi=1e9)
     vmax = _num(spec, "max_speed_deg_s", 0.05, lo=0, hi=10)
     t0 = _num(spec, "t0")
-    duration = _num(spec, "duration_s", lo=1, hi=30 * 86400)
+    duration = _num(spec, "duration_s", lo=1, hi=MAX_WALK_S)
     bound = _num(spec, "bound_deg", 60.0, lo=1, hi=89)
     seed = int(_num(spec, "seed", 0, lo=0, hi=2**32 - 1))
     dt = 1.0
@@ -130,18 +151,27 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     a = math.exp(-dt / tau)
     a_home = math.exp(-dt / min(tau, 60.0))  # heading home takes about a minute at most
     kicks = rng.standard_normal((n, 2)) * sigma * math.sqrt(1 - a * a)
-    pos = np.empty((n, 2))
-    pos[0] = (x0, y0)
-    v = rng.standard_normal(2) * sigma
-    for i in range(1, n):
-        # Beyond the box the velocity relaxes towards heading back in (no instant reversal: a
-        # reflection would be an unphysical kink), so the walk stays where the mount can reach.
-        home = np.where(np.abs(pos[i - 1]) > bound, -np.sign(pos[i - 1]) * 0.5 * vmax, 0.0)
-        v = np.where(home != 0, a_home * v + (1 - a_home) * home, a * v) + kicks[i]
-        v = np.clip(v, -vmax, vmax)
-        pos[i] = pos[i - 1] + v * dt
+    v0 = rng.standard_normal(2) * sigma
+    # Each axis on its own, in plain floats (the same operations, in the same order, as on arrays,
+    # but about ten times faster: the walk is a sequence, so it cannot be vectorised).
+    axes = []
+    for k in range(2):
+        p, v, home_speed = float((x0, y0)[k]), float(v0[k]), 0.5 * vmax
+        path = [p]
+        for kick in kicks[1:, k].tolist():
+            # Beyond the box the velocity relaxes towards heading back in (no instant reversal: a
+            # reflection would be an unphysical kink), so the walk stays where the mount can reach.
+            if abs(p) > bound:
+                home = -math.copysign(1.0, p) * home_speed
+                v = a_home * v + (1 - a_home) * home + kick
+            else:
+                v = a * v + kick
+            v = min(max(v, -vmax), vmax)
+            p = p + v * dt
+            path.append(p)
+        axes.append(np.asarray(path))
     times = t0 + dt * np.arange(n)
-    return times, pos[:, 0], pos[:, 1]
+    return times, axes[0], axes[1]
 
 
 def make_track(spec: dict, site: SiteConfig) -> TargetTrack:

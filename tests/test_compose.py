@@ -282,3 +282,159 @@ def test_router_config_serves_a_service(compose, bench):
     bench.endpoint = endpoint
     proc = bench.spawn("ephemeris", _argv(compose, "ephemeris", "command", endpoint))
     bench.wait_alive("ephemeris", proc=proc)
+
+
+# --------------------------------------------------------------------------
+# The secured routers (deploy/router-secure.json5, router-tls.json5, router-mtls.json5), their example
+# credentials and deploy/compose.secure.yaml, checked without a router (tests/test_secure_e2e.py runs them)
+
+SECURE_CONFS = {name: ROOT / "deploy" / f"{name}.json5" for name in ("router-secure", "router-tls", "router-mtls")}
+SECURE_OVERRIDE = ROOT / "deploy" / "compose.secure.yaml"
+ACL_ROLES = ("operator", "agent", "services", "observer")
+
+
+def _conf_json(path, key: str):
+    import zenoh
+
+    return json.loads(zenoh.Config.from_file(str(path)).get_json(key))
+
+
+@pytest.fixture(scope="module")
+def acl() -> dict:
+    return _conf_json(SECURE_CONFS["router-secure"], "access_control")
+
+
+def test_secured_router_configs_load_and_share_one_access_control(acl):
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    # Only allows: zenoh 1.10 let an allow win over a matching deny, so nothing may rely on precedence.
+    assert {r["permission"] for r in acl["rules"]} == {"allow"}
+    rule_ids = [r["id"] for r in acl["rules"]]
+    assert len(set(rule_ids)) == len(rule_ids)
+    subjects = {s["id"]: s for s in acl["subjects"]}
+    assert set(subjects) == set(ACL_ROLES)
+    for policy in acl["policies"]:
+        assert set(policy["rules"]) <= set(rule_ids) and set(policy["subjects"]) <= set(subjects), policy
+    assert {r for p in acl["policies"] for r in p["rules"]} == set(rule_ids), "a rule no policy uses"
+    for name, path in SECURE_CONFS.items():
+        assert _conf_json(path, "mode") == "router"
+        assert _conf_json(path, "scouting/multicast/enabled") is False
+        assert _conf_json(path, "access_control") == acl, f"{name}: keep the three files' access control equal"
+        assert _conf_json(path, "transport/auth/usrpwd/dictionary_file") == "/etc/zenoh/beamlock/passwords"
+    assert _conf_json(SECURE_CONFS["router-secure"], "listen/endpoints") == ["tcp/[::]:7447"]
+    for name, mtls in (("router-tls", False), ("router-mtls", True)):
+        path = SECURE_CONFS[name]
+        assert _conf_json(path, "listen/endpoints") == ["tls/[::]:7447"]
+        assert _conf_json(path, "transport/link/tls/enable_mtls") is mtls
+        for key, file in (("listen_certificate", "router.pem"), ("listen_private_key", "router-key.pem"),
+                          ("root_ca_certificate", "ca.pem")):
+            assert _conf_json(path, f"transport/link/tls/{key}") == f"/etc/zenoh/beamlock/certs/{file}"
+
+
+def test_example_credentials(acl):
+    lines = (ROOT / "deploy" / "passwords.example").read_text().splitlines()
+    # zenoh reads user:password lines and refuses a dictionary with anything else (a comment line too).
+    pairs = dict(line.split(":", 1) for line in lines if line)
+    assert all(":" in line for line in lines if line)
+    assert set(pairs) == set(ACL_ROLES) == {u for s in acl["subjects"] for u in s["usernames"]}
+    assert all("example" in p and "change-me" in p for p in pairs.values())
+    for role in ("services", "agent"):
+        secret = (ROOT / "deploy" / "secrets" / f"{role}.password.example").read_text().splitlines()[0]
+        assert secret == pairs[role], role
+
+
+def _allowed(acl: dict, role: str, message: str, flow: str, key: str) -> bool:
+    """Whether the ACL lets `role` send (flow ingress) or receive (egress) `message` on the concrete `key`
+    (for a concrete key, being included in a rule's key expression is intersecting it)."""
+    from shared.keys import intersects
+
+    rules = {r["id"]: r for r in acl["rules"]}
+    for policy in acl["policies"]:
+        if role not in policy["subjects"]:
+            continue
+        for rid in policy["rules"]:
+            r = rules[rid]
+            if message in r["messages"] and flow in r["flows"] and any(intersects(key, k) for k in r["key_exprs"]):
+                return True
+    return False
+
+
+def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
+    """Each key of shared/subjects.py: its owner's role may publish, serve or declare it, the operator may use
+    it, and an observer may read telemetry, state and liveliness.  A new key without rules fails here."""
+    from shared.subjects import SUBJECTS
+
+    def owner_role(service: str, key: str) -> str:
+        if key.endswith("/trainer/tm/progress"):
+            return "operator"  # published by `beamlock train`/`tune`, not the trainer service
+        return "agent" if service == "agent" else "services"
+
+    problems = []
+
+    def need(role, message, flow, key):
+        if not _allowed(acl, role, message, flow, key):
+            problems.append(f"{role} may not {message} ({flow}) on {key}")
+
+    for s in SUBJECTS:
+        for key in s.examples():
+            service = key.split("/")[3] if s.direction == "liveliness" else key.split("/")[2]
+            role = owner_role(service, key)
+            if s.direction == "telemetry":
+                need(role, "put", "ingress", key)
+                need(role, "declare_subscriber", "egress", key)  # else its session drops what it publishes
+                for reader in ACL_ROLES:
+                    need(reader, "declare_subscriber", "ingress", key)
+                    need(reader, "put", "egress", key)
+            elif s.is_request:
+                for message, flow in (("declare_queryable", "ingress"), ("query", "egress"), ("reply", "ingress")):
+                    need(role, message, flow, key)
+                need("operator", "query", "ingress", key)
+                need("operator", "reply", "egress", key)
+                if s.direction == "query" and key.endswith("/state"):
+                    need("observer", "query", "ingress", key)
+                    need("observer", "reply", "egress", key)
+            else:
+                need(role, "liveliness_token", "ingress", key)
+                need("observer", "liveliness_token", "egress", key)
+    assert not problems, "\n".join(problems)
+    # And what no one but the operator (and the agent, for its verbs) may do.
+    k = "beamlock/kmitl"
+    for role in ("observer", "services"):
+        for verb in ("goto", "stop", "stow", "home", "heartbeat"):
+            assert not _allowed(acl, role, "query", "ingress", f"{k}/mount/cmd/{verb}"), (role, verb)
+        for verb in ("start", "stop", "model"):
+            assert not _allowed(acl, role, "query", "ingress", f"{k}/agent/cmd/{verb}"), (role, verb)
+    assert not _allowed(acl, "agent", "query", "ingress", f"{k}/mount/cmd/home")
+    assert not _allowed(acl, "agent", "query", "ingress", f"{k}/agent/cmd/start")
+    assert not any(_allowed(acl, "observer", m, "ingress", f"{k}/mount/tm/state")
+                   for m in ("put", "delete", "declare_queryable", "liveliness_token"))
+
+
+def test_compose_secure_override(compose):
+    override = yaml.safe_load(SECURE_OVERRIDE.read_text())
+    interpolate(override, {})  # every variable has a default
+    assert set(override["services"]) == set(compose["services"]), "every service gets a login, the router its config"
+    # The router's configuration replaces compose.yaml's at the same path in the container (compose merges
+    # volumes by target), and what it reads is mounted where the configurations look for it.
+    base_target = next(v.split(":")[1] for v in compose["services"]["router"]["volumes"]
+                       if v.startswith("./deploy/router.json5:"))
+    mounts = {v.split(":")[1]: v.split(":")[0] for v in interpolate(override["services"]["router"]["volumes"], {})}
+    assert mounts[base_target] == "./deploy/router-secure.json5"
+    assert mounts["/etc/zenoh/beamlock/passwords"] == "./deploy/passwords.example"
+    assert "/etc/zenoh/beamlock/certs" in mounts
+    for source in (mounts[base_target], mounts["/etc/zenoh/beamlock/passwords"]):
+        assert (ROOT / source).is_file(), source
+    # BEAMLOCK_ROUTER_CONFIG picks the configuration.
+    tls = {v.split(":")[1]: v.split(":")[0] for v in interpolate(
+        override["services"]["router"]["volumes"], {"BEAMLOCK_ROUTER_CONFIG": "./deploy/router-tls.json5"})}
+    assert tls[base_target] == "./deploy/router-tls.json5"
+    # Each service logs in: a user, and a secret mounted where compose.yaml's BEAMLOCK_PASSWORD_FILE points.
+    base_env = interpolate(compose["x-beamlock"]["environment"], {})
+    assert base_env["BEAMLOCK_USER"] == "" and base_env["BEAMLOCK_PASSWORD_FILE"] == "/run/secrets/beamlock_password"
+    users = {}
+    for service in SERVICES:
+        svc = interpolate(override["services"][service], {})
+        users[service] = svc["environment"]["BEAMLOCK_USER"]
+        assert [s["target"] for s in svc["secrets"]] == ["beamlock_password"], service
+        secret = override["secrets"][svc["secrets"][0]["source"]]
+        assert (ROOT / interpolate(secret["file"], {})).is_file(), secret
+    assert users == {s: ("agent" if s == "agent" else "services") for s in SERVICES}

@@ -8,6 +8,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 import urllib.request
 
 import pytest
@@ -124,8 +125,14 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     # echo shows live, decoded messages while a session runs.
     echo = subprocess.Popen([sys.executable, "-m", "beamlock", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
                              "--count", "20"], cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True)
+    # ...and stops quietly when its reader goes away (`| head`), with no traceback per sample.
+    piped = subprocess.Popen(["sh", "-c", f"'{sys.executable}' -m beamlock echo 'beamlock/{SITE}/**' --connect {endpoint} "
+                              f"2>'{tmp_path / 'echo.err'}' | head -n 3 >'{tmp_path / 'echo.out'}'"], cwd=ROOT, env=env)
     track = beamlock("track", "--scenario", str(short_scenario), "--policy", "steptrack", "--connect", endpoint,
                      "--json", "--quiet", env=env)
+    assert piped.wait(30) == 0
+    assert len((tmp_path / "echo.out").read_text().splitlines()) == 3
+    assert "Traceback" not in (tmp_path / "echo.err").read_text() and "BrokenPipe" not in (tmp_path / "echo.err").read_text()
     assert json.loads(track.stdout)["phase"] == "DONE"
     lines = [json.loads(x) for x in echo.communicate(timeout=30)[0].splitlines()]
     assert len(lines) == 20
@@ -163,3 +170,30 @@ def test_killed_launcher_leaves_no_orphans(up):
     proc.wait()
     for pid in children:
         wait_until(lambda: not os.path.exists(f"/proc/{pid}"), 15, f"orphan {pid} to exit")
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_up_started_with_sigint_ignored_stops_cleanly(tmp_path, short_scenario, sig):
+    """As `beamlock up &` in a script (or a CI runner) starts it: SIGINT ignored on entry.  up sets
+    its own handlers, so either signal stops the whole tree within 10 s and leaves no process."""
+    port = free_port()
+    log = (tmp_path / "up.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "beamlock", "up", "--no-track", "--port", str(port),
+                             "--scenario", str(short_scenario), "--log-dir", str(tmp_path / "logs"), "--viewer-port", "0"],
+                            cwd=ROOT, env=dict(os.environ, BEAMLOCK_SITE=SITE), stdout=log, stderr=subprocess.STDOUT,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        wait_until(lambda: "stack is up" in (tmp_path / "up.log").read_text(), 60, "the stack to come up")
+        children = _children(proc.pid)
+        assert len(children) == 8
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        assert proc.wait(10) == 0, (tmp_path / "up.log").read_text()
+        for pid in children:
+            wait_until(lambda: not os.path.exists(f"/proc/{pid}"), 10 - (time.monotonic() - t0), f"child {pid} to exit")
+        assert time.monotonic() - t0 < 10
+        assert "restart" not in (tmp_path / "up.log").read_text()  # nothing was restarted on the way down
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        log.close()

@@ -92,7 +92,7 @@ def test_a_queryable_gets_checked_payloads_and_answers_every_request(hub):
     assert r.accepted and r.cmd_id == 7
     # A command on goto is refused by the registry before the handler sees it...
     raw = client.encode(Command(commander="c"))
-    answers = [ok for ok, _ in client.transport.get(KEYS.cmd("mount", "goto"), raw, 2.0)]
+    answers = [r.payload for r in client.transport.get(KEYS.cmd("mount", "goto"), raw, 2.0)]
     assert len(answers) == 1 and "needs a mount.goto" in client_decode(answers[0]).reason
     # ...a verb the registry does not know reaches it, and a bug is still answered.
     assert "unknown verb 'warp'" in client.request(KEYS.cmd("mount", "warp"), Command(commander="c")).reason
@@ -108,13 +108,13 @@ def client_decode(payload: bytes):
 def test_a_request_nobody_answers_fails_within_its_bound(hub):
     client = bus(hub, "lonely")
     t0 = time.monotonic()
-    with pytest.raises(BusError, match="no answer on .*sdr/cmd/dwell within 0.2 s"):
+    with pytest.raises(BusError, match="no answer on .*sdr/cmd/dwell after 0.0 s .nothing serves it"):
         client.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=0.2)
     assert time.monotonic() - t0 < 0.5
     # A queryable that never answers: the wait is bounded by the timeout, not by the queryable.
     hub.transport().serve(KEYS.cmd("sdr", "dwell"), lambda q: None)
     t0 = time.monotonic()
-    with pytest.raises(BusError, match="within 0.3 s"):
+    with pytest.raises(BusError, match="after 0.[3-9] s .waited the whole 0.3 s"):
         client.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=0.3)
     assert 0.3 <= time.monotonic() - t0 < 1.0
 

@@ -20,7 +20,7 @@ KEYS = Keys(SITE)
 
 
 def raw_query(transport, key: str, payload: bytes | None):
-    replies = [ok for ok, _ in transport.get(key, payload, 5.0) if ok is not None]
+    replies = [r.payload for r in transport.get(key, payload, 5.0) if r.payload is not None]
     assert replies, f"no reply on {key}"
     _, msg = decode(replies[0])
     return msg

@@ -10,9 +10,12 @@ import pytest
 
 from shared import keys as K
 from shared.keys import KeyError_, KeyParts, Keys, parse
-from shared.messages import (AgentStep, Command, DwellRequest, HwIq, MountGoto, MountState, Position,
+from shared.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
+                             AgentStep, Command, DwellRequest, HwIq, ModelBlob, MountGoto, MountState, Position,
                              PositionQuery, Reply, SnrMeasurement)
-from shared.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode, decode_raw, encode
+from shared.schema import (MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_STR_LEN,
+                           MAX_UNPACK_ARRAY_LEN, MAX_UNPACK_MAP_LEN, MESSAGES, SCHEMA_VERSION, SchemaError, decode,
+                           decode_raw, encode)
 
 SITE = "kmitl-1"
 
@@ -334,3 +337,141 @@ def test_decode_raw_checks_only_the_envelope():
 
 def test_schema_error_is_a_value_error():
     assert issubclass(SchemaError, ValueError)
+
+
+# =============================================================== length and size limits
+
+def test_a_string_over_its_limit_is_refused_naming_the_field_and_the_limit():
+    assert decode(wire("sdr.dwell", {"duration_s": 1.0, "label": "x" * MAX_STR_LEN}))[1].label == "x" * MAX_STR_LEN
+    rejects(wire("sdr.dwell", {"duration_s": 1.0, "label": "x" * (MAX_STR_LEN + 1)}), "sdr.dwell", "'label'",
+            f"{MAX_STR_LEN + 1} characters long", f"the limit is {MAX_STR_LEN}")
+    # characters, not bytes
+    assert decode(wire("sdr.dwell", {"duration_s": 1.0, "label": "é" * MAX_STR_LEN}))[1].label == "é" * MAX_STR_LEN
+
+
+@pytest.mark.parametrize("type_, body", [
+    ("mount.goto", {"commander": "x" * 1_000_000, "x_deg": 1.0, "y_deg": 2.0}),
+    ("command", {"commander": "x" * 1_000_000}),
+])
+def test_a_megabyte_commander_is_refused_and_the_reason_stays_short(type_, body):
+    text = rejects(wire(type_, body), "'commander'", "1000000 characters long", f"the limit is {MAX_SRC_LEN}")
+    assert len(text) < 200
+
+
+@pytest.mark.parametrize("type_, body, field, limit", [
+    ("agent.start", {"scenario": {}, "policy": "fit"}, "model", PATH_LEN),
+    ("agent.start", {"scenario": {}, "policy": "fit"}, "record_path", PATH_LEN),
+    ("agent.start", {"scenario": {}, "policy": "fit"}, "session_id", MAX_SRC_LEN),
+    ("agent.model", {}, "model", PATH_LEN),
+    ("reply", {"accepted": False}, "reason", REASON_LEN),
+    ("command", {"commander": "a"}, "reason", NOTE_LEN),
+    ("mount.goto", {"x_deg": 1.0, "y_deg": 2.0}, "commander", MAX_SRC_LEN),
+])
+def test_fields_that_carry_more_have_their_own_limits(type_, body, field, limit):
+    assert getattr(decode(wire(type_, {**body, field: "p" * limit}))[1], field) == "p" * limit
+    rejects(wire(type_, {**body, field: "p" * (limit + 1)}), f"'{field}'", f"the limit is {limit}")
+
+
+def test_the_envelope_src_has_a_limit():
+    assert decode(wire("sdr.dwell", {"duration_s": 1.0}, src="s" * MAX_SRC_LEN))[0].src == "s" * MAX_SRC_LEN
+    rejects(wire("sdr.dwell", {"duration_s": 1.0}, src="s" * (MAX_SRC_LEN + 1)), "envelope", "'src'",
+            f"{MAX_SRC_LEN + 1} characters long", f"the limit is {MAX_SRC_LEN}")
+
+
+def test_a_payload_over_the_size_limit_is_refused_before_it_is_unpacked():
+    text = rejects(b"\xc1" * (MAX_PAYLOAD_BYTES + 1), "payload", f"the limit is {MAX_PAYLOAD_BYTES} bytes")
+    assert "msgpack" not in text
+
+
+def test_the_largest_iq_block_the_configuration_allows_fits():
+    import dataclasses
+
+    from shared.config import ReceiverConfig
+
+    most = {f.name: f for f in dataclasses.fields(ReceiverConfig)}["samples_per_dwell"].metadata["hi"]
+    assert IQ_LEN == 8 * most  # complex64
+    block = HwIq(t_start=0.0, t_end=1.0, sample_rate_hz=1e6, carrier_bin=256, iq=bytes(IQ_LEN))
+    payload = encode(block, src="sim/x", seq=1, t=1.0)
+    assert len(payload) < MAX_PAYLOAD_BYTES // 2 + 1024
+    assert len(decode(payload)[1].iq) == IQ_LEN
+    body = {**block.to_body(), "iq": bytes(IQ_LEN + 1)}
+    rejects(wire("sim.hw_iq", body), "'iq'", f"{IQ_LEN + 1} bytes long", f"the limit is {IQ_LEN} bytes")
+
+
+def test_lists_have_a_limit_checked_before_their_entries():
+    target = {"kind": "fixed", "az_deg": 1.0, "el_deg": 45.0}
+    assert len(decode(wire("ephemeris.position_query", {"target": target, "times": [1.0] * TIMES_LEN}))[1].times) \
+        == TIMES_LEN
+    # entries that are not numbers: the length is what is refused, before any entry is looked at
+    rejects(wire("ephemeris.position_query", {"target": target, "times": ["x"] * (TIMES_LEN + 1)}), "'times'",
+            f"has {TIMES_LEN + 1} items; the limit is {TIMES_LEN}")
+    body = {**_agent_step_body(), "scan_x_deg": [0.0] * (MAX_ITEMS + 1)}
+    rejects(wire("agent.step", body), "'scan_x_deg'", f"the limit is {MAX_ITEMS}")
+
+
+def test_maps_have_a_size_limit():
+    start = {"policy": "fit"}
+    rejects(wire("agent.start", {**start, "scenario": {"x": "y" * INPUT_MAP_BYTES}}), "'scenario'",
+            f"larger than its limit of {INPUT_MAP_BYTES} bytes")
+    rejects(wire("agent.start", {**start, "scenario": {"x": list(range(INPUT_MAP_BYTES))}}), "'scenario'", "limit")
+    rejects(wire("reply", {"accepted": True, "data": {"x": "y" * MAX_MAP_BYTES}}), "'data'",
+            f"limit of {MAX_MAP_BYTES} bytes")
+    deep: object = 1
+    for _ in range(MAX_MAP_DEPTH + 1):
+        deep = {"a": deep}
+    rejects(wire("reply", {"accepted": True, "data": deep}), "'data'", f"deeper than {MAX_MAP_DEPTH} levels")
+    rejects(wire("reply", {"accepted": True, "data": {"a": [{b"key": 1}]}}), "'data'", "key that is not a string")
+
+
+def test_what_real_messages_carry_fits_their_limits():
+    from pathlib import Path
+
+    from shared.scenario import load_scenario
+    from trainer_svc.registry import ModelRegistry
+
+    root = Path(__file__).resolve().parents[1]
+    for path in sorted((root / "scenarios").glob("*.toml")):
+        scenario = load_scenario(path).to_dict()
+        decode(encode(AgentStart(scenario=scenario, policy="fit", seed=1), src="cli/x", seq=1, t=1.0))
+        assert len(msgpack.packb(scenario)) < INPUT_MAP_BYTES / 4, path.name  # room to grow
+    registry = ModelRegistry()
+    for name in registry.names():
+        blob = ModelBlob(name=name, card=registry.card(name), weights=registry.weights(name))
+        assert decode(encode(blob, src="trainer/x", seq=1, t=1.0))[1].card == blob.card
+        assert len(blob.weights) < MAX_PAYLOAD_BYTES / 4
+
+
+def test_an_integral_float_beyond_64_bits_is_refused():
+    # A 300-digit cmd_id decoded, and the mount's rejection echoing it could not be encoded: no answer.
+    rejects(wire("mount.goto", {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "cmd_id": 1e300}), "'cmd_id'",
+            "not a 64-bit integer")
+    assert decode(wire("mount.goto", {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "cmd_id": 2.0 ** 60}))[1] \
+        .cmd_id == 2 ** 60
+
+
+def test_error_texts_quote_only_a_short_piece_of_the_value():
+    text = rejects(wire("sdr.dwell", {"duration_s": "9" * 1_000_000}), "'duration_s'", "number", "1000000 characters")
+    assert len(text) < 300
+    nested: object = True
+    for _ in range(500):
+        nested = [nested]
+    assert len(rejects(wire("sdr.dwell", {"duration_s": nested}), "'duration_s'", "list of 1 item")) < 300
+    text = rejects(wire("sdr.dwell", {"duration_s": 1.0, **{f"k{i}": i for i in range(10_000)}}), "unknown",
+                   "and 9992 more")
+    assert len(text) < 500
+    assert len(rejects(wire("sdr.dwell", {"duration_s": 1.0}, **{f"x{i}": i for i in range(10_000)}),
+                       "envelope", "unknown", "more")) < 500
+
+
+def test_config_strings_have_the_default_limit_too():
+    from shared.config import ConfigError, SiteConfig, build
+
+    assert build(SiteConfig, {"name": "s" * MAX_STR_LEN}, "site").name == "s" * MAX_STR_LEN
+    with pytest.raises(ConfigError, match=f"the limit is {MAX_STR_LEN}"):
+        build(SiteConfig, {"name": "s" * (MAX_STR_LEN + 1)}, "site")
+
+
+def test_huge_maps_and_lists_are_refused_while_unpacking():
+    # Before any field is looked at: a million-key map would take half a second to build.
+    rejects(wire("sdr.dwell", {f"k{i}": 0 for i in range(MAX_UNPACK_MAP_LEN + 1)}), "msgpack", "max_map_len")
+    rejects(wire("sdr.dwell", {"duration_s": [0] * (MAX_UNPACK_ARRAY_LEN + 1)}), "msgpack", "max_array_len")

@@ -246,8 +246,10 @@ def test_check_reply_and_telemetry():
 def test_qos_is_a_known_zenoh_setting():
     for s in S.SUBJECTS:
         assert s.qos.congestion in S.CONGESTION and s.qos.priority in S.PRIORITIES
-    # Telemetry must not be dropped: session records are built from it.
-    assert all(s.qos.congestion == "block" for s in S.SUBJECTS if s.direction == "telemetry")
+    # Telemetry is dropped under congestion (a cut-off subscriber must not stall the publishers);
+    # requests are not telemetry and keep Zenoh's BLOCK.
+    assert all(s.qos.congestion == "drop" for s in S.SUBJECTS if s.direction == "telemetry")
+    assert all(s.qos.congestion == "block" for s in S.SUBJECTS if s.direction != "telemetry")
 
 
 # =============================================================== the import-time checks

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Callable
 
 from services.bus import Bus, BusError, Worker
-from services.control import ClientError, check_stack_config, start_checked
+from services.control import ClientError, start_track
 from services.runtime import new_id
 from shared.astro import CATALOGUE
 from shared.config import ConfigError, read_toml
@@ -136,10 +136,12 @@ class Controller:
         if policy not in POLICIES:
             raise ValueError(f"unknown policy {policy!r}; known: {', '.join(POLICIES)}")
         scenario = with_target(self.base, self.options[target])
-        check_stack_config(self.bus, scenario)  # a start the stack would refuse leaves the running session alone
-        ended = self._end_session(f"the viewer starts {target}")
         sid = f"viewer-{target.split()[0].replace('*', '')}-{policy}-{new_id()[:6]}"
-        start_checked(self.bus, scenario, policy, scenario.seed, sid)
+        # One request: the agent checks it all, and only then ends the running session (preempt).
+        # A start the stack would refuse leaves the running session alone.
+        before, phase = self.agent_phase()
+        start_track(self.bus, scenario, policy, scenario.seed, sid, preempt=True)
+        ended = f"session {before} preempted" if before and phase not in AGENT_ENDED else "no session was running"
         return f"tracking {target} with {policy} (session {sid}; {ended})"
 
     def do_stop(self) -> str:

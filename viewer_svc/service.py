@@ -82,7 +82,8 @@ class ViewerService:
             try:
                 reply = self.rt.bus.request(self.rt.keys.state("agent"), timeout=3.0)
                 if isinstance(reply, ServiceState) and reply.state.get("session_id"):
-                    self._on_status(None, None, AgentStatus(**reply.state))
+                    current = {k: v for k, v in reply.state.items() if k != "ended"}  # the past sessions' aside
+                    self._on_status(None, None, AgentStatus(**current))
             except (BusError, SchemaError, TypeError) as exc:
                 log.info("no agent session to show yet (%s)", exc)
         self.eph_worker.submit(ask)

@@ -7,6 +7,11 @@ from services.bus import Bus, BusError
 from shared.messages import HwGoto, HwPose, Reply
 
 
+# A stop or read waits longer than a Zenoh lease (2 s): when a commander's link is cut, the router
+# may hold traffic until it drops that commander's session, and a stop must still get through.
+LINK_TIMEOUT_S = 5.0
+
+
 class SimMountDriver:
     def __init__(self, bus: Bus, timeout_s: float = 3600.0):
         self.bus = bus
@@ -28,10 +33,10 @@ class SimMountDriver:
         return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
 
     def stop(self) -> None:
-        self._call("stop", timeout=2.0)
+        self._call("stop", timeout=LINK_TIMEOUT_S)
 
     def read(self) -> DriverPose:
-        p = self._call("read", timeout=2.0)
+        p = self._call("read", timeout=LINK_TIMEOUT_S)
         return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
 
     def close(self) -> None:

@@ -1,0 +1,105 @@
+"""Sessions that survive: a service that goes away mid-session (its link closed, as a killed
+process's is) and comes back is waited for, the step in progress is redone and counted lost, and
+nothing is recorded twice or lost; one that stays away ends the session in ERROR within the
+budget; a lost agent is reported by the client within a bound.  On the in-memory bus with the
+real services; test_faults_e2e.py does it with SIGKILL and the launcher's restarts."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from agent_svc.recorder import read_session
+from beamlock.client import run_track
+from conftest import SITE, Collector, scenario_file
+from services.control import ClientError
+from shared.keys import Keys
+from shared.scenario import load_scenario
+
+KEYS = Keys(SITE)
+
+
+@pytest.fixture
+def scenario(tmp_path):
+    return load_scenario(scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00",
+                                                           "end": "2025-08-21T23:30:00+07:00"}))
+
+
+def start_stack(memory, *agent_args: str):
+    memory.service("sim", "--speed", "0")
+    for name in ("mount", "sdr", "ephemeris"):
+        memory.service(name)
+    memory.service("agent", *agent_args)
+
+
+def kill(memory, name: str) -> None:
+    """As SIGKILL looks from the bus: the link goes (token and queryables with it), then the rest."""
+    memory.running[name].runtime.transport.close()
+    memory.stop(name)
+
+
+def session_in_thread(memory, scenario, **kw):
+    out: dict = {}
+
+    def run():
+        try:
+            out["summary"] = run_track(memory.transport(), scenario, "fit", 3, show_status=False, **kw)
+        except Exception as exc:
+            out["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t, out
+
+
+@pytest.mark.parametrize("service", ["sdr", "ephemeris", "mount"])
+def test_a_service_that_dies_and_comes_back_costs_a_step_not_the_session(memory, scenario, service):
+    start_stack(memory)
+    alone = run_track(memory.transport(), scenario, "fit", 3, show_status=False)
+    steps = Collector(memory.transport(), KEYS.tm("agent", "step"))
+    t, out = session_in_thread(memory, scenario)
+    steps.wait_for(lambda m: m.session_id != alone["session_id"] and m.step >= 5, timeout=30, what="five steps")
+    kill(memory, service)
+    time.sleep(0.3)  # away for a while: the agent's requests fail meanwhile
+    memory.service(service)
+    t.join(60)
+    assert "error" not in out, out.get("error")
+    s = out["summary"]
+    assert s["phase"] == "DONE", s["message"]
+    assert s["steps_lost"] >= 1 and s["outages"] and s["outages"][0]["what"].startswith(service)
+    assert 0.2 < s["outages"][0]["wall_s"] < 10
+    # Every step is recorded once, numbered without a gap, and the session still tracks.
+    _, recorded, summary = read_session(s["record"])
+    assert [r["step"] for r in recorded] == list(range(len(recorded))) and summary["steps_lost"] == s["steps_lost"]
+    assert s["mae_deg"] < 3 * alone["mae_deg"] + 0.01
+    steps.close()
+
+
+def test_a_service_that_stays_away_ends_the_session_in_error_within_the_budget(memory, scenario):
+    start_stack(memory, "--outage-budget", "1.0")
+    steps = Collector(memory.transport(), KEYS.tm("agent", "step"))
+    t, out = session_in_thread(memory, scenario)
+    steps.wait_for(lambda m: m.step >= 3, timeout=30, what="three steps")
+    t0 = time.monotonic()
+    kill(memory, "sdr")
+    t.join(30)
+    s = out["summary"]
+    assert s["phase"] == "ERROR" and "sdr dwell: no answer for" in s["message"] and "1 s budget" in s["message"]
+    assert time.monotonic() - t0 < 5
+    steps.close()
+
+
+def test_a_lost_agent_is_reported_by_the_client_within_its_bound(memory, scenario):
+    start_stack(memory)
+    steps = Collector(memory.transport(), KEYS.tm("agent", "step"))
+    t, out = session_in_thread(memory, scenario, silence_s=1.0)
+    steps.wait_for(lambda m: m.step >= 3, timeout=30, what="three steps")
+    t0 = time.monotonic()
+    kill(memory, "agent")
+    t.join(30)
+    assert isinstance(out.get("error"), ClientError)
+    assert "has not answered for" in str(out["error"]) and "outcome is unknown" in str(out["error"])
+    assert time.monotonic() - t0 < 5
+    steps.close()

@@ -1,0 +1,597 @@
+"""Identity and access on the router (docs/SECURITY.md): the shipped deploy/router-secure.json5,
+router-tls.json5 and router-mtls.json5, run as real routers on free loopback ports with a
+password dictionary, client passwords and certificates made under tmp_path.
+
+- a session without credentials, with a wrong password or as an unknown user cannot open, and
+  `beamlock status` says why in one line with exit status 2;
+- every role's allowed and denied messages, with raw zenoh sessions (the role table);
+- the real mount and sim processes logged in as `services`: an observer's goto never arrives
+  (nothing moves), an operator's or the agent's does, and the observer reads the mount's telemetry;
+- over TLS: a client with the test CA drives the mount end to end, one without it cannot connect;
+  with mutual TLS a client without a certificate is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from conftest import ROOT, SITE, Collector, wait_until
+from beamlock.certs import main as certs_main, make_certs
+from services.bus import Bus, BusError
+from services.launcher import free_port, port_open
+from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
+from shared.keys import Keys
+from shared.messages import Command, MountGoto, MountState, Reply
+from shared.schema import decode
+
+pytestmark = pytest.mark.e2e
+
+KEYS = Keys(SITE)
+P = KEYS.prefix
+DEPLOY = ROOT / "deploy"
+ROLES = ("operator", "agent", "services", "observer")
+CRED_VARS = ("BEAMLOCK_USER", "BEAMLOCK_PASSWORD", "BEAMLOCK_PASSWORD_FILE", "BEAMLOCK_TLS_ROOT_CA",
+             "BEAMLOCK_TLS_CERT", "BEAMLOCK_TLS_KEY", "BEAMLOCK_ZENOH_CONFIG", "BEAMLOCK_CONNECT", "BEAMLOCK_MODE")
+# Where the shipped configurations expect their files (compose mounts them there).
+DICTIONARY_PATH = "/etc/zenoh/beamlock/passwords"
+CERTS_PATH = "/etc/zenoh/beamlock/certs/"
+
+
+# --------------------------------------------------------------------------
+# Files: a dictionary, a password file per role, certificates, the configurations pointing at them
+
+
+@dataclass
+class Secrets:
+    dir: Path
+    passwords: dict[str, str]
+    certs: Path
+
+    def password_file(self, user: str) -> str:
+        return str(self.dir / f"{user}.password")
+
+    def conf(self, name: str) -> Path:
+        return self.dir / f"{name}.json5"
+
+
+@pytest.fixture(scope="module", autouse=True)
+def no_credentials_in_env():
+    """Nothing from the caller's shell: every credential here is given explicitly."""
+    with pytest.MonkeyPatch.context() as mp:
+        for var in CRED_VARS:
+            mp.delenv(var, raising=False)
+        yield
+
+
+@pytest.fixture(scope="module")
+def sec(tmp_path_factory) -> Secrets:
+    d = tmp_path_factory.mktemp("secure")
+    passwords = {u: f"{u}-{secrets.token_urlsafe(12)}" for u in ROLES}
+    (d / "passwords").write_text("".join(f"{u}:{p}\n" for u, p in passwords.items()))
+    for u, p in passwords.items():
+        (d / f"{u}.password").write_text(p + "\n")
+    (d / "wrong.password").write_text("not-the-password\n")
+    certs = d / "certs"
+    make_certs(certs)
+    for name in ("router-secure", "router-tls", "router-mtls"):
+        text = (DEPLOY / f"{name}.json5").read_text()
+        assert DICTIONARY_PATH in text, f"{name}.json5 no longer reads its dictionary from {DICTIONARY_PATH}"
+        text = text.replace(DICTIONARY_PATH, str(d / "passwords"))
+        if name != "router-secure":
+            assert CERTS_PATH in text, name
+            text = text.replace(CERTS_PATH, f"{certs}/")
+        (d / f"{name}.json5").write_text(text)
+    return Secrets(d, passwords, certs)
+
+
+def start_router(bench, conf: Path, scheme: str = "tcp") -> str:
+    port = free_port()
+    endpoint = f"{scheme}/127.0.0.1:{port}"
+    p = bench.spawn(conf.stem, [sys.executable, "-m", "services.router", "--zenoh-config", str(conf),
+                                "--listen", endpoint])
+    wait_until(lambda: port_open("127.0.0.1", port) or p.popen.poll() is not None, 20, f"the {conf.stem} router")
+    assert p.popen.poll() is None, p.output()
+    return endpoint
+
+
+def settings_as(sec: Secrets, endpoint: str, user: str | None, password_file: str | None = None,
+                tls: str = "", **tls_files) -> dict:
+    """Client settings as `user` (its own password file unless another is given); tls="ca" adds the
+    test CA, tls="mtls" the CA and the client certificate."""
+    if user and password_file is None:
+        password_file = sec.password_file(user)
+    if tls in ("ca", "mtls"):
+        tls_files.setdefault("tls_root_ca", str(sec.certs / "ca.pem"))
+    if tls == "mtls":
+        tls_files.update(tls_cert=str(sec.certs / "client.pem"), tls_key=str(sec.certs / "client-key.pem"))
+    return zenoh_settings(mode="client", connect=[endpoint], wait_for_router=False, user=user,
+                          password_file=password_file, **tls_files)
+
+
+def open_as(bench, sec: Secrets, endpoint: str, user: str | None, **kw):
+    import zenoh
+
+    s = zenoh.open(make_config(settings_as(sec, endpoint, user, **kw)))
+    bench.sessions.append(s)  # closed by the bench, before its processes stop
+    return s
+
+
+def refused(sec: Secrets, endpoint: str, user: str | None, **kw) -> str:
+    """Assert that the session cannot open; the one-line reason open_error_reason gives."""
+    import zenoh
+
+    settings = settings_as(sec, endpoint, user, **kw)
+    with pytest.raises(Exception) as info:
+        zenoh.open(make_config(settings)).close()
+    reason = open_error_reason(settings, info.value)
+    assert "\n" not in reason and sec.passwords.get(user or "", "?") not in reason
+    return reason
+
+
+def raw_state(session, service: str) -> dict:
+    replies = [r for r in session.get(KEYS.state(service), timeout=5.0) if r.ok is not None]
+    assert replies, f"no {service} state"
+    return decode(replies[0].ok.payload.to_bytes())[1].state
+
+
+def wait_services(session, *services: str, timeout: float = 30.0, procs=()) -> None:
+    from beamlock.client import live_services
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for p in procs:
+            assert p.popen.poll() is None, f"{p.name} exited with {p.popen.returncode}:\n{p.output()}"
+        if set(services) <= set(live_services(session, SITE, wait_s=0.5, need=services)):
+            return
+    raise AssertionError(f"{services} not alive after {timeout} s:\n" + "\n".join(p.output() for p in procs))
+
+
+def wait_mount_ready(session) -> None:
+    """A mount started before the sim is in FAULT until its driver reaches the sim (it asks every second)."""
+    wait_until(lambda: raw_state(session, "mount")["state"] != "FAULT", 10, "the mount's driver reaching the sim")
+
+
+def spawn_service(bench, sec: Secrets, name: str, endpoint: str, *args: str, user: str = "services",
+                  via_env: bool = False, tls_env: dict[str, str] | None = None):
+    """A service process logged in as `user`: by flags, or by $BEAMLOCK_USER/$BEAMLOCK_PASSWORD_FILE
+    (set only while it is spawned: it inherits them)."""
+    argv = [sys.executable, "-m", f"{name}_svc", "--connect", endpoint, "--site", SITE, *args]
+    env = dict(tls_env or {})
+    if via_env:
+        env.update(BEAMLOCK_USER=user, BEAMLOCK_PASSWORD_FILE=sec.password_file(user))
+    else:
+        argv += ["--user", user, "--password-file", sec.password_file(user)]
+    with pytest.MonkeyPatch.context() as mp:
+        for k, v in env.items():
+            mp.setenv(k, v)
+        return bench.spawn(name, argv)
+
+
+def goto(x: float, y: float, bus: Bus) -> MountGoto:
+    return MountGoto(commander=bus.src, x_deg=x, y_deg=y, track=False)
+
+
+# --------------------------------------------------------------------------
+# The stack behind the secured router: mount and sim processes with the `services` role
+
+
+@dataclass
+class Stack:
+    endpoint: str
+    op: object  # the operator's zenoh session
+
+
+@pytest.fixture(scope="module")
+def secure_stack(module_bench, sec) -> Stack:
+    endpoint = start_router(module_bench, sec.conf("router-secure"))
+    sim = spawn_service(module_bench, sec, "sim", endpoint, "--speed", "0")
+    mount = spawn_service(module_bench, sec, "mount", endpoint, via_env=True)
+    op = open_as(module_bench, sec, endpoint, "operator")
+    wait_services(op, "sim", "mount", procs=(sim, mount))
+    wait_mount_ready(op)
+    return Stack(endpoint, op)
+
+
+def test_no_session_opens_without_valid_credentials(module_bench, sec, secure_stack):
+    ep = secure_stack.endpoint
+    no_login = refused(sec, ep, None)
+    assert f"router at {ep} refused the session" in no_login and "--user" in no_login
+    wrong = refused(sec, ep, "operator", password_file=str(sec.dir / "wrong.password"))
+    assert "login as 'operator' was refused" in wrong
+    other_role = refused(sec, ep, "observer", password_file=sec.password_file("operator"))
+    assert "refused" in other_role
+    assert "refused" in refused(sec, ep, "nobody", password_file=sec.password_file("operator"))
+    # The right password opens, for every role.
+    for user in ROLES:
+        open_as(module_bench, sec, ep, user).close()
+    # Nothing listening is said as such.
+    assert open_error_reason(settings_as(sec, f"tcp/127.0.0.1:{free_port()}", None)).startswith("no zenoh router")
+
+
+def test_a_router_without_logins_refuses_a_session_that_logs_in(module_bench, sec):
+    """Checked with zenoh 1.10.2: credentials are for a router that asks for them, and only for one."""
+    endpoint = module_bench.router()  # deploy/router.json5's kind: no auth
+    open_as(module_bench, sec, endpoint, None).close()
+    assert "a router without logins" in refused(sec, endpoint, "operator")
+
+
+def _beamlock(*args: str, **env: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "beamlock", *args], cwd=ROOT, capture_output=True, text=True,
+                          timeout=60, env=dict(os.environ, **env))
+
+
+def test_beamlock_status_on_the_secured_router(sec, secure_stack):
+    ep = secure_stack.endpoint
+    status = ("status", "--connect", ep, "--site", SITE)
+    cases = {
+        "no login": {},
+        "wrong password": dict(BEAMLOCK_USER="observer", BEAMLOCK_PASSWORD="not-the-password"),
+        "missing password file": dict(BEAMLOCK_USER="observer", BEAMLOCK_PASSWORD_FILE=str(sec.dir / "missing")),
+    }
+    for what, env in cases.items():
+        r = _beamlock(*status, **env)
+        err = r.stderr.strip()
+        assert r.returncode == 2, (what, r.returncode, r.stdout, r.stderr)
+        assert "Traceback" not in r.stderr and len(err.splitlines()) == 1, (what, r.stderr)
+        assert ep in err or "password file not found" in err, (what, err)
+        assert "not-the-password" not in r.stderr + r.stdout
+    assert "password file not found" in _beamlock(*status, **cases["missing password file"]).stderr
+    # An observer (the password from a file named in the environment) sees the services.
+    ok = _beamlock(*status, "--json", BEAMLOCK_USER="observer", BEAMLOCK_PASSWORD_FILE=sec.password_file("observer"))
+    assert ok.returncode == 0, ok.stderr
+    assert {"mount", "sim"} <= {row["service"] for row in json.loads(ok.stdout)}
+    assert sec.passwords["observer"] not in ok.stderr + ok.stdout
+
+
+def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_stack):
+    ep, op = secure_stack.endpoint, secure_stack.op
+    ob = open_as(module_bench, sec, ep, "observer")
+    sv = open_as(module_bench, sec, ep, "services")
+    ag = open_as(module_bench, sec, ep, "agent")
+    op_bus, ob_bus, sv_bus, ag_bus = (Bus(s, KEYS, "cli", f"sec-{n}") for s, n in
+                                      ((op, "op"), (ob, "ob"), (sv, "sv"), (ag, "ag")))
+    seen_by_observer = Collector(ob, KEYS.tm("mount", "state"))  # an exact key: a wildcard would be denied
+    puts_on_cmd = []
+    spy = op.declare_subscriber(f"{P}/mount/cmd/*", lambda s: puts_on_cmd.append(str(s.key_expr)))
+    time.sleep(0.3)  # the subscriptions reach the router (nothing below waits on them otherwise)
+
+    moves0 = raw_state(op, "sim")["moves"]
+    mount0 = raw_state(op, "mount")
+    n_tm = len(seen_by_observer.items)
+
+    # Observer and services: no command of the mount or the agent arrives (no reply at all).
+    t0 = time.monotonic()
+    for bus in (ob_bus, sv_bus):
+        for key, msg in ((KEYS.cmd("mount", "goto"), goto(6.0, 11.0, bus)),
+                         (KEYS.cmd("mount", "stow"), Command(commander=bus.src)),
+                         (KEYS.cmd("mount", "stop"), Command(commander=bus.src)),
+                         (KEYS.cmd("agent", "stop"), Command(commander=bus.src))):
+            with pytest.raises(BusError, match="no answer"):
+                bus.request(key, msg, timeout=3.0)
+    # The agent may goto, stop, stow and heartbeat; never home.
+    with pytest.raises(BusError, match="no answer"):
+        ag_bus.request(KEYS.cmd("mount", "home"), Command(commander=ag_bus.src), timeout=3.0)
+    assert time.monotonic() - t0 < 5.0, "a denied request gets no reply and no wait: no route to a queryable"
+    # A put on a command key is dropped as silently; the operator's own arrives.
+    ob.put(KEYS.cmd("mount", "goto"), b"observer")
+    sv.put(KEYS.cmd("mount", "goto"), b"services")
+    op.put(KEYS.cmd("mount", "stop"), b"operator")
+    wait_until(lambda: puts_on_cmd, 5, "the operator's put")
+    time.sleep(0.2)
+    assert puts_on_cmd == [KEYS.cmd("mount", "stop")]
+
+    # Nothing moved: the sim made no move, the mount's state is what it was, no telemetry followed.
+    assert raw_state(op, "sim")["moves"] == moves0
+    assert raw_state(op, "mount") == mount0
+    assert len(seen_by_observer.items) == n_tm
+
+    # The operator's goto arrives and moves the dish; the observer reads the telemetry of it.
+    r = op_bus.request(KEYS.cmd("mount", "goto"), goto(5.0, 10.0, op_bus), timeout=10.0)
+    assert isinstance(r, Reply) and r.accepted, r
+    arrived = seen_by_observer.wait_for(lambda m: isinstance(m, MountState) and m.cmd_id == r.cmd_id and m.arrived,
+                                        what="the operator's goto arriving, seen by the observer")
+    assert (arrived.measured_x_deg, arrived.measured_y_deg) == pytest.approx((5.0, 10.0), abs=0.05)
+    assert raw_state(op, "sim")["moves"] == moves0 + 1
+    # The agent's goto arrives too.
+    r = ag_bus.request(KEYS.cmd("mount", "goto"), goto(7.0, 12.0, ag_bus), timeout=10.0)
+    assert r.accepted, r
+    seen_by_observer.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived, what="the agent's goto arriving")
+    assert raw_state(op, "sim")["moves"] == moves0 + 2
+    spy.undeclare()
+    seen_by_observer.close()
+
+
+# --------------------------------------------------------------------------
+# Every role, message by message, with raw sessions on a router of its own (nothing else on it)
+
+TM = ("mount/tm/state", "sdr/tm/snr", "agent/tm/status", "agent/tm/step", "trainer/tm/progress")
+REQUESTS = ("mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
+            "sdr/cmd/dwell", "sdr/cmd/reset", "agent/cmd/start", "agent/cmd/stop", "agent/cmd/model",
+            "sim/cmd/load", "sim/query/truth", "ephemeris/query/position", "trainer/query/models",
+            "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
+            "mount/state", "sdr/state", "ephemeris/state", "sim/state", "trainer/state", "viewer/state",
+            "agent/state")
+STATES = tuple(k for k in REQUESTS if k.endswith("/state"))
+SERVICES_SERVE = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
+                  "sdr/cmd/dwell", "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
+                  "trainer/query/models", "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop",
+                  "sim/hw/mount/read", "sim/hw/sdr/iq", *(s for s in STATES if s != "agent/state")}
+AGENT_ASKS = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/heartbeat", "sdr/cmd/dwell",
+              "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
+              "trainer/query/models", "trainer/query/model", *STATES}
+TOKEN_SERVICES = ("mount", "sdr", "ephemeris", "sim", "trainer", "viewer", "agent", "cli")
+
+EXPECTED = {
+    "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"},
+                "services": {"mount/tm/state", "sdr/tm/snr"}, "observer": set()},
+    "ask": {"operator": set(REQUESTS) | {"*/state"}, "agent": AGENT_ASKS | {"*/state"},
+            "services": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
+                         "ephemeris/query/position", *STATES, "*/state"},
+            "observer": {*STATES, "*/state"}},
+    "serve": {"agent": {"agent/cmd/start", "agent/cmd/stop", "agent/cmd/model", "agent/state"},
+              "services": SERVICES_SERVE, "observer": set()},
+    "token": {"agent": {"agent"}, "services": {"mount", "sdr", "ephemeris", "sim", "trainer", "viewer"},
+              "observer": set()},
+}
+
+
+GRACE_S = 0.3  # how long a denied message is given to turn up anyway, once the allowed ones have
+
+
+def _settle(pred, timeout: float = 10.0, step=None) -> None:
+    """Wait until pred() (running step() between tries, e.g. to publish again), then a grace period for
+    anything that should not come; no error on a timeout: the caller's comparison shows what is missing."""
+    deadline = time.monotonic() + timeout
+    while not pred() and time.monotonic() < deadline:
+        if step:
+            step()
+        time.sleep(0.1)
+    time.sleep(GRACE_S)
+
+
+def _last_allowed(keys, allowed) -> str | None:
+    """The last key declared that should get through: once it has, the ones declared before it have too."""
+    return next((k for k in reversed(keys) if k in allowed), None)
+
+
+def _role_matrix(sessions: dict) -> dict:
+    op = sessions["operator"]
+    out: dict = {}
+
+    def tail(key) -> str:
+        return str(key)[len(P) + 1:]
+
+    # Who may publish: the operator listens on each exact key, everyone puts on each (again, until every
+    # allowed put has come through: the subscriptions take a moment to reach the router).
+    got: set = set()
+    subs = [op.declare_subscriber(f"{P}/{k}", lambda s: got.add((s.payload.to_bytes().decode(), tail(s.key_expr))))
+            for k in TM]
+    want = {(u, k) for u, keys in EXPECTED["publish"].items() for k in keys}
+
+    def publish_all():
+        for user, s in sessions.items():
+            for k in TM:
+                s.put(f"{P}/{k}", user.encode())
+
+    _settle(lambda: want <= got, step=publish_all)
+    out["publish"] = {u: {k for uu, k in got if uu == u} for u in sessions}
+    for sub in subs:
+        sub.undeclare()
+
+    def answered(s, key) -> set:
+        return {tail(r.ok.key_expr) for r in s.get(f"{P}/{key}", timeout=2.0) if r.ok is not None}
+
+    # Who may ask: the operator serves every request key and answers on it.
+    qs = [op.declare_queryable(f"{P}/{k}", lambda q, k=k: q.reply(f"{P}/{k}", b"op")) for k in REQUESTS]
+    control = _last_allowed(REQUESTS, EXPECTED["ask"]["observer"])
+    _settle(lambda: answered(sessions["observer"], control), 10)
+    out["ask"] = {u: {k for k in (*REQUESTS, "*/state") if answered(s, k)} for u, s in sessions.items()}
+    for q in qs:
+        q.undeclare()
+
+    # Who may serve: each role in turn serves every request key (on its own key); the operator asks.
+    out["serve"], out["serve_all_states"] = {}, {}
+    for user, s in sessions.items():
+        if user == "operator":
+            continue
+        qs = [s.declare_queryable(f"{P}/{k}", lambda q, k=k: q.reply(f"{P}/{k}", b"x")) for k in REQUESTS]
+        control = _last_allowed(REQUESTS, EXPECTED["serve"][user])
+        _settle(lambda: control is None or answered(op, control), 10)
+        out["serve"][user] = {k for k in REQUESTS if answered(op, k)}
+        out["serve_all_states"][user] = answered(op, "*/state")
+        for q in qs:
+            q.undeclare()
+        _settle(lambda: not answered(op, "*/state"), 5)  # gone before the next role declares its own
+
+    # Liveliness: who may declare which service's token (the operator watches), and who sees one.
+    seen: set = set()
+    watch = op.liveliness().declare_subscriber(f"{P}/alive/**", lambda smp: seen.add(tail(smp.key_expr)),
+                                               history=True)
+    tokens = [s.liveliness().declare_token(f"{P}/alive/{svc}/{user}") for user, s in sessions.items()
+              if user != "operator" for svc in TOKEN_SERVICES]
+    want = {f"alive/{svc}/{u}" for u, svcs in EXPECTED["token"].items() for svc in svcs}
+    _settle(lambda: want <= seen)
+    out["token"] = {u: {k.split("/")[1] for k in seen if k.endswith("/" + u)} for u in sessions if u != "operator"}
+    for tok in tokens:
+        tok.undeclare()
+    watch.undeclare()
+    op_token = op.liveliness().declare_token(f"{P}/alive/cli/operator")
+    watchers: set = set()
+    ws = [s.liveliness().declare_subscriber(f"{P}/alive/**", lambda smp, u=u: watchers.add(u), history=True)
+          for u, s in sessions.items()]
+    _settle(lambda: len(watchers) == len(sessions))
+    out["watch"] = set(watchers)
+    for w in ws:
+        w.undeclare()
+    op_token.undeclare()
+    return out
+
+
+def test_every_role_message_by_message(module_bench, sec):
+    endpoint = start_router(module_bench, sec.conf("router-secure"))
+    sessions = {u: open_as(module_bench, sec, endpoint, u) for u in ROLES}
+    result = _role_matrix(sessions)
+    for section, expected in EXPECTED.items():
+        assert result[section] == expected, (section, result[section])
+    # `beamlock status`'s wildcard get reaches each service that serves its state (the rule that lets the
+    # query out to them includes beamlock/*/*/state), and the agent's state only from the agent.
+    assert result["serve_all_states"] == {"agent": {"agent/state"}, "observer": set(),
+                                          "services": {s for s in STATES if s != "agent/state"}}
+    assert result["watch"] == set(ROLES)
+
+    # Subscriptions, one per session: exact keys and beamlock/<site>/*/tm/* for everyone; beamlock/<site>/**
+    # is not included in the telemetry rule and is denied to all but the operator.
+    received: dict = {}
+    subs = []
+    for user in ROLES:
+        for pattern in ("mount/tm/state", "*/tm/*", "**"):
+            s = open_as(module_bench, sec, endpoint, user)
+            subs.append(s.declare_subscriber(f"{P}/{pattern}",
+                                             lambda smp, key=(user, pattern): received.setdefault(key, True)))
+    expected = {(u, p) for u in ROLES for p in ("mount/tm/state", "*/tm/*")} | {("operator", "**")}
+
+    def publish():
+        for k in ("mount/tm/state", "agent/tm/status"):
+            sessions["operator"].put(f"{P}/{k}", b"op")
+
+    _settle(lambda: expected <= set(received), step=publish)
+    assert set(received) == expected
+
+
+# --------------------------------------------------------------------------
+# TLS and mutual TLS
+
+
+def test_tls_router_end_to_end(module_bench, sec):
+    endpoint = start_router(module_bench, sec.conf("router-tls"), "tls")
+    ca = str(sec.certs / "ca.pem")
+    sim = spawn_service(module_bench, sec, "sim", endpoint, "--speed", "0", "--tls-root-ca", ca)
+    mount = spawn_service(module_bench, sec, "mount", endpoint, via_env=True, tls_env={"BEAMLOCK_TLS_ROOT_CA": ca})
+    op = open_as(module_bench, sec, endpoint, "operator", tls="ca")
+    wait_services(op, "sim", "mount", procs=(sim, mount))
+    wait_mount_ready(op)
+    bus = Bus(op, KEYS, "cli", "tls-op")
+    states = Collector(op, KEYS.tm("mount", "state"))
+    moves0 = raw_state(op, "sim")["moves"]
+    r = bus.request(KEYS.cmd("mount", "goto"), goto(4.0, 9.0, bus), timeout=10.0)
+    assert r.accepted, r
+    states.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived, what="the goto arriving over TLS")
+    assert raw_state(op, "sim")["moves"] == moves0 + 1
+    states.close()
+
+    # Without the CA, or with another CA, no session; nor over plain TCP to the TLS port.
+    assert "no root CA" in refused(sec, endpoint, "operator")
+    other = sec.dir / "other-ca"
+    make_certs(other)
+    assert "TLS handshake failed" in refused(sec, endpoint, "operator", tls_root_ca=str(other / "ca.pem"))
+    assert "refused" in refused(sec, endpoint.replace("tls/", "tcp/"), "operator")
+    # The right CA but no login: refused too.
+    assert "refused" in refused(sec, endpoint, None, tls="ca")
+
+
+def test_mutual_tls_refuses_a_client_without_a_certificate(module_bench, sec, monkeypatch):
+    endpoint = start_router(module_bench, sec.conf("router-mtls"), "tls")
+    assert "TLS" in refused(sec, endpoint, "operator", tls="ca")
+    open_as(module_bench, sec, endpoint, "operator", tls="mtls").close()
+    # The same from the environment: $BEAMLOCK_TLS_ROOT_CA, $BEAMLOCK_TLS_CERT, $BEAMLOCK_TLS_KEY.
+    monkeypatch.setenv("BEAMLOCK_TLS_ROOT_CA", str(sec.certs / "ca.pem"))
+    monkeypatch.setenv("BEAMLOCK_TLS_CERT", str(sec.certs / "client.pem"))
+    monkeypatch.setenv("BEAMLOCK_TLS_KEY", str(sec.certs / "client-key.pem"))
+    open_as(module_bench, sec, endpoint, "observer").close()
+    # A client certificate from another CA is refused.
+    other = sec.dir / "other-ca-mtls"
+    make_certs(other)
+    assert "refused" in refused(sec, endpoint, "operator", tls="ca", tls_cert=str(other / "client.pem"),
+                                tls_key=str(other / "client-key.pem"))
+
+
+# --------------------------------------------------------------------------
+# The pieces without a router: settings, certificates
+
+
+def test_credentials_and_tls_settings(tmp_path, monkeypatch):
+    pw = tmp_path / "pw"
+    pw.write_text("s3cret:with:colons\n")
+    s = zenoh_settings(connect=["tcp/127.0.0.1:1"], user="agent", password_file=str(pw))
+    assert s["transport"]["auth"]["usrpwd"] == {"user": "agent", "password": "s3cret:with:colons"}
+    assert "s3cret" not in repr(s) and "s3cret" not in str(s)
+    assert s["transport"]["link"]["tx"]["lease"] == 2000  # the defaults stay
+    # From the environment: a file wins over a bare variable; without a user nothing is read.
+    monkeypatch.setenv("BEAMLOCK_PASSWORD", "bare")
+    monkeypatch.setenv("BEAMLOCK_PASSWORD_FILE", str(pw))
+    assert "auth" not in zenoh_settings(connect=["tcp/127.0.0.1:1"])["transport"]
+    monkeypatch.setenv("BEAMLOCK_USER", "observer")
+    assert zenoh_settings()["transport"]["auth"]["usrpwd"]["password"] == "s3cret:with:colons"
+    monkeypatch.delenv("BEAMLOCK_PASSWORD_FILE")
+    assert zenoh_settings()["transport"]["auth"]["usrpwd"] == {"user": "observer", "password": "bare"}
+    # A flag wins over the environment, and goes over a config file too.
+    conf = tmp_path / "z.json5"
+    conf.write_text("{mode: 'client'}")
+    s = zenoh_settings(config_file=str(conf), user="operator", password_file=str(pw))
+    assert s["__file__"] == str(conf) and s["transport"]["auth"]["usrpwd"]["user"] == "operator"
+    # Clear errors, never with the password.
+    monkeypatch.delenv("BEAMLOCK_PASSWORD")
+    with pytest.raises(ValueError, match="has no password"):
+        zenoh_settings()
+    monkeypatch.setenv("BEAMLOCK_PASSWORD_FILE", str(tmp_path / "nope"))
+    with pytest.raises(ValueError, match=r"password file not found: .*nope \(\$BEAMLOCK_PASSWORD_FILE\)"):
+        zenoh_settings()
+    (tmp_path / "empty").write_text("\n")
+    with pytest.raises(ValueError, match="is empty"):
+        zenoh_settings(password_file=str(tmp_path / "empty"))
+    monkeypatch.delenv("BEAMLOCK_USER")
+    with pytest.raises(ValueError, match="--password-file needs --user"):
+        zenoh_settings(password_file=str(pw))
+    # TLS: the root CA alone, or with a client pair (mutual TLS); missing files and half pairs refused.
+    ca = tmp_path / "ca.pem"
+    ca.write_text("x")
+    assert zenoh_settings(tls_root_ca=str(ca))["transport"]["link"]["tls"] == {"root_ca_certificate": str(ca)}
+    tls = zenoh_settings(tls_root_ca=str(ca), tls_cert=str(ca), tls_key=str(ca))["transport"]["link"]["tls"]
+    assert tls["enable_mtls"] is True and tls["connect_certificate"] == tls["connect_private_key"] == str(ca)
+    with pytest.raises(ValueError, match="both a client certificate and its key"):
+        zenoh_settings(tls_cert=str(ca))
+    with pytest.raises(ValueError, match="TLS root CA file not found"):
+        zenoh_settings(tls_root_ca=str(tmp_path / "nope.pem"))
+    # Flags: what every service and the CLI parse.
+    import argparse
+
+    from services.zenoh_conf import add_zenoh_args
+
+    p = argparse.ArgumentParser()
+    add_zenoh_args(p)
+    args = p.parse_args(["--user", "services", "--password-file", str(pw), "--tls-root-ca", str(ca)])
+    s = zenoh_settings(args)
+    assert s["transport"]["auth"]["usrpwd"]["user"] == "services"
+    assert s["transport"]["link"]["tls"]["root_ca_certificate"] == str(ca)
+
+
+def test_certs_command(tmp_path, capsys):
+    out = tmp_path / "c"
+    assert certs_main(["--out", str(out), "--ip", "127.0.0.1", "--ip", "10.1.2.3", "--dns", "router"]) == 0
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["ca.pem", "ca-key.pem", "router.pem", "router-key.pem", "client.pem", "client-key.pem"])
+    assert (out / "router-key.pem").stat().st_mode & 0o077 == 0
+    text = subprocess.run(["openssl", "x509", "-in", str(out / "router.pem"), "-noout", "-text"], capture_output=True,
+                          text=True, check=True).stdout
+    assert "CA:FALSE" in text and "IP Address:127.0.0.1" in text and "IP Address:10.1.2.3" in text
+    assert "DNS:router" in text and "TLS Web Server Authentication" in text
+    assert "TLS Web Client Authentication" in subprocess.run(
+        ["openssl", "x509", "-in", str(out / "client.pem"), "-noout", "-text"], capture_output=True, text=True,
+        check=True).stdout
+    for leaf in ("router.pem", "client.pem"):
+        subprocess.run(["openssl", "verify", "-CAfile", str(out / "ca.pem"), str(out / leaf)], check=True,
+                       capture_output=True)
+    capsys.readouterr()
+    assert certs_main(["--out", str(out)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert certs_main(["--out", str(out), "--force"]) == 0
+    assert certs_main(["--out", str(tmp_path / "d"), "--ip", "router"]) == 2
