@@ -124,7 +124,10 @@ class BusTelescope:
     def _command(self, verb: str, msg) -> Reply:
         reply = self.bus.request(self.k.cmd("mount", verb), msg, timeout=10.0)
         if not isinstance(reply, Reply) or not reply.accepted:
-            raise TrackingStopped(f"mount rejected {verb}: {getattr(reply, 'reason', reply)}")
+            reason = getattr(reply, "reason", reply)
+            if "is in FAULT" in str(reason):  # its driver's link may be back in a moment: wait it out
+                raise _Outage(f"mount rejected {verb}: {reason}")
+            raise TrackingStopped(f"mount rejected {verb}: {reason}")
         return reply
 
     def _wait_arrival(self, cmd_id: int, left: int) -> MountState:

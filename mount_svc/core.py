@@ -63,6 +63,8 @@ class MountCore:
         # run passes an InlineWorker, which runs each motion before the command returns.
         self.motion = motion or Worker("mount-motion")
         self._azel_of: tuple[float, float] | None = None  # the reading _azel converts
+        self._halt_unfinished: str | None = None  # a halt whose stop the driver did not take, to send again
+        self._last_try = -1e9
         self._azel = (0.0, 90.0)
         try:
             pose = driver.read()
@@ -126,6 +128,8 @@ class MountCore:
             cmd_id = next(self._ids)
             self._heard(sender)
             if cmd.track:
+                if not self.tracking:
+                    log.info("mount tracking for %s", sender)
                 self.tracking = True
                 self.last_heard = self.clock()
             final = "TRACKING" if cmd.track else "IDLE"
@@ -172,6 +176,7 @@ class MountCore:
 
     def halt(self, reason: str) -> None:
         """Stop now: void queued motions, cut the running one, end the tracking session."""
+        log.info("mount halting: %s", reason)
         with self._lock:
             self._generation += 1
             self.tracking = False
@@ -180,8 +185,12 @@ class MountCore:
             self.driver.stop()
             pose = None if moving else self.driver.read()
         except DriverError as exc:
+            # The stop did not get through (the driver's link is down or congested): the watchdog
+            # sends it again each second until it does, and only then leaves FAULT.
+            self._halt_unfinished, self._last_try = reason, self.clock()
             self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="")
             return
+        self._halt_unfinished = None
         # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
         changes = dict(state="IDLE", reason=reason, commander="", arrived=False, cmd_id=next(self._ids))
         if pose is not None:
@@ -213,18 +222,25 @@ class MountCore:
 
     # --- watchdog ------------------------------------------------------------------------
     def watchdog_check(self) -> None:
-        if self.snap.state == "FAULT" and self.snap.reason.startswith(NO_DRIVER):
-            self._reconnect()
+        if self.snap.state == "FAULT" and self._retry_due():
+            if self.snap.reason.startswith(NO_DRIVER):
+                self._reconnect()
+            elif self._halt_unfinished is not None:
+                self.halt(self._halt_unfinished)
         if self.tracking and self.clock() - self.last_heard > self.mount.watchdog_s:
             self.halt(f"watchdog: commander {self.snap.commander} silent for more than "
                       f"{self.mount.watchdog_s:g} s")
 
+    def _retry_due(self) -> bool:
+        """At most one try a second at reaching a driver that did not answer."""
+        now = self.clock()
+        if now - self._last_try < 1.0:
+            return False
+        self._last_try = now
+        return True
+
     def _reconnect(self) -> None:
         """The hardware was not there at start (services start in any order): keep asking."""
-        now = self.clock()
-        if now - getattr(self, "_last_try", -1e9) < 1.0:
-            return
-        self._last_try = now
         try:
             pose = self.driver.read()
         except DriverError:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import faulthandler
 import importlib
 import logging
 import os
@@ -192,6 +193,8 @@ def install_signals(service: str, stop: threading.Event) -> None:
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
+    # `kill -USR1 <pid>` writes every thread's stack to the service's log: what a hung service waits on.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
 
 
 def new_id() -> str:

@@ -83,7 +83,13 @@ class _ZenohQuery:
         self.payload = None if query.payload is None else query.payload.to_bytes()
 
     def reply(self, key: str, payload: bytes) -> None:
-        self._q.reply(key, payload)
+        import zenoh
+
+        # DROP, not Zenoh's BLOCK: a reply to a client whose link is down would otherwise hold the
+        # router's traffic from this service (its other replies and requests, the mount's stop to the
+        # simulator included) until that client's lease lapses.  The client's wait is bounded, and it
+        # asks again.
+        self._q.reply(key, payload, congestion_control=zenoh.CongestionControl.DROP)
 
     def drop(self) -> None:
         self._q.drop()

@@ -988,7 +988,7 @@ def test_sim_hw_iq(sim, batch):
 
 
 @pytest.mark.parametrize("verb", ["hw/mount/stop", "hw/mount/read"])
-@fuzz(37)
+@fuzz(50)  # the smallest batches (no payload to vary): 37 gave 9,575 to 13,300 cases from run to run
 @given(batch=requests(None, optional=True))
 def test_sim_hw_no_payload(sim, verb, batch):
     sim[verb].run(batch)

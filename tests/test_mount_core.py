@@ -234,3 +234,34 @@ def test_a_driver_missing_at_start_is_picked_up_when_it_answers():
     c.watchdog_check()
     assert c.snap.state == "IDLE" and published[-1].reason == "driver connected"
     c.close()
+
+
+def test_a_stop_the_driver_did_not_take_is_sent_again_until_it_does(core):
+    """A watchdog halt whose stop cannot reach the driver (its link congested or down) leaves the
+    mount in FAULT; the watchdog sends the stop again each second, and the mount is IDLE, not
+    tracking, once the driver takes it."""
+    r = core.handle("goto", MountGoto(commander="agent/a", x_deg=5.0, y_deg=20.0), "agent/a")
+    wait_motion(core)
+    assert r.accepted and core.tracking
+    refusing = [True]
+    stops = []
+
+    def stop():
+        stops.append(core.test_clock.t)
+        if refusing[0]:
+            raise DriverError("sim mount link: no answer")
+
+    core.drv.stop = stop
+    core.commander_gone("agent/a")
+    assert core.snap.state == "FAULT" and "left the bus" in core.snap.reason and not core.tracking
+    core.test_clock.t += 0.5
+    core.watchdog_check()  # within the second: not yet
+    assert len(stops) == 1
+    core.test_clock.t += 1.0
+    core.watchdog_check()  # still refused: still FAULT
+    assert len(stops) == 2 and core.snap.state == "FAULT"
+    refusing[0] = False
+    core.test_clock.t += 1.0
+    core.watchdog_check()
+    assert len(stops) == 3 and core.snap.state == "IDLE" and "left the bus" in core.snap.reason
+    assert gotos(core) == [("goto", 5.0, 20.0, core.mount.rate_x_deg_s, core.mount.rate_y_deg_s)]  # nothing moved

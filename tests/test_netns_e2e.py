@@ -7,9 +7,11 @@ session takes up again by itself and completes, and no recorded step is lost."""
 
 from __future__ import annotations
 
+import datetime
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -44,6 +46,19 @@ while True:
                       "reason": row["mount"].get("reason")}), flush=True)
     time.sleep(0.2)
 '''
+
+
+def mount_log_events(procs, name: str) -> list[tuple[float, str]]:
+    """(wall time, line) of a service's log lines (logging's asctime: local time, milliseconds)."""
+    proc = next(p for p in procs if p.name == name)
+    out = []
+    for line in proc.output().splitlines():
+        try:
+            stamp = datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
+        except ValueError:
+            continue
+        out.append((stamp.timestamp(), line))
+    return out
 
 
 def ip(*args: str) -> None:
@@ -101,7 +116,7 @@ def test_a_cut_link_stops_the_dish_and_the_session_recovers_by_itself(net, bench
     run_in("dish", "mount", "-m", "mount_svc", *common)
     run_in("rx", "sdr", "-m", "sdr_svc", *common)
     run_in("ctl", "ephemeris", "-m", "ephemeris_svc", *common)
-    run_in("ctl", "agent", "-m", "agent_svc", *common, "--sessions", str(sessions))
+    agent = run_in("ctl", "agent", "-m", "agent_svc", *common, "--sessions", str(sessions))
     observer_py = tmp_path / "observer.py"
     observer_py.write_text(OBSERVER)
     observer = run_in("obs", "observer", str(observer_py), endpoint, SITE)
@@ -118,21 +133,36 @@ def test_a_cut_link_stops_the_dish_and_the_session_recovers_by_itself(net, bench
     ip("-n", net["router"], "link", "set", "pctl", "up")
     restored_at = time.time()
 
-    assert track.popen.wait(120) == 0, track.output()
+    try:
+        track.popen.wait(60)
+    except subprocess.TimeoutExpired:  # a hang: have the agent and the client write their stacks, then fail
+        for proc in (agent, track):
+            for pid in [proc.pid, *map(int, subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True,
+                                                           text=True).stdout.split())]:
+                os.kill(pid, signal.SIGUSR1)
+        time.sleep(1.0)
+        raise AssertionError(f"the session hung after the cut:\nagent:\n{agent.output()[-20000:]}\n"
+                             f"track:\n{track.output()[-20000:]}") from None
+    assert track.popen.returncode == 0, track.output()
     summary = json.loads(track.output().strip().splitlines()[-1])
     assert summary["phase"] == "DONE", summary
     header, steps, recorded = read_session(record)
     assert len(steps) == summary["steps"] and [s["step"] for s in steps] == list(range(len(steps)))
-    assert recorded["steps_lost"] >= 1 and recorded["outages"], recorded
+    # A step is lost only if a request of it failed; the cut may fall in a dwell that merely waited.
+    assert recorded["steps_lost"] == len(recorded["outages"]) <= 2, recorded
 
+    # The mount's own log says when it halted and when it took a commander again: every motion
+    # needs a tracking goto, so none started while the agent was unreachable.
+    events = mount_log_events(bench.procs, "mount")
+    halts = [(t, line) for t, line in events if "mount halting: watchdog" in line and cut_at < t < restored_at]
+    assert halts, f"the mount was not halted by its watchdog during the cut:\n{events}"
+    halted_at, why = halts[0]
+    resumed = [t for t, line in events if "mount tracking for agent/" in line and t > halted_at]
+    assert resumed and resumed[0] > restored_at, f"the dish was taken up again while the link was cut:\n{events}"
     rows = [json.loads(x) for x in observer.output().splitlines() if x.startswith("{")]
-    during = [r for r in rows if cut_at + 3.0 < r["wall"] < restored_at]
-    halted = [r for r in during if r["mount"] == "IDLE" and "watchdog" in (r["reason"] or "")]
-    assert halted, f"the mount was not halted by its watchdog during the cut: {during}"
-    moves = {r["moves"] for r in during if r["wall"] >= halted[0]["wall"]}
-    assert len(moves) == 1, f"the dish moved while its commander was unreachable: {sorted(moves)}"
-    recovery = next(r["wall"] for r in rows if r["wall"] > restored_at and r["mount"] == "TRACKING") - restored_at
-    print(f"\nlink cut {CUT_S:g} s: halted {halted[0]['wall'] - cut_at:.1f} s after the cut ({halted[0]['reason']}); "
-          f"tracking again {recovery:.1f} s after the link came back; steps lost {recorded['steps_lost']}; "
-          f"outages {recorded['outages']}; recorded {len(steps)} of {summary['steps']}")
+    seen = {r["moves"] for r in rows if halted_at < r["wall"] < restored_at and r["moves"] is not None}
+    assert len(seen) <= 1, f"the dish moved while its commander was unreachable: {sorted(seen)}"
+    print(f"\nlink cut {CUT_S:g} s: halted {halted_at - cut_at:.1f} s after the cut ({why.split('halting: ')[1]}); "
+          f"tracking again {resumed[0] - restored_at:.1f} s after the link came back; steps lost "
+          f"{recorded['steps_lost']}; outages {recorded['outages']}; recorded {len(steps)} of {summary['steps']}")
     router.stop()
