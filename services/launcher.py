@@ -13,7 +13,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from services.zenoh_conf import DEFAULT_ENDPOINT
+from services.zenoh_conf import DEFAULT_ENDPOINT, port_open  # noqa: F401 (port_open: the launcher's probe, also the CLI's)
 from shared.config import DEFAULT_SITE
 from shared.paths import logs_dir
 
@@ -29,14 +29,6 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except OSError:
         pass
-
-
-def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
-    try:
-        with socket.create_connection((host, port), timeout=timeout):
-            return True
-    except OSError:
-        return False
 
 
 def free_port() -> int:

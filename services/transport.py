@@ -83,13 +83,11 @@ class _ZenohQuery:
         self.payload = None if query.payload is None else query.payload.to_bytes()
 
     def reply(self, key: str, payload: bytes) -> None:
-        import zenoh
-
-        # DROP, not Zenoh's BLOCK: a reply to a client whose link is down would otherwise hold the
-        # router's traffic from this service (its other replies and requests, the mount's stop to the
-        # simulator included) until that client's lease lapses.  The client's wait is bounded, and it
-        # asks again.
-        self._q.reply(key, payload, congestion_control=zenoh.CongestionControl.DROP)
+        # Zenoh's default, BLOCK: a dropped reply would leave a requester with a long wait (the mount's
+        # sim driver waits up to an hour for a slew) waiting for nothing.  A reply to a client whose
+        # link is down may hold the router's traffic from this service until that client's lease
+        # lapses (2 s): the mount's stop then waits longer (its driver allows 5 s) and is sent again.
+        self._q.reply(key, payload)
 
     def drop(self) -> None:
         self._q.drop()

@@ -219,7 +219,8 @@ def _host_port(endpoint: str) -> tuple[str, int] | None:
         return None
 
 
-def _listening(host: str, port: int, timeout: float = 0.5) -> bool:
+def port_open(host: str, port: int, timeout: float = 0.5) -> bool:
+    """Whether anything accepts a TCP connection there (the launcher's and the CLI's probe too)."""
     try:
         with socket.create_connection((host, port), timeout=timeout):
             return True
@@ -233,7 +234,7 @@ def open_error_reason(settings: dict, exc: BaseException | None = None) -> str:
     apart by whether anything listens on the endpoints (never showing the password)."""
     endpoints = list(settings.get("connect", {}).get("endpoints", []))
     where = ", ".join(endpoints) or settings.get("__file__", "the configured endpoints")
-    reachable = [e for e in endpoints if (hp := _host_port(e)) and _listening(*hp)]
+    reachable = [e for e in endpoints if (hp := _host_port(e)) and port_open(*hp)]
     if endpoints and not reachable:
         return f"no zenoh router at {where}"
     usrpwd = settings.get("transport", {}).get("auth", {}).get("usrpwd")

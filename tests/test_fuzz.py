@@ -1321,3 +1321,5 @@ def test_every_handler_saw_enough_cases(request):
     assert not few, f"state queryables with fewer than {MIN_CASES // 8} cases: {few}"
     assert REJECTED_MOUNT[0] >= MIN_CASES
     assert MOVED_ON_REJECTION[0] == 0, f"{MOVED_ON_REJECTION[0]} rejected mount commands moved the dish"
+    print(f"\nfuzz cases: {', '.join(f'{h} {CASES[h]}' for h in handlers)}; rejected mount commands checked "
+          f"{REJECTED_MOUNT[0]}, moved the dish {MOVED_ON_REJECTION[0]}")  # shown with -s
