@@ -202,6 +202,22 @@ def module_bench(tmp_path_factory):
     b.close()
 
 
+def in_thread(fn) -> tuple[threading.Thread, dict]:
+    """Run fn() in a daemon thread (a session a test follows while it meddles); its result lands in
+    out["result"], or the exception it raised in out["error"]."""
+    out: dict = {}
+
+    def run():
+        try:
+            out["result"] = fn()
+        except Exception as exc:  # handed to the test
+            out["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    return t, out
+
+
 def scenario_file(tmp_path: Path, base: str = "paper-m33.toml", site_name: str = SITE, **sections) -> Path:
     """A copy of a shipped scenario with the test site name and some sections changed."""
     import tomllib

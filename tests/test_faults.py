@@ -6,14 +6,13 @@ real services; test_faults_e2e.py does it with SIGKILL and the launcher's restar
 
 from __future__ import annotations
 
-import threading
 import time
 
 import pytest
 
 from agent_svc.recorder import read_session
 from beamlock.client import run_track
-from conftest import SITE, Collector, scenario_file
+from conftest import SITE, Collector, in_thread, scenario_file
 from services.control import ClientError
 from shared.keys import Keys
 from shared.scenario import load_scenario
@@ -41,17 +40,7 @@ def kill(memory, name: str) -> None:
 
 
 def session_in_thread(memory, scenario, **kw):
-    out: dict = {}
-
-    def run():
-        try:
-            out["summary"] = run_track(memory.transport(), scenario, "fit", 3, show_status=False, **kw)
-        except Exception as exc:
-            out["error"] = exc
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    return t, out
+    return in_thread(lambda: run_track(memory.transport(), scenario, "fit", 3, show_status=False, **kw))
 
 
 @pytest.mark.parametrize("service", ["sdr", "ephemeris", "mount"])
@@ -66,7 +55,7 @@ def test_a_service_that_dies_and_comes_back_costs_a_step_not_the_session(memory,
     memory.service(service)
     t.join(60)
     assert "error" not in out, out.get("error")
-    s = out["summary"]
+    s = out["result"]
     assert s["phase"] == "DONE", s["message"]
     assert s["steps_lost"] >= 1 and s["outages"] and s["outages"][0]["what"].startswith(service)
     assert 0.2 < s["outages"][0]["wall_s"] < 10
@@ -85,7 +74,7 @@ def test_a_service_that_stays_away_ends_the_session_in_error_within_the_budget(m
     t0 = time.monotonic()
     kill(memory, "sdr")
     t.join(30)
-    s = out["summary"]
+    s = out["result"]
     assert s["phase"] == "ERROR" and "sdr dwell: no answer for" in s["message"] and "1 s budget" in s["message"]
     assert time.monotonic() - t0 < 5
     steps.close()

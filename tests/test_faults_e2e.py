@@ -7,14 +7,13 @@ from __future__ import annotations
 
 import os
 import signal
-import threading
 import time
 
 import pytest
 
 from agent_svc.recorder import read_session
 from beamlock.client import connect, live_services, run_track
-from conftest import SITE, Collector, scenario_file
+from conftest import SITE, Collector, in_thread, scenario_file
 from services.control import ClientError
 from services.launcher import TRACKING, Supervisor, free_port
 from shared.keys import Keys
@@ -46,16 +45,7 @@ def follow_with_a_kill(stack, victim: str, silence_s: float = 15.0):
     sup, session, scenario, events = stack
     live_services(session, SITE, wait_s=40, need=TRACKING)  # whatever the last case killed is back
     steps = Collector(session, KEYS.tm("agent", "step"))
-    out: dict = {}
-
-    def run():
-        try:
-            out["summary"] = run_track(session, scenario, "fit", 3, show_status=False, silence_s=silence_s)
-        except Exception as exc:
-            out["error"] = exc
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
+    t, out = in_thread(lambda: run_track(session, scenario, "fit", 3, show_status=False, silence_s=silence_s))
     steps.wait_for(lambda m: m.step >= 5, timeout=60, what="five steps")
     killed = time.monotonic()
     os.kill(sup.pids()[victim], signal.SIGKILL)
@@ -69,7 +59,7 @@ def follow_with_a_kill(stack, victim: str, silence_s: float = 15.0):
 def test_a_killed_service_or_router_is_restarted_and_the_session_completes(stack, victim):
     out, took, events = follow_with_a_kill(stack, victim)
     assert "error" not in out, f"{out.get('error')}; launcher: {events}"
-    s = out["summary"]
+    s = out["result"]
     assert s["phase"] == "DONE", s["message"]
     assert any(f"{victim} exited" in e for e in events), events
     assert s["steps_lost"] >= 1 or victim == "router", s  # a router blip may fall between two requests

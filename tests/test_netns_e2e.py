@@ -20,7 +20,7 @@ import uuid
 import pytest
 
 from agent_svc.recorder import read_session
-from conftest import ROOT, SITE, scenario_file, wait_until
+from conftest import SITE, scenario_file, wait_until
 
 pytestmark = pytest.mark.e2e
 SUBNET = "10.251.77"  # only inside the namespaces this test makes (no route leaves them)

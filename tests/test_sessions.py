@@ -10,7 +10,7 @@ import threading
 import pytest
 
 from beamlock.client import run_track
-from conftest import SITE, Collector, scenario_file
+from conftest import SITE, Collector, in_thread, scenario_file
 from services.bus import Bus, Worker
 from services.control import ClientError, start_track
 from shared.keys import Keys
@@ -37,20 +37,6 @@ def scenario(tmp_path):
 
 def alone(stack, scenario) -> dict:
     return run_track(stack.transport(), scenario, "fit", 3, show_status=False)
-
-
-def in_thread(fn) -> tuple[threading.Thread, dict]:
-    out: dict = {}
-
-    def run():
-        try:
-            out["result"] = fn()
-        except Exception as exc:  # handed to the test
-            out["error"] = exc
-
-    t = threading.Thread(target=run, daemon=True)
-    t.start()
-    return t, out
 
 
 def test_a_second_client_is_refused_and_the_first_session_is_unchanged(stack, scenario, tmp_path):
