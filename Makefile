@@ -3,8 +3,11 @@
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
-# The viewer's browser tests drive Debian's chromium (never a browser download).
+# The viewer's browser tests drive Debian's chromium (never a browser download); the hardware
+# tests run Hamlib's real rotctld/rotctl, and the receivers load libiio and librtlsdr.
 CHROMIUM ?= /usr/bin/chromium
+DEBIAN_PACKAGES := chromium libhamlib-utils libiio0 librtlsdr0
+DEBIAN_STAMP := /usr/bin/rotctld
 SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
 .PHONY: run test test-fast clean
@@ -12,10 +15,10 @@ SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 run: $(VENV)/.installed
 	$(BIN)/beamlock up
 
-test: $(VENV)/.installed $(CHROMIUM)
+test: $(VENV)/.installed $(CHROMIUM) $(DEBIAN_STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
-test-fast: $(VENV)/.installed
+test-fast: $(VENV)/.installed $(DEBIAN_STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not e2e"
 
 $(VENV)/.installed: pyproject.toml
@@ -24,10 +27,10 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
-$(CHROMIUM):
-	@command -v apt-get >/dev/null || { echo "the browser tests need chromium at $@ (Debian: apt-get install chromium)"; exit 1; }
+$(CHROMIUM) $(DEBIAN_STAMP):
+	@command -v apt-get >/dev/null || { echo "the tests need Debian's $(DEBIAN_PACKAGES) (apt-get install $(DEBIAN_PACKAGES))"; exit 1; }
 	$(SUDO) apt-get update -qq
-	$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium
+	$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEBIAN_PACKAGES)
 
 clean:
 	rm -rf $(VENV) .beamlock sessions
