@@ -18,7 +18,8 @@ from agent_svc.telescope import OUTAGE_BUDGET_S, BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
-from shared.messages import AgentModel, AgentStart, AgentStatus, AgentStep, ModelBlob, ModelQuery, Reply
+from shared.messages import (AgentModel, AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
+                             ModelQuery, Reply)
 from shared.paths import sessions_dir
 from shared.scenario import from_dict
 
@@ -107,6 +108,10 @@ class AgentService:
                 return Reply(accepted=False, reason=f"{what} {name[:60]!r} must be a file name of letters, digits, "
                                                     "'_', '.' and '-' (not starting with '.')")
         path = self.sessions_dir / (msg.record_path or f"{sid}.jsonl")
+        record_iq = msg.record_iq or scenario.agent.record_iq
+        refused = self._check_receiver(states["sdr"], record_iq, sid)
+        if refused:
+            return Reply(accepted=False, reason=refused)
         if self.running():
             ended = self._end_running(f"preempted by session {sid}")
             if ended is not None:
@@ -115,14 +120,40 @@ class AgentService:
             prepare_stack(self.rt.bus, scenario, scenario.seed, states, f"new session {sid}")
         except StackRefused as exc:
             return Reply(accepted=False, reason=f"the stack could not be prepared: {exc}")
+        iq = self._sdr_record(IqRecord(directory=record_iq, session_id=sid)) if record_iq else None
+        if isinstance(iq, str):
+            return Reply(accepted=False, reason=iq)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path),
+        self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path,
+                                                                bool(record_iq)),
                                         name="agent-session", daemon=True)
         self.status = AgentStatus(session_id=sid, phase="IDLE", policy=msg.policy, t=scenario.t_start, step=0,
                                   error_deg=None, snr_db=None, message="starting", scenario=scenario.name,
                                   target=scenario.target)
         self._thread.start()
-        return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)})
+        return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)}
+                     | ({"record_iq": iq.data.get("meta", "")} if iq else {}))
+
+    def _check_receiver(self, sdr_state: dict, record_iq: str, sid: str) -> str:
+        """Why the SDR cannot run this session (no receiver; a recording it cannot write), or ''."""
+        device = sdr_state.get("device", "ok")
+        if device != "ok":
+            return f"sdr: {device}"
+        if record_iq:
+            iq = self._sdr_record(IqRecord(directory=record_iq, session_id=sid, check_only=True))
+            if isinstance(iq, str):
+                return iq
+        return ""
+
+    def _sdr_record(self, msg: IqRecord) -> Reply | str:
+        """The SDR's accepting reply to a record command, or why it refused."""
+        try:
+            reply = self.rt.bus.request(self.rt.keys.cmd("sdr", "record"), msg, timeout=10.0)
+        except BusError as exc:
+            return f"sdr record: {exc}"
+        if not isinstance(reply, Reply) or not reply.accepted:
+            return f"sdr refused the IQ recording: {getattr(reply, 'reason', reply)}"
+        return reply
 
     def _end_running(self, why: str) -> str | None:
         """Stop the running session and wait (bounded) until it has ended; None, or why not."""
@@ -144,9 +175,9 @@ class AgentService:
         self.status = AgentStatus(**body)
         self.rt.bus.publish(self.rt.keys.tm("agent", "status"), self.status, t=self.status.t)
 
-    def _run(self, scenario, policy, seed, sid, path) -> None:
+    def _run(self, scenario, policy, seed, sid, path, record_iq: bool = False) -> None:
         bus = self.rt.bus
-        tel = BusTelescope(bus, scenario.target, to_dict(scenario.config.site), stop_event=self._stop,
+        tel = BusTelescope(bus, scenario.ephemeris_target, to_dict(scenario.config.site), stop_event=self._stop,
                            outage_budget_s=getattr(self.rt.args, "outage_budget", OUTAGE_BUDGET_S))
         rec = SessionRecorder(path, sid, scenario.to_dict(), policy.name, seed)
         wall0 = time.perf_counter()
@@ -178,6 +209,8 @@ class AgentService:
         finally:
             tel.stop_mount(f"session {sid} ended")
             tel.close()
+            if record_iq:
+                self._end_iq_recording(sid)
         result.outages = list(tel.outages)
         summary = result.summary(scenario, policy.name, seed, time.perf_counter() - wall0)
         summary["record"] = str(path)
@@ -192,6 +225,14 @@ class AgentService:
         while len(self.ended) > ENDED_KEPT:
             self.ended.pop(next(iter(self.ended)))
         log.info("session %s %s: %s", sid, result.phase, {k: summary[k] for k in ("mae_deg", "max_deg", "steps")})
+
+    def _end_iq_recording(self, sid: str) -> None:
+        try:
+            self.rt.bus.request(self.rt.keys.cmd("sdr", "record_stop"), Command(commander=self.rt.bus.src,
+                                                                               reason=f"session {sid} ended"),
+                                timeout=10.0)
+        except BusError as exc:  # the recording is valid up to its last dwell either way
+            log.warning("session %s: the IQ recording's stop went unanswered (%s)", sid, exc)
 
     def state(self) -> dict:
         """The current (or last) session's status, and the last sessions' final ones by id."""

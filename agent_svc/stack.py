@@ -47,10 +47,12 @@ def check_stack(bus: Bus, scenario: Scenario) -> dict[str, dict]:
 
 
 def prepare_stack(bus: Bus, scenario: Scenario, seed: int, states: dict[str, dict], why: str) -> None:
-    """Reset the SDR, load the simulator's world (if the mount drives the simulator), stop the mount."""
+    """Reset the SDR, load the simulator's world (if it has one to play), stop the mount."""
     keys = bus.keys
     steps = [("sdr", keys.cmd("sdr", "reset"), Command(commander=bus.src, reason=why))]
-    if states["mount"].get("mount", {}).get("driver") == "sim":
+    # The simulator holds the world when it drives the dish, and the sky and receiver when a real mount
+    # does (`dish = "telemetry"`, e.g. a rotator on Hamlib's rotctld).
+    if states["mount"].get("mount", {}).get("driver") == "sim" or scenario.config.sim.dish == "telemetry":
         steps.append(("simulator", keys.cmd("sim", "load"), SimLoad(scenario=scenario.to_dict(), seed=seed)))
     steps.append(("mount", keys.cmd("mount", "stop"), Command(commander=bus.src, reason=why)))
     for what, key, msg in steps:

@@ -49,6 +49,7 @@ class BusTelescope:
         self._latest: MountState | None = None
         self._mount_left = 0  # bumped when a mount's liveliness token goes (it was killed or cut off)
         self._sim_truth = True
+        self._pointing: dict = {}  # the last goto and its arrival, sent with each dwell
         self._worker = Worker("agent-mount-state")
         self._sub = bus.subscribe(self.k.tm("mount", "state"), self._on_state, self._worker)
         self._alive = bus.watch_liveliness(self.k.alive_all(), self._on_alive, self._worker, history=False)
@@ -169,6 +170,8 @@ class BusTelescope:
     def goto(self, x_deg: float, y_deg: float) -> Arrival:
         msg = MountGoto(commander=self.bus.src, x_deg=x_deg, y_deg=y_deg, track=True)
         st = self._call("mount goto", lambda: self._move("goto", msg))
+        self._pointing = dict(commanded_x_deg=x_deg, commanded_y_deg=y_deg, measured_x_deg=st.measured_x_deg,
+                              measured_y_deg=st.measured_y_deg)
         return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
 
     def stow(self) -> None:
@@ -184,7 +187,8 @@ class BusTelescope:
 
     # --- receiver, ephemeris, truth ------------------------------------------------------------
     def _dwell_once(self, duration_s: float, label: str) -> SnrMeasurement:
-        m = self.bus.request(self.k.cmd("sdr", "dwell"), DwellRequest(duration_s=duration_s, label=label),
+        m = self.bus.request(self.k.cmd("sdr", "dwell"), DwellRequest(duration_s=duration_s, label=label,
+                                                                      **self._pointing),
                              timeout=max(30.0, 3 * duration_s))
         if not isinstance(m, SnrMeasurement):
             raise TrackingStopped(f"sdr rejected the dwell: {getattr(m, 'reason', m)}")

@@ -4,13 +4,16 @@ beside the paper's figures and the error floor of each scenario."""
 from __future__ import annotations
 
 import json
+import math
 import platform
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from shared import beam
 from shared.metrics import error_floor, error_stats, mean_db
 from shared.paths import SCENARIOS
 from shared.scenario import Scenario, load_scenario
@@ -20,6 +23,13 @@ POLICIES = ("fit", "rl", "rl-paper", "program", "steptrack")
 # The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
          ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}
+# The paper's live Thaicom-4 comparison (section 3.3): mean SNR (dB) of its programmed (TLE) track,
+# open loop, and of its RL track; here beside `program` and beside every closed-loop policy.
+PAPER_SNR = {"thaicom4": {"open": (24.26, "programmed (TLE) tracking"), "closed": (28.84, "RL tracking")}}
+OPEN_LOOP = ("program",)
+# A dwell whose beam loss is more than this is mostly receiver noise: its SNR cannot be corrected
+# back to the peak, so no perfect-pointing figure is given for a row that has one.
+MAX_CORRECTABLE_LOSS_DB = 30.0
 
 
 @dataclass
@@ -29,13 +39,14 @@ class Run:
     seed: int
     summary: dict
     steps: list  # AgentStep records
+    beamwidth_deg: float | None = None  # of the scenario's beam: for the perfect-pointing SNR
 
 
 def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
     from beamlock import inprocess as local
 
     summary = local.run_inprocess(scenario, policy, seed, session_id=f"bench-{scenario.name}-{policy}-{seed}")
-    return Run(scenario.name, policy, seed, summary, summary.pop("_result").steps)
+    return Run(scenario.name, policy, seed, summary, summary.pop("_result").steps, scenario.config.sim.beamwidth_deg)
 
 
 def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
@@ -48,7 +59,32 @@ def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
     records = [AgentStep(**s) for s in steps]
     # The stack records the aim dwells' true error; scans' gains are not asked of the simulator.
     summary["on_source_efficiency"] = None
-    return Run(scenario.name, policy, seed, summary, records)
+    return Run(scenario.name, policy, seed, summary, records, scenario.config.sim.beamwidth_deg)
+
+
+def perfect_snr_db(steps, beamwidth_deg: float | None) -> float | None:
+    """The mean SNR the same dwells would have had with zero pointing error: each scored aim dwell's
+    measured SNR with the beam's loss at its true pointing error (the simulator's, at the dwell's
+    middle) added back, SNR - 10 log10 gain(error).  None without the truth, or if a dwell lost more
+    than MAX_CORRECTABLE_LOSS_DB (its SNR is then noise, not the source)."""
+    if not beamwidth_deg:
+        return None
+    values = []
+    for s in steps:
+        if not s.scored or s.aim_snr_db is None or not math.isfinite(s.aim_snr_db):
+            continue
+        if s.error_deg is None or not math.isfinite(s.error_deg):
+            return None
+        loss_db = -10.0 * math.log10(max(beam.gain(s.error_deg, beamwidth_deg), 1e-300))
+        if loss_db > MAX_CORRECTABLE_LOSS_DB:
+            return None
+        values.append(s.aim_snr_db + loss_db)
+    return float(np.mean(values)) if values else None
+
+
+def paper_snr(scenario: str, policy: str) -> float | None:
+    p = PAPER_SNR.get(scenario)
+    return None if p is None else p["open" if policy in OPEN_LOOP else "closed"][0]
 
 
 def aggregate(runs: list[Run]) -> list[dict]:
@@ -61,9 +97,12 @@ def aggregate(runs: list[Run]) -> list[dict]:
         scored = [s for r in group for s in r.steps if s.scored]
         stats = error_stats([s.error_deg for s in scored])
         eff = [r.summary.get("on_source_efficiency") for r in group]
+        bws = {r.beamwidth_deg for r in group}
         rows.append({"scenario": scen, "policy": pol, "seeds": [r.seed for r in group],
                      **{k: stats[k] for k in ("mae_deg", "max_deg", "rms_deg", "sd_deg")},
                      "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
+                     "perfect_snr_db": perfect_snr_db(scored, bws.pop() if len(bws) == 1 else None),
+                     "paper_snr_db": paper_snr(scen, pol),
                      "on_source_efficiency": float(np.mean(eff)) if all(e is not None for e in eff) else None,
                      "steps": int(np.mean([r.summary["steps"] for r in group])),
                      "wall_s": float(np.mean([r.summary["wall_s"] for r in group])),
@@ -85,20 +124,52 @@ def floors(scenarios: dict[str, Scenario]) -> dict[str, dict]:
 
 def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
     def f(v, fmt):
-        return format(v, fmt) if isinstance(v, (int, float)) and v == v else "-"
+        width = int(fmt.split(".")[0] or 0)
+        return format(v, fmt) if isinstance(v, (int, float)) and v == v else "-".rjust(width)
+
+    def paper(r):
+        p = r["paper"]
+        if p:
+            return format(p["mae_deg"], ".4f") + " / " + format(p["max_deg"], ".2f")
+        return f"SNR {r['paper_snr_db']:.2f}" if r.get("paper_snr_db") is not None else ""
 
     head = (f"{'scenario':<15} {'policy':<10} {'MAE':>8} {'max':>7} {'RMS':>8} {'SD':>8} {'SNR dB':>7} "
-            f"{'on-src':>6} {'steps':>5} {'wall s':>6}  paper MAE/max   floor (jitter / step)")
+            f"{'SNR@0':>6} {'on-src':>6} {'steps':>5} {'wall s':>6}  paper          floor (jitter / step)")
     lines = [head, "-" * len(head)]
     for r in rows:
-        p = r["paper"]
         fl = floor.get(r["scenario"], {})
         lines.append(f"{r['scenario']:<15} {r['policy']:<10} {f(r['mae_deg'], '8.4f')} {f(r['max_deg'], '7.3f')} "
                      f"{f(r['rms_deg'], '8.4f')} {f(r['sd_deg'], '8.4f')} {f(r['mean_snr_db'], '7.2f')} "
+                     f"{f(r.get('perfect_snr_db'), '6.2f')} "
                      f"{f(r['on_source_efficiency'], '6.3f')} {r['steps']:>5} {f(r['wall_s'], '6.1f')}  "
-                     f"{(format(p['mae_deg'], '.4f') + ' / ' + format(p['max_deg'], '.2f')) if p else '':<14} "
+                     f"{paper(r):<14} "
                      f"{f(fl.get('jitter_mae_deg'), '.4f')} / {f(fl.get('per_step_estimate_deg'), '.4f')}")
-    return "\n".join(lines)
+    lines += ["", "SNR@0: the mean SNR of the same aim dwells with perfect pointing (bench.perfect_snr_db); "
+                  "paper: MAE / max deg, or mean SNR dB"]
+    comparison = format_paper_snr(rows)
+    return "\n".join(lines + ([""] + comparison if comparison else []))
+
+
+def format_paper_snr(rows: list[dict]) -> list[str]:
+    """The paper's live SNR comparison, for the scenarios that reproduce it: each policy's mean aim-dwell
+    SNR, what perfect pointing gives on the same dwells, the loss, and the paper's figure."""
+    out = []
+    for scen, paper in PAPER_SNR.items():
+        group = [r for r in rows if r["scenario"] == scen]
+        if not group:
+            continue
+        out += [f"{scen}: mean SNR of the scored aim dwells, dB, beside the paper's live Thaicom-4 figures",
+                f"  {'policy':<10} {'measured':>8} {'perfect':>8} {'loss':>6} {'paper':>7}"]
+        for r in group:
+            loss = (r["perfect_snr_db"] - r["mean_snr_db"]
+                    if r.get("perfect_snr_db") is not None and r["mean_snr_db"] is not None else None)
+            value, method = paper["open" if r["policy"] in OPEN_LOOP else "closed"]
+
+            def f(v):
+                return format(v, "8.2f") if v is not None else f"{'-':>8}"
+            out.append(f"  {r['policy']:<10} {f(r['mean_snr_db'])} {f(r.get('perfect_snr_db'))} "
+                       f"{(format(loss, '6.2f') if loss is not None else '-'):>6} {value:7.2f}  ({method})")
+    return out
 
 
 def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
@@ -107,6 +178,9 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
     """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative)."""
     # Keyed by the scenario's own name (an argument may be a file path), as the rows are.
     loaded = {sc.name: sc for sc in (load_scenario(_scenario_path(arg)) for arg in scenarios)}
+    for sc in loaded.values():
+        for w in sc.warnings:  # stale TLE elements, say: once per scenario, whatever the seeds
+            print(f"beamlock bench: {sc.name}: warning: {w}", file=sys.stderr)
     if noise_profile:
         from shared.scenario import replace_sim
 

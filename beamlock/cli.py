@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import faulthandler
 import json
 import os
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -43,12 +45,18 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str,
     return sup
 
 
-def _wait_stack(session, site: str, timeout_s: float) -> None:
+def _wait_stack(session, site: str, timeout_s: float, need: tuple[str, ...] = TRACKING) -> None:
     client = _client()
-    alive = client.live_services(session, site, wait_s=timeout_s, need=TRACKING)
-    missing = [s for s in TRACKING if s not in alive]
+    alive = client.live_services(session, site, wait_s=timeout_s, need=need)
+    missing = [s for s in need if s not in alive]
     if missing:
         raise client.ClientError(f"services not alive after {timeout_s:g} s: {', '.join(missing)}")
+
+
+def _print_warnings(scenario) -> None:
+    """The scenario's warnings (stale TLE elements), one line each, once."""
+    for w in scenario.warnings:
+        print(f"beamlock: warning: {w}", file=sys.stderr)
 
 
 def cmd_up(args) -> int:
@@ -59,15 +67,17 @@ def cmd_up(args) -> int:
     from shared.config import load_config
 
     scenario = load_scenario(args.scenario, args.seed)
-    site = load_config(args.config).site.name if args.config else scenario.config.site.name
-    services = HEADLESS if args.no_viewer else STACK
+    _print_warnings(scenario)
+    config = load_config(args.config) if args.config else scenario.config
+    site = config.site.name
+    services = tuple(s for s in (HEADLESS if args.no_viewer else STACK) if s != "sim" or config.needs_simulator)
     sup = _start_stack(args, endpoint, args.scenario, site, services)
     print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}; logs in {args.log_dir}/",
           file=sys.stderr)
     session = None
     try:
         session = client.connect(endpoint)
-        _wait_stack(session, site, 30.0)
+        _wait_stack(session, site, 30.0, tuple(s for s in TRACKING if s in services))
         print("beamlock: all services alive (beamlock status / beamlock echo 'beamlock/**' in another shell)",
               file=sys.stderr)
         if "viewer" in services:
@@ -108,9 +118,14 @@ def cmd_track(args) -> int:
     from shared.scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.seed)
+    _print_warnings(scenario)
+    if args.record_iq:  # the scenario's [agent] record_iq, overridden: the agent.start carries it
+        agent = dataclasses.replace(scenario.agent, record_iq=os.path.abspath(args.record_iq))
+        scenario = dataclasses.replace(scenario, agent=agent)
     endpoint = args.connect or DEFAULT_ENDPOINT
     host, port = parse_endpoint(endpoint)
     sup = None
+    services = tuple(s for s in HEADLESS if s != "sim" or scenario.config.needs_simulator)
     running = port_open(host, port)
     if running and args.speed is not None:
         raise client.ClientError(f"--speed paces the simulator of a stack that track starts itself; the stack at "
@@ -120,10 +135,10 @@ def cmd_track(args) -> int:
             raise client.ClientError(f"no router at {endpoint}")
         endpoint = f"tcp/127.0.0.1:{free_port()}"
         print(f"beamlock: no stack running; starting one on {endpoint}", file=sys.stderr)
-        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name, HEADLESS)
+        sup = _start_stack(args, endpoint, args.scenario, scenario.config.site.name, services)
     session = client.connect(endpoint)
     try:
-        _wait_stack(session, scenario.config.site.name, 30.0)
+        _wait_stack(session, scenario.config.site.name, 30.0, tuple(s for s in TRACKING if s in services))
         summary = client.run_track(session, scenario, args.policy, scenario.seed, show_status=not args.quiet,
                                    model=args.model)
     finally:
@@ -151,6 +166,48 @@ def cmd_viewer(args) -> int:
     print(f"beamlock: viewer of {endpoint} (site {args.site}); its address follows (`viewer on ...`)",
           file=sys.stderr)
     return viewer_main(argv)
+
+
+def cmd_rotctld(args) -> int:
+    """The mount behind Hamlib's rotctld protocol (beamlock/rotctld.py), until Ctrl-C."""
+    import logging
+
+    from beamlock.rotctld import BusMountLink, RotctlProtocol, serve
+    from services.bus import Bus
+    from services.runtime import new_id
+    from shared.keys import Keys
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s rotctld %(levelname)s %(message)s")
+    endpoint = args.connect or DEFAULT_ENDPOINT
+    host, port = parse_endpoint(endpoint)
+    if not port_open(host, port):
+        raise RuntimeError(f"no router at {endpoint}; start a stack with `beamlock up` or give --connect")
+    session = _client().connect(endpoint)
+    try:
+        bus = Bus(session, Keys(args.site), "rotctld", f"cli-{new_id()[:6]}")
+        link = BusMountLink(bus)
+        try:
+            server = serve(args.host, args.port, lambda: RotctlProtocol(link, args.allow_commands,
+                                                                        f"beamlock mount at {args.site}"))
+        except OSError as exc:
+            raise RuntimeError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+        mode = "commands allowed" if args.allow_commands else "read-only (--allow-commands to command it)"
+        print(f"beamlock rotctld: Hamlib rotctld protocol on {args.host}:{server.server_address[1]} for the mount "
+              f"of site {args.site} via {endpoint}, {mode}; e.g. `rotctl -m 2 -r {args.host}:"
+              f"{server.server_address[1]} p`", file=sys.stderr, flush=True)
+        thread = threading.Thread(target=server.serve_forever, name="rotctld-server", daemon=True)
+        thread.start()
+        try:
+            while thread.is_alive():
+                thread.join(0.5)
+        except KeyboardInterrupt:
+            pass
+        server.shutdown()
+        server.server_close()
+        link.close()
+    finally:
+        session.close()
+    return 0
 
 
 def cmd_status(args) -> int:
@@ -349,6 +406,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "(default: the shipped models/<policy>)")
     tr.add_argument("--quiet", "-q", action="store_true", help="no live status line")
     tr.add_argument("--speed", type=float, default=None)
+    tr.add_argument("--record-iq", default="", metavar="DIR",
+                    help="record every dwell's IQ as SigMF in DIR/<session>.sigmf-{data,meta}, on the SDR "
+                         "service's host (default: the scenario's [agent] record_iq)")
     tr.add_argument("--log-dir", default=str(logs_dir()), help="logs of a stack track starts")
     tr.set_defaults(fn=cmd_track, config=None)
 
@@ -405,6 +465,15 @@ def build_parser() -> argparse.ArgumentParser:
     ce = sub.add_parser("certs", help="a test CA and leaf certificates for a TLS router and its clients "
                                       "(docs/SECURITY.md); `beamlock certs --help` for the flags", add_help=False)
     ce.add_argument("rest", nargs=argparse.REMAINDER)  # main() hands `certs ...` to beamlock.certs whole
+
+    rc = sub.add_parser("rotctld", help="serve the mount to Gpredict, SatNOGS or rotctl over Hamlib's rotctld "
+                                        "protocol (`rotctl -m 2 -r HOST:4533 p`)")
+    common(rc)
+    rc.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 to expose it)")
+    rc.add_argument("--port", type=int, default=4533, help="TCP port (Hamlib's default 4533; 0: a free one)")
+    rc.add_argument("--allow-commands", action="store_true",
+                    help="let clients command the mount (P, S, K), through its safety checks; default read-only")
+    rc.set_defaults(fn=cmd_rotctld)
 
     st = sub.add_parser("status", help="which services are alive, where, since when")
     common(st)

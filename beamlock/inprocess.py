@@ -17,8 +17,9 @@ from agent_svc.session import Arrival, Ephemeris, Measurement, TrackingSession, 
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverPose
 from sdr_svc.estimator import SnrEstimator
+from sdr_svc.spectrum import LineReceiver
 from services.bus import InlineWorker
-from shared.messages import Command, MountGoto, MountState, Reply
+from shared.messages import Command, DwellRequest, MountGoto, MountState, Reply
 from shared.metrics import on_source_efficiency
 from shared.scenario import Scenario
 from shared.targets import make_track
@@ -34,16 +35,20 @@ class WorldMountDriver:
     def __init__(self, world: World):
         self.world = world
 
-    def goto(self, x_deg, y_deg, rate_x_deg_s, rate_y_deg_s) -> DriverPose:
-        p = self.world.goto(x_deg, y_deg, rate_x_deg_s, rate_y_deg_s)
-        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
+    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s) -> DriverPose:
+        p = self.world.goto(axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s)
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg, p.stopped)
 
     def stop(self) -> None:
         self.world.stop()
 
     def read(self) -> DriverPose:
         p = self.world.read()
-        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg)
+
+    def home(self) -> DriverPose | None:
+        p = self.world.home()
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg)
 
     def close(self) -> None:
         pass
@@ -55,12 +60,16 @@ class LocalTelescope:
     def __init__(self, world: World, scenario: Scenario):
         self.world = world
         self.cfg = scenario.config
-        self.ephem = make_track(scenario.target, scenario.config.site)
+        # What the tracker believes ([agent] ephemeris, else [target]); the World holds the truth.
+        self.ephem = make_track(scenario.ephemeris_target, scenario.config.site)
         self._states: list[MountState] = []
         self.mount = MountCore(WorldMountDriver(world), scenario.config, self._states.append,
                                motion=InlineWorker())
         r = scenario.config.receiver
         self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
+        # The hydrogen line's SNR instead of a carrier's, as the SDR service measures it (no FITS here).
+        self.line = LineReceiver(r, scenario.config.site) if r.mode == "hi" else None
+        self._pointing = DwellRequest(duration_s=1.0)  # the last goto and its arrival, as BusTelescope sends
         self.gains: list[float] = []  # the true beam gain of every scan and aim dwell (on-source efficiency)
 
     def _command(self, verb: str, msg) -> MountState:
@@ -76,6 +85,8 @@ class LocalTelescope:
 
     def goto(self, x_deg, y_deg) -> Arrival:
         st = self._command("goto", MountGoto(commander=COMMANDER, x_deg=x_deg, y_deg=y_deg, track=True))
+        self._pointing = DwellRequest(duration_s=1.0, commanded_x_deg=x_deg, commanded_y_deg=y_deg,
+                                      measured_x_deg=st.measured_x_deg, measured_y_deg=st.measured_y_deg)
         return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
 
     def stow(self) -> None:
@@ -83,7 +94,8 @@ class LocalTelescope:
 
     def dwell(self, duration_s, label) -> Measurement:
         block = self.world.iq(duration_s)
-        est = self.estimator(block.iq, block.carrier_bin)
+        est = (self.line(block.iq, block.t_start, block.t_end, block.sample_rate_hz, self._pointing) if self.line
+               else self.estimator(block.iq, block.carrier_bin))
         if label in ("scan", "aim"):
             self.gains.append(self.world.truth(0.5 * (block.t_start + block.t_end)).gain)
         return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end)

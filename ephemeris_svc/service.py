@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 from collections import OrderedDict
 
 import numpy as np
@@ -13,6 +14,8 @@ from shared.config import ConfigError, SiteConfig, build
 from shared.messages import Position, PositionQuery, Reply
 from shared.targets import TargetSpecError, TargetTrack, make_track
 
+log = logging.getLogger(__name__)
+
 
 class Ephemeris:
     """The network-free core: target spec + times -> positions (tracks cached by spec)."""
@@ -22,6 +25,8 @@ class Ephemeris:
         self._cache: OrderedDict[str, TargetTrack] = OrderedDict()
         self.cache_size = cache_size
         self.queries = 0
+        self.warnings: list[str] = []  # stale TLE elements, once per track: logged and in the state
+        self._warned: set[tuple] = set()  # (name, epoch) of the element sets warned about
 
     def track(self, spec: dict, site: SiteConfig) -> TargetTrack:
         key = json.dumps([spec, site.__dict__], sort_keys=True, default=str)
@@ -43,12 +48,23 @@ class Ephemeris:
         az, el = coords.enu_to_azel(enu)
         ra_dec = tr.ra_dec
         self.queries += 1
+        self._warn_once(tr, float(t.min()) if t.size else None)
         return Position(target=tr.name, times=t.tolist(),
                         ra_deg=[ra_dec[0]] * len(t) if ra_dec else None,
                         dec_deg=[ra_dec[1]] * len(t) if ra_dec else None,
                         az_deg=az.tolist(), el_deg=el.tolist(), x_deg=x.tolist(), y_deg=y.tolist(),
                         above_limit=(el >= site.elevation_limit_deg).tolist(),
                         el_limit_deg=site.elevation_limit_deg)
+
+    def _warn_once(self, tr: TargetTrack, t: float | None) -> None:
+        key = (tr.name, tr.tle_epoch)
+        if t is None or tr.tle_epoch is None or key in self._warned:
+            return
+        stale = tr.stale_warning(t)
+        if stale:
+            self._warned.add(key)
+            self.warnings = (self.warnings + [stale])[-8:]
+            log.warning("%s", stale)
 
 
 class EphemerisService:
@@ -63,7 +79,8 @@ class EphemerisService:
             return Reply(accepted=False, reason=str(exc))
 
     def state(self) -> dict:
-        return {"site": self.core.site.name, "queries": self.core.queries, "cached_targets": len(self.core._cache)}
+        return {"site": self.core.site.name, "queries": self.core.queries, "cached_targets": len(self.core._cache),
+                "warnings": list(self.core.warnings)}
 
     def close(self) -> None:
         pass

@@ -19,12 +19,13 @@ import time
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from mount_svc.drivers.base import DriverError, MountDriver
-from mount_svc.safety import Rejected, check_position, resolve_target, within_deadband
+from mount_svc.drivers.base import DriverError, DriverPose, LinkDown, MountDriver
+from mount_svc.safety import Rejected, check_axes, check_position, resolve_target, within_deadband
 from services.bus import InlineWorker, Worker
 from shared import coords
 from shared.config import Config
 from shared.messages import MountGoto, Command, MountState, Reply
+from shared.mount_geometry import geometry_of
 
 log = logging.getLogger(__name__)
 VERBS = ("goto", "stop", "stow", "home", "heartbeat")
@@ -35,8 +36,9 @@ NO_DRIVER = "driver not answering"
 class Snapshot:
     state: str = "IDLE"
     reason: str = "started"
-    commanded: tuple[float, float] = (0.0, 0.0)
+    commanded: tuple[float, float] = (0.0, 0.0)  # sky frame (X/Y)
     measured: tuple[float, float] = (0.0, 0.0)
+    axes: tuple[float, float] | None = None       # the last encoder reading, in the mount's own axes
     arrived: bool = True
     cmd_id: int = 0
     commander: str = ""
@@ -49,6 +51,7 @@ class MountCore:
         self.driver = driver
         self.mount = config.mount
         self.site = config.site
+        self.geometry = geometry_of(config.mount)
         self.publish = publish
         self.clock = clock
         self._lock = threading.RLock()
@@ -66,12 +69,25 @@ class MountCore:
         self._halt_unfinished: str | None = None  # a halt whose stop the driver did not take, to send again
         self._last_try = -1e9
         self._azel = (0.0, 90.0)
+        self._commanded_axes: tuple[float, float] | None = None  # where the last motion was sent (wrap choice)
         try:
             pose = driver.read()
-            self.snap = Snapshot(commanded=(pose.x_deg, pose.y_deg), measured=(pose.x_deg, pose.y_deg),
+            self.snap = Snapshot(commanded=self._sky(pose), measured=self._sky(pose), axes=self._axes(pose),
                                  hw_t=pose.t)
         except DriverError as exc:
             self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}")
+
+    def _sky(self, pose: DriverPose) -> tuple[float, float]:
+        x, y = self.geometry.to_sky(pose.axis1_deg, pose.axis2_deg)
+        return float(x), float(y)
+
+    @staticmethod
+    def _axes(pose: DriverPose) -> tuple[float, float]:
+        return pose.axis1_deg, pose.axis2_deg
+
+    def _reading(self, pose: DriverPose) -> dict:
+        """Snapshot changes of an encoder reading."""
+        return dict(measured=self._sky(pose), axes=self._axes(pose), hw_t=pose.t)
 
     # --- reporting -----------------------------------------------------------------
     def _measured_azel(self, xy: tuple[float, float]) -> tuple[float, float]:
@@ -87,7 +103,9 @@ class MountCore:
         return MountState(state=s.state, reason=s.reason, commanded_x_deg=s.commanded[0],
                           commanded_y_deg=s.commanded[1], measured_x_deg=s.measured[0],
                           measured_y_deg=s.measured[1], measured_az_deg=az, measured_el_deg=el,
-                          arrived=s.arrived, cmd_id=s.cmd_id, commander=s.commander, hw_t=s.hw_t)
+                          arrived=s.arrived, cmd_id=s.cmd_id, commander=s.commander, hw_t=s.hw_t,
+                          geometry=self.geometry.name, measured_axis1_deg=s.axes[0] if s.axes else None,
+                          measured_axis2_deg=s.axes[1] if s.axes else None)
 
     def _set(self, **changes) -> None:
         with self._lock:
@@ -119,8 +137,8 @@ class MountCore:
 
     def _goto(self, cmd: MountGoto, sender: str) -> Reply:
         x, y = resolve_target(cmd)
-        check_position(x, y, self.mount, self.site)
         with self._lock:
+            axes = check_position(x, y, self.geometry, self.site, near=self._commanded_axes or self.snap.axes)
             if self.snap.state == "FAULT":
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it")
             if self.tracking and sender != self.snap.commander:
@@ -138,37 +156,43 @@ class MountCore:
                 self._set(state=final, reason="within deadband", arrived=True, cmd_id=cmd_id, commander=sender)
                 return Reply(accepted=True, reason="within deadband", cmd_id=cmd_id)
             self._set(commanded=(x, y), commander=sender)
-            self._queue_motion(cmd_id, x, y, final, "goto")
+            self._queue_motion(cmd_id, axes, final, "goto")
         return Reply(accepted=True, cmd_id=cmd_id)
 
-    def _queue_motion(self, cmd_id: int, x: float, y: float, final: str, why: str) -> None:
+    def _queue_motion(self, cmd_id: int, axes: tuple[float, float], final: str, why: str) -> None:
         gen = self._generation
-        self.motion.submit(lambda: self._run_motion(gen, cmd_id, x, y, final, why))
+        self._commanded_axes = axes
+        self.motion.submit(lambda: self._run_motion(gen, cmd_id, axes, final, why))
 
-    def _run_motion(self, gen: int, cmd_id: int, x: float, y: float, final: str, why: str) -> None:
+    def _run_motion(self, gen: int, cmd_id: int, axes: tuple[float, float], final: str, why: str) -> None:
         with self._lock:
             if gen != self._generation:
                 return  # voided by a stop while queued
             self._in_motion = True
         self._set(state="SLEWING", reason=why, arrived=False, cmd_id=cmd_id)
         try:
-            pose = self.driver.goto(x, y, self.mount.rate_x_deg_s, self.mount.rate_y_deg_s)
+            if why == "home":
+                pose = self.driver.home() or self.driver.goto(*axes, *self.mount.axis_rates)
+            else:
+                pose = self.driver.goto(*axes, *self.mount.axis_rates)
         except DriverError as exc:
             with self._lock:
                 self._in_motion = False
                 self.tracking = False
-            self._set(state="FAULT", reason=str(exc), arrived=False)
+                self._commanded_axes = None
+            # A link that went down is asked again each second (and the mount leaves FAULT when it
+            # answers); a rotator that refused or faulted waits for a stop or home from a person.
+            reason = f"{NO_DRIVER}: {exc}" if isinstance(exc, LinkDown) else str(exc)
+            self._set(state="FAULT", reason=reason, arrived=False)
             return
         with self._lock:
             self._in_motion = False
             stale = gen != self._generation or pose.stopped
         if stale:
             self._set(state="IDLE", reason=self.snap.reason if gen != self._generation else "stopped",
-                      measured=(pose.x_deg, pose.y_deg), commanded=(pose.x_deg, pose.y_deg), arrived=False,
-                      hw_t=pose.t)
+                      commanded=self._sky(pose), arrived=False, **self._reading(pose))
         else:
-            self._set(state=final, reason=f"{why} arrived", measured=(pose.x_deg, pose.y_deg), arrived=True,
-                      hw_t=pose.t)
+            self._set(state=final, reason=f"{why} arrived", arrived=True, **self._reading(pose))
 
     def _stop(self, cmd: Command, sender: str, reason: str | None = None) -> Reply:
         self.halt(reason or f"stop from {sender}" + (f": {cmd.reason}" if cmd.reason else ""))
@@ -194,26 +218,30 @@ class MountCore:
         # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
         changes = dict(state="IDLE", reason=reason, commander="", arrived=False, cmd_id=next(self._ids))
         if pose is not None:
-            changes.update(measured=(pose.x_deg, pose.y_deg), commanded=(pose.x_deg, pose.y_deg), hw_t=pose.t)
+            changes.update(commanded=self._sky(pose), **self._reading(pose))
+        self._commanded_axes = None
         log.info("mount halted: %s", reason)
         self._set(**changes)
 
     def _stow(self, cmd: Command, sender: str) -> Reply:
-        return self._park(sender, (self.mount.stow_x_deg, self.mount.stow_y_deg), "STOWED", "stow")
+        return self._park(sender, self.mount.stow_axes, "STOWED", "stow")
 
     def _home(self, cmd: Command, sender: str) -> Reply:
-        # Zenith calibration: the sim's encoders are absolute, so homing is a drive to (0, 0).
+        # The driver's own homing finds the axes' zero (the sim runs the paper's zenith calibration);
+        # a driver whose hardware homes itself is driven to that zero instead (the zenith of an
+        # X-over-Y mount, north on the horizon for an Az/El one, where Hamlib rotators start).
         return self._park(sender, (0.0, 0.0), "IDLE", "home")
 
-    def _park(self, sender: str, xy: tuple[float, float], final: str, why: str) -> Reply:
-        check_position(*xy, self.mount, self.site, is_stow=True)
+    def _park(self, sender: str, axes: tuple[float, float], final: str, why: str) -> Reply:
+        check_axes(axes, self.geometry)
         self.halt(f"{why} from {sender}")
         if self.snap.state == "FAULT":
             raise Rejected(f"{why} failed: {self.snap.reason}")
         with self._lock:
             cmd_id = next(self._ids)
-            self._set(commanded=xy)
-            self._queue_motion(cmd_id, xy[0], xy[1], final, why)
+            x, y = self.geometry.to_sky(*axes)
+            self._set(commanded=(float(x), float(y)))
+            self._queue_motion(cmd_id, axes, final, why)
         return Reply(accepted=True, cmd_id=cmd_id)
 
     def _heartbeat(self, cmd: Command, sender: str) -> Reply:
@@ -245,8 +273,7 @@ class MountCore:
             pose = self.driver.read()
         except DriverError:
             return
-        self._set(state="IDLE", reason="driver connected", commanded=(pose.x_deg, pose.y_deg),
-                  measured=(pose.x_deg, pose.y_deg), hw_t=pose.t)
+        self._set(state="IDLE", reason="driver connected", commanded=self._sky(pose), **self._reading(pose))
 
     def commander_gone(self, who: str) -> None:
         if self.tracking and who == self.snap.commander:

@@ -1,4 +1,4 @@
-"""What the mount refuses to do: soft limits per axis and the elevation mask.
+"""What the mount refuses to do: directions its axes cannot take and the elevation mask.
 
 Pure functions of the configuration, so they are tested without a network;
 a rejected command never reaches the driver.
@@ -9,8 +9,9 @@ from __future__ import annotations
 import math
 
 from shared import coords
-from shared.config import MountConfig, SiteConfig
+from shared.config import SiteConfig
 from shared.messages import MountGoto
+from shared.mount_geometry import AxisPair, Geometry, OutOfReach
 
 
 class Rejected(ValueError):
@@ -24,18 +25,38 @@ def resolve_target(cmd: MountGoto) -> tuple[float, float]:
     return tuple(float(v) for v in coords.azel_to_xy(cmd.az_deg, cmd.el_deg))  # type: ignore[return-value]
 
 
-def check_position(x: float, y: float, mount: MountConfig, site: SiteConfig, *, is_stow: bool = False) -> None:
-    """Raise Rejected with the reason if X/Y is not a position the dish may go to."""
+def check_position(x: float, y: float, geometry: Geometry, site: SiteConfig, *, near: AxisPair | None = None,
+                   is_stow: bool = False) -> AxisPair:
+    """The axis angles that point at X/Y, or Rejected with the reason the dish may not go there."""
     if not (math.isfinite(x) and math.isfinite(y)):
         raise Rejected(f"position ({x}, {y}) is not finite")
-    if not mount.x_min_deg <= x <= mount.x_max_deg:
-        raise Rejected(f"x = {x:.4f} deg is outside the soft limits [{mount.x_min_deg}, {mount.x_max_deg}]")
-    if not mount.y_min_deg <= y <= mount.y_max_deg:
-        raise Rejected(f"y = {y:.4f} deg is outside the soft limits [{mount.y_min_deg}, {mount.y_max_deg}]")
+    try:
+        axes = geometry.to_axes(x, y, near)
+    except OutOfReach as exc:
+        raise Rejected(str(exc)) from None
     el = coords.elevation_of_xy(x, y)
     if not is_stow and el < site.elevation_limit_deg:
         raise Rejected(f"elevation {el:.3f} deg of ({x:.4f}, {y:.4f}) is below the limit "
                        f"{site.elevation_limit_deg} deg")
+    return axes
+
+
+def check_axes(axes: AxisPair, geometry: Geometry) -> AxisPair:
+    """Axis angles given directly (a stow position): refused where the axes may not go."""
+    a, b = axes
+    if not (math.isfinite(a) and math.isfinite(b)):
+        raise Rejected(f"axes ({a}, {b}) are not finite")
+    x, y = geometry.to_sky(a, b)
+    try:
+        # The keyhole guards tracking through the zenith; a stow may park there.
+        if geometry.name == "azel":
+            if not (geometry.az_min_deg <= a <= geometry.az_max_deg and geometry.el_min_deg <= b <= geometry.el_max_deg):
+                raise OutOfReach(f"stow ({a}, {b}) is outside the axis limits")
+        else:
+            geometry.to_axes(float(x), float(y))
+    except OutOfReach as exc:
+        raise Rejected(str(exc)) from None
+    return a, b
 
 
 def within_deadband(x: float, y: float, cx: float, cy: float, deadband_deg: float) -> bool:

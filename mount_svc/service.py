@@ -15,7 +15,7 @@ class MountService:
     def __init__(self, rt: ServiceRuntime, config):
         self.rt = rt
         k = rt.keys
-        self.driver = make_driver(config.mount.driver, rt)
+        self.driver = make_driver(config.mount, rt)
         self.core = MountCore(self.driver, config, lambda m: rt.bus.publish(k.tm("mount", "state"), m,
                                                                               t=m.hw_t or None))
         rt.bus.serve(k.cmd_all("mount"), self._on_command, rt.worker)

@@ -27,11 +27,12 @@ class ClientError(RuntimeError):
 
 
 def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id: str, model: str = "",
-                preempt: bool = False) -> str:
+                preempt: bool = False, record_iq: str = "") -> str:
     """Ask the agent to start the session; returns the agent's id (whose answers alone are trusted
-    about this session).  Raises ClientError with the agent's reason when it refuses."""
+    about this session).  Raises ClientError with the agent's reason when it refuses.  record_iq: a
+    directory on the SDR's host for the session's IQ (SigMF), else the scenario's [agent] record_iq."""
     msg = AgentStart(scenario=scenario.to_dict(), policy=policy, seed=seed, session_id=session_id, model=model,
-                     preempt=preempt)
+                     preempt=preempt, record_iq=record_iq)
     try:
         answers = bus.answers(bus.keys.cmd("agent", "start"), msg, timeout=START_TIMEOUT_S)
     except BusError as exc:

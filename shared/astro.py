@@ -19,13 +19,20 @@ if TYPE_CHECKING:  # annotations only; the real imports are lazy
     from astropy.time import Time
 
 __all__ = [
+    "BODIES",
     "CATALOGUE",
     "CatalogueSource",
+    "TleSet",
     "UnknownSourceError",
+    "body_to_azel",
+    "check_tle",
     "configure_offline",
+    "lookup_body",
     "lookup_source",
+    "parse_tle_text",
     "radec_to_azel",
     "rise_time",
+    "tle_epoch_unix",
     "tle_to_azel",
 ]
 
@@ -177,6 +184,84 @@ def _tle_checksum(line: str) -> int:
     return sum(int(c) if c.isdigit() else (c == "-") for c in line[:68]) % 10
 
 
+def check_tle(line1: str, line2: str) -> tuple[str, str]:
+    """The two lines without trailing blanks, if they are a well-formed element set; else ValueError
+    naming the problem (length and line number, checksum, lines of two satellites)."""
+    line1, line2 = line1.rstrip(), line2.rstrip()
+    for i, line in ((1, line1), (2, line2)):
+        if len(line) != 69 or not line.startswith(f"{i} "):
+            raise ValueError(f"malformed TLE line {i} (want 69 characters "
+                             f"starting '{i} '): {line[:80]!r}")
+        if not line[68].isdigit() or int(line[68]) != _tle_checksum(line):
+            raise ValueError(f"TLE line {i} checksum mismatch: last digit "
+                             f"{line[68]!r}, computed {_tle_checksum(line)}")
+    if line1[2:7] != line2[2:7]:
+        raise ValueError(f"TLE lines are for different satellites: "
+                         f"{line1[2:7]!r} vs {line2[2:7]!r}")
+    tle_epoch_unix(line1)
+    return line1, line2
+
+
+def tle_epoch_unix(line1: str) -> float:
+    """The element set's epoch (line 1, columns 19-32: two-digit year, day of year with fraction)."""
+    import datetime as dt
+
+    try:
+        yy, day = int(line1[18:20]), float(line1[20:32])
+    except ValueError:
+        raise ValueError(f"TLE line 1: epoch {line1[18:32]!r} is not YYDDD.DDDDDDDD") from None
+    if not 1.0 <= day < 367.0:
+        raise ValueError(f"TLE line 1: epoch day {day} is not a day of the year")
+    year = 2000 + yy if yy < 57 else 1900 + yy  # the format's own rule: 57-99 are 1957-1999
+    start = dt.datetime(year, 1, 1, tzinfo=dt.timezone.utc).timestamp()
+    return start + (day - 1.0) * 86400.0
+
+
+@dataclass(frozen=True)
+class TleSet:
+    name: str    # the name line ("" in the 2-line format)
+    line1: str
+    line2: str
+    line_no: int  # where the set starts in its file (1-based)
+
+    @property
+    def norad_id(self) -> str:
+        return self.line1[2:7].strip()
+
+
+def parse_tle_text(text: str, source: str = "TLE text") -> list[TleSet]:
+    """Every element set in a TLE file: the 3-line format (a name line, then lines 1 and 2; a leading
+    "0 " on the name, as Space-Track writes it, is dropped) or the 2-line one, mixed or not.  Blank
+    lines and lines starting with '#' are skipped.  Anything else, or a set that fails
+    :func:`check_tle`, is a ValueError naming `source` and the line number."""
+    lines = [(i + 1, ln.rstrip()) for i, ln in enumerate(text.splitlines())]
+    lines = [(i, ln) for i, ln in lines if ln.strip() and not ln.lstrip().startswith("#")]
+    sets, k = [], 0
+    while k < len(lines):
+        no, ln = lines[k]
+        name = ""
+        if not ln.startswith("1 "):
+            if ln.startswith("2 "):
+                raise ValueError(f"{source}:{no}: TLE line 2 without its line 1")
+            name = ln[2:].strip() if ln.startswith("0 ") else ln.strip()
+            k += 1
+            if k >= len(lines):
+                raise ValueError(f"{source}:{no}: {name[:40]!r} is not followed by TLE lines 1 and 2")
+        if k + 1 >= len(lines) or not lines[k][1].startswith("1 ") or not lines[k + 1][1].startswith("2 "):
+            at, what = lines[min(k, len(lines) - 1)]
+            raise ValueError(f"{source}:{at}: expected TLE lines 1 and 2"
+                             + (f" after the name {name[:40]!r}" if name else "") + f", got {what[:40]!r}")
+        try:
+            l1, l2 = check_tle(lines[k][1], lines[k + 1][1])
+        except ValueError as exc:
+            raise ValueError(f"{source}:{lines[k][0]}: {exc}") from None
+        sets.append(TleSet(name, l1, l2, no))
+        k += 2
+    if not sets:
+        raise ValueError(f"{source}: no element sets in it")
+    return sets
+
+
 def tle_to_azel(line1: str, line2: str, unix_times,
                 lat_deg: float, lon_deg: float, height_m: float
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -186,17 +271,7 @@ def tle_to_azel(line1: str, line2: str, unix_times,
     from astropy.coordinates import ITRS, TEME, CartesianRepresentation
     from sgp4.api import SGP4_ERRORS, Satrec
 
-    line1, line2 = line1.rstrip(), line2.rstrip()
-    for i, line in ((1, line1), (2, line2)):
-        if len(line) != 69 or not line.startswith(f"{i} "):
-            raise ValueError(f"malformed TLE line {i} (want 69 characters "
-                             f"starting '{i} '): {line!r}")
-        if not line[68].isdigit() or int(line[68]) != _tle_checksum(line):
-            raise ValueError(f"TLE line {i} checksum mismatch: last digit "
-                             f"{line[68]!r}, computed {_tle_checksum(line)}")
-    if line1[2:7] != line2[2:7]:
-        raise ValueError(f"TLE lines are for different satellites: "
-                         f"{line1[2:7]!r} vs {line2[2:7]!r}")
+    line1, line2 = check_tle(line1, line2)
     try:
         sat = Satrec.twoline2rv(line1, line2)
     except Exception as exc:  # sgp4 raises ValueError/IndexError on bad fields
@@ -215,6 +290,35 @@ def tle_to_azel(line1: str, line2: str, unix_times,
     # aberration), which is what a near-Earth object needs.
     itrs = teme.transform_to(ITRS(obstime=t))
     aa = itrs.transform_to(_altaz(t, _location(lat_deg, lon_deg, height_m)))
+    return aa.az.deg, aa.alt.deg
+
+
+# --------------------------------------------------------------------------
+# The Sun, the Moon and the planets
+
+BODIES = ("sun", "moon", "mercury", "venus", "mars", "jupiter", "saturn", "uranus", "neptune")
+
+
+def lookup_body(name: str) -> str:
+    """A solar-system body's name as astropy knows it (case and spaces ignored), else ValueError."""
+    key = _key(str(name))
+    if key not in BODIES:
+        raise UnknownSourceError(f"unknown body {name!r}; known: {', '.join(BODIES)}")
+    return key
+
+
+def body_to_azel(name: str, unix_times, lat_deg: float, lon_deg: float, height_m: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Topocentric Az/El (deg) of the Sun, the Moon or a planet, from astropy's built-in ephemeris
+    (ERFA's analytic series: no kernel to download).  The position is computed for the site itself,
+    so the Moon's parallax (up to ~1 deg) is in it."""
+    from astropy.coordinates import get_body
+
+    t = _times(unix_times)
+    loc = _location(lat_deg, lon_deg, height_m)
+    # ephemeris= rather than the solar_system_ephemeris setting: that is global state, and a
+    # service answers queries on several threads.
+    aa = get_body(lookup_body(name), t, location=loc, ephemeris="builtin").transform_to(_altaz(t, loc))
     return aa.az.deg, aa.alt.deg
 
 

@@ -17,10 +17,11 @@ AGENT_PHASES = ("IDLE", "PARKED", "ACQUIRE", "TRACK", "DONE", "STOPPED", "ERROR"
 AGENT_ENDED = ("DONE", "STOPPED", "ERROR")  # a session in one of these phases is over
 
 # Limits other than the schema's defaults (256 characters a string, 16 KiB a map, 1024 items a list;
-# shared/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 8 KiB
-# (a shipped scenario is 1.4 KB); a reason may quote such input (a repr can be 4 times longer), so it
-# holds 64 KiB; the texts that quote a reason hold one more note; a state holds a service's last status.
-INPUT_MAP_BYTES = 8 * 1024
+# shared/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 16 KiB
+# (a shipped scenario is 2 to 3 KB, with every [mount], [receiver] and [sim] key); a reason may quote
+# such input (a repr can be 4 times longer), so it holds 64 KiB; the texts that quote a reason hold one
+# more note; a state holds a service's last status.
+INPUT_MAP_BYTES = 16 * 1024
 REASON_LEN = 64 * 1024
 QUOTING_LEN = REASON_LEN + 4096  # mount.state's reason (a halt, a driver's error) and agent.status's message
 PATH_LEN = 4096  # PATH_MAX: a file or directory on the agent's host
@@ -100,6 +101,10 @@ class MountState(Message):
     cmd_id: int = spec(0, None)
     commander: str = spec(max_len=MAX_SRC_LEN)
     hw_t: float = spec(doc="hardware time of the reading")
+    geometry: str = spec(choices=("xy", "azel"), default="xy", doc="the axes the mount turns")
+    measured_axis1_deg: float | None = spec(-2 * ANGLE, 2 * ANGLE, default=None,
+                                            doc="the encoders in the mount's own axes: X, or Az with its wrap")
+    measured_axis2_deg: float | None = spec(-2 * ANGLE, 2 * ANGLE, default=None)
 
 
 # --- SDR -----------------------------------------------------------------------------
@@ -109,6 +114,22 @@ class DwellRequest(Message):
     duration_s: float = spec(1e-3, 3600.0)
     dwell_id: int = spec(0, None, default=0)
     label: str = spec(default="", doc="what the dwell is for: scan, aim, park")
+    # Where the dish was sent and where its encoders say it arrived (mount X/Y, the sky frame):
+    # a recording annotates each dwell with them, and a spectrum needs the direction for LSRK.
+    commanded_x_deg: float | None = spec(-ANGLE, ANGLE, default=None)
+    commanded_y_deg: float | None = spec(-ANGLE, ANGLE, default=None)
+    measured_x_deg: float | None = spec(-ANGLE, ANGLE, default=None)
+    measured_y_deg: float | None = spec(-ANGLE, ANGLE, default=None)
+
+
+@message("sdr.record")
+class IqRecord(Message):
+    """Record every dwell's IQ of a session as SigMF: <directory>/<session_id>.sigmf-data and -meta,
+    written by the SDR service on its own host."""
+
+    directory: str = spec(max_len=PATH_LEN)
+    session_id: str = spec(max_len=MAX_SRC_LEN, doc="names the files: letters, digits, '_', '.', '-'")
+    check_only: bool = spec(default=False, doc="only check that the recording could start (a start's checks)")
 
 
 @message("sdr.snr")
@@ -161,10 +182,12 @@ class Position(Message):
 
 @message("sim.hw_goto")
 class HwGoto(Message):
-    x_deg: float = spec(-ANGLE, ANGLE)
-    y_deg: float = spec(-ANGLE, ANGLE)
-    rate_x_deg_s: float = spec(1e-6, 100.0)
-    rate_y_deg_s: float = spec(1e-6, 100.0)
+    """Drive the simulated mount's axes: X/Y, or Az/El on an Az/El mount (shared/mount_geometry.py)."""
+
+    axis1_deg: float = spec(-2 * ANGLE, 2 * ANGLE)
+    axis2_deg: float = spec(-2 * ANGLE, 2 * ANGLE)
+    rate1_deg_s: float = spec(1e-6, 100.0)
+    rate2_deg_s: float = spec(1e-6, 100.0)
 
 
 @message("sim.hw_pose")
@@ -172,8 +195,8 @@ class HwPose(Message):
     """Encoder reading after a motion (or on a read)."""
 
     t: float
-    x_enc_deg: float
-    y_enc_deg: float
+    axis1_enc_deg: float
+    axis2_enc_deg: float
     moving: bool
     t_start: float = spec(default=0.0)
     stopped: bool = spec(default=False, doc="the motion was cut short by a stop")
@@ -232,6 +255,8 @@ class AgentStart(Message):
     session_id: str = spec(default="", max_len=MAX_SRC_LEN)
     model: str = spec(default="", max_len=PATH_LEN, doc="learned policies: a model file or registry:NAME; default models/<policy>")
     preempt: bool = spec(default=False, doc="stop a running session first (else a running session refuses this start)")
+    record_iq: str = spec(default="", max_len=PATH_LEN,
+                          doc="a directory on the SDR's host for the session's IQ as SigMF; default: the scenario's [agent] record_iq")
 
 
 @message("agent.model")

@@ -5,7 +5,11 @@
     [site] [mount] [receiver] [sim]   as in shared/config.py
     [target]    a target spec (shared/targets.py); a random walk gets t0, duration and
                 seed from the scenario unless it sets them
-    [agent]     what the tracker knows and how it starts (AgentConfig)
+    [agent]     what the tracker knows and how it starts (AgentConfig); its `ephemeris`, a target
+                spec, is what the tracker's ephemeris says when it differs from the truth [target]
+
+A `tle` spec may name a `file` (relative to the scenario file): load_scenario reads it and puts the
+set's line1/line2 in the spec, so the scenario that travels to other machines is self-contained.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from typing import Any
 
 from shared.config import Config, ConfigError, SimConfig, build, load_config, read_toml, to_dict
 from shared.schema import spec
-from shared.targets import TargetSpecError, make_track
+from shared.targets import TargetSpecError, make_track, tle_from_sets
 
 
 @dataclass(frozen=True)
@@ -31,6 +35,11 @@ class AgentConfig:
     max_step_deg: float = spec(0.0, 10.0, default=1.0, doc="largest aim displacement per step and axis")
     park_dwell_s: float = spec(1.0, 3600.0, default=60.0, doc="dwell while waiting for the target to rise")
     acquire_steps: int = spec(0, 1000, default=3, doc="steps after rise counted as acquisition")
+    record_iq: str = spec(default="", max_len=4096,
+                          doc="a directory on the SDR's host: every dwell's IQ as SigMF, <dir>/<session>.sigmf-*")
+    ephemeris: dict = spec(default={}, max_bytes=4096,
+                           doc="the tracker's ephemeris, a target spec, when it differs from [target] (the truth)"
+                               " - a stale TLE, say; empty: the tracker's ephemeris is [target]")
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,8 @@ class Scenario:
     t_start: float = 0.0
     t_end: float = 0.0
     source: str = ""
+    # One line each, for the user (stale TLE elements); recomputed on every load, so not compared.
+    warnings: tuple[str, ...] = field(default=(), compare=False)
 
     @property
     def name(self) -> str:
@@ -65,6 +76,11 @@ class Scenario:
     @property
     def sim(self) -> SimConfig:
         return self.config.sim
+
+    @property
+    def ephemeris_target(self) -> dict:
+        """The target spec the tracker's ephemeris is computed from: [agent] ephemeris, else [target]."""
+        return dict(self.agent.ephemeris) if self.agent.ephemeris else dict(self.target)
 
     def with_seed(self, seed: int | None) -> "Scenario":
         if seed is None:
@@ -79,7 +95,10 @@ class Scenario:
         """A plain map (msgpack- and TOML-friendly) that from_dict reads back identically."""
         meta = to_dict(self.meta)
         meta["start"], meta["end"] = _iso(self.t_start), _iso(self.t_end)
-        out = {"scenario": meta, "target": dict(self.target), "agent": to_dict(self.agent)}
+        agent = to_dict(self.agent)
+        if not agent["ephemeris"]:
+            del agent["ephemeris"]  # the default: left out, so the map is what it was before the key existed
+        out = {"scenario": meta, "target": dict(self.target), "agent": agent}
         out.update(to_dict(self.config))
         return out
 
@@ -123,22 +142,65 @@ def from_dict(raw: dict, source: str = "") -> Scenario:
     target = dict(target)
     if not target:
         raise ConfigError("[target] is missing: say what to track (see docs/SCENARIOS.md)")
+    warnings = []
+    target = _checked_target(target, "[target]", meta, t0, t1, config, warnings)
+    if agent.ephemeris:
+        agent = dataclasses.replace(agent, ephemeris=_checked_target(
+            dict(agent.ephemeris), "[agent] ephemeris", meta, t0, t1, config, warnings))
+    return Scenario(meta=meta, config=config, target=target, agent=agent, t_start=t0, t_end=t1,
+                    source=source, warnings=tuple(warnings))
+
+
+def _checked_target(target: dict, where: str, meta: ScenarioMeta, t0: float, t1: float, config: Config,
+                    warnings: list[str]) -> dict:
     if target.get("kind") == "random_walk":
         target.setdefault("t0", t0)
         target.setdefault("duration_s", t1 - t0)
         target.setdefault("seed", meta.seed)
     try:
-        make_track(target, config.site)  # validates the spec (sky sources build lazily)
+        track = make_track(target, config.site)  # validates the spec (sky sources build lazily)
     except TargetSpecError as exc:
-        raise ConfigError(f"[target] {exc}") from None
-    return Scenario(meta=meta, config=config, target=target, agent=agent, t_start=t0, t_end=t1,
-                    source=source)
+        raise ConfigError(f"{where} {exc}") from None
+    stale = track.stale_warning(t0)
+    if stale:
+        warnings.append(f"{where}: {stale}")
+    return target
+
+
+def resolve_target_files(spec: Any, base_dir: str | Path, where: str = "[target]") -> Any:
+    """A `tle` spec naming a `file` (relative to base_dir) with the set's line1/line2 put in and the
+    file left out; any other spec unchanged.  ConfigError (one line) for a missing or bad file."""
+    if not isinstance(spec, dict) or spec.get("kind") != "tle" or "file" not in spec:
+        return spec
+    from shared.astro import parse_tle_text
+
+    name = spec["file"]
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f"{where} 'file' must be a file name, got {name!r}")
+    path = Path(base_dir) / name
+    try:
+        text = path.read_text(errors="replace")
+    except FileNotFoundError:
+        raise ConfigError(f"{where} no such TLE file: {path}") from None
+    except OSError as exc:
+        raise ConfigError(f"{where} cannot read the TLE file {path}: {exc.strerror or exc}") from None
+    try:
+        return tle_from_sets(spec, parse_tle_text(text, str(path)), str(path))
+    except (TargetSpecError, ValueError) as exc:
+        raise ConfigError(f"{where} {exc}") from None
 
 
 def load_scenario(path: str | Path, seed: int | None = None) -> Scenario:
     p = Path(path)
     try:
-        scenario = from_dict(read_toml(p), source=str(p))
+        raw = read_toml(p)
+        # TLE files are named relative to the scenario file, and read here, where that file is.
+        if isinstance(raw.get("target"), dict):
+            raw["target"] = resolve_target_files(raw["target"], p.parent)
+        if isinstance(raw.get("agent"), dict) and isinstance(raw["agent"].get("ephemeris"), dict):
+            raw["agent"]["ephemeris"] = resolve_target_files(raw["agent"]["ephemeris"], p.parent,
+                                                             "[agent] ephemeris")
+        scenario = from_dict(raw, source=str(p))
     except ConfigError as exc:
         msg = str(exc)
         raise ConfigError(msg if msg.startswith(str(p)) else f"{p}: {msg}") from None

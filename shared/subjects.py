@@ -35,7 +35,7 @@ from typing import Iterable
 
 from shared import keys as keymod
 from shared.messages import (AgentModel, AgentStart, AgentStatus, AgentStep, Command, DwellRequest, HwEmpty,
-                             HwGoto, HwIq, HwIqRequest, HwPose, ModelBlob, ModelList, ModelQuery, MountGoto,
+                             HwGoto, HwIq, HwIqRequest, HwPose, IqRecord, ModelBlob, ModelList, ModelQuery, MountGoto,
                              MountState, Position, PositionQuery, Reply, ServiceState, SimLoad, SnrMeasurement,
                              TrainingProgress, Truth, TruthQuery)
 from shared.schema import MESSAGES, Message, SchemaError
@@ -255,7 +255,8 @@ SUBJECTS: tuple[Subject, ...] = (
                     "to time the round trip)",
             rate="1 Hz wall clock, during a session"),
     Subject("mount/tm/state", "telemetry", qos=TELEMETRY, payload=(MountState,), owner="mount",
-            used_by="agent (waits on arrivals by `cmd_id`); viewer (the dish pose and readouts); "
+            used_by="agent (waits on arrivals by `cmd_id`); viewer (the dish pose and readouts); sim with "
+                    "`dish = \"telemetry\"` (where a real dish points); `beamlock rotctld` (`p`); "
                     "`beamlock echo`",
             rate="on change: once at start, then at every change. An accepted goto gives 3 (the new "
                  "commanded position, `SLEWING`, arrival), a goto within the deadband 1, a stop 1, a stow or "
@@ -269,9 +270,23 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per dwell: 4 per step; 1 per acquisition (label `aim`); 1 per park dwell (60 s of sim "
                  "time) while parked"),
     Subject("sdr/cmd/reset", payload=(Command,), payload_optional=True, replies=(Reply,), **_SDR_CMD,
-            answer_note=" (`reason` = `noise floor reset`). It clears the averaged noise floor",
+            answer_note=" (`reason` = `noise floor reset`). It clears the averaged noise floor, ends an IQ "
+                        "recording and rewinds a `sigmf` playback to its first dwell",
             used_by="agent (`prepare_stack`, before each session)",
             rate="per session"),
+    Subject("sdr/cmd/record", payload=(IqRecord,), replies=(Reply,), **_SDR_CMD,
+            answer_note=" (`data.meta`, `data.data`: the files). From then on every dwell's IQ is appended "
+                        "to `<directory>/<session_id>.sigmf-data` and annotated in its `.sigmf-meta` "
+                        "(docs/OPERATIONS.md). `check_only`: the checks alone, nothing opened. Rejected for "
+                        "a directory that cannot take the recording (not a directory, not writable, the "
+                        "session's files already there)",
+            used_by="agent (a session with `record_iq`: the check before the start, then the start)",
+            rate="per recorded session: 2"),
+    Subject("sdr/cmd/record_stop", payload=(Command,), payload_optional=True, replies=(Reply,), **_SDR_CMD,
+            answer_note=" (`reason` says which recording ended, or that none was running). `reset` ends a "
+                        "recording too",
+            used_by="agent (when a recorded session ends)",
+            rate="per recorded session"),
     Subject("sdr/tm/snr", "telemetry", qos=TELEMETRY, payload=(SnrMeasurement,), owner="sdr",
             payload_note=" (the same message as the dwell's answer)",
             used_by="nothing in the code; `beamlock echo`",
@@ -290,7 +305,7 @@ SUBJECTS: tuple[Subject, ...] = (
     # --- simulator ---
     Subject("sim/cmd/load", "command", payload=(SimLoad,), replies=(Reply,), owner="sim",
             answer_note=" (`data.t`: the sim clock after loading; rejected: `scenario rejected: <why>`)",
-            used_by="agent (`prepare_stack`, before each session, when the mount's driver is `sim`)",
+            used_by="agent (`prepare_stack`, before each session, when the mount's driver is `sim` or the scenario has `dish = \"telemetry\"`)",
             rate="per session"),
     Subject("sim/query/truth", "query", payload=(TruthQuery,), replies=(Truth,), owner="sim",
             used_by="agent (`BusTelescope.truth`; after one unanswered query, no more in that session)",
@@ -301,6 +316,10 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per move that leaves the deadband"),
     Subject("sim/hw/mount/stop", "command", payload_optional=True, replies=(HwEmpty,), **_SIM_HW,
             rate="per mount halt (stop, stow, home, watchdog)"),
+    Subject("sim/hw/mount/home", "command", payload_optional=True, replies=(HwPose,),
+            owner="sim (on its motion worker)", used_by="mount `sim` driver",
+            answer_note=" when the zenith calibration ends (sim_svc/homing.py)",
+            rate="per mount home"),
     Subject("sim/hw/mount/read", "query", payload_optional=True, replies=(HwPose,), **_SIM_HW,
             rate="at mount start-up; once a second while the mount is in a start-up FAULT; on a halt when "
                  "nothing is moving"),

@@ -7,7 +7,9 @@ message or sit in a scenario file:
     {"kind": "catalog", "name": "M33"}
     {"kind": "radec", "ra_deg": 23.458, "dec_deg": 30.66, "name": "my source"}
     {"kind": "fixed", "az_deg": 125.0, "el_deg": 63.0}         (or x_deg / y_deg)
-    {"kind": "tle", "name": "THAICOM 4", "line1": "...", "line2": "..."}
+    {"kind": "tle", "name": "THAICOM 4", "line1": "...", "line2": "...", "max_age_days": 14}
+    {"kind": "tle", "file": "geo.tle", "name": "THAICOM 4"}    (only where a file is loaded: see below)
+    {"kind": "body", "name": "moon"}                            (the Sun, the Moon, the planets)
     {"kind": "random_walk", "x0_deg": 10, "y0_deg": 20, "sigma_v_deg_s": 0.01,
      "tau_s": 600, "max_speed_deg_s": 0.05, "seed": 1, "t0": <unix>, "duration_s": 14400}
 
@@ -15,6 +17,11 @@ Sky sources are computed with astropy on a grid and interpolated (vectorised
 transforms cost ~74 us a time, a scalar one ~4 ms); the random walk is a
 per-axis Ornstein-Uhlenbeck velocity integrated on a 1 s grid from its seed,
 so anyone holding the spec computes the same path.
+
+Specs travel in messages to services on other machines, so a spec naming a TLE
+file is resolved into its line1/line2 where the scenario or target list is loaded
+(shared/scenario.py `resolve_target_files`, relative to that file); make_track
+refuses a spec that still names a file.
 """
 
 from __future__ import annotations
@@ -27,7 +34,8 @@ import numpy as np
 from shared import coords
 from shared.config import SiteConfig
 
-TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "random_walk")
+TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "body", "random_walk")
+DEFAULT_TLE_MAX_AGE_DAYS = 14.0  # older elements than this at the time of use give a warning
 GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
 # One request may ask for a span of times this long at most: the grid costs ~44 us a point, and a
 # hostile or mistaken query over years would tie up the service (and its memory) for minutes.
@@ -56,7 +64,8 @@ _ALLOWED = {
     "catalog": {"name"},
     "radec": {"ra_deg", "dec_deg", "name"},
     "fixed": {"az_deg", "el_deg", "x_deg", "y_deg", "name"},
-    "tle": {"line1", "line2", "name"},
+    "tle": {"line1", "line2", "name", "max_age_days", "file"},
+    "body": {"name"},
     "random_walk": {"x0_deg", "y0_deg", "sigma_v_deg_s", "tau_s", "max_speed_deg_s", "seed", "t0",
                     "duration_s", "bound_deg", "name"},
 }
@@ -74,6 +83,19 @@ class TargetTrack:
     _fixed_enu: np.ndarray | None = None
     ra_dec: tuple[float, float] | None = None
     _grid_builder: object = None
+    tle_epoch: float | None = None     # unix time of a TLE's epoch
+    max_age_days: float | None = None  # a TLE's elements are stale past this age
+
+    def stale_warning(self, t: float) -> str | None:
+        """One line when a TLE's elements are more than max_age_days from time t, else None."""
+        if self.tle_epoch is None or self.max_age_days is None:
+            return None
+        age = (t - self.tle_epoch) / 86400.0
+        if abs(age) <= self.max_age_days:
+            return None
+        when = "old" if age > 0 else "ahead of the time they are used"
+        return (f"TLE {self.name!r}: elements of {_day(self.tle_epoch)} are {abs(age):.1f} days {when} at "
+                f"{_day(t)} (max_age_days {self.max_age_days:g}); expect pointing errors, get newer elements")
 
     def enu(self, times) -> np.ndarray:
         t = np.atleast_1d(np.asarray(times, dtype=float))
@@ -124,6 +146,33 @@ class TargetTrack:
     def xy_at(self, t: float) -> tuple[float, float]:
         x, y = self.xy([t])
         return float(x[0]), float(y[0])
+
+
+def _day(t: float) -> str:
+    import datetime as dt
+
+    return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+
+
+def tle_from_sets(spec: dict, sets, source: str) -> dict:
+    """A `tle` spec naming `file` made self-contained: the set whose name (case and spaces ignored) or
+    NORAD number is spec["name"], as line1/line2, the newest if the file has several; `sets` are the
+    file's (shared.astro.parse_tle_text).  TargetSpecError lists some of the names the file has."""
+    want = spec.get("name")
+    if not isinstance(want, str) or not want.strip():
+        raise TargetSpecError(f"target 'tle': 'file' needs a 'name' to pick the set from {source}")
+    key = "".join(want.split()).casefold()
+    found = [s for s in sets if "".join(s.name.split()).casefold() == key or s.norad_id == want.strip()]
+    if not found:
+        names = [s.name or s.norad_id for s in sets]
+        some = ", ".join(repr(n) for n in names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
+        raise TargetSpecError(f"target 'tle': no set named {want!r} in {source}; it has {some}")
+    from shared import astro
+
+    best = max(found, key=lambda s: astro.tle_epoch_unix(s.line1))
+    out = {k: v for k, v in spec.items() if k != "file"}
+    out.update(name=best.name or want.strip(), line1=best.line1, line2=best.line2)
+    return out
 
 
 def _sky_grid_builder(site: SiteConfig, compute_azel):
@@ -205,14 +254,38 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
     if kind == "tle":
         from shared import astro
 
+        if "file" in spec:
+            raise TargetSpecError(f"target 'tle': 'file' = {str(spec['file'])[:80]!r} is read where the scenario "
+                                  "or target list is loaded, and this spec was not (give line1 and line2)")
         l1, l2 = spec.get("line1"), spec.get("line2")
         if not isinstance(l1, str) or not isinstance(l2, str):
             raise TargetSpecError("target 'tle': 'line1' and 'line2' must be strings")
+        max_age = _num(spec, "max_age_days", DEFAULT_TLE_MAX_AGE_DAYS, lo=0.0, hi=36500.0)
+        try:
+            l1, l2 = astro.check_tle(l1, l2)
+        except ValueError as exc:
+            raise TargetSpecError(f"target 'tle': {exc}") from None
 
         def azel(grid, s):
-            return astro.tle_to_azel(l1, l2, grid, s.lat_deg, s.lon_deg, s.height_m)
+            try:
+                return astro.tle_to_azel(l1, l2, grid, s.lat_deg, s.lon_deg, s.height_m)
+            except ValueError as exc:  # sgp4 cannot propagate these elements to these times
+                raise TargetSpecError(f"target {name!r}: {exc}") from None
 
-        return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel))
+        return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel),
+                           tle_epoch=astro.tle_epoch_unix(l1), max_age_days=max_age)
+    if kind == "body":
+        from shared import astro
+
+        try:
+            body = astro.lookup_body(spec.get("name", ""))
+        except ValueError as exc:
+            raise TargetSpecError(f"target 'body': {exc}") from None
+
+        def azel(grid, s, body=body):
+            return astro.body_to_azel(body, grid, s.lat_deg, s.lon_deg, s.height_m)
+
+        return TargetTrack(body.capitalize(), kind, site, _grid_builder=_sky_grid_builder(site, azel))
     if kind == "fixed":
         if "az_deg" in spec or "el_deg" in spec:
             v = coords.azel_to_enu(_num(spec, "az_deg", lo=-360, hi=360), _num(spec, "el_deg", lo=-90, hi=90))

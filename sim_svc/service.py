@@ -10,7 +10,7 @@ import numpy as np
 from services.bus import Worker
 from services.runtime import ServiceRuntime
 from shared.config import ConfigError
-from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, Reply, SimLoad, TruthQuery
+from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad, TruthQuery
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import Pose, World
 
@@ -18,7 +18,7 @@ log = logging.getLogger(__name__)
 
 
 def _pose_msg(p: Pose) -> HwPose:
-    return HwPose(t=p.t, x_enc_deg=p.x_enc_deg, y_enc_deg=p.y_enc_deg, moving=p.moving,
+    return HwPose(t=p.t, axis1_enc_deg=p.axis1_enc_deg, axis2_enc_deg=p.axis2_enc_deg, moving=p.moving,
                   t_start=p.t_start, stopped=p.stopped)
 
 
@@ -29,21 +29,36 @@ class SimService:
         keys, bus = rt.keys, rt.bus
         # Motion gets its own worker so that a stop reaches the world during a paced slew.
         self.motion = Worker("sim-motion")
-        bus.serve(keys.hw("mount", "goto"), self.on_goto, self.motion)
-        bus.serve(keys.hw("mount", "stop"), self.on_stop, rt.worker)
-        bus.serve(keys.hw("mount", "read"), lambda *_: _pose_msg(self.world.read()), rt.worker)
+        if world.from_telemetry:
+            # A real mount drives the dish: the sim is its sky and receiver, and follows its telemetry.
+            bus.subscribe(keys.tm("mount", "state"), self.on_mount_state, rt.worker)
+        else:
+            bus.serve(keys.hw("mount", "goto"), self.on_goto, self.motion)
+            bus.serve(keys.hw("mount", "home"), lambda *_: _pose_msg(self.world.home()), self.motion)
+            bus.serve(keys.hw("mount", "stop"), self.on_stop, rt.worker)
+            bus.serve(keys.hw("mount", "read"), lambda *_: _pose_msg(self.world.read()), rt.worker)
         bus.serve(keys.hw("sdr", "iq"), self.on_iq, rt.worker)
         bus.serve(keys.query("sim", "truth"), self.on_truth, rt.worker)
         bus.serve(keys.cmd("sim", "load"), self.on_load, rt.worker)
 
     def on_goto(self, parts, env, msg: HwGoto):
-        return _pose_msg(self.world.goto(msg.x_deg, msg.y_deg, msg.rate_x_deg_s, msg.rate_y_deg_s))
+        return _pose_msg(self.world.goto(msg.axis1_deg, msg.axis2_deg, msg.rate1_deg_s, msg.rate2_deg_s))
+
+    def on_mount_state(self, parts, env, msg: MountState):
+        if msg.geometry == self.world.geometry.name and msg.measured_axis1_deg is not None:
+            axes = (msg.measured_axis1_deg, msg.measured_axis2_deg)
+        elif self.world.geometry.name == "azel":
+            axes = (msg.measured_az_deg, msg.measured_el_deg)
+        else:
+            axes = (msg.measured_x_deg, msg.measured_y_deg)
+        self.world.observe_mount(msg.hw_t, *axes)
 
     def on_stop(self, parts, env, msg):
         self.world.stop()
         return HwEmpty()
 
     def on_iq(self, parts, env, msg: HwIqRequest):
+        self.world.sync_clock()
         block = self.world.iq(msg.duration_s)
         return HwIq(t_start=block.t_start, t_end=block.t_end, sample_rate_hz=block.sample_rate_hz,
                     carrier_bin=block.carrier_bin, iq=np.ascontiguousarray(block.iq, "<c8").tobytes())

@@ -18,15 +18,18 @@ import numpy as np
 
 from shared import beam, coords
 from shared.messages import Truth
+from shared.mount_geometry import geometry_of
 from shared.noise import NoiseModel
 from shared.scenario import Scenario
 from shared.servo import AxisRates, TimingModel, position_at
 from shared.targets import make_track
+from sim_svc.homing import SIM_AXES, home_axis
 
 
 @dataclass(frozen=True)
 class Segment:
-    """One motion of the true axes: from `start` at t0 to `end` at t1 (then at rest)."""
+    """One motion of the true axes: from `start` at t0 to `end` at t1 (then at rest).  A reading of
+    the mount's telemetry is a segment of no length."""
 
     t0: float
     t1: float
@@ -38,8 +41,8 @@ class Segment:
 @dataclass(frozen=True)
 class Pose:
     t: float
-    x_enc_deg: float
-    y_enc_deg: float
+    axis1_enc_deg: float  # X, or azimuth on an Az/El mount
+    axis2_enc_deg: float
     moving: bool
     t_start: float = 0.0
     stopped: bool = False
@@ -71,11 +74,16 @@ class World:
             self.noise = NoiseModel(self.cfg, self.rng)
             self.timing = TimingModel(self.cfg)
             self.target = make_track(scenario.target, scenario.config.site)
-            self.speed = self.cfg.speed if speed is None else float(speed)
-            self.t = scenario.t_start
-            stow = (scenario.config.mount.stow_x_deg, scenario.config.mount.stow_y_deg)
-            self.true_xy = np.array(stow, dtype=float)
-            self.enc_xy = self.noise.encoder_reading(self.true_xy)
+            self.geometry = geometry_of(scenario.config.mount)
+            # dish = "telemetry": the dish is real (a rotator), so its direction comes from the mount's
+            # telemetry, and the sky runs on the wall clock; the sim is only the sky and the receiver.
+            self.from_telemetry = self.cfg.dish == "telemetry"
+            self.speed = 1.0 if self.from_telemetry else self.cfg.speed if speed is None else float(speed)
+            self.t = time.time() if self.from_telemetry else scenario.t_start
+            self.true_axes = np.array(scenario.config.mount.stow_axes, dtype=float)
+            # The incremental encoders' count at power-up is arbitrary: homing removes this offset.
+            self.enc_offset = np.full(2, self.cfg.power_up_offset_deg)
+            self.enc_axes = self.noise.encoder_reading(self.true_axes) + self.enc_offset
             self.segments: deque[Segment] = deque(maxlen=256)
             self.pm_offset = np.array([self.cfg.pointing_model_x_deg, self.cfg.pointing_model_y_deg])
             self.dwells = 0
@@ -104,13 +112,13 @@ class World:
         return passed
 
     # --- mount hardware --------------------------------------------------------------
-    def goto(self, x_deg: float, y_deg: float, rate_x: float, rate_y: float) -> Pose:
-        """Drive the axes to a commanded X/Y; returns the encoder reading on arrival."""
+    def goto(self, axis1_deg: float, axis2_deg: float, rate1: float, rate2: float) -> Pose:
+        """Drive the axes to commanded encoder angles; returns the encoder reading on arrival."""
         with self._lock:
             self._stop.clear()
-            rates = AxisRates(rate_x, rate_y).limit(self.timing.servo_rates)
-            start = self.true_xy.copy()
-            goal = self.noise.true_position(np.array([x_deg, y_deg], dtype=float))
+            rates = AxisRates(rate1, rate2).limit(self.timing.servo_rates)
+            start = self.true_axes.copy()
+            goal = self.noise.true_position(np.array([axis1_deg, axis2_deg], dtype=float) - self.enc_offset)
             duration = self.timing.move_duration(start, goal, rates)
             t0 = self.t
             passed = self._pass_time(duration)
@@ -125,10 +133,41 @@ class World:
             self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
                                          AxisRates(*(np.maximum(np.abs(end - start), 1e-12)
                                                      / max(self.t - t0, 1e-9)))))
-            self.true_xy = end
-            self.enc_xy = self.noise.encoder_reading(end)
+            self.true_axes = end
+            self.enc_axes = self.noise.encoder_reading(end) + self.enc_offset
             self.moves += 1
-            return Pose(self.t, float(self.enc_xy[0]), float(self.enc_xy[1]), False, t0, stopped)
+            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, t0, stopped)
+
+    def home(self) -> Pose:
+        """The paper's zenith calibration (sim_svc/homing.py) on both axes: the axes end at their
+        zero and the encoders' power-up offset is gone."""
+        with self._lock:
+            self._stop.clear()
+            rates = self.timing.servo_rates
+            start = self.true_axes.copy()
+            runs = [home_axis(float(start[i]), SIM_AXES[i], r) for i, r in enumerate((rates.x_deg_s, rates.y_deg_s))]
+            end = np.array([r.final_deg for r in runs])
+            t0 = self.t
+            self._pass_time(max(r.seconds for r in runs), interruptible=False)
+            self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
+                                         AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9)))))
+            self.true_axes = end
+            self.enc_offset = np.zeros(2)  # the incremental counts are reset at the zenith
+            self.enc_axes = self.noise.encoder_reading(end)
+            self.moves += 1
+            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, t0)
+
+    def observe_mount(self, t: float, axis1_deg: float, axis2_deg: float) -> None:
+        """dish = "telemetry": where the mount says the real dish is (its encoders, at time t)."""
+        with self._lock:
+            axes = (float(axis1_deg), float(axis2_deg))
+            self.segments.append(Segment(t, t, axes, axes, AxisRates(1.0, 1.0)))
+            self.true_axes = self.enc_axes = np.array(axes)
+
+    def sync_clock(self) -> None:
+        """dish = "telemetry": the sky runs on the wall clock."""
+        if self.from_telemetry:
+            self.t = max(self.t, time.time())
 
     def stop(self) -> None:
         """Cut a paced motion short (takes effect at once, outside the lock)."""
@@ -136,7 +175,7 @@ class World:
 
     def read(self) -> Pose:
         with self._lock:
-            return Pose(self.t, float(self.enc_xy[0]), float(self.enc_xy[1]), False, self.t)
+            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, self.t)
 
     def true_pose_at(self, t: float) -> np.ndarray:
         for seg in reversed(self.segments):
@@ -144,12 +183,12 @@ class World:
                 if t >= seg.t1:
                     return np.asarray(seg.end)
                 return position_at(seg.start, seg.end, seg.rates, t - seg.t0)
-        return self.true_xy.copy() if not self.segments else np.asarray(self.segments[0].start)
+        return self.true_axes.copy() if not self.segments else np.asarray(self.segments[0].start)
 
     # --- receiver hardware -----------------------------------------------------------
-    def beam_xy(self, true_xy: np.ndarray) -> np.ndarray:
-        """Where the beam points for true axis angles (the pointing-model error sits here)."""
-        return true_xy + self.pm_offset
+    def beam_xy(self, true_axes: np.ndarray):
+        """Where the beam points (X/Y) for true axis angles (the pointing-model error sits on the axes)."""
+        return self.geometry.to_sky(*(true_axes + self.pm_offset))
 
     def gain_at(self, t: float) -> float:
         bx, by = self.beam_xy(self.true_pose_at(t))
@@ -158,13 +197,17 @@ class World:
 
     def iq(self, duration_s: float) -> IqBlock:
         """Integrate the receiver for a dwell where the dish points: a carrier whose power follows
-        the beam gain times the paper's U(SNR_acc, 1), plus unit-power receiver noise."""
+        the beam gain times the paper's U(SNR_acc, 1), plus unit-power receiver noise; in the
+        hydrogen line's mode ([receiver] mode = "hi") receiver noise whose spectrum carries the line."""
         with self._lock:
             t0 = self.t
             self._pass_time(self.timing.dwell_duration(duration_s), interruptible=False)
             t1 = self.t
             # The target moves during the dwell: average the gain over its start, middle and end.
             g = float(np.mean([self.gain_at(t) for t in (t0, 0.5 * (t0 + t1), t1)]))
+            if self.receiver.mode == "hi":
+                self.dwells += 1
+                return IqBlock(t0, t1, self.receiver.sample_rate_hz, 0, self._hi_iq(g, 0.5 * (t0 + t1)))
             snr = 10 ** (self.receiver.peak_snr_db / 10) * self.noise.signal_factor() * g
             n = self.receiver.samples_per_dwell
             k = self.receiver.carrier_bin % n
@@ -174,11 +217,34 @@ class World:
             self.dwells += 1
             return IqBlock(t0, t1, self.receiver.sample_rate_hz, k, (carrier + noise).astype(np.complex64))
 
+    def _hi_iq(self, g: float, t: float) -> np.ndarray:
+        """A dwell of receiver noise carrying the target's HI line: FFT bin j of the dwell has power
+
+            1 + (T_peak / T_sys) U(SNR_acc, 1) g B(v_j)
+
+        with B the profile (shared/hi_line.py) at the LSRK velocity that the bin's topocentric
+        frequency receives towards the target (shared/lsrk.py: the SDR service undoes the same
+        correction).  Complex Gaussian bins of that power, transformed, are the samples."""
+        # Imported here, not at the top of this shared file: only the line's mode needs them.
+        from shared import hi_line
+        from shared.lsrk import LsrkFrame
+
+        r, n, site = self.receiver, self.receiver.samples_per_dwell, self.scenario.config.site
+        frame = getattr(self, "_hi_frame", None)
+        if frame is None or frame.site != (site.lat_deg, site.lon_deg, site.height_m):
+            frame = self._hi_frame = LsrkFrame.of(site)
+        corr = frame.correction_kms(t, coords.xy_to_enu(*self.target.xy_at(t)))
+        f_topo = r.lo_hz + np.fft.fftfreq(n, 1.0 / r.sample_rate_hz)
+        v = hi_line.radio_velocity_kms(hi_line.lsrk_hz(f_topo, corr), r.rest_frequency_hz)
+        line = self.cfg.hi_line_to_noise * self.noise.signal_factor() * g
+        psd = 1.0 + line * hi_line.PROFILES[self.cfg.hi_profile].brightness(v)
+        bins = (self.rng.standard_normal(n) + 1j * self.rng.standard_normal(n)) * np.sqrt(0.5 * psd)
+        return (np.fft.ifft(bins) * np.sqrt(n)).astype(np.complex64)
+
     # --- truth (simulation only) ---------------------------------------------------------
     def truth(self, t: float) -> Truth:
         with self._lock:
-            true_xy = self.true_pose_at(t)
-            bx, by = self.beam_xy(true_xy)
+            bx, by = self.beam_xy(self.true_pose_at(t))
             tx, ty = self.target.xy_at(t)
             err = coords.separation_deg(bx, by, tx, ty)
             return Truth(t=t, target_x_deg=tx, target_y_deg=ty, target_el_deg=float(coords.elevation_of_xy(tx, ty)),
@@ -187,7 +253,9 @@ class World:
 
     def state(self) -> dict:
         # No lock: a paced slew holds it, and a status query must not wait for the dish.
+        x, y = self.geometry.to_sky(*self.true_axes)
         return {"scenario": self.scenario.name, "seed": self.seed, "t": self.t, "speed": self.speed,
-                "true_x_deg": float(self.true_xy[0]), "true_y_deg": float(self.true_xy[1]),
+                "geometry": self.geometry.name, "dish": self.cfg.dish,
+                "true_axes_deg": [float(a) for a in self.true_axes], "true_x_deg": float(x), "true_y_deg": float(y),
                 "moves": self.moves, "dwells": self.dwells}
 

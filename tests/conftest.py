@@ -136,6 +136,32 @@ class Bench:
             p.stop()
 
 
+class Rotctld:
+    """Hamlib's real rotctld with its dummy rotator (model 1: 6 deg/s on both axes, az -180..450,
+    el 0..90) on a free loopback port."""
+
+    def __init__(self, log_dir: Path, port: int | None = None):
+        self.log_dir = log_dir
+        self.port = port or free_port()
+        self.proc: Proc | None = None
+        self.start()
+
+    def start(self) -> None:
+        self.proc = Proc("rotctld", ["rotctld", "-m", "1", "-T", "127.0.0.1", "-t", str(self.port)], self.log_dir)
+        wait_until(lambda: port_open("127.0.0.1", self.port) or self.proc.popen.poll() is not None, 10, "rotctld")
+        assert self.proc.popen.poll() is None, self.proc.output()
+
+    def kill(self) -> None:
+        self.proc.stop(signal.SIGKILL)
+
+
+@pytest.fixture
+def rotctld(tmp_path):
+    r = Rotctld(tmp_path)
+    yield r
+    r.proc.stop()
+
+
 class MemoryStack:
     """Services started in this process, each on its own transport of one in-memory hub: the
     same service code as `python -m <name>_svc`, with no router and no network."""
@@ -245,6 +271,8 @@ def _to_toml(raw: dict) -> str:
             return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
         if isinstance(v, list):
             return "[" + ", ".join(value(x) for x in v) + "]"
+        if isinstance(v, dict):
+            return "{" + ", ".join(f"{k} = {value(x)}" for k, x in v.items()) + "}"
         raise TypeError(v)
 
     out = []

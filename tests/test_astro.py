@@ -186,3 +186,74 @@ def test_tle_errors():
     low = _with_checksum(l2[:52] + f"{20.0:11.8f}" + l2[63:68])
     with pytest.raises(ValueError, match="sgp4 error"):
         astro.tle_to_azel(l1, low, GEO_EPOCH.unix, *KMITL)
+
+
+# -------------------------------------------------------------------- the Sun, the Moon, planets
+
+def _sun_elevation_low_precision(unix_t: float, lat_deg: float, lon_deg: float) -> float:
+    """The Astronomical Almanac's low-precision Sun (about 0.01 deg) and the hour angle from GMST:
+    an independent check of astropy's built-in ephemeris and of the AltAz frame."""
+    n = unix_t / 86400.0 + 2440587.5 - 2451545.0
+    mean_lon = np.radians(280.460 + 0.9856474 * n)
+    g = np.radians(357.528 + 0.9856003 * n)
+    ecl_lon = mean_lon + np.radians(1.915) * np.sin(g) + np.radians(0.020) * np.sin(2 * g)
+    eps = np.radians(23.439 - 4e-7 * n)
+    ra = np.arctan2(np.cos(eps) * np.sin(ecl_lon), np.cos(ecl_lon))
+    dec = np.arcsin(np.sin(eps) * np.sin(ecl_lon))
+    gmst = np.radians(280.46061837 + 360.98564736629 * n)
+    ha = gmst + np.radians(lon_deg) - ra
+    lat = np.radians(lat_deg)
+    return float(np.degrees(np.arcsin(np.sin(lat) * np.sin(dec) + np.cos(lat) * np.cos(dec) * np.cos(ha))))
+
+
+def test_sun_elevation_matches_a_simple_formula_through_the_day():
+    t0 = Time("2025-09-02T00:00:00", scale="utc").unix
+    times = t0 + 3600.0 * np.arange(0, 24, 1.5)
+    az, el = astro.body_to_azel("sun", times, *KMITL)
+    expected = [_sun_elevation_low_precision(t, KMITL[0], KMITL[1]) for t in times]
+    np.testing.assert_allclose(el, expected, atol=0.05)
+    # Local noon at KMITL (100.79 E) is near 05:17 UTC; there the Sun culminates at 90 - |lat - dec|,
+    # due south of the zenith in early September (dec +7.9 < lat 13.7).
+    noon = t0 + 3600.0 * np.linspace(4.5, 6.0, 91)
+    az, el = astro.body_to_azel("sun", noon, *KMITL)
+    i = int(np.argmax(el))
+    assert 5.0 < (noon[i] - t0) / 3600.0 < 5.5
+    assert el[i] == pytest.approx(90.0 - (KMITL[0] - 7.9), abs=0.3)
+    assert az[i] == pytest.approx(180.0, abs=3.0)
+
+
+def test_the_moon_is_topocentric():
+    """The Moon seen from the site sits lower than its geocentric direction by its parallax,
+    asin(R / d) cos(El) (about 0.95 deg x cos El): the site's position is in the computation."""
+    import astropy.units as u
+    from astropy.coordinates import get_body
+
+    t = Time("2025-09-02T13:30:00", scale="utc")
+    az, el = astro.body_to_azel("moon", t.unix, *KMITL)
+    geo = get_body("moon", t, ephemeris="builtin")
+    direction_only = geo.realize_frame(geo.represent_as("unitspherical"))  # infinitely far: no parallax
+    aa = direction_only.transform_to(astro._altaz(t, astro._location(*KMITL)))
+    parallax = np.degrees(np.arcsin(6378.0 / geo.distance.to(u.km).value))
+    assert 0.8 < parallax < 1.05
+    assert float(aa.alt.deg) - el[0] == pytest.approx(parallax * np.cos(np.radians(el[0])), abs=0.03)
+    # And from the other side of the Earth the Moon is elsewhere in the sky.
+    _, el_far = astro.body_to_azel("moon", t.unix, -KMITL[0], KMITL[1] - 180.0, 0.0)
+    assert abs(el_far[0] - el[0]) > 10
+
+
+def test_bodies_need_no_download(monkeypatch):
+    import astropy.utils.data as data
+
+    def refuse(*args, **kwargs):
+        raise AssertionError(f"download attempted: {args}")
+    monkeypatch.setattr(data, "download_file", refuse)
+    t = Time("2025-09-02T13:30:00", scale="utc").unix + 3600.0 * np.arange(4)
+    for name in astro.BODIES:
+        az, el = astro.body_to_azel(name, t, *KMITL)
+        assert az.shape == el.shape == (4,) and np.all(np.isfinite(el))
+
+
+def test_unknown_body_lists_the_known_ones():
+    assert astro.lookup_body(" Jupiter ") == "jupiter"
+    with pytest.raises(astro.UnknownSourceError, match="unknown body 'pluto'; known: sun, moon, mercury"):
+        astro.lookup_body("pluto")

@@ -244,7 +244,7 @@ def test_unknown_section_in_a_config_file(tmp_path):
 
 
 @pytest.mark.parametrize("section, key", [("sim", "beam_width"), ("site", "latitude"), ("mount", "rate"),
-                                          ("receiver", "gain_db"), ("agent", "policy"), ("scenario", "sed")])
+                                          ("receiver", "volume"), ("agent", "policy"), ("scenario", "sed")])
 def test_unknown_key(tmp_path, section, key):
     text = SCENARIO_HEAD + FIXED_TARGET + f"[{section}]\n{key} = 1\n"
     if section == "scenario":

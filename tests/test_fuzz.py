@@ -48,6 +48,7 @@ from hypothesis import strategies as st
 from conftest import ROOT, SITE, Collector, MemoryStack, scenario_file
 from ephemeris_svc.service import Ephemeris
 from mount_svc.safety import Rejected, check_position, resolve_target
+from shared.mount_geometry import geometry_of
 from shared import messages as M
 from shared import schema
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
@@ -565,7 +566,7 @@ def mount_on_valid(verb: str):
         assert isinstance(reply, M.Reply), f"{where}: {reply!r:.300}"
         if verb == "goto":
             try:
-                check_position(*resolve_target(msg), MOUNT, MOUNT_SITE)
+                check_position(*resolve_target(msg), geometry_of(MOUNT), MOUNT_SITE)
                 should = None
             except Rejected as exc:
                 should = str(exc)
@@ -679,7 +680,7 @@ def test_sdr_reset(sdr, batch):
 
 
 @fuzz(37)
-@given(case=unknown_verb("sdr", ("dwell", "reset")))
+@given(case=unknown_verb("sdr", ("dwell", "reset", "record", "record_stop")))
 def test_sdr_unknown_verbs(sdr, case):
     key, batch = case
     dataclasses.replace(sdr["*"], key=key).run(batch)

@@ -10,10 +10,20 @@ from conftest import ROOT
 
 
 def test_the_import_contracts_hold(monkeypatch, capsys):
+    import logging
+
     from importlinter.cli import lint_imports
 
     monkeypatch.chdir(ROOT)
-    code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    # lint-imports configures logging with dictConfig, which disables every logger that exists:
+    # put them back, or later tests that read a service's log would see nothing.
+    loggers = [lg for lg in logging.root.manager.loggerDict.values() if isinstance(lg, logging.Logger)]
+    disabled = {lg: lg.disabled for lg in loggers}
+    try:
+        code = lint_imports(config_filename=str(ROOT / "pyproject.toml"), no_cache=True)
+    finally:
+        for lg, was in disabled.items():
+            lg.disabled = was
     out = capsys.readouterr().out
     assert code == 0, out
     assert re.search(r"Contracts: (\d+) kept, 0 broken", out).group(1) == "3", out

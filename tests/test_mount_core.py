@@ -38,6 +38,9 @@ class RecordingDriver:
     def read(self):
         return self.pose
 
+    def home(self):
+        return None
+
     def close(self):
         pass
 

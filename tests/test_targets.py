@@ -192,6 +192,30 @@ def test_m33_interpolation_is_smooth(m33):
     assert np.all(steps > 0.0)
 
 
+# =============================================================== the Sun, the Moon, planets
+
+def test_the_moon_interpolated_on_the_grid_matches_astropy_directly():
+    """The Moon moves fastest of the bodies (sidereal plus ~0.5 deg/h, and its parallax changes with
+    the hour angle): the 30 s grid still gives its position to well under a millidegree."""
+    from shared import astro
+
+    moon = make_track({"kind": "body", "name": "Moon"}, KMITL)
+    assert moon.name == "Moon" and moon.kind == "body"
+    t = T0 + 3600.0 + np.array([0.0, 7.3, 15.0, 22.9, 1000.1, 3599.5])
+    az, el = moon.azel(t)
+    az_d, el_d = astro.body_to_azel("moon", t, KMITL.lat_deg, KMITL.lon_deg, KMITL.height_m)
+    sep = coords.separation_deg(*coords.azel_to_xy(az, el), *coords.azel_to_xy(az_d, el_d))
+    assert np.all(sep < 1e-4), sep
+
+
+def test_a_body_is_computed_for_the_tracks_site():
+    sun_here = make_track({"kind": "body", "name": "sun"}, KMITL)
+    sun_there = make_track({"kind": "body", "name": "sun"}, SiteConfig(lat_deg=-33.9, lon_deg=18.4))
+    _, el_here = sun_here.azel([T0])
+    _, el_there = sun_there.azel([T0])
+    assert abs(el_here[0] - el_there[0]) > 10
+
+
 # =============================================================== spec errors
 
 @pytest.mark.parametrize("spec, words", [
@@ -215,6 +239,11 @@ def test_m33_interpolation_is_smooth(m33):
     (walk_spec(seed=-1), ("seed", "out of range")),
     ({"kind": "catalog", "name": "M34"}, ("M34",)),
     ({"kind": "tle", "name": "X", "line1": 1, "line2": 2}, ("line1",)),
+    ({"kind": "tle", "name": "X", "line1": "1 28786U", "line2": "2 28786"}, ("malformed TLE line 1",)),
+    ({"kind": "tle", "file": "geo.tle", "name": "X"}, ("'file'", "loaded")),
+    ({"kind": "body", "name": "pluto"}, ("unknown body 'pluto'", "known: sun, moon")),
+    ({"kind": "body"}, ("unknown body",)),
+    ({"kind": "body", "name": "sun", "ra_deg": 1.0}, ("unknown key", "ra_deg")),
 ])
 def test_bad_specs_raise_target_spec_error_naming_the_problem(spec, words):
     with pytest.raises(TargetSpecError) as info:

@@ -46,7 +46,7 @@ def aim_at_target(w: World, lead_s: float) -> None:
     if it is far (aimed where the target will be on arrival), then a small move onto it."""
     for _ in range(4):
         tx, ty = w.target.xy_at(w.t)
-        duration = w.timing.move_duration(w.true_xy, (tx, ty), w.timing.servo_rates)
+        duration = w.timing.move_duration(w.true_axes, (tx, ty), w.timing.servo_rates)
         tx, ty = w.target.xy_at(w.t + duration + lead_s)
         w.goto(tx, ty, RATE, RATE)
         if duration <= w.cfg.moving_period_s / w.cfg.moves_per_step:
@@ -72,8 +72,8 @@ def test_seed_defaults_to_the_scenarios(scenario):
 def test_different_seeds_differ(scenario):
     a = script(World(scenario, seed=123))
     b = script(World(scenario, seed=124))
-    poses_a = [(p.x_enc_deg, p.y_enc_deg) for p in a[0::3]]
-    poses_b = [(p.x_enc_deg, p.y_enc_deg) for p in b[0::3]]
+    poses_a = [(p.axis1_enc_deg, p.axis2_enc_deg) for p in a[0::3]]
+    poses_b = [(p.axis1_enc_deg, p.axis2_enc_deg) for p in b[0::3]]
     assert poses_a != poses_b
     assert all(ia[3] != ib[3] for ia, ib in zip(a[1::3], b[1::3]))   # IQ bytes
     assert [t.beam_x_deg for t in a[2::3]] != [t.beam_x_deg for t in b[2::3]]
@@ -92,9 +92,9 @@ def test_reload_restarts_the_world(scenario):
 def test_world_starts_at_the_scenario_start_at_stow(scenario):
     w = World(scenario)
     assert w.t == scenario.t_start
-    np.testing.assert_array_equal(w.true_xy, [0.0, 0.0])
+    np.testing.assert_array_equal(w.true_axes, [0.0, 0.0])
     pose = w.read()
-    assert abs(pose.x_enc_deg) <= 0.001 and abs(pose.y_enc_deg) <= 0.001  # encoder error only
+    assert abs(pose.axis1_enc_deg) <= 0.001 and abs(pose.axis2_enc_deg) <= 0.001  # encoder error only
 
 
 def test_paper_timing_small_move_takes_2_5_s_and_dwell_1_s(scenario):
@@ -104,7 +104,7 @@ def test_paper_timing_small_move_takes_2_5_s_and_dwell_1_s(scenario):
         pose = w.goto(x, y, RATE, RATE)
         assert w.t - t0 == pytest.approx(2.5)
         assert pose.t == w.t and pose.t_start == t0 and not pose.stopped and not pose.moving
-        assert pose.x_enc_deg == pytest.approx(x, abs=0.012) and pose.y_enc_deg == pytest.approx(y, abs=0.012)
+        assert pose.axis1_enc_deg == pytest.approx(x, abs=0.012) and pose.axis2_enc_deg == pytest.approx(y, abs=0.012)
         t0 = w.t
         block = w.iq(1.0)
         assert w.t - t0 == pytest.approx(1.0)
@@ -118,7 +118,7 @@ def test_70_deg_slew_takes_700_s(scenario):
     pose = w.goto(70.0, 0.0, RATE, RATE)
     # 70 deg at 0.1 deg/s; the controller error (0.01 deg) moves the goal by up to 0.1 s.
     assert w.t - t0 == pytest.approx(700.0, abs=0.11)
-    assert pose.x_enc_deg == pytest.approx(70.0, abs=0.012)
+    assert pose.axis1_enc_deg == pytest.approx(70.0, abs=0.012)
 
 
 def test_slew_rate_is_limited_by_the_servo(scenario):
@@ -138,7 +138,7 @@ def test_true_pose_during_a_slew_is_interpolated(scenario):
     w.goto(40.0, 0.0, RATE, RATE)
     mid = w.true_pose_at(t0 + 200.0)
     assert mid[0] == pytest.approx(20.0, abs=0.02)
-    np.testing.assert_allclose(w.true_pose_at(w.t + 100.0), w.true_xy)
+    np.testing.assert_allclose(w.true_pose_at(w.t + 100.0), w.true_axes)
 
 
 # =============================================================== signal
@@ -229,8 +229,8 @@ def test_stop_from_another_thread_cuts_a_paced_slew_short(scenario):
     assert pose.stopped
     assert 0.0 <= advanced < 100.0  # far less than the 700 s of the full slew
     # the axes stopped where the slew had got to, at 0.1 deg/s
-    assert w.true_xy[0] == pytest.approx(RATE * advanced, abs=0.01)
-    assert pose.x_enc_deg < 10.0
+    assert w.true_axes[0] == pytest.approx(RATE * advanced, abs=0.01)
+    assert pose.axis1_enc_deg < 10.0
 
 
 def test_paced_move_that_is_not_stopped_runs_to_the_end(scenario):

@@ -19,7 +19,7 @@ from shared.astro import CATALOGUE
 from shared.config import ConfigError, read_toml
 from shared.messages import AGENT_ENDED, Command, Reply, ServiceState
 from shared.policies import NAMES as POLICIES
-from shared.scenario import Scenario, from_dict
+from shared.scenario import Scenario, from_dict, resolve_target_files
 from shared.targets import TargetSpecError, make_track
 from viewer_svc.model import target_label
 
@@ -39,6 +39,8 @@ def load_targets(path: str | Path, site) -> dict[str, dict]:
     for name, spec in (raw.get("targets") or {}).items():
         if not isinstance(spec, dict):
             raise ConfigError(f"{p}: targets.{name} must be a table (a target spec)")
+        # A TLE `file` is named relative to the list, and read here: the spec then travels whole.
+        spec = resolve_target_files(spec, p.parent, f"{p}: targets.{name}:")
         try:
             make_track(spec, site)
         except TargetSpecError as exc:
@@ -68,6 +70,8 @@ def initial_target(base: Scenario) -> str:
 def with_target(base: Scenario, target: dict) -> Scenario:
     raw = base.to_dict()
     raw["target"] = dict(target)
+    if dict(target) != base.target:
+        raw["agent"]["ephemeris"] = {}  # the base scenario's own ephemeris is of its own target
     return from_dict(raw, source=base.source)
 
 

@@ -1,4 +1,9 @@
-"""The interface every mount driver implements (the sim driver is one of them)."""
+"""The interface every mount driver implements (the sim driver is one of them).
+
+Drivers speak the mount's own axes (shared/mount_geometry.py): X and Y on the paper's
+X-over-Y mount, azimuth and elevation on an Az/El mount; the mount core converts to and
+from the sky frame, so a driver knows nothing of scan circles or targets.
+"""
 
 from __future__ import annotations
 
@@ -7,25 +12,32 @@ from typing import Protocol
 
 
 class DriverError(RuntimeError):
-    """The hardware did not do what was asked (link down, servo fault)."""
+    """The hardware did not do what was asked (a servo fault, a rotator's error code)."""
+
+
+class LinkDown(DriverError):
+    """The hardware did not answer at all (link down, controller gone): the mount retries it."""
 
 
 @dataclass(frozen=True)
 class DriverPose:
     t: float           # hardware time of the reading (UTC, or the sim clock)
-    x_deg: float       # encoder readings
-    y_deg: float
+    axis1_deg: float   # encoder readings: X, or azimuth (with its cable wrap)
+    axis2_deg: float   # Y, or elevation
     stopped: bool = False  # a motion cut short by stop()
 
 
 class MountDriver(Protocol):
-    def goto(self, x_deg: float, y_deg: float, rate_x_deg_s: float, rate_y_deg_s: float) -> DriverPose:
-        """Drive both axes to X/Y at no more than the given rates; return on arrival (or stop)."""
+    def goto(self, axis1_deg: float, axis2_deg: float, rate1_deg_s: float, rate2_deg_s: float) -> DriverPose:
+        """Drive both axes at no more than the given rates; return on arrival (or stop)."""
 
     def stop(self) -> None:
         """Halt the axes now; may be called from another thread during goto()."""
 
     def read(self) -> DriverPose:
         """The current encoder reading."""
+
+    def home(self) -> DriverPose | None:
+        """Find the axes' zero (the paper's zenith calibration); None where the hardware homes itself."""
 
     def close(self) -> None: ...

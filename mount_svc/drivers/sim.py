@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from mount_svc.drivers.base import DriverError, DriverPose
+from mount_svc.drivers.base import DriverError, DriverPose, LinkDown
 from services.bus import Bus, BusError
 from shared.messages import HwGoto, HwPose, Reply
 
@@ -22,22 +22,27 @@ class SimMountDriver:
         try:
             out = self.bus.request(self.keys.hw("mount", verb), msg, timeout=timeout)
         except BusError as exc:
-            raise DriverError(f"sim mount link: {exc}") from None
+            raise LinkDown(f"sim mount link: {exc}") from None
         if isinstance(out, Reply) and not out.accepted:
             raise DriverError(f"sim mount link rejected {verb}: {out.reason}")
         return out if isinstance(out, HwPose) else None
 
-    def goto(self, x_deg, y_deg, rate_x_deg_s, rate_y_deg_s) -> DriverPose:
-        p = self._call("goto", HwGoto(x_deg=x_deg, y_deg=y_deg, rate_x_deg_s=rate_x_deg_s,
-                                      rate_y_deg_s=rate_y_deg_s), timeout=self.timeout_s)
-        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg, p.stopped)
+    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s) -> DriverPose:
+        p = self._call("goto", HwGoto(axis1_deg=axis1_deg, axis2_deg=axis2_deg, rate1_deg_s=rate1_deg_s,
+                                      rate2_deg_s=rate2_deg_s), timeout=self.timeout_s)
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg, p.stopped)
 
     def stop(self) -> None:
         self._call("stop", timeout=LINK_TIMEOUT_S)
 
     def read(self) -> DriverPose:
         p = self._call("read", timeout=LINK_TIMEOUT_S)
-        return DriverPose(p.t, p.x_enc_deg, p.y_enc_deg)
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg)
+
+    def home(self) -> DriverPose | None:
+        # The simulated mount runs the paper's zenith calibration (sim_svc/homing.py).
+        p = self._call("home", timeout=self.timeout_s)
+        return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg, p.stopped)
 
     def close(self) -> None:
         pass

@@ -1,0 +1,94 @@
+"""The axes a mount turns, and how they map onto the sky.
+
+Everything above the mount (the agent's scan circles, the ephemeris, the
+messages) speaks the sky frame of the X-over-Y mount (shared/coords.py): X/Y
+is a direction, whatever the dish's axes.  A geometry turns a direction into
+the two axis angles the hardware is driven to, and back, and says which axis
+angles the hardware may take:
+
+- ``xy``: the paper's X-over-Y mount.  The axes are X and Y themselves, with
+  a soft limit per axis.  No keyhole at the zenith (its singularities sit on
+  the east and west horizon).
+- ``azel``: an Az/El mount, as every Hamlib rotator is.  Azimuth may run past
+  a full turn (the cable wrap: e.g. 0 to 450 deg), so a direction has one or
+  two azimuths; the one nearest the current azimuth is taken, so the dish
+  never unwinds through the cable while tracking.  Near the zenith an Az/El
+  mount must turn its azimuth at 1/cos(El) times the sky rate: the keyhole
+  (``keyhole_deg`` around the zenith) is refused, as the elevation limits are.
+
+Pure functions of the configuration: the mount service checks every command
+with them and the simulator moves its axes with them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from shared import coords
+
+AxisPair = tuple[float, float]
+
+
+class OutOfReach(ValueError):
+    """A direction the mount's axes cannot take; the text says why."""
+
+
+@dataclass(frozen=True)
+class XYGeometry:
+    x_min_deg: float = -85.0
+    x_max_deg: float = 85.0
+    y_min_deg: float = -85.0
+    y_max_deg: float = 85.0
+    name: str = "xy"
+    axis_names: tuple[str, str] = ("x", "y")
+
+    def to_axes(self, x_deg: float, y_deg: float, near: AxisPair | None = None) -> AxisPair:
+        """Axis angles that point at X/Y; raises OutOfReach outside the soft limits."""
+        if not self.x_min_deg <= x_deg <= self.x_max_deg:
+            raise OutOfReach(f"x = {x_deg:.4f} deg is outside the soft limits [{self.x_min_deg}, {self.x_max_deg}]")
+        if not self.y_min_deg <= y_deg <= self.y_max_deg:
+            raise OutOfReach(f"y = {y_deg:.4f} deg is outside the soft limits [{self.y_min_deg}, {self.y_max_deg}]")
+        return x_deg, y_deg
+
+    def to_sky(self, a_deg, b_deg):
+        """X/Y of axis angles (numpy arrays too)."""
+        return a_deg, b_deg
+
+
+@dataclass(frozen=True)
+class AzElGeometry:
+    az_min_deg: float = 0.0
+    az_max_deg: float = 450.0
+    el_min_deg: float = 0.0
+    el_max_deg: float = 90.0
+    keyhole_deg: float = 1.0
+    name: str = "azel"
+    axis_names: tuple[str, str] = ("az", "el")
+
+    def to_axes(self, x_deg: float, y_deg: float, near: AxisPair | None = None) -> AxisPair:
+        """Az/El that point at X/Y: the azimuth within the wrap nearest `near`'s (or the lowest)."""
+        az, el = coords.xy_to_azel(x_deg, y_deg)
+        az, el = float(az), float(el)
+        if el > 90.0 - self.keyhole_deg:
+            raise OutOfReach(f"elevation {el:.3f} deg is in the zenith keyhole (above {90.0 - self.keyhole_deg:g} deg)")
+        if not self.el_min_deg <= el <= self.el_max_deg:
+            raise OutOfReach(f"elevation {el:.3f} deg is outside the limits [{self.el_min_deg}, {self.el_max_deg}]")
+        choices = [az + 360.0 * k for k in range(-2, 3) if self.az_min_deg <= az + 360.0 * k <= self.az_max_deg]
+        if not choices:
+            raise OutOfReach(f"azimuth {az:.3f} deg is outside the cable limits [{self.az_min_deg}, {self.az_max_deg}]")
+        ref = near[0] if near is not None and math.isfinite(near[0]) else -math.inf
+        return min(choices, key=lambda a: (abs(a - ref), a)), el
+
+    def to_sky(self, a_deg, b_deg):
+        return coords.azel_to_xy(a_deg, b_deg)
+
+
+Geometry = XYGeometry | AzElGeometry
+
+
+def geometry_of(mount) -> Geometry:
+    """The geometry a [mount] section declares (shared.config.MountConfig)."""
+    if mount.geometry == "azel":
+        return AzElGeometry(mount.az_min_deg, mount.az_max_deg, mount.el_min_deg, mount.el_max_deg, mount.keyhole_deg)
+    return XYGeometry(mount.x_min_deg, mount.x_max_deg, mount.y_min_deg, mount.y_max_deg)
