@@ -75,12 +75,14 @@ class BusTelescope:
         """The mount's current report, from its state queryable; None if it does not answer."""
         try:
             st = self.bus.request(self.k.state("mount"), timeout=STATE_POLL_S)
-        except BusError:
+        except BusError as exc:
+            log.info("mount state poll: %s", exc)
             return None
         fields = {f.name for f in dataclasses.fields(MountState)}
         try:
             return MountState(**{k: v for k, v in st.state.items() if k in fields}).validate()
-        except (TypeError, ValueError):
+        except (TypeError, ValueError) as exc:
+            log.warning("mount state poll: unreadable state (%s)", exc)
             return None
 
     def _on_alive(self, parts, alive: bool) -> None:
@@ -134,9 +136,13 @@ class BusTelescope:
     def _wait_arrival(self, cmd_id: int, left: int) -> MountState:
         def done():
             st = self._states.get(cmd_id)
-            if st is None and self._latest is not None and self._latest.cmd_id > cmd_id:
-                return self._latest  # superseded (e.g. a stop) before we saw ours
-            return st if st is not None and (st.arrived or st.state in ("IDLE", "FAULT")) else None
+            if st is not None and (st.arrived or st.state in ("IDLE", "FAULT")):
+                return st
+            if self._latest is not None and self._latest.cmd_id > cmd_id:
+                # Superseded (a stop, a watchdog halt) before we saw ours end: also when we had seen
+                # it start (SLEWING) and the halt's own report was lost on a cut link.
+                return self._latest
+            return None
 
         deadline = time.monotonic() + self.timeout
         with self._cond:
@@ -153,6 +159,8 @@ class BusTelescope:
                 finally:
                     self._cond.acquire()
                 if polled is not None:
+                    log.debug("mount state poll during command %d: %s cmd %d (%s)", cmd_id, polled.state,
+                             polled.cmd_id, polled.reason)
                     self._on_state_locked(polled)
             if done() is None:
                 raise _Outage(f"the mount left the bus during command {cmd_id}")

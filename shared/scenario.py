@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
+import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -107,7 +109,25 @@ def _iso(t: float) -> str:
     return dt.datetime.fromtimestamp(t, dt.timezone.utc).isoformat()
 
 
-def _to_unix(value: Any, what: str) -> float:
+_UNITS_S = {"s": 1.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def _to_unix(value: Any, what: str, start: float | None = None) -> float:
+    """A date-time with offset; or, for a live session on real hardware, `start = "now"` (when the
+    scenario is loaded) and `end = "+30min"` (after the start: s, min, h or d)."""
+    if isinstance(value, str) and value.strip() == "now":
+        return float(math.floor(time.time()))  # whole seconds: the ISO form that travels reads back equal
+    if isinstance(value, str) and value.strip().startswith("+") and start is not None:
+        text = value.strip()[1:]
+        unit = next((u for u in sorted(_UNITS_S, key=len, reverse=True) if text.endswith(u)), None)
+        try:
+            amount = float(text[: -len(unit)]) if unit else float("nan")
+        except ValueError:
+            amount = float("nan")
+        if not (unit and math.isfinite(amount) and amount > 0):
+            raise ConfigError(f"[scenario] {what} = {value!r}: a duration after the start is '+' with a number and "
+                              f"a unit of {', '.join(_UNITS_S)} (e.g. '+30min')")
+        return start + amount * _UNITS_S[unit]
     if isinstance(value, str):
         try:
             value = dt.datetime.fromisoformat(value)
@@ -129,7 +149,7 @@ def from_dict(raw: dict, source: str = "") -> Scenario:
         raise ConfigError(f"unknown section(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     meta = build(ScenarioMeta, raw.get("scenario"), "scenario")
     t0 = _to_unix(meta.start, "start")
-    t1 = _to_unix(meta.end, "end")
+    t1 = _to_unix(meta.end, "end", start=t0)
     if t1 <= t0:
         raise ConfigError("[scenario] end must be after start")
     # Keep times in one form (ISO strings) so that a scenario read back from to_dict() is equal.

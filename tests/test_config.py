@@ -363,3 +363,33 @@ def test_from_dict_rejects_a_non_map():
 
 def test_config_error_is_a_value_error():
     assert issubclass(ConfigError, ValueError)
+
+
+def test_a_live_scenario_starts_now_and_ends_after_a_duration():
+    import time
+
+    from shared.scenario import from_dict, load_scenario
+
+    raw = load_scenario(ROOT / "scenarios" / "paper-m33.toml").to_dict()
+    raw["scenario"].update(start="now", end="+1.5h")
+    before = time.time()
+    sc = from_dict(raw)
+    assert before - 1.0 <= sc.t_start <= time.time() and sc.t_end - sc.t_start == 5400.0
+    # What travels (to the agent, the simulator) is absolute: the start is not "now" again later.
+    assert from_dict(sc.to_dict()).t_start == sc.t_start
+    for bad in ("+30", "+-3h", "+0s", "+soon"):
+        raw["scenario"]["end"] = bad
+        with pytest.raises(ConfigError, match=r"\[scenario\] end = .*a duration after the start"):
+            from_dict(raw)
+
+
+def test_the_hardware_examples_load_and_say_what_they_need():
+    from shared.scenario import load_scenario
+
+    dummy = load_scenario(ROOT / "scenarios" / "dummy-rotator.toml")
+    assert dummy.config.mount.driver == "rotctld" and dummy.config.sim.dish == "telemetry"
+    assert dummy.config.needs_simulator  # the sky and the receiver
+    dish = load_scenario(ROOT / "deploy" / "dish.example.toml")
+    assert dish.config.receiver.source == "rtlsdr" and not dish.config.needs_simulator
+    assert dish.target["line1"].startswith("1 28786U")  # read from its file when loaded
+    assert any("days old" in w for w in dish.warnings)  # the shipped elements are old: replace them

@@ -92,3 +92,27 @@ def test_a_lost_agent_is_reported_by_the_client_within_its_bound(memory, scenari
     assert "has not answered for" in str(out["error"]) and "outcome is unknown" in str(out["error"])
     assert time.monotonic() - t0 < 5
     steps.close()
+
+
+def test_a_halt_whose_report_was_lost_after_the_slew_began_ends_the_wait(memory):
+    """The agent saw its move start (SLEWING) and then lost the link; the mount's watchdog halted
+    with a newer command id, and only a state poll tells the agent.  The wait must end there (it
+    once waited on the SLEWING report for ever: tests/test_netns_e2e.py under load)."""
+    from agent_svc.telescope import BusTelescope, _Outage
+    from shared.messages import MountState
+
+    def state(name, cmd_id, reason):
+        return MountState(state=name, reason=reason, commanded_x_deg=0.0, commanded_y_deg=0.0, measured_x_deg=0.0,
+                          measured_y_deg=0.0, measured_az_deg=0.0, measured_el_deg=90.0, arrived=False,
+                          cmd_id=cmd_id, commander="", hw_t=0.0)
+
+    tel = BusTelescope(memory.bus("agent"), {"kind": "fixed", "x_deg": 0.0, "y_deg": 0.0}, {})
+    try:
+        tel._on_state(None, None, state("SLEWING", 41, "goto"))
+        tel._poll_mount = lambda: state("IDLE", 42, "watchdog: commander agent/x silent for more than 3 s")
+        t0 = time.monotonic()
+        with pytest.raises(_Outage, match="halted on its watchdog"):
+            tel._wait_arrival(41, tel._mount_left)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        tel.close()

@@ -141,8 +141,10 @@ def test_a_cut_link_stops_the_dish_and_the_session_recovers_by_itself(net, bench
                                                            text=True).stdout.split())]:
                 os.kill(pid, signal.SIGUSR1)
         time.sleep(1.0)
+        others = "".join(f"{p.name}:\n{p.output()[-6000:]}\n" for p in bench.procs if p.name in ("mount", "sim"))
         raise AssertionError(f"the session hung after the cut:\nagent:\n{agent.output()[-20000:]}\n"
-                             f"track:\n{track.output()[-20000:]}") from None
+                             f"track:\n{track.output()[-20000:]}\n{others}"
+                             f"observer:\n{observer.output()[-4000:]}") from None
     assert track.popen.returncode == 0, track.output()
     summary = json.loads(track.output().strip().splitlines()[-1])
     assert summary["phase"] == "DONE", summary
