@@ -83,6 +83,12 @@ class Codec(ABC):
         """The scan radius (deg) of radius factors (a float or an array)."""
 
     @abstractmethod
+    def scaled(self, k: float) -> "Codec":
+        """The same codec for a beam k times as wide as the one the model was trained on: every angle
+        of the action and of the observation in units k times as large, so the network sees the
+        dimensionless scan it learned (a Gaussian beam looks the same in units of its width)."""
+
+    @abstractmethod
     def _base(self, prev_aim: np.ndarray, pred: np.ndarray | None) -> tuple[np.ndarray, float]:
         """What the action's (u, v) displaces, and by how much at most (deg)."""
 
@@ -150,6 +156,10 @@ class PaperCodec(Codec):
     def radius_deg(self, factor):
         return self.max_radius_deg * factor
 
+    def scaled(self, k: float) -> "PaperCodec":
+        k = _positive("beam scale", k)
+        return dataclasses.replace(self, max_radius_deg=self.max_radius_deg * k, max_step_deg=self.max_step_deg * k)
+
     def _base(self, prev_aim, pred):
         return prev_aim, self.max_step_deg
 
@@ -163,14 +173,16 @@ class AssistedCodec(Codec):
 
     mode: ClassVar[str] = "assisted"
     initial_radius_factor: ClassVar[float] = 0.5
-    # The prediction and its velocity enter the observation in degrees, whatever the residual.
-    observation_step_deg: ClassVar[float] = 1.0
     residual_deg: float = 0.05
     radius_range_deg: tuple[float, float] = (0.5, 1.8)
+    # The prediction and its velocity enter the observation in degrees, whatever the residual (in
+    # units of this, which only a beam scale changes: `scaled`).
+    observation_step_deg: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
         object.__setattr__(self, "residual_deg", _positive("residual_deg", self.residual_deg))
+        object.__setattr__(self, "observation_step_deg", _positive("observation_step_deg", self.observation_step_deg))
         r = self.radius_range_deg
         if isinstance(r, str) or not isinstance(r, Sequence) or len(r) != 2:
             raise ValueError(f"radius_range_deg must be a pair (lo, hi) of degrees, got {r!r}")
@@ -191,6 +203,12 @@ class AssistedCodec(Codec):
     def radius_deg(self, factor):
         lo, hi = self.radius_range_deg
         return lo + factor * (hi - lo)
+
+    def scaled(self, k: float) -> "AssistedCodec":
+        k = _positive("beam scale", k)
+        lo, hi = self.radius_range_deg
+        return dataclasses.replace(self, residual_deg=self.residual_deg * k, radius_range_deg=(lo * k, hi * k),
+                                   observation_step_deg=self.observation_step_deg * k)
 
     def _base(self, prev_aim, pred):
         if pred is None:

@@ -310,3 +310,38 @@ def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(
     assert "- **env**: {" in (tmp_path / "m" / "CARD.md").read_text()
     assert json.loads((tmp_path / "runs" / "smoke" / "checkpoints" / "32" / "card.json").read_text())["env"] == env
     assert make_policy("rl", 1.0, model=str(tmp_path / "m")).codec == AssistedCodec(residual_deg=0.02)
+
+
+def test_a_model_scales_to_the_beam_it_observes():
+    """A model trained on the 2 deg beam, on a beam k times as wide, scans and steps k times as far and
+    sees the same observation: the Gaussian beam is the same in units of its width."""
+    from agent_svc.policies import make_policy
+    from shared.codec import AssistedCodec, PaperCodec
+
+    assert AssistedCodec().scaled(0.09) == AssistedCodec(residual_deg=0.05 * 0.09, radius_range_deg=(0.045, 0.162),
+                                                         observation_step_deg=0.09)
+    assert PaperCodec(max_radius_deg=1.0, max_step_deg=1.0).scaled(2.0) == PaperCodec(max_radius_deg=2.0,
+                                                                                      max_step_deg=2.0)
+    wide, narrow = make_policy("rl", 1.0), make_policy("rl", 1.0, beamwidth_deg=0.18)
+    assert wide.codec == make_policy("rl", 1.0, beamwidth_deg=2.0).codec  # the beam it was trained on
+    assert narrow.codec.radius_range_deg == pytest.approx(tuple(r * 0.09 for r in wide.codec.radius_range_deg))
+    # The same scan, k times smaller, gives the same observation.
+    k = 0.09
+    rng = np.random.default_rng(0)
+    centre = np.array([[20.0, -15.0]])
+    offsets = rng.uniform(-1.0, 1.0, (1, 3, 2))
+    levels = rng.uniform(10.0, 1000.0, (1, 3))
+    obs = []
+    for codec, scale in ((wide.codec, 1.0), (narrow.codec, k)):
+        from shared import coords
+        from shared.observation import SignalNormaliser
+
+        xy = np.stack(coords.from_local_offsets(centre[:, None, 0], centre[:, None, 1], offsets[..., 0] * scale,
+                                                offsets[..., 1] * scale), -1)
+        pred = np.stack(coords.from_local_offsets(centre[:, 0], centre[:, 1], np.array([0.02 * scale]),
+                                                  np.array([-0.01 * scale])), -1)
+        obs.append(codec.encode(centre, xy, levels, np.array([500.0]), SignalNormaliser(1), np.array([[0.1, 0.0]]) * scale,
+                                np.array([0.5]), pred=pred, velocity=np.array([[1e-3, 2e-3]]) * scale))
+    np.testing.assert_allclose(obs[0], obs[1], atol=1e-5)
+    with pytest.raises(ValueError, match="beam scale must be positive"):
+        AssistedCodec().scaled(0.0)

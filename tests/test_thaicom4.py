@@ -18,7 +18,7 @@ from shared.scenario import from_dict, load_scenario
 from shared.targets import make_track
 
 PATH = ROOT / "scenarios" / "thaicom4.toml"
-CLOSED_LOOP = ("fit", "steptrack")
+CLOSED_LOOP = ("fit", "steptrack", "rl", "rl-paper")  # the learned ones at its 0.18 deg beam (Codec.scaled)
 
 
 @pytest.fixture(scope="module")

@@ -16,14 +16,16 @@ class UnknownPolicyError(ValueError):
     pass
 
 
-def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None) -> Policy:
+def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None,
+                beamwidth_deg: float | None = None) -> Policy:
     if name in LEARNED:
         from agent_svc.policies.rl import AssistedRLPolicy, RLPolicy
 
-        # Each model runs at the scale it was trained at: its card's env rebuilds its codec.
+        # Each model runs at the scale it was trained at: its card's env rebuilds its codec, scaled to
+        # the beam it will see (beamwidth_deg) from the one it was trained on.
         if name == "rl":
-            return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc)
-        return RLPolicy(model or MODELS / name, name=name)
+            return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc, beamwidth_deg=beamwidth_deg)
+        return RLPolicy(model or MODELS / name, name=name, beamwidth_deg=beamwidth_deg)
     cls = POLICIES.get(name)
     if cls is None:
         raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join(NAMES)}")
@@ -34,7 +36,8 @@ def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model:
 
 def policy_for(name: str, scenario, model: str | None = None) -> Policy:
     """The named policy set up for a scenario (its scan radius and measuring accuracy)."""
-    return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc, model)
+    return make_policy(name, scenario.agent.scan_radius_deg, scenario.config.sim.snr_acc, model,
+                       beamwidth_deg=scenario.config.sim.beamwidth_deg)
 
 
 __all__ = ["Dwell", "Policy", "ScanPlan", "StepInput", "POLICIES", "LEARNED", "NAMES", "make_policy", "policy_for", "UnknownPolicyError"]

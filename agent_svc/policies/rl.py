@@ -70,23 +70,33 @@ def load_policy(path: str | Path, builder: ObservationBuilder):
     return policy
 
 
-def model_codec(path: str | Path, mode: str) -> Codec:
+TRAINED_BEAMWIDTH_DEG = 2.0  # the training environment's default beam: a card that names none had it
+
+
+def model_codec(path: str | Path, mode: str, beamwidth_deg: float | None = None) -> Codec:
     """The codec a model was trained with: its card's env section (card.json beside the policy file),
-    the defaults of `mode` without one; a card of another mode or with wrong values is a ModelError."""
-    card = policy_file(path).parent / "card.json"
-    if not card.is_file():
-        return from_card({}, mode)
+    the defaults of `mode` without one; a card of another mode or with wrong values is a ModelError.
+    Given the beam the model will observe, the codec is scaled from the beam it was trained on
+    (Codec.scaled), so a model trained on a 2 deg beam scans a 0.18 deg one at the same widths."""
+    card_path = policy_file(path).parent / "card.json"
     try:
-        return from_card(json.loads(card.read_text()), mode)
-    except ValueError as exc:  # JSONDecodeError is one
-        raise ModelError(f"{card}: {exc}") from None
+        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+        codec = from_card(card, mode)
+        env = card.get("env", {}) if isinstance(card, dict) else {}
+        sim = env.get("sim", {}) if isinstance(env, dict) else {}
+        trained = sim.get("beamwidth_deg", TRAINED_BEAMWIDTH_DEG) if isinstance(sim, dict) else TRAINED_BEAMWIDTH_DEG
+        if beamwidth_deg is not None and beamwidth_deg != trained:
+            codec = codec.scaled(float(beamwidth_deg) / float(trained))
+        return codec
+    except (ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+        raise ModelError(f"{card_path}: {exc}") from None
 
 
-def load_model(path: str | Path, mode: str):
+def load_model(path: str | Path, mode: str, beamwidth_deg: float | None = None):
     """(network, codec) of a model for a policy of `mode`: the weights are checked first (the file,
     its observation size, which is the mode's at any scale), then the card."""
     net = load_policy(path, CODECS[mode]().builder)
-    return net, model_codec(path, mode)
+    return net, model_codec(path, mode, beamwidth_deg)
 
 
 class RLPolicy:
@@ -95,9 +105,10 @@ class RLPolicy:
     needs_ephemeris = False
     mode = "paper"
 
-    def __init__(self, model_path: str | Path, name: str = "rl-paper"):
+    def __init__(self, model_path: str | Path, name: str = "rl-paper", beamwidth_deg: float | None = None):
         self.name = name
-        self.net, self.codec = load_model(model_path, self.mode)
+        self.beamwidth_deg = beamwidth_deg
+        self.net, self.codec = load_model(model_path, self.mode, beamwidth_deg)
         self.pred: np.ndarray | None = None  # the fit tracker's, where one runs inside
         self.reset(0.0, 0.0, 0.0)
 
@@ -108,7 +119,7 @@ class RLPolicy:
     def swap_model(self, model_path: str | Path) -> None:
         """Use another model, at the scale its card declares, from the next step on; a bad file or
         card leaves the current model in place."""
-        self.net, self.codec = load_model(model_path, self.mode)
+        self.net, self.codec = load_model(model_path, self.mode, self.beamwidth_deg)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.aim_xy = (x_deg, y_deg)
@@ -151,11 +162,12 @@ class AssistedRLPolicy(RLPolicy):
 
     mode = "assisted"
 
-    def __init__(self, model_path: str | Path, name: str = "rl", snr_acc: float = 0.95):
+    def __init__(self, model_path: str | Path, name: str = "rl", snr_acc: float = 0.95,
+                 beamwidth_deg: float | None = None):
         from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 
         self.fit = FitPolicy(ln_noise_sd=ln_noise_sd(snr_acc))
-        super().__init__(model_path, name=name)
+        super().__init__(model_path, name=name, beamwidth_deg=beamwidth_deg)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         super().reset(x_deg, y_deg, t, velocity)
