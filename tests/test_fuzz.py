@@ -947,6 +947,10 @@ def sim_on_valid(verb: str):
             assert isinstance(reply, M.HwEmpty), f"{where}: {reply!r:.300}"
         elif verb == "hw/mount/read":
             assert isinstance(reply, M.HwPose) and not reply.moving, f"{where}: {reply!r:.300}"
+        elif verb == "hw/mount/home":
+            # The zenith calibration ends at the axes' zero, to a micro-step (sim_svc/homing.py).
+            assert isinstance(reply, M.HwPose) and not reply.moving, f"{where}: {reply!r:.300}"
+            assert max(abs(a) for a in state_of(h.t, "sim")["true_axes_deg"]) <= 0.0005 + 1e-12, where
         elif verb == "hw/sdr/iq":
             assert isinstance(reply, M.HwIq), f"{where}: {reply!r:.300}"
             assert len(reply.iq) == 8 * ReceiverConfig().samples_per_dwell, where
@@ -958,7 +962,8 @@ def sim(sim_stack):
     moves = lambda: state_of(sim_stack.t, "sim")["moves"]  # noqa: E731
     keys = {"load": KEYS.cmd("sim", "load"), "truth": KEYS.query("sim", "truth"),
             "hw/mount/goto": KEYS.hw("mount", "goto"), "hw/mount/stop": KEYS.hw("mount", "stop"),
-            "hw/mount/read": KEYS.hw("mount", "read"), "hw/sdr/iq": KEYS.hw("sdr", "iq")}
+            "hw/mount/read": KEYS.hw("mount", "read"), "hw/mount/home": KEYS.hw("mount", "home"),
+            "hw/sdr/iq": KEYS.hw("sdr", "iq")}
     labels = {"load": "sim/cmd/load", "truth": "sim/query/truth"}
     return {v: Handler(labels.get(v, f"sim/{v}"), k, sim_stack, sim_on_valid(v),
                        moves if v == "hw/mount/goto" else (lambda: None), service="sim") for v, k in keys.items()}
@@ -988,7 +993,7 @@ def test_sim_hw_iq(sim, batch):
     sim["hw/sdr/iq"].run(batch)
 
 
-@pytest.mark.parametrize("verb", ["hw/mount/stop", "hw/mount/read"])
+@pytest.mark.parametrize("verb", ["hw/mount/stop", "hw/mount/read", "hw/mount/home"])
 @fuzz(50)  # the smallest batches (no payload to vary): 37 gave 9,575 to 13,300 cases from run to run
 @given(batch=requests(None, optional=True))
 def test_sim_hw_no_payload(sim, verb, batch):
@@ -1180,7 +1185,8 @@ def test_a_payload_over_the_size_limit_is_refused_by_every_handler(mount_stack, 
                                      "iq": b"\0" * schema.MAX_PAYLOAD_BYTES}))
     keys = [(mount_stack, KEYS.cmd("mount", v)) for v in ("goto", "stop", "stow", "home", "heartbeat")]
     keys += [(sim_stack, k) for k in (KEYS.cmd("sim", "load"), KEYS.query("sim", "truth"), KEYS.hw("mount", "goto"),
-                                      KEYS.hw("mount", "stop"), KEYS.hw("mount", "read"), KEYS.hw("sdr", "iq"))]
+                                      KEYS.hw("mount", "stop"), KEYS.hw("mount", "read"), KEYS.hw("mount", "home"),
+                                      KEYS.hw("sdr", "iq"))]
     keys += [(sdr_stack, KEYS.cmd("sdr", v)) for v in ("dwell", "reset")]
     keys += [(agent_stack, KEYS.cmd("agent", v)) for v in ("start", "stop", "model")]
     keys += [(eph_stack, KEYS.query("ephemeris", "position")), (agent_stack, KEYS.query("trainer", "model")),
@@ -1313,7 +1319,7 @@ def test_every_handler_saw_enough_cases(request):
     handlers = ["mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
                 "mount/cmd/<unknown>", "sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/<unknown>",
                 "ephemeris/query/position", "sim/cmd/load", "sim/query/truth", "sim/hw/mount/goto",
-                "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq", "agent/cmd/start", "agent/cmd/stop",
+                "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/mount/home", "sim/hw/sdr/iq", "agent/cmd/start", "agent/cmd/stop",
                 "agent/cmd/model", "agent/cmd/<unknown>", "trainer/query/models", "trainer/query/model",
                 "<service>/state"]
     short = {h: CASES[h] for h in handlers if CASES[h] < MIN_CASES}
