@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
 from agent_svc.policies import Dwell, Policy, StepInput
-from shared import coords
+from shared import beam, coords
 from shared.messages import AgentStep
-from shared.metrics import error_stats, mean_db
+from shared.metrics import error_stats, loss_db, mean_db, on_source_efficiency
 from shared.observation import scan_offsets_uv
 from shared.scenario import Scenario
 
@@ -83,12 +83,15 @@ class SessionResult:
     acquire_steps: int = 0
     steps_lost: int = 0                                       # abandoned (and redone) for an outage
     outages: list[dict] = field(default_factory=list)        # what was away, and for how long
+    gains: list[float] = field(default_factory=list)         # the true beam gain of every scan and aim dwell
 
     def summary(self, scenario: Scenario, policy: str, seed: int, wall_s: float) -> dict:
         scored = [s for s in self.steps if s.scored]
         stats = error_stats([s.error_deg for s in scored])
         sim_s = (self.steps[-1].t - scenario.t_start) if self.steps else 0.0
+        efficiency = on_source_efficiency(self.gains)
         return {**{k: v for k, v in stats.items() if k != "n"}, "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
+                "efficiency": efficiency, "loss_db": loss_db(efficiency),
                 "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
                 "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
@@ -116,6 +119,7 @@ class TrackingSession:
         self.phase = "IDLE"
         self.t = scenario.t_start
         self.result = SessionResult()
+        self._last_truth: tuple[float, float, float] | None = None  # of the last scan or aim dwell
 
     # --- helpers ---------------------------------------------------------------------
     def _check_stop(self) -> None:
@@ -128,7 +132,13 @@ class TrackingSession:
             raise WorldDisturbed(f"the clock went back from {self.t:.3f} to {m.t_start:.3f} during the session "
                                  "(the world was reloaded under it)")
         self.t = m.t_end
-        return Dwell(x, y, m.snr_linear, m.snr_db, 0.5 * (m.t_start + m.t_end))
+        dwell = Dwell(x, y, m.snr_linear, m.snr_db, 0.5 * (m.t_start + m.t_end))
+        if label in ("scan", "aim"):
+            # What the observation collected (where a simulator knows the truth): the signal kept.
+            self._last_truth = self.tel.truth(dwell.t)
+            if self._last_truth is not None:
+                self.result.gains.append(beam.gain(self._last_truth[2], self.beamwidth))
+        return dwell
 
     def _goto(self, x: float, y: float) -> Arrival:
         arr = self.tel.goto(x, y)
@@ -243,7 +253,7 @@ class TrackingSession:
         arr = self._goto(ax, ay)
         aim = self._dwell("aim", arr.x_deg, arr.y_deg)
         self.aim_lead_s = aim.t - t_scan_end
-        truth = self.tel.truth(aim.t)
+        truth = self._last_truth  # asked at the aim dwell's middle (_dwell)
         ex, ey = self.policy.estimate()
         rec = AgentStep(
             session_id=self.session_id, step=step_no, phase=self.phase, t=aim.t,

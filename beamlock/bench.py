@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shared import beam
-from shared.metrics import error_floor, error_stats, mean_db
+from shared.metrics import error_floor, error_stats, loss_db, mean_db
 from shared.paths import SCENARIOS
 from shared.scenario import Scenario, load_scenario
 
@@ -57,8 +57,6 @@ def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
     summary = run_track(session, scenario.with_seed(seed), policy, seed, show_status=False)
     _, steps, _ = read_session(summary["record"])
     records = [AgentStep(**s) for s in steps]
-    # The stack records the aim dwells' true error; scans' gains are not asked of the simulator.
-    summary["on_source_efficiency"] = None
     return Run(scenario.name, policy, seed, summary, records, scenario.config.sim.beamwidth_deg)
 
 
@@ -96,14 +94,15 @@ def aggregate(runs: list[Run]) -> list[dict]:
         group = [r for r in runs if (r.scenario, r.policy) == (scen, pol)]
         scored = [s for r in group for s in r.steps if s.scored]
         stats = error_stats([s.error_deg for s in scored])
-        eff = [r.summary.get("on_source_efficiency") for r in group]
+        eff = [r.summary.get("efficiency") for r in group]
         bws = {r.beamwidth_deg for r in group}
         rows.append({"scenario": scen, "policy": pol, "seeds": [r.seed for r in group],
                      **{k: stats[k] for k in ("mae_deg", "max_deg", "rms_deg", "sd_deg")},
                      "mean_snr_db": mean_db([s.aim_snr_db for s in scored]),
                      "perfect_snr_db": perfect_snr_db(scored, bws.pop() if len(bws) == 1 else None),
                      "paper_snr_db": paper_snr(scen, pol),
-                     "on_source_efficiency": float(np.mean(eff)) if all(e is not None for e in eff) else None,
+                     "efficiency": float(np.mean(eff)) if all(e is not None for e in eff) else None,
+                     "loss_db": loss_db(float(np.mean(eff))) if all(e is not None for e in eff) else None,
                      "steps": int(np.mean([r.summary["steps"] for r in group])),
                      "wall_s": float(np.mean([r.summary["wall_s"] for r in group])),
                      "phases": sorted({r.summary["phase"] for r in group}),
@@ -133,19 +132,20 @@ def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
             return format(p["mae_deg"], ".4f") + " / " + format(p["max_deg"], ".2f")
         return f"SNR {r['paper_snr_db']:.2f}" if r.get("paper_snr_db") is not None else ""
 
-    head = (f"{'scenario':<15} {'policy':<10} {'MAE':>8} {'max':>7} {'RMS':>8} {'SD':>8} {'SNR dB':>7} "
-            f"{'SNR@0':>6} {'on-src':>6} {'steps':>5} {'wall s':>6}  paper          floor (jitter / step)")
+    head = (f"{'scenario':<15} {'policy':<10} {'MAE':>8} {'max':>7} {'eff':>6} {'loss dB':>7} {'RMS':>8} {'SD':>8} "
+            f"{'SNR dB':>7} {'SNR@0':>6} {'steps':>5} {'wall s':>6}  paper          floor (jitter / step)")
     lines = [head, "-" * len(head)]
     for r in rows:
         fl = floor.get(r["scenario"], {})
         lines.append(f"{r['scenario']:<15} {r['policy']:<10} {f(r['mae_deg'], '8.4f')} {f(r['max_deg'], '7.3f')} "
+                     f"{f(r['efficiency'], '6.3f')} {f(r['loss_db'], '7.2f')} "
                      f"{f(r['rms_deg'], '8.4f')} {f(r['sd_deg'], '8.4f')} {f(r['mean_snr_db'], '7.2f')} "
-                     f"{f(r.get('perfect_snr_db'), '6.2f')} "
-                     f"{f(r['on_source_efficiency'], '6.3f')} {r['steps']:>5} {f(r['wall_s'], '6.1f')}  "
+                     f"{f(r.get('perfect_snr_db'), '6.2f')} {r['steps']:>5} {f(r['wall_s'], '6.1f')}  "
                      f"{paper(r):<14} "
                      f"{f(fl.get('jitter_mae_deg'), '.4f')} / {f(fl.get('per_step_estimate_deg'), '.4f')}")
-    lines += ["", "SNR@0: the mean SNR of the same aim dwells with perfect pointing (bench.perfect_snr_db); "
-                  "paper: MAE / max deg, or mean SNR dB"]
+    lines += ["", "eff: the signal kept, the mean true beam gain over every scan and aim dwell; loss dB: "
+                  "-10 log10 eff; SNR@0: the mean SNR of the same aim dwells with perfect pointing "
+                  "(bench.perfect_snr_db); paper: MAE / max deg, or mean SNR dB"]
     comparison = format_paper_snr(rows)
     return "\n".join(lines + ([""] + comparison if comparison else []))
 

@@ -107,6 +107,7 @@ def _summary_text(s: dict) -> str:
 
     return (f"{s.get('scenario')} / {s.get('policy')} / seed {s.get('seed')}: {s.get('phase')}  "
             f"MAE {f(s.get('mae_deg'), '.4f')} deg  max {f(s.get('max_deg'), '.4f')}  "
+            f"efficiency {f(s.get('efficiency'), '.3f')} (loss {f(s.get('loss_db'), '.2f')} dB)  "
             f"RMS {f(s.get('rms_deg'), '.4f')}  SD {f(s.get('sd_deg'), '.4f')}  "
             f"SNR {f(s.get('mean_snr_db'), '.2f')} dB  steps {s.get('steps')}  "
             f"sim {f(s.get('sim_s'), '.0f')} s in {f(s.get('wall_s'), '.1f')} s wall"

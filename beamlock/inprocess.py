@@ -20,7 +20,6 @@ from sdr_svc.estimator import SnrEstimator
 from sdr_svc.spectrum import LineReceiver
 from services.bus import InlineWorker
 from shared.messages import Command, DwellRequest, MountGoto, MountState, Reply
-from shared.metrics import on_source_efficiency
 from shared.scenario import Scenario
 from shared.targets import make_track
 from sim_svc.world import World
@@ -70,7 +69,6 @@ class LocalTelescope:
         # The hydrogen line's SNR instead of a carrier's, as the SDR service measures it (no FITS here).
         self.line = LineReceiver(r, scenario.config.site) if r.mode == "hi" else None
         self._pointing = DwellRequest(duration_s=1.0)  # the last goto and its arrival, as BusTelescope sends
-        self.gains: list[float] = []  # the true beam gain of every scan and aim dwell (on-source efficiency)
 
     def _command(self, verb: str, msg) -> MountState:
         """One mount command; with inline motions the last state published is its outcome."""
@@ -96,8 +94,6 @@ class LocalTelescope:
         block = self.world.iq(duration_s)
         est = (self.line(block.iq, block.t_start, block.t_end, block.sample_rate_hz, self._pointing) if self.line
                else self.estimator(block.iq, block.carrier_bin))
-        if label in ("scan", "aim"):
-            self.gains.append(self.world.truth(0.5 * (block.t_start + block.t_end)).gain)
         return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end)
 
     def ephemeris(self, t) -> Ephemeris:
@@ -115,8 +111,8 @@ class LocalTelescope:
 
 def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None, on_step=None,
                   session_id: str = "inprocess") -> dict:
-    """One session entirely in this process; returns the same summary as a stack run, plus the
-    on-source efficiency and the session's result (under "_result")."""
+    """One session entirely in this process; returns the same summary as a stack run (its `efficiency`
+    too, from the same truth), and the session's result (under "_result")."""
     scenario = scenario.with_seed(seed)
     world = World(scenario, speed=0.0)
     policy = policy_for(policy_name, scenario)
@@ -127,4 +123,4 @@ def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None,
     finally:
         telescope.close()
     summary = result.summary(scenario, policy_name, scenario.seed, time.perf_counter() - wall0)
-    return summary | {"on_source_efficiency": on_source_efficiency(telescope.gains), "_result": result}
+    return summary | {"_result": result}

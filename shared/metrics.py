@@ -28,6 +28,13 @@ def on_source_efficiency(gains) -> float | None:
     return float(np.mean(g)) if g else None
 
 
+def loss_db(efficiency: float | None) -> float | None:
+    """The signal lost, in dB (positive): -10 log10 of the efficiency."""
+    if efficiency is None or not efficiency > 0:
+        return None
+    return float(-10.0 * math.log10(efficiency))
+
+
 UNIFORM_SQUARE_MEAN_RADIUS = 0.7652  # E|d| for d uniform on a square of half side 1
 
 

@@ -309,7 +309,7 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per session"),
     Subject("sim/query/truth", "query", payload=(TruthQuery,), replies=(Truth,), owner="sim",
             used_by="agent (`BusTelescope.truth`; after one unanswered query, no more in that session)",
-            rate="per step (at the aim dwell's mid-time)"),
+            rate="per scan and aim dwell (at its mid-time: the true error, and the gain of the signal kept)"),
     Subject("sim/hw/mount/goto", "command", payload=(HwGoto,), replies=(HwPose,),
             owner="sim (on its motion worker, so that a stop reaches a paced slew)", used_by="mount `sim` driver",
             answer_note=" when the motion ends (timeout 3600 s)",

@@ -9,7 +9,8 @@ import pytest
 
 from conftest import scenario_file
 from beamlock import bench
-from shared.metrics import error_floor, error_stats, on_source_efficiency
+from shared import beam
+from shared.metrics import error_floor, error_stats, loss_db, on_source_efficiency
 from shared.scenario import load_scenario
 
 
@@ -26,6 +27,19 @@ def test_error_stats_by_hand():
 def test_on_source_efficiency_by_hand():
     assert on_source_efficiency([1.0, 0.5, 0.25, None]) == pytest.approx(1.75 / 3)
     assert on_source_efficiency([]) is None
+    assert loss_db(0.5) == pytest.approx(3.0103, abs=1e-4) and loss_db(1.0) == 0.0
+    assert loss_db(None) is None and loss_db(0.0) is None
+
+
+def test_a_session_reports_the_signal_it_kept(short):
+    """efficiency: the true beam gain of every scan and aim dwell.  fit scans at the half-power
+    circle (three of four dwells at gain 0.5, the aim at 1): (3 x 0.5 + 1) / 4 = 0.625."""
+    r = bench.run_inprocess(short, "fit", 1)
+    assert r.summary["efficiency"] == pytest.approx(0.625, abs=0.01)
+    assert r.summary["loss_db"] == pytest.approx(-10 * math.log10(r.summary["efficiency"]))
+    # The gains are those of the dwells: the aim dwells' from the recorded errors agree.
+    aims = [beam.gain(s.error_deg, short.config.sim.beamwidth_deg) for s in r.steps]
+    assert min(aims) > 0.99
 
 
 def test_error_floor_by_hand():
@@ -48,7 +62,8 @@ def test_same_seeds_same_rows(short):
     b = bench.aggregate([bench.run_inprocess(short, "fit", s) for s in (1, 2)])
     strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in a]
     assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in b]
-    assert a[0]["seeds"] == [1, 2] and 0 < a[0]["on_source_efficiency"] < 1
+    assert a[0]["seeds"] == [1, 2] and 0 < a[0]["efficiency"] < 1
+    assert a[0]["loss_db"] == pytest.approx(-10 * math.log10(a[0]["efficiency"]))
 
 
 @pytest.mark.e2e
@@ -63,6 +78,9 @@ def test_the_stack_is_faithful_to_the_environment(bench_stack, short, policy):
         assert a.aim_x_deg == pytest.approx(b.aim_x_deg, abs=1e-9)
         assert a.aim_y_deg == pytest.approx(b.aim_y_deg, abs=1e-9)
         assert a.error_deg == pytest.approx(b.error_deg, abs=1e-9)
+    # The signal kept, through the stack as in process (the simulator's truth at every dwell).
+    assert remote.summary["efficiency"] == pytest.approx(local.summary["efficiency"], abs=1e-12)
+    assert remote.summary["loss_db"] == pytest.approx(local.summary["loss_db"], abs=1e-9)
 
 
 @pytest.fixture(scope="module")

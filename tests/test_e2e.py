@@ -19,8 +19,8 @@ from services.launcher import free_port, port_open
 
 pytestmark = pytest.mark.e2e
 
-FIGURES = ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "steps", "sim_s", "wall_s", "policy",
-           "scenario", "seed")
+FIGURES = ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "efficiency", "loss_db", "steps", "sim_s",
+           "wall_s", "policy", "scenario", "seed")
 
 
 def beamlock(*args, env=None, timeout=240, check=True) -> subprocess.CompletedProcess:
@@ -55,6 +55,7 @@ def test_track_starts_a_stack_runs_the_session_and_is_deterministic(short_scenar
     assert a["phase"] == "DONE" and a["policy"] == "fit" and a["seed"] == 3
     assert a["steps"] > 60 and a["sim_s"] >= 1800  # ~10 min of the half hour go to the slew from stow
     assert a["mae_deg"] < 0.03 and a["mean_snr_db"] > 25
+    assert a["efficiency"] == pytest.approx(0.625, abs=0.01)  # the paper's scan at the half-power circle
     same = {k: a[k] for k in ("mae_deg", "max_deg", "rms_deg", "sd_deg", "mean_snr_db", "steps", "sim_s")}
     assert same == {k: b[k] for k in same}, "the same seed must give the same figures"
     assert same != {k: c[k] for k in same}, "another seed should give other figures"
