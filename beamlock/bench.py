@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from shared import beam
+from beamlock import seeds as seed_stats
 from shared.metrics import error_floor, error_stats, loss_db, mean_db
 from shared.paths import SCENARIOS
 from shared.scenario import Scenario, load_scenario
@@ -106,7 +107,11 @@ def aggregate(runs: list[Run]) -> list[dict]:
                      "steps": int(np.mean([r.summary["steps"] for r in group])),
                      "wall_s": float(np.mean([r.summary["wall_s"] for r in group])),
                      "phases": sorted({r.summary["phase"] for r in group}),
-                     "paper": PAPER.get((scen, pol))})
+                     "paper": PAPER.get((scen, pol)),
+                     "over_seeds": seed_stats.over_seeds(group)})
+        reference = [r for r in runs if (r.scenario, r.policy) == (scen, seed_stats.REFERENCE)]
+        if pol != seed_stats.REFERENCE and reference:
+            rows[-1]["paired_vs_fit"] = seed_stats.paired(group, reference)
     return rows
 
 
@@ -147,7 +152,8 @@ def format_table(rows: list[dict], floor: dict[str, dict]) -> str:
                   "-10 log10 eff; SNR@0: the mean SNR of the same aim dwells with perfect pointing "
                   "(bench.perfect_snr_db); paper: MAE / max deg, or mean SNR dB"]
     comparison = format_paper_snr(rows)
-    return "\n".join(lines + ([""] + comparison if comparison else []))
+    by_seed = seed_stats.format_seeds(rows)
+    return "\n".join(lines + ([""] + comparison if comparison else []) + ([""] + by_seed if by_seed else []))
 
 
 def format_paper_snr(rows: list[dict]) -> list[str]:
