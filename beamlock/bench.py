@@ -20,7 +20,7 @@ from shared.paths import SCENARIOS
 from shared.scenario import Scenario, load_scenario
 
 PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
-POLICIES = ("fit", "rl", "rl-paper", "program", "steptrack")
+POLICIES = ("fit", "conscan", "rl", "rl-paper", "program", "steptrack")
 # The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
          ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}

@@ -444,7 +444,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")
     bn.add_argument("--scenarios", default=None, help="comma-separated names or files (default: the public set)")
-    bn.add_argument("--policies", default=None, help="comma-separated (default: fit,rl,rl-paper,program,steptrack)")
+    bn.add_argument("--policies", default=None, help="comma-separated (default: fit,conscan,rl,rl-paper,program,steptrack)")
     bn.add_argument("--seeds", type=int, default=1, help="seeds 1..N for every row")
     mode = bn.add_mutually_exclusive_group()
     mode.add_argument("--inprocess", action="store_true", help="run each session in this process (default)")

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 
 CLOSED_LOOP = ("fit", "rl", "rl-paper")
-COLOURS = {"fit": "tab:blue", "rl": "tab:green", "rl-paper": "tab:purple", "program": "tab:orange",
-           "steptrack": "tab:gray"}
+COLOURS = {"fit": "tab:blue", "conscan": "tab:red", "rl": "tab:green", "rl-paper": "tab:purple",
+           "program": "tab:orange", "steptrack": "tab:gray"}
 
 
 def _plt():
@@ -110,11 +110,40 @@ def summary(rows, path: Path) -> Path:
     return _save(fig, path)
 
 
+MARKERS = "osD^vPX*"
+
+
+def efficiency_against_mae(rows, path: Path) -> Path:
+    """The signal kept against the pointing error: every policy a point per scenario (the row's
+    figures over its seeds).  Up and to the left is better."""
+    plt = _plt()
+    scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    for r in rows:
+        if r.get("mae_deg") and r.get("efficiency") is not None:
+            ax.plot(r["mae_deg"], r["efficiency"], MARKERS[scenarios.index(r["scenario"]) % len(MARKERS)],
+                    color=COLOURS.get(r["policy"]), ms=7, alpha=0.85)
+    for pol in dict.fromkeys(r["policy"] for r in rows):
+        ax.plot([], [], "s", color=COLOURS.get(pol), label=pol)
+    for i, sc in enumerate(scenarios):
+        ax.plot([], [], MARKERS[i % len(MARKERS)], color="0.4", label=sc)
+    ax.axhline(0.625, color="0.6", ls=":", lw=1)
+    ax.text(0.01, 0.632, "the paper's scan at the half-power circle", fontsize=7, color="0.4",
+            transform=ax.get_yaxis_transform())
+    ax.set_xscale("log")
+    ax.set_xlabel("MAE of the pointing error (deg)")
+    ax.set_ylabel("efficiency: the signal kept")
+    ax.set_title("Signal kept against pointing error")
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    ax.grid(alpha=0.3, which="both")
+    return _save(fig, path)
+
+
 def write_all(runs, rows, scenarios: dict, directory: str | Path) -> list[Path]:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     first_seed = [r for r in runs if r.seed == min(x.seed for x in runs)]
-    out = [summary(rows, d / "summary-mae.png")]
+    out = [summary(rows, d / "summary-mae.png"), efficiency_against_mae(rows, d / "efficiency-mae.png")]
     for name, sc in scenarios.items():
         out.append(trajectory(first_seed, name, d / f"{name}-trajectory.png"))
         out.append(error_over_time(first_seed, name, sc.t_start, d / f"{name}-error.png"))

@@ -97,8 +97,8 @@ def test_plots_are_written_as_png(short, tmp_path):
     runs = [bench.run_inprocess(short, p, 1) for p in ("fit", "program")]
     rows = bench.aggregate(runs)
     files = plots.write_all(runs, rows, {short.name: short}, tmp_path / "plots")
-    assert {f.name for f in files} == {"summary-mae.png", f"{short.name}-trajectory.png", f"{short.name}-error.png",
-                                       f"{short.name}-snr.png"}
+    assert {f.name for f in files} == {"summary-mae.png", "efficiency-mae.png", f"{short.name}-trajectory.png",
+                                       f"{short.name}-error.png", f"{short.name}-snr.png"}
     for f in files:
         data = f.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000

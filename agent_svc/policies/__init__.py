@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from agent_svc.policies.base import Dwell, Policy, ScanPlan, StepInput
+from agent_svc.policies.conscan import ConscanPolicy
 from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
 from shared.paths import MODELS
 from shared.policies import LEARNED, NAMES
 
-POLICIES = {"fit": FitPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}  # shared.policies.CLASSICAL
+POLICIES = {"fit": FitPolicy, "conscan": ConscanPolicy, "program": ProgramPolicy, "steptrack": StepTrackPolicy}  # shared.policies.CLASSICAL
 
 
 class UnknownPolicyError(ValueError):
@@ -31,6 +32,10 @@ def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model:
         raise UnknownPolicyError(f"unknown policy {name!r}; known: {', '.join(NAMES)}")
     if cls is FitPolicy:
         return FitPolicy(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc))
+    if cls is ConscanPolicy:
+        # The scenario's radius is its widest scan (acquisition); it narrows once it is sure.
+        return ConscanPolicy(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
+                             **({"beamwidth_deg": beamwidth_deg} if beamwidth_deg else {}))
     return cls(scan_radius_deg=scan_radius_deg)
 
 

@@ -1,0 +1,176 @@
+"""`conscan`: an adaptive conical-scan tracker on top of the ephemeris.
+
+Two things make it keep more signal than `fit` at a comparable error:
+
+* It tracks the *offset* of the target from the ephemeris (program track plus a closed-loop
+  correction, as real antennas do), not the target itself.  A pointing-model error or the
+  residual of a good ephemeris is nearly constant, so the Kalman filter on the offset
+  (fit's ConstantVelocityKF, with fit's NIS-driven process noise) can average over many
+  steps; a filter on the target itself has to follow the sky's curved motion and cannot.
+  With only a start position ([agent] knowledge = "start") the ephemeris is a fixed point
+  and this is fit's filter on the target.
+* It chooses the scan radius every step.  Each scan dwell at radius r loses about k r^2 of
+  the beam's log gain (k = 4 ln2 / BW^2) but measures the centre with an error that falls
+  as 1/r (fit_beam_centre's covariance).  The radius that minimises
+
+      3 r^2 + aim_weight * E|error at the aim|^2(r)
+
+  with the filter's own covariance (predicted to the scan, updated with the fit at r,
+  predicted to the aim) is small once the filter is confident, wide while it is not: at
+  acquisition, and after an innovation far outside what the filter expected (a jump), which
+  inflates the filter's covariance.  The signal alone would ask for aim_weight = 4 (the aim
+  error costs all four dwells); 1000 also prices the pointing error itself (MAE), and the
+  steps to come, which profit from a good measurement now.  It is the exchange rate between
+  the two targets: larger scans wider, with less error and less signal.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from agent_svc.policies.base import ScanPlan, StepInput
+from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, fit_beam_centre
+from agent_svc.policies.kalman import ConstantVelocityKF
+from shared import beam
+
+
+class ConscanPolicy(FitPolicy):
+    name = "conscan"
+    needs_ephemeris = True
+
+    def __init__(self, scan_radius_deg: float = 1.0, min_radius_deg: float = 0.3, aim_weight: float = 1000.0,
+                 jump_gate: float = 4.0, beamwidth_deg: float = 2.0, ln_noise_sd: float = LN_NOISE_SD,
+                 accel_psd_range: tuple[float, float] = (1e-14, 1e-5), nis_memory: float = 0.03, q_drift: float = 1.02,
+                 accel_psd: float = 1e-8, known_motion_vel_sd: float = 0.002, known_motion_accel_psd: float = 1e-13):
+        super().__init__(scan_radius_deg=scan_radius_deg, accel_psd=accel_psd, accel_psd_range=accel_psd_range,
+                         ln_noise_sd=ln_noise_sd)
+        self.known_motion = (known_motion_vel_sd, known_motion_accel_psd)
+        self.min_radius = min(min_radius_deg, scan_radius_deg)
+        self.aim_weight = aim_weight
+        self.jump_gate = jump_gate
+        self.nis_memory = nis_memory
+        self.raise_above = self.above_high
+        self.q_drift = q_drift
+        self.k = beam.log_gain_curvature(beamwidth_deg)
+        # (a zero radius measures nothing: the grid starts just above it)
+        self.radii = np.linspace(max(self.min_radius, 1e-3), max(self.max_scan_radius_deg, 1e-3), 24)
+        self.lead_s = 5.0      # scan middle to aim middle, measured each step
+        self.eph_t = 0.0       # the ephemeris model: its last sample, and its rate
+        self.eph_xy = np.zeros(2)
+        self.eph_v = np.zeros(2)
+        self.eph_samples = 0
+
+    # --- the ephemeris, and the target as ephemeris + offset ------------------------------
+    def _eph(self, t: float) -> np.ndarray:
+        return self.eph_xy + self.eph_v * (t - self.eph_t)
+
+    def _fold_ephemeris(self, t: float, xy: tuple[float, float]) -> None:
+        """A new ephemeris sample: the model runs on from it, at the rate since the last one.  The
+        first sample replaces the start the filter was reset to (which may include the session's
+        start offset): the offset takes up the difference, so the estimate stays where it is.  Later
+        ones move the estimate with the ephemeris: the target follows it, the offset does not."""
+        sample = np.asarray(xy, dtype=float)
+        self.kf.predict_to(t)
+        if self.eph_samples == 0:
+            self.kf.s[:2] -= sample - self._eph(t)
+        elif t > self.eph_t:
+            self.eph_v = (sample - self.eph_xy) / (t - self.eph_t)
+        self.eph_t, self.eph_xy = t, sample
+        self.eph_samples += 1
+
+    def _target(self, t: float) -> np.ndarray:
+        return self._eph(t) + np.asarray(self.kf.position_at(t))
+
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
+        # The start is the ephemeris' rate from here until the first sample; the offset starts at zero.
+        self.eph_t, self.eph_xy, self.eph_v = t, np.array([x_deg, y_deg], dtype=float), np.asarray(velocity, dtype=float)
+        self.eph_samples = 0
+        # Given the target's rate (an ephemeris), the offset from it starts at rest and smooth (a pointing-model
+        # error, an ephemeris residual); given only a start, the offset is the target's whole motion.
+        vel_sd, q = self.known_motion if any(velocity) else (0.02, self.accel_psd)
+        self.raise_above = self.known_motion_above_high if any(velocity) else self.above_high
+        self.kf = ConstantVelocityKF(0.0, 0.0, t, self.initial_sd, vel_sd, q)
+        self.above = 0.5
+        self.radius = self.max_scan_radius_deg
+
+    # --- the radius -----------------------------------------------------------------------
+    def _choose_radius(self, t_scan: float) -> float:
+        """The radius minimising the expected log-gain loss of this step's scans and aim."""
+        kf = self.kf
+        F_scan, Q_scan = kf._transition(max(t_scan - kf.t, 0.0))
+        P = F_scan @ kf.P @ F_scan.T + Q_scan
+        F_aim, Q_aim = kf._transition(self.lead_s)
+        H = np.zeros((2, 4))
+        H[0, 0] = H[1, 1] = 1.0
+        # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis.
+        r1_var = self.ln_noise_sd**2 / (4 * self.k**2 * 1.5)
+        best, best_cost = self.max_scan_radius_deg, math.inf
+        for r in self.radii:
+            R = np.eye(2) * r1_var / r**2
+            S = H @ P @ H.T + R
+            K = P @ H.T @ np.linalg.inv(S)
+            P_aim = F_aim @ ((np.eye(4) - K @ H) @ P) @ F_aim.T + Q_aim
+            cost = 3 * r**2 + self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
+            if cost < best_cost:
+                best, best_cost = float(r), cost
+        return best
+
+    def scan_plan(self, t_scan):
+        self.radius = self._choose_radius(t_scan)
+        x, y = self._target(t_scan)
+        return ScanPlan(float(x), float(y), self.radius)
+
+    # --- the step -------------------------------------------------------------------------
+    def aim(self, step: StepInput):
+        kf = self.kf
+        dwells = list(step.scans) + ([step.previous_aim] if step.previous_aim else [])
+        t_ref = float(np.mean([d.t for d in step.scans]))
+        x0, y0 = self._target(t_ref)
+        velocity = tuple(self.eph_v + kf.s[2:])
+        fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg, self.ln_noise_sd)
+        if fit is not None:
+            z, R = fit
+            jump = math.hypot(*(z - (x0, y0)))
+            if jump > self.max_jump:
+                z = np.array([x0, y0]) + (z - (x0, y0)) * (self.max_jump / jump)
+                R = R + np.eye(2) * jump**2
+            kf.predict_to(t_ref)
+            innovation = z - self._target(t_ref)
+            d = kf.update(z - self._eph(t_ref), R, t_ref)
+            self._adapt(d * d)
+            if d > self.jump_gate:
+                # Far outside what the filter expected: the target jumped or manoeuvred.  Own up to it
+                # in the covariance, so the next scans widen until the filter is sure again.
+                kf.P[:2, :2] += np.outer(innovation, innovation) + np.eye(2) * float(innovation @ innovation)
+        if step.ephemeris_xy is not None:
+            self._fold_ephemeris(step.t_aim, step.ephemeris_xy)
+        self.lead_s = max(step.t_aim - t_ref, 0.0)
+        x, y = self._target(step.t_aim)
+        return float(x), float(y)
+
+    NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
+    above_high, above_low = 0.6, 0.4
+    known_motion_above_high = 0.65  # an offset from an ephemeris needs stronger evidence that it moves
+
+    def _adapt(self, nis: float) -> None:
+        """fit's process-noise adaptation made robust: it follows how often the NIS exceeds its
+        median (half the time, for a consistent filter), not its mean, over a long memory.  The
+        measured NIS has heavier tails than chi-squared (a few percent of steps far out); averaged,
+        they keep raising the process noise of a filter that should average over hundreds of steps.
+        Real manoeuvres show as a majority of steps above the median, and jumps trip the gate."""
+        self.above = (1 - self.nis_memory) * self.above + self.nis_memory * float(nis > self.NIS_MEDIAN)
+        if self.above > self.raise_above:
+            self.kf.q = min(self.kf.q * self.q_step, self.q_range[1])
+        else:
+            # The NIS hardly tells a smooth offset from a smoother one, so without evidence of motion
+            # the process noise drifts down: the filter averages as long as the data allow.
+            step = self.q_step if self.above < self.above_low else self.q_drift
+            self.kf.q = max(self.kf.q / step, self.q_range[0])
+
+    def estimate(self):
+        if self.kf is None:
+            return (0.0, 0.0)
+        x, y = self._target(self.kf.t)
+        return float(x), float(y)
