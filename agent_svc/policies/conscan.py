@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 from agent_svc.policies.base import ScanPlan, StepInput
-from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, fit_beam_centre
+from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, cap_jump, fit_beam_centre
 from agent_svc.policies.kalman import ConstantVelocityKF
 from shared import beam
 
@@ -131,11 +131,7 @@ class ConscanPolicy(FitPolicy):
         velocity = tuple(self.eph_v + kf.s[2:])
         fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg, self.ln_noise_sd)
         if fit is not None:
-            z, R = fit
-            jump = math.hypot(*(z - (x0, y0)))
-            if jump > self.max_jump:
-                z = np.array([x0, y0]) + (z - (x0, y0)) * (self.max_jump / jump)
-                R = R + np.eye(2) * jump**2
+            z, R = cap_jump(*fit, x0, y0, self.max_jump)
             kf.predict_to(t_ref)
             innovation = z - self._target(t_ref)
             d = kf.update(z - self._eph(t_ref), R, t_ref)

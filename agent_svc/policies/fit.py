@@ -63,6 +63,15 @@ def fit_beam_centre(dwells: list[Dwell], x0: float, y0: float, t_ref: float,
     return np.array([cx, cy]), scale @ cov_uv @ scale
 
 
+def cap_jump(z: np.ndarray, R: np.ndarray, x0: float, y0: float, max_jump_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """A fit far outside the scan circle is an extrapolation: trust it only so far from (x0, y0)."""
+    jump = math.hypot(*(z - (x0, y0)))
+    if jump > max_jump_deg:
+        z = np.array([x0, y0]) + (z - (x0, y0)) * (max_jump_deg / jump)
+        R = R + np.eye(2) * jump**2
+    return z, R
+
+
 class FitPolicy:
     name = "fit"
     needs_ephemeris = False
@@ -96,12 +105,7 @@ class FitPolicy:
         x0, y0 = kf.position_at(t_ref)
         fit = fit_beam_centre(dwells, x0, y0, t_ref, kf.velocity, step.beamwidth_deg, self.ln_noise_sd)
         if fit is not None:
-            z, R = fit
-            # A fit far outside the scan circle is an extrapolation: trust it only so far.
-            jump = math.hypot(*(z - (x0, y0)))
-            if jump > self.max_jump:
-                z = np.array([x0, y0]) + (z - (x0, y0)) * (self.max_jump / jump)
-                R = R + np.eye(2) * jump**2
+            z, R = cap_jump(*fit, x0, y0, self.max_jump)
             d = kf.update(z, R, t_ref)
             if self.adaptive:
                 self._adapt(d * d)
