@@ -130,13 +130,16 @@ class World:
                 end = position_at(start, goal, frac_rates, passed)
             else:
                 end = goal
-            self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
-                                         AxisRates(*(np.maximum(np.abs(end - start), 1e-12)
-                                                     / max(self.t - t0, 1e-9)))))
-            self.true_axes = end
-            self.enc_axes = self.noise.encoder_reading(end) + self.enc_offset
-            self.moves += 1
-            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, t0, stopped)
+            return self._arrive(t0, start, end, stopped)
+
+    def _arrive(self, t0: float, start: np.ndarray, end: np.ndarray, stopped: bool = False) -> Pose:
+        """A motion from `start` at t0 has ended at `end` now: record it, read the encoders."""
+        self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
+                                     AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9)))))
+        self.true_axes = end
+        self.enc_axes = self.noise.encoder_reading(end) + self.enc_offset
+        self.moves += 1
+        return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, t0, stopped)
 
     def home(self) -> Pose:
         """The paper's zenith calibration (sim_svc/homing.py) on both axes: the axes end at their
@@ -149,13 +152,8 @@ class World:
             end = np.array([r.final_deg for r in runs])
             t0 = self.t
             self._pass_time(max(r.seconds for r in runs), interruptible=False)
-            self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
-                                         AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9)))))
-            self.true_axes = end
             self.enc_offset = np.zeros(2)  # the incremental counts are reset at the zenith
-            self.enc_axes = self.noise.encoder_reading(end)
-            self.moves += 1
-            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, t0)
+            return self._arrive(t0, start, end)
 
     def observe_mount(self, t: float, axis1_deg: float, axis2_deg: float) -> None:
         """dish = "telemetry": where the mount says the real dish is (its encoders, at time t)."""
