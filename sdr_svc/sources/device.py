@@ -17,11 +17,10 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from sdr_svc.sources.base import IqCapture, SourceError
+from sdr_svc.sources.base import IqCapture, Reopening, SourceError
 from sdr_svc.sources.decimate import decimate, needed
 
 log = logging.getLogger(__name__)
-RETRY_S = 1.0  # the most often a missing device is asked for again
 
 
 class Driver(Protocol):
@@ -39,30 +38,21 @@ class DeviceSource:
                  monotonic=time.monotonic):
         self.name = name
         self.receiver = receiver
-        self._opener = opener
-        self._driver: Driver | None = None
-        self._error = ""
-        self._tried = -1e18
+        self._device: Reopening[Driver] = Reopening(opener, monotonic)
         self._lock = threading.Lock()
-        self._clock, self._sleep, self._monotonic = clock, sleep, monotonic
+        self._clock, self._sleep = clock, sleep
 
     def _open(self) -> Driver:
-        if self._driver is not None:
-            return self._driver
-        if self._monotonic() - self._tried < RETRY_S:
-            raise SourceError(self._error)
-        self._tried = self._monotonic()
+        had, was_open = self._device.error, self._device.value is not None
         try:
-            self._driver = self._opener()
+            driver = self._device.get()
         except SourceError as exc:
-            if str(exc) != self._error:  # log a change, not every refused dwell
+            if str(exc) != had:  # log a change, not every refused dwell
                 log.warning("%s", exc)
-            self._error = str(exc)
             raise
-        if self._error:
+        if had and not was_open:
             log.info("receiver %s: the device answers now", self.name)
-        self._error = ""
-        return self._driver
+        return driver
 
     def status(self) -> str:
         """'ok', or the one line of why there are no samples (tries to open, at most once a second)."""
@@ -81,11 +71,11 @@ class DeviceSource:
             try:
                 raw = driver.read(needed(r.samples_per_dwell, r.decimation))
             except Exception as exc:  # the device went away mid-session: close, and open again next time
+                line = f"receiver {self.name}: read failed ({_one_line(exc)})"
                 self._close_driver()
-                self._error = f"receiver {self.name}: read failed ({_one_line(exc)})"
-                self._tried = self._monotonic()
-                log.warning("%s", self._error)
-                raise SourceError(self._error) from None
+                self._device.failed(line)
+                log.warning("%s", line)
+                raise SourceError(line) from None
         iq = decimate(raw, r.samples_per_dwell, r.decimation)
         left = duration_s - (self._clock() - t0)
         if left > 0:
@@ -93,7 +83,8 @@ class DeviceSource:
         return IqCapture(t0, max(self._clock(), t0 + duration_s), r.sample_rate_hz, r.carrier_bin, iq)
 
     def _close_driver(self) -> None:
-        driver, self._driver = self._driver, None
+        driver = self._device.value
+        self._device.forget()
         if driver is not None:
             try:
                 driver.close()

@@ -19,8 +19,7 @@ import numpy as np
 
 from sdr_svc.sigmf_format import (DATA_SUFFIX, META_SUFFIX, SigmfFormatError, base_of, parse_iso_utc,
                                   sample_dtype, to_complex)
-from sdr_svc.sources.base import IqCapture, SourceError
-from sdr_svc.sources.device import RETRY_S
+from sdr_svc.sources.base import IqCapture, Reopening, SourceError
 
 MIN_DWELL_SAMPLES = 16  # the estimator's least
 
@@ -136,28 +135,20 @@ class SigmfSource:
     def __init__(self, receiver, *, monotonic=time.monotonic):
         self.receiver = receiver
         self.path = receiver.sigmf_path
-        self._recording: Recording | None = None
+        self._recording: Reopening[Recording] = Reopening(self._read, monotonic)
         self._next = 0
-        self._error = ""
-        self._tried = -1e18
         self._lock = threading.Lock()
-        self._monotonic = monotonic
 
-    def _load(self) -> Recording:
-        if self._recording is not None:
-            return self._recording
+    def _read(self) -> Recording:
         if not self.path:
             raise SourceError("receiver sigmf: no recording given ([receiver] sigmf_path is empty)")
-        if self._monotonic() - self._tried < RETRY_S:
-            raise SourceError(self._error)
-        self._tried = self._monotonic()
         try:
-            self._recording = load_recording(self.path, self.receiver.samples_per_dwell, self.receiver.carrier_bin)
+            return load_recording(self.path, self.receiver.samples_per_dwell, self.receiver.carrier_bin)
         except SigmfFormatError as exc:
-            self._error = f"receiver sigmf: {exc}"
-            raise SourceError(self._error) from None
-        self._error = ""
-        return self._recording
+            raise SourceError(f"receiver sigmf: {exc}") from None
+
+    def _load(self) -> Recording:
+        return self._recording.get()
 
     def status(self) -> str:
         """'ok' when the recording can be played (a session's reset rewinds one that has run out)."""
@@ -192,8 +183,7 @@ class SigmfSource:
         """A new session plays the recording from its first dwell (and reads it again: it may have grown)."""
         with self._lock:
             self._next = 0
-            self._recording = None
-            self._tried = -1e18
+            self._recording.forget()
 
     def close(self) -> None:
         pass
