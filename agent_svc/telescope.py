@@ -4,7 +4,6 @@ off while a lost service comes back."""
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import logging
 import threading
@@ -78,9 +77,8 @@ class BusTelescope:
         except BusError as exc:
             log.info("mount state poll: %s", exc)
             return None
-        fields = {f.name for f in dataclasses.fields(MountState)}
         try:
-            return MountState(**{k: v for k, v in st.state.items() if k in fields}).validate()
+            return MountState.from_state(st.state)
         except (TypeError, ValueError) as exc:
             log.warning("mount state poll: unreadable state (%s)", exc)
             return None

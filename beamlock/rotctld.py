@@ -183,10 +183,9 @@ class BusMountLink:
         if isinstance(st, ServiceState):
             body = dict(st.state)
             self._mount_cfg, self._site_cfg = body.get("mount", {}), body.get("site", {})
-            fields = {k: body[k] for k in MountState.__dataclass_fields__ if k in body}
             try:
-                msg = MountState(**fields)
-            except (TypeError, ValueError):
+                msg = MountState.from_state(body)
+            except ValueError:  # SchemaError: not a mount's state
                 return
             with self._lock:
                 self._latest = self._latest or msg

@@ -103,6 +103,15 @@ class Message:
         obj.check()
         return obj
 
+    @classmethod
+    def from_state(cls: type[M], state: Any) -> M:
+        """The message a service's state map carries beside other keys (the mount's state is a
+        `mount.state` plus its config): its own fields, checked as from_body checks them."""
+        if not isinstance(state, dict):
+            raise SchemaError(f"{cls.TYPE}: a state must be a map, got {type(state).__name__}")
+        fields = _fields_of(cls)
+        return cls.from_body({k: v for k, v in state.items() if k in fields})
+
     def validate(self: M) -> M:
         """Check a locally built message as a decoder would (raises SchemaError)."""
         return type(self).from_body(self.to_body())

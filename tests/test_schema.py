@@ -475,3 +475,17 @@ def test_huge_maps_and_lists_are_refused_while_unpacking():
     # Before any field is looked at: a million-key map would take half a second to build.
     rejects(wire("sdr.dwell", {f"k{i}": 0 for i in range(MAX_UNPACK_MAP_LEN + 1)}), "msgpack", "max_map_len")
     rejects(wire("sdr.dwell", {"duration_s": [0] * (MAX_UNPACK_ARRAY_LEN + 1)}), "msgpack", "max_array_len")
+
+
+def test_a_message_read_from_a_service_state_keeps_its_own_fields_and_is_checked():
+    from shared.messages import MountState
+
+    st = MountState(state="IDLE", reason="r", commanded_x_deg=1.0, commanded_y_deg=2.0, measured_x_deg=1.0,
+                    measured_y_deg=2.0, measured_az_deg=0.0, measured_el_deg=90.0, arrived=True, cmd_id=7,
+                    commander="", hw_t=3.0)
+    state = st.to_body() | {"tracking": False, "mount": {"driver": "sim"}}
+    assert MountState.from_state(state) == st
+    with pytest.raises(SchemaError, match="state"):
+        MountState.from_state(state | {"state": "FLYING"})
+    with pytest.raises(SchemaError, match="a state must be a map"):
+        MountState.from_state([1, 2])
