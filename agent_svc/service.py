@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from agent_svc.pointing import PointingLearner
 from agent_svc.policies import policy_for
 from agent_svc.recorder import SessionRecorder
 from agent_svc.stack import StackRefused, check_stack, prepare_stack
@@ -108,6 +109,10 @@ class AgentService:
                 return Reply(accepted=False, reason=f"{what} {name[:60]!r} must be a file name of letters, digits, "
                                                     "'_', '.' and '-' (not starting with '.')")
         path = self.sessions_dir / (msg.record_path or f"{sid}.jsonl")
+        try:  # [agent] pointing_model: its file is read (and refused if damaged) before anything changes
+            pointing = PointingLearner.for_scenario(scenario, self.sessions_dir, policy.name, sid)
+        except ValueError as exc:
+            return Reply(accepted=False, reason=str(exc))
         record_iq = msg.record_iq or scenario.agent.record_iq
         refused = self._check_receiver(states["sdr"], record_iq, sid)
         if refused:
@@ -125,7 +130,7 @@ class AgentService:
             return Reply(accepted=False, reason=iq)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, args=(scenario, policy, scenario.seed, sid, path,
-                                                                bool(record_iq)),
+                                                                bool(record_iq), pointing),
                                         name="agent-session", daemon=True)
         self.status = AgentStatus(session_id=sid, phase="IDLE", policy=msg.policy, t=scenario.t_start, step=0,
                                   error_deg=None, snr_db=None, message="starting", scenario=scenario.name,
@@ -175,16 +180,20 @@ class AgentService:
         self.status = AgentStatus(**body)
         self.rt.bus.publish(self.rt.keys.tm("agent", "status"), self.status, t=self.status.t)
 
-    def _run(self, scenario, policy, seed, sid, path, record_iq: bool = False) -> None:
+    def _run(self, scenario, policy, seed, sid, path, record_iq: bool = False,
+             pointing: PointingLearner | None = None) -> None:
         bus = self.rt.bus
         tel = BusTelescope(bus, scenario.ephemeris_target, to_dict(scenario.config.site), stop_event=self._stop,
                            outage_budget_s=getattr(self.rt.args, "outage_budget", OUTAGE_BUDGET_S))
+        aims = pointing.wrap(tel) if pointing else tel  # the ephemeris through the pointing model
         rec = SessionRecorder(path, sid, scenario.to_dict(), policy.name, seed)
         wall0 = time.perf_counter()
         last_status = [0.0]
 
         def on_step(step: AgentStep) -> None:
             rec.step(step)
+            if pointing:
+                pointing.on_step(step)
             bus.publish(self.rt.keys.tm("agent", "step"), step, t=step.t)
             now = time.perf_counter()
             if now - last_status[0] > 0.2:  # status at <= 5 Hz of wall time, not every step
@@ -198,7 +207,7 @@ class AgentService:
                 last_status[0] = now
                 self._publish_status(phase="PARKED", t=t, message="waiting for the target to rise")
 
-        session = TrackingSession(scenario, policy, tel, sid, on_step, self._stop, on_park)
+        session = TrackingSession(scenario, policy, aims, sid, on_step, self._stop, on_park)
         self.session = session
         try:
             result = session.run()
@@ -215,6 +224,13 @@ class AgentService:
         summary = result.summary(scenario, policy.name, seed, time.perf_counter() - wall0)
         summary["record"] = str(path)
         summary["session_id"] = sid
+        if pointing:
+            try:
+                summary["pointing_model"] = pointing.finish()
+            except ValueError as exc:  # the file could not be read again or written: the samples are lost
+                summary["pointing_model"] = str(exc)
+                log.warning("session %s: %s", sid, exc)
+            log.info("session %s: %s", sid, summary["pointing_model"])
         rec.close(summary)
         last = result.steps[-1] if result.steps else None
         self._publish_status(phase=result.phase, t=session.t, step=len(result.steps),

@@ -8,11 +8,13 @@ hardware reports the move arrived or the dwell measured.
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-from agent_svc.policies import Dwell, Policy, StepInput
+from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
+from agent_svc.policies.base import SCAN_POINTS
 from shared import beam, coords
 from shared.messages import AgentStep
 from shared.metrics import error_stats, loss_db, mean_db, on_source_efficiency
@@ -35,6 +37,10 @@ class ServiceLost(TrackingStopped):
 class StepInterrupted(Exception):
     """A service was away during the step and is back: the step's dwells are stale, so the session
     abandons the step (it counts as lost; nothing partial is recorded) and does it again."""
+
+
+class PolicyFault(TrackingStopped):
+    """The policy asked for something a step cannot do; the session ends in ERROR, the dish where it is."""
 
 
 class WorldDisturbed(TrackingStopped):
@@ -151,9 +157,19 @@ class TrackingSession:
         y = min(max(y, m.y_min_deg), m.y_max_deg)
         return x, y
 
-    def _scan_points(self, cx: float, cy: float, r: float) -> list[tuple[float, float]]:
-        uv = scan_offsets_uv(r)
-        xs, ys = coords.from_local_offsets(cx, cy, uv[:, 0], uv[:, 1])
+    def _scan_points(self, plan: ScanPlan) -> list[tuple[float, float]]:
+        """The first n_scans points of the scan circle, rotated by the plan's rotation."""
+        n = plan.n_scans
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= SCAN_POINTS:
+            raise PolicyFault(f"policy {self.policy.name!r} asked for {n!r} scan dwells; a step has 0 to {SCAN_POINTS}")
+        if not (math.isfinite(plan.radius_deg) and math.isfinite(plan.rotation_deg)):
+            raise PolicyFault(f"policy {self.policy.name!r} asked for a scan of radius {plan.radius_deg!r} "
+                              f"rotated {plan.rotation_deg!r} deg")
+        uv = scan_offsets_uv(plan.radius_deg)[:n]
+        a = math.radians(plan.rotation_deg)
+        u = uv[:, 0] * math.cos(a) - uv[:, 1] * math.sin(a)
+        v = uv[:, 0] * math.sin(a) + uv[:, 1] * math.cos(a)
+        xs, ys = coords.from_local_offsets(plan.x_deg, plan.y_deg, u, v)
         return [self._clamp(float(x), float(y)) for x, y in zip(xs, ys)]
 
     def _ready_to_track(self, eph: Ephemeris) -> bool:
@@ -165,7 +181,7 @@ class TrackingSession:
     def run(self) -> SessionResult:
         sc, agent = self.scenario, self.agent
         known_start: Ephemeris | None = None
-        prev_aim: Dwell | None = None
+        prev_aims: list[Dwell] = []
         step_no, tracked = 0, 0
         try:
             while self.t < sc.t_end:
@@ -193,9 +209,8 @@ class TrackingSession:
                         if agent.knowledge == "start" and known_start is None:
                             known_start = eph
                         self.result.rise_t = self.result.rise_t or self.t
-                        self.phase, tracked, prev_aim = "ACQUIRE", 0, first
-                    step = self._step(step_no, eph, prev_aim)
-                    prev_aim = step[1]
+                        self.phase, tracked, prev_aims = "ACQUIRE", 0, [first]
+                    _, prev_aims = self._step(step_no, eph, prev_aims)
                     step_no += 1
                     tracked += 1
                     if self.phase == "ACQUIRE" and tracked >= agent.acquire_steps:
@@ -206,7 +221,7 @@ class TrackingSession:
                     # stale, so it is dropped, not recorded, and the loop does it again.
                     self.result.steps_lost += 1
             self.result.phase = "DONE"
-        except (WorldDisturbed, ServiceLost) as exc:
+        except (WorldDisturbed, ServiceLost, PolicyFault) as exc:
             self.result.phase, self.result.message = "ERROR", str(exc)
         except TrackingStopped as exc:
             self.result.phase, self.result.message = "STOPPED", str(exc)
@@ -229,10 +244,10 @@ class TrackingSession:
         arr = self._goto(*start)
         return eph, self._dwell("aim", arr.x_deg, arr.y_deg)
 
-    def _step(self, step_no: int, eph: Ephemeris, prev_aim: Dwell | None) -> tuple[AgentStep, Dwell]:
+    def _step(self, step_no: int, eph: Ephemeris, prev_aims: list[Dwell]) -> tuple[AgentStep, list[Dwell]]:
         plan = self.policy.scan_plan(self.t + self.aim_lead_s / 2)
         scans: list[Dwell] = []
-        for x, y in self._scan_points(plan.x_deg, plan.y_deg, plan.radius_deg):
+        for x, y in self._scan_points(plan):
             self._check_stop()
             arr = self._goto(x, y)
             scans.append(self._dwell("scan", arr.x_deg, arr.y_deg))
@@ -243,28 +258,49 @@ class TrackingSession:
             if self.agent.knowledge == "ephemeris":
                 e = self.tel.ephemeris(self.t + self.aim_lead_s)
                 eph_aim = (e.x_deg, e.y_deg)
-        ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth))
+        prev_aim = prev_aims[-1] if prev_aims else None
+        ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth,
+                                           tuple(prev_aims)))
         if prev_aim is not None:
-            lim = self.agent.max_step_deg
-            ax = prev_aim.x_deg + min(max(ax - prev_aim.x_deg, -lim), lim)
-            ay = prev_aim.y_deg + min(max(ay - prev_aim.y_deg, -lim), lim)
+            ax, ay = self._limit_step(prev_aim, ax, ay)
         ax, ay = self._clamp(ax, ay)
         self._check_stop()
         arr = self._goto(ax, ay)
-        aim = self._dwell("aim", arr.x_deg, arr.y_deg)
-        self.aim_lead_s = aim.t - t_scan_end
-        truth = self._last_truth  # asked at the aim dwell's middle (_dwell)
+        aims = [self._dwell("aim", arr.x_deg, arr.y_deg)]
+        truths = [self._last_truth]  # each asked at its aim dwell's middle (_dwell)
+        self.aim_lead_s = aims[0].t - t_scan_end
+        # The dwells the plan did not scan go on the estimate, re-aimed for each (the target moves).
+        aim_at = getattr(self.policy, "aim_at", None)
+        for _ in range(SCAN_POINTS - len(scans)):
+            self._check_stop()
+            x, y = aim_at(self.t + self.aim_lead_s) if aim_at else (ax, ay)
+            x, y = self._clamp(*self._limit_step(aims[0], x, y))
+            arr = self._goto(x, y)
+            aims.append(self._dwell("aim", arr.x_deg, arr.y_deg))
+            truths.append(self._last_truth)
+        observe_aims = getattr(self.policy, "observe_aims", None)
+        if observe_aims:
+            observe_aims(tuple(aims))
         ex, ey = self.policy.estimate()
+        known = [t for t in truths if t is not None]
+        truth = truths[0]
         rec = AgentStep(
-            session_id=self.session_id, step=step_no, phase=self.phase, t=aim.t,
+            session_id=self.session_id, step=step_no, phase=self.phase, t=aims[0].t,
             scan_x_deg=[d.x_deg for d in scans], scan_y_deg=[d.y_deg for d in scans],
-            scan_snr_db=[d.snr_db for d in scans], scan_radius_deg=plan.radius_deg,
-            aim_cmd_x_deg=ax, aim_cmd_y_deg=ay, aim_x_deg=aim.x_deg, aim_y_deg=aim.y_deg, aim_snr_db=aim.snr_db,
+            scan_snr_db=[d.snr_db for d in scans], scan_radius_deg=plan.radius_deg if scans else 0.0,
+            aim_cmd_x_deg=ax, aim_cmd_y_deg=ay, aim_x_deg=aims[0].x_deg, aim_y_deg=aims[0].y_deg,
+            aim_snr_db=sum(d.snr_db for d in aims) / len(aims), aim_dwells=len(aims),
             est_x_deg=ex, est_y_deg=ey,
             true_x_deg=truth[0] if truth else None, true_y_deg=truth[1] if truth else None,
-            error_deg=truth[2] if truth else None,
+            # The pointing error of the step's dwells on the estimate: the aim's, or their mean.
+            error_deg=sum(t[2] for t in known) / len(known) if len(known) == len(truths) else None,
             scored=self.scenario.meta.score_from == "rise" or self.phase == "TRACK")
         self.result.steps.append(rec)
         self.on_step(rec)
-        return rec, aim
+        return rec, aims
 
+    def _limit_step(self, origin: Dwell, x: float, y: float) -> tuple[float, float]:
+        """The largest displacement per step (paper section 2.3), per axis from `origin`."""
+        lim = self.agent.max_step_deg
+        return (origin.x_deg + min(max(x - origin.x_deg, -lim), lim),
+                origin.y_deg + min(max(y - origin.y_deg, -lim), lim))

@@ -1,4 +1,4 @@
-"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs."""
+"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs, pointing."""
 
 from __future__ import annotations
 
@@ -111,7 +111,8 @@ def _summary_text(s: dict) -> str:
             f"RMS {f(s.get('rms_deg'), '.4f')}  SD {f(s.get('sd_deg'), '.4f')}  "
             f"SNR {f(s.get('mean_snr_db'), '.2f')} dB  steps {s.get('steps')}  "
             f"sim {f(s.get('sim_s'), '.0f')} s in {f(s.get('wall_s'), '.1f')} s wall"
-            + (f"  ({s['message']})" if s.get("message") else "") + (f"\nrecord: {s['record']}" if s.get("record") else ""))
+            + (f"  ({s['message']})" if s.get("message") else "") + (f"\nrecord: {s['record']}" if s.get("record") else "")
+            + (f"\n{s['pointing_model']}" if s.get("pointing_model") else ""))
 
 
 def cmd_track(args) -> int:
@@ -153,6 +154,13 @@ def cmd_track(args) -> int:
     else:
         print(_summary_text(summary))
     return 0 if summary.get("phase") == "DONE" else 1
+
+
+def cmd_pointing(args) -> int:
+    from beamlock.pointing import main as pointing_main
+
+    print(pointing_main(args.file, args.plot, args.json))
+    return 0
 
 
 def cmd_viewer(args) -> int:
@@ -319,7 +327,7 @@ def cmd_bench(args) -> int:
     if args.perf:
         from beamlock.perf import decision_latency, env_throughput
 
-        rows = decision_latency() + env_throughput() + env_throughput((8,), mode="assisted") + bench.perf_stack()
+        rows = decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted") + bench.perf_stack()
         print(bench.format_perf(rows))
         if args.json:
             bench.write_json({"perf": rows}, args.json)
@@ -482,6 +490,12 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--json", action="store_true")
     st.add_argument("--service", default=None, help="exit 1 unless this service is alive (a health check)")
     st.set_defaults(fn=cmd_status)
+
+    pm = sub.add_parser("pointing", help="a pointing model learned while tracking ([agent] pointing_model): its terms")
+    pm.add_argument("file", help="its JSON file; a bare name is looked for in the sessions folder too")
+    pm.add_argument("--plot", default=None, metavar="PNG", help="also draw its samples and residuals")
+    pm.add_argument("--json", action="store_true", help="the file's fit and sessions as JSON (not its samples)")
+    pm.set_defaults(fn=cmd_pointing)
 
     ec = sub.add_parser("echo", help="print live messages on a key expression as JSON lines")
     common(ec)

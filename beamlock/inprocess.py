@@ -11,7 +11,9 @@ scenario and seed take the same steps (tests/test_bench.py holds them equal).
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
+from agent_svc.pointing import PointingLearner
 from agent_svc.policies import policy_for
 from agent_svc.session import Arrival, Ephemeris, Measurement, TrackingSession, TrackingStopped
 from mount_svc.core import MountCore
@@ -20,6 +22,7 @@ from sdr_svc.estimator import SnrEstimator
 from sdr_svc.spectrum import LineReceiver
 from services.bus import InlineWorker
 from shared.messages import Command, DwellRequest, MountGoto, MountState, Reply
+from shared.paths import sessions_dir
 from shared.scenario import Scenario
 from shared.targets import make_track
 from sim_svc.world import World
@@ -110,17 +113,30 @@ class LocalTelescope:
 
 
 def run_inprocess(scenario: Scenario, policy_name: str, seed: int | None = None, on_step=None,
-                  session_id: str = "inprocess") -> dict:
+                  session_id: str = "inprocess", sessions: str | Path | None = None) -> dict:
     """One session entirely in this process; returns the same summary as a stack run (its `efficiency`
-    too, from the same truth), and the session's result (under "_result")."""
+    too, from the same truth), and the session's result (under "_result").  With `[agent]
+    pointing_model` on, the model's file is in `sessions` (default: the sessions folder), as the
+    agent's is in its own, and the summary's "pointing_model" says what it learned."""
     scenario = scenario.with_seed(seed)
+    learner = PointingLearner.for_scenario(scenario, sessions or sessions_dir(), policy_name, session_id)
     world = World(scenario, speed=0.0)
     policy = policy_for(policy_name, scenario)
-    telescope = LocalTelescope(world, scenario)
+    local = LocalTelescope(world, scenario)
+    telescope = learner.wrap(local) if learner else local
+
+    def observe(step):
+        if learner:
+            learner.on_step(step)
+        if on_step:
+            on_step(step)
+
     wall0 = time.perf_counter()
     try:
-        result = TrackingSession(scenario, policy, telescope, session_id, on_step).run()
+        result = TrackingSession(scenario, policy, telescope, session_id, observe).run()
     finally:
-        telescope.close()
+        local.close()
     summary = result.summary(scenario, policy_name, scenario.seed, time.perf_counter() - wall0)
+    if learner:
+        summary["pointing_model"] = learner.finish()
     return summary | {"_result": result}

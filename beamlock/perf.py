@@ -74,7 +74,7 @@ def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> lis
 
 
 def main(quiet: bool = False) -> list[dict]:
-    rows = decision_latency() + env_throughput() + env_throughput((8,), mode="assisted")
+    rows = decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted")
     for r in [] if quiet else rows:
         if "error" in r:
             print(f"{r['what']:<40} {r['error']}")

@@ -174,7 +174,7 @@ class AssistedCodec(Codec):
     mode: ClassVar[str] = "assisted"
     initial_radius_factor: ClassVar[float] = 0.5
     residual_deg: float = 0.05
-    radius_range_deg: tuple[float, float] = (0.5, 1.8)
+    radius_range_deg: tuple[float, float] = (0.3, 1.5)
     # The prediction and its velocity enter the observation in degrees, whatever the residual (in
     # units of this, which only a beam scale changes: `scaled`).
     observation_step_deg: float = 1.0

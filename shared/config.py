@@ -147,6 +147,24 @@ class ReceiverConfig:
 
 
 @dataclass(frozen=True)
+class SimPointingConfig:
+    """[sim.pointing]: the simulated mount's pointing model beyond its index offsets ([sim]
+    pointing_model_x_deg / _y_deg): one coefficient per term of shared/pointing_model.py, in
+    degrees, for either geometry (xy: C, NP, TN, TU, TF; azel: CA, NPAE, AN, AE, TF)."""
+
+    collimation_deg: float = spec(-5.0, 5.0, default=0.0,
+                                  doc="the beam leans by this off perpendicular to the second axis (X, or El)")
+    nonperpendicularity_deg: float = spec(-5.0, 5.0, default=0.0, doc="the axes' angle is 90 deg plus this")
+    tilt_north_deg: float = spec(-5.0, 5.0, default=0.0,
+                                 doc="the first axis tilted north: xy, the Y axis' east end turned north; "
+                                     "azel, the azimuth axis' top leaning north")
+    tilt_cross_deg: float = spec(-5.0, 5.0, default=0.0,
+                                 doc="the first axis tilted across: xy, the Y axis' east end raised; "
+                                     "azel, the azimuth axis' top leaning east")
+    droop_deg: float = spec(-5.0, 5.0, default=0.0, doc="gravity droop: the beam sags by this x cos(El)")
+
+
+@dataclass(frozen=True)
 class SimConfig:
     noise_profile: str = spec(choices=NOISE_PROFILES, default="paper-additive")
     timing: str = spec(choices=TIMING_MODELS, default="paper")
@@ -166,8 +184,10 @@ class SimConfig:
                                    doc="the profile's peak over the receiver noise (T_peak / T_sys), on axis")
     pointing_error: float = spec(0.0, 10.0, default=0.01, doc="Acc_ctr: deg (additive) or fraction (multiplicative)")
     encoder_error: float = spec(0.0, 10.0, default=0.001, doc="Acc_encoder: deg (additive) or fraction")
-    pointing_model_x_deg: float = spec(-10.0, 10.0, default=0.0, doc="beam offset from the encoder frame")
-    pointing_model_y_deg: float = spec(-10.0, 10.0, default=0.0)
+    pointing_model_x_deg: float = spec(-10.0, 10.0, default=0.0,
+                                       doc="index offset of axis 1 (X, or Az): the beam is off the encoder frame by it")
+    pointing_model_y_deg: float = spec(-10.0, 10.0, default=0.0, doc="index offset of axis 2 (Y, or El)")
+    pointing: SimPointingConfig = field(default_factory=SimPointingConfig)  # [sim.pointing]: the other terms
     speed: float = spec(0.0, 1e6, default=0.0, doc="pace the sim clock at N x real time; 0 = as fast as possible")
     dish: str = spec(choices=("model", "telemetry"), default="model",
                      doc="model: the sim moves the dish; telemetry: a real mount does, and the sim reads where "

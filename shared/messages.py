@@ -311,13 +311,14 @@ class AgentStep(Message):
     aim_cmd_y_deg: float
     aim_x_deg: float
     aim_y_deg: float
-    aim_snr_db: float
+    aim_snr_db: float       # the mean (dB) over the step's dwells on the estimate
     est_x_deg: float
     est_y_deg: float
     true_x_deg: float | None = spec(default=None)
     true_y_deg: float | None = spec(default=None)
-    error_deg: float | None = spec(default=None)
+    error_deg: float | None = spec(default=None, doc="at the aim dwell; the mean over the step's dwells on the estimate")
     scored: bool = spec(default=False)
+    aim_dwells: int = spec(1, 16, default=1, doc="the step's dwells on the estimate: the aim, and those not scanned")
 
 
 @message("agent.status")

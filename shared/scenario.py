@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import math
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,9 @@ from typing import Any
 from shared.config import Config, ConfigError, SimConfig, build, load_config, read_toml, to_dict
 from shared.schema import spec
 from shared.targets import TargetSpecError, make_track, tle_from_sets
+
+
+POINTING_MODEL_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,15 @@ class AgentConfig:
     ephemeris: dict = spec(default={}, max_bytes=4096,
                            doc="the tracker's ephemeris, a target spec, when it differs from [target] (the truth)"
                                " - a stale TLE, say; empty: the tracker's ephemeris is [target]")
+    pointing_model: str = spec(default="", max_len=128,
+                               doc="a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's "
+                                   "name in the agent's sessions folder; empty: off")
+
+    def check(self) -> None:
+        # A name, never a path: the agent writes the file, and a scenario arrives over the bus.
+        if self.pointing_model and not POINTING_MODEL_NAME.fullmatch(self.pointing_model):
+            raise ConfigError(f"[agent] pointing_model = {self.pointing_model[:60]!r} must be a file name of letters, "
+                              "digits, '_', '.' and '-' (not starting with '.'); it lives in the sessions folder")
 
 
 @dataclass(frozen=True)
@@ -98,8 +111,9 @@ class Scenario:
         meta = to_dict(self.meta)
         meta["start"], meta["end"] = _iso(self.t_start), _iso(self.t_end)
         agent = to_dict(self.agent)
-        if not agent["ephemeris"]:
-            del agent["ephemeris"]  # the default: left out, so the map is what it was before the key existed
+        for key in ("ephemeris", "pointing_model"):
+            if not agent[key]:
+                del agent[key]  # the default: left out, so the map is what it was before the key existed
         out = {"scenario": meta, "target": dict(self.target), "agent": agent}
         out.update(to_dict(self.config))
         return out

@@ -86,6 +86,15 @@ class TargetTrack:
     tle_epoch: float | None = None     # unix time of a TLE's epoch
     max_age_days: float | None = None  # a TLE's elements are stale past this age
 
+    def __post_init__(self) -> None:
+        self._set_grid(self._times, self._enu)
+
+    def _set_grid(self, times: np.ndarray | None, enu: np.ndarray | None) -> None:
+        # Column-major, so np.interp reads each axis in place: a column of a row-major (n, 3) grid
+        # is strided, and np.interp copies it whole on every lookup, O(grid) a call (a random walk's
+        # 1 s grid made each simulated dwell cost more the longer the session).
+        self._times, self._enu = times, None if enu is None else np.asfortranarray(enu)
+
     def stale_warning(self, t: float) -> str | None:
         """One line when a TLE's elements are more than max_age_days from time t, else None."""
         if self.tle_epoch is None or self.max_age_days is None:
@@ -124,7 +133,7 @@ class TargetTrack:
         old = self._times
         if old is None or start > old[-1] + 86400.0 or end < old[0] - 86400.0:
             grid = np.arange(start, end + GRID_S, GRID_S)
-            self._times, self._enu = grid, self._grid_builder(grid)
+            self._set_grid(grid, self._grid_builder(grid))
             return
         before = np.arange(start, old[0], GRID_S) if start < old[0] else np.empty(0)
         after = old[-1] + GRID_S * np.arange(1, int(round((end - old[-1]) / GRID_S)) + 1) if end > old[-1] else np.empty(0)
@@ -135,7 +144,7 @@ class TargetTrack:
         if after.size:
             parts_t.append(after)
             parts_enu.append(self._grid_builder(after))
-        self._times, self._enu = np.concatenate(parts_t), np.concatenate(parts_enu)
+        self._set_grid(np.concatenate(parts_t), np.concatenate(parts_enu))
 
     def xy(self, times) -> tuple[np.ndarray, np.ndarray]:
         return coords.enu_to_xy(self.enu(times))

@@ -20,6 +20,7 @@ from shared import beam, coords
 from shared.messages import Truth
 from shared.mount_geometry import geometry_of
 from shared.noise import NoiseModel
+from shared.pointing_model import PointingModel
 from shared.scenario import Scenario
 from shared.servo import AxisRates, TimingModel, position_at
 from shared.targets import make_track
@@ -85,7 +86,8 @@ class World:
             self.enc_offset = np.full(2, self.cfg.power_up_offset_deg)
             self.enc_axes = self.noise.encoder_reading(self.true_axes) + self.enc_offset
             self.segments: deque[Segment] = deque(maxlen=256)
-            self.pm_offset = np.array([self.cfg.pointing_model_x_deg, self.cfg.pointing_model_y_deg])
+            # Where the beam is off the axes: [sim] index offsets and [sim.pointing] (shared/pointing_model.py).
+            self.pointing = PointingModel.from_sim(self.cfg, self.geometry.name)
             self.dwells = 0
             self.moves = 0
 
@@ -186,7 +188,7 @@ class World:
     # --- receiver hardware -----------------------------------------------------------
     def beam_xy(self, true_axes: np.ndarray):
         """Where the beam points (X/Y) for true axis angles (the pointing-model error sits on the axes)."""
-        return self.geometry.to_sky(*(true_axes + self.pm_offset))
+        return self.geometry.to_sky(*self.pointing.beam_axes(*true_axes))
 
     def gain_at(self, t: float) -> float:
         bx, by = self.beam_xy(self.true_pose_at(t))

@@ -85,14 +85,16 @@ def _synthetic_steps(policy: ConscanPolicy, target, n: int, t0: float = 0.0, rng
 def test_it_widens_its_scan_when_the_target_jumps():
     """A target at rest that jumps 0.4 deg (a pointing-model error appearing): the radius, narrow
     before, opens up for the step after, and closes again once the filter has the target back.
-    (The log-domain fit measures the jump even from the narrow scan, so one wide step is enough.)"""
-    jump_t = 60 * 14.0
+    (The log-domain fit measures the jump even from the narrow scan, so one wide step is enough.)
+    Without an ephemeris its process noise starts at a random walk's, so it takes about 200 steps of
+    a source at rest to be sure enough for the narrow scan."""
+    jump_t = 250 * 14.0
     target = lambda t: (40.0, 30.0 + (0.4 if t >= jump_t else 0.0))  # noqa: E731
     p = ConscanPolicy(scan_radius_deg=1.0)
     p.reset(40.0, 30.0, 0.0)
-    steps = _synthetic_steps(p, target, 120)
-    before, after, settled = steps[40:60], steps[61:64], steps[80:]
-    assert max(e for _, e in steps[60:62]) > 0.15  # the jump shows in the aim error
+    steps = _synthetic_steps(p, target, 310)
+    before, after, settled = steps[230:250], steps[251:254], steps[270:]
+    assert max(e for _, e in steps[250:252]) > 0.1  # the jump shows in the aim error
     assert max(r for r, _ in after) > max(r for r, _ in before) + 0.1
     assert max(r for r, _ in settled) < 0.4 and max(e for _, e in settled) < 0.06
 

@@ -638,7 +638,7 @@ def unknown_verb(draw, service: str, known: tuple[str, ...]) -> tuple[str, list]
     return f"{KEYS.prefix}/{service}/cmd/{verb}", draw(requests(cls, optional=True))
 
 
-@fuzz(31)
+@fuzz(35)  # (31 gave 9,854 requests in one whole-suite run: the batches' sizes vary with the drawn types)
 @given(case=unknown_verb("mount", ("goto", "stop", "stow", "home", "heartbeat")))
 def test_mount_unknown_verbs(mount, case):
     key, batch = case

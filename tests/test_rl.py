@@ -69,6 +69,25 @@ def test_reward_is_eq4_inside_the_beam_and_zero_outside():
     assert r.tolist() == [100.0, 25.0, 0.0, 0.0]
 
 
+def test_the_signal_reward_is_what_the_steps_dwells_collect_less_the_error():
+    """reward = "signal": 100 x the mean true gain of the aim and the three scans the action chose,
+    less error_penalty x the aim's error; a narrow scan keeps more of it than a wide one."""
+    cfg = EnvConfig(mode="assisted", reward="signal", radius_range_deg=(0.1, 1.5))
+    rewards = {}
+    for factor in (-1.0, 1.0):  # the narrowest and the widest radius
+        b = TrackBatch(16, cfg, seed=4)
+        b.reset()
+        for _ in range(5):
+            _, reward, err, _ = b.step(np.tile([0.0, 0.0, factor], (16, 1)))
+        assert np.allclose(reward, 100 * b.step_gain - cfg.error_penalty * err)
+        assert np.all((b.step_gain > 0) & (b.step_gain <= 1))
+        rewards[factor] = float(b.step_gain.mean())
+    # Scans at 1.5 deg of a 2 deg beam keep exp(-4 ln2 (1.5/2)^2) = 0.21 each; at 0.1 deg, 0.99.
+    assert rewards[-1.0] > 0.95 and rewards[1.0] < 0.45
+    with pytest.raises(ValueError, match="unknown reward 'snr'"):
+        TrackBatch(2, EnvConfig(reward="snr"))
+
+
 def test_on_axis_dwells_match_the_simulators_statistics():
     # The env's dwell SNR (no IQ) against sdr_svc's estimator on the simulator's IQ model.
     b = TrackBatch(20000, EnvConfig(kind_weights=(0, 0, 0, 1)), seed=1)
@@ -305,11 +324,14 @@ def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(
                    overrides=small, eval_envs=2)
     card = json.loads((tmp_path / "m" / "card.json").read_text())
     env = card["env"]
-    assert (env["mode"], env["reward"], env["residual_deg"], env["episode_steps"]) == ("assisted", "linear", 0.02, 8)
-    assert env["radius_range_deg"] == [0.5, 1.8] and env["sim"]["beamwidth_deg"] == 2.0
+    assert (env["mode"], env["reward"], env["residual_deg"], env["episode_steps"]) == ("assisted", "signal", 0.02, 8)
+    assert env["radius_range_deg"] == [0.3, 1.5] and env["error_penalty"] == 3000.0
+    assert env["sim"]["beamwidth_deg"] == 2.0
     assert "- **env**: {" in (tmp_path / "m" / "CARD.md").read_text()
     assert json.loads((tmp_path / "runs" / "smoke" / "checkpoints" / "32" / "card.json").read_text())["env"] == env
-    assert make_policy("rl", 1.0, model=str(tmp_path / "m")).codec == AssistedCodec(residual_deg=0.02)
+    assert make_policy("rl", 1.0, model=str(tmp_path / "m")).codec == AssistedCodec(residual_deg=0.02,
+                                                                                    radius_range_deg=(0.3, 1.5))
+    assert card["eval"]["efficiency"] > 0.0
 
 
 def test_a_model_scales_to_the_beam_it_observes():
@@ -318,7 +340,7 @@ def test_a_model_scales_to_the_beam_it_observes():
     from agent_svc.policies import make_policy
     from shared.codec import AssistedCodec, PaperCodec
 
-    assert AssistedCodec().scaled(0.09) == AssistedCodec(residual_deg=0.05 * 0.09, radius_range_deg=(0.045, 0.162),
+    assert AssistedCodec().scaled(0.09) == AssistedCodec(residual_deg=0.05 * 0.09, radius_range_deg=(0.027, 0.135),
                                                          observation_step_deg=0.09)
     assert PaperCodec(max_radius_deg=1.0, max_step_deg=1.0).scaled(2.0) == PaperCodec(max_radius_deg=2.0,
                                                                                       max_step_deg=2.0)

@@ -5,9 +5,11 @@ Built from the same pieces as the simulator and the live agent: shared.coords
 paper's noise profiles), shared.observation (the scan pattern and the signal
 normaliser), shared.codec (what an action means and how a step becomes the
 observation: the live agent decodes and encodes with the same codec), the fit
-tracker for the `assisted` mode (agent_svc.policies.fit) and the SDR
-estimator's statistics (shared.snr.simulated_estimate), batched over
-environments with numpy so that training sees tens of thousands of steps a second.
+tracker for the `assisted` mode (agent_svc.policies.fit_batch: the fit policy
+vectorised over environments, which the live `rl` policy runs with n = 1) and
+the SDR estimator's statistics (shared.snr.simulated_estimate), all batched
+over environments with numpy (no per-environment Python loop) so that training
+sees tens of thousands of steps a second in either mode.
 
 One step (paper timing, 14 s): the dish goes to the aim point the action
 chose (`paper`: displacement in sky offsets from the previous aim, at most
@@ -68,7 +70,10 @@ class EnvConfig:
     mode: str = PAPER.mode
     residual_deg: float = ASSISTED.residual_deg
     radius_range_deg: tuple[float, float] = ASSISTED.radius_range_deg
-    reward: str = "eq4"  # or "linear": -100 D (deg), which keeps falling outside the beam
+    # "eq4"; "linear": -100 D (deg), which keeps falling outside the beam; "signal": 100 x the mean true
+    # beam gain of the step's four dwells (the aim and the scans its action chose) - error_penalty x D.
+    reward: str = "eq4"
+    error_penalty: float = 1000.0  # per deg of the aim's error, in the "signal" reward
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
@@ -84,9 +89,23 @@ def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
     return np.where(d <= 1.0, 100.0 * (1.0 - d) ** 2, 0.0)
 
 
-def reward_of(error_deg: np.ndarray, cfg: "EnvConfig") -> np.ndarray:
+REWARDS = ("eq4", "linear", "signal")
+
+
+def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | None = None) -> np.ndarray:
+    """The step's reward from its aim dwell's true error and (signal) the mean true gain of its dwells.
+
+    "signal" is what an observer keeps: the signal collected over the step (the paper's SNR reward,
+    Eq. 4, is in the same spirit), with a linear error penalty that keeps the error bounded: at a
+    2 deg beam a 0.05 deg error costs 0.2 % of the signal, too little to steer by alone (`rl` trained
+    300k steps with 100 / deg learned the narrowest scan, and an MAE of 0.024-0.08 deg in the bench's
+    scenarios).  1000 / deg makes 0.01 deg of error worth 10 % of the signal."""
     if cfg.reward == "linear":
         return -100.0 * np.asarray(error_deg)
+    if cfg.reward == "signal":
+        return 100.0 * np.asarray(step_gain) - cfg.error_penalty * np.asarray(error_deg)
+    if cfg.reward != "eq4":
+        raise ValueError(f"unknown reward {cfg.reward!r}; known: {', '.join(REWARDS)}")
     return eq4_reward(error_deg, cfg.sim.beamwidth_deg)
 
 
@@ -94,13 +113,16 @@ class TrackBatch:
     """n independent dishes and targets stepping together."""
 
     def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None):
+        if cfg.reward not in REWARDS:
+            raise ValueError(f"unknown reward {cfg.reward!r}; known: {', '.join(REWARDS)}")
         self.n, self.cfg = n, cfg
         self.codec = cfg.codec()
         self.assisted = isinstance(self.codec, AssistedCodec)
         if self.assisted:
-            from agent_svc.policies.fit import FitPolicy, ln_noise_sd
+            from agent_svc.policies.fit import ln_noise_sd
+            from agent_svc.policies.fit_batch import FitBatch
 
-            self.fits = [FitPolicy(ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc)) for _ in range(n)]
+            self.tracker = FitBatch(n, ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc))
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)
         s = cfg.sim
@@ -126,6 +148,8 @@ class TrackBatch:
         self.pred = np.zeros((n, 2))
         self.pred_vel = np.zeros((n, 2))
         self.last_error = z.copy()
+        self.scan_gain = z.copy()        # mean true beam gain of the last scan's three dwells
+        self.step_gain = z.copy()        # and of the last step's four (the aim and that scan)
         self.last_obs = np.zeros((n, self.codec.builder.size), dtype=np.float32)
 
     # --- targets -------------------------------------------------------------------------
@@ -199,14 +223,17 @@ class TrackBatch:
         enc_xy = np.empty_like(uv)
         t_mid = np.empty((self.n, 3))
         levels = np.empty((self.n, 3))
+        gains = np.empty((self.n, 3))
         for k in range(3):
             pts = np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], uv[:, k, 0], uv[:, k, 1]), -1)
             self.t = self.t + self.move_s + self.dwell_s / 2
-            enc, snr, _ = self._dwell(self._clamp(pts), self.t)
+            enc, snr, err = self._dwell(self._clamp(pts), self.t)
+            gains[:, k] = beam.gain(err, self.cfg.sim.beamwidth_deg)
             t_mid[:, k] = self.t
             self.t = self.t + self.dwell_s / 2
             enc_xy[:, k] = enc
             levels[:, k] = snr
+        self.scan_gain = gains.mean(axis=1)
         fit = {}
         if self.assisted:
             self._assist(enc_xy, levels, t_mid)
@@ -216,18 +243,12 @@ class TrackBatch:
         return self.last_obs
 
     def _assist(self, enc_xy: np.ndarray, levels: np.ndarray, t_mid: np.ndarray) -> None:
-        """The fit tracker's prediction for the coming aim, from this scan and the last aim dwell."""
-        from agent_svc.policies.base import Dwell, StepInput
-
+        """The fit tracker's prediction for the coming aim, from this scan and the last aim dwell
+        (all environments in one batched call: the live `rl` policy runs the same tracker with n = 1)."""
         t_aim = self.t + self.move_s + self.dwell_s / 2
-        bw = self.cfg.sim.beamwidth_deg
-        for i, fit in enumerate(self.fits):
-            scans = [Dwell(float(enc_xy[i, k, 0]), float(enc_xy[i, k, 1]), float(levels[i, k]), 0.0,
-                           float(t_mid[i, k])) for k in range(3)]
-            prev = Dwell(float(self.aim_enc[i, 0]), float(self.aim_enc[i, 1]), float(self.aim_level_raw[i]), 0.0,
-                         float(self.aim_t[i]))
-            self.pred[i] = fit.aim(StepInput(scans, prev, float(t_aim[i]), None, bw))
-            self.pred_vel[i] = fit.kf.velocity
+        self.pred = self.tracker.aim(enc_xy, levels, t_mid, t_aim, self.cfg.sim.beamwidth_deg,
+                                     self.aim_enc, self.aim_level_raw, self.aim_t)
+        self.pred_vel = self.tracker.velocity
 
     # --- the step ------------------------------------------------------------------------
     def reset(self) -> np.ndarray:
@@ -243,8 +264,7 @@ class TrackBatch:
         self.radius_factor[:] = self.codec.initial_radius_factor
         self.radius_deg[:] = self.codec.radius_deg(self.radius_factor)
         if self.assisted:
-            for i, fit in enumerate(self.fits):
-                fit.reset(float(self.aim[i, 0]), float(self.aim[i, 1]), float(self.t[i]))
+            self.tracker.reset(self.aim, self.t)
         # A first dwell at the start point gives the previous-aim level.
         self.t = self.t + self.dwell_s / 2
         self.aim_enc, self.aim_level_raw, self.last_error = self._dwell(self.aim, self.t)
@@ -263,8 +283,10 @@ class TrackBatch:
         self.t = self.t + self.dwell_s / 2
         self.aim_level_raw = snr
         self.last_error = err
-        reward = reward_of(err, self.cfg)
         obs = self._scan()
+        # The step's four dwells, equally long: the aim and the scan its action chose.
+        self.step_gain = (beam.gain(err, self.cfg.sim.beamwidth_deg) + 3.0 * self.scan_gain) / 4.0
+        reward = reward_of(err, self.cfg, self.step_gain)
         self.steps += 1
         truncated = self.steps >= self.cfg.episode_steps
         return obs, reward, err, truncated

@@ -67,7 +67,8 @@ class TrackVecEnv(VecEnv):
         obs, reward, err, truncated = self.batch.step(self._actions)
         self._episode_return += reward
         self._episode_error += err
-        infos: list[dict[str, Any]] = [{"error_deg": float(e)} for e in err]
+        infos: list[dict[str, Any]] = [{"error_deg": float(e), "gain": float(g)}
+                                       for e, g in zip(err, self.batch.step_gain)]
         if truncated.all():
             steps = self.batch.steps[0]
             for i, info in enumerate(infos):

@@ -19,8 +19,8 @@ rl-paper:
   env: {kind_weights: [0.5, 0.5, 0.0, 0.0], sigma_v_range: [0.002, 0.01], start_offset_deg: 0.2, episode_steps: 128}
 
 # Ours: the fit tracker's prediction is an input and the action corrects it (residual) and picks a
-# scan radius in 0.5-1.8 deg; the reward is -100 x error (deg): unlike Eq. 4 it keeps falling outside the
-# beam, and it is what the goals measure.
+# scan radius in 0.3-1.5 deg; the reward is the signal the step's dwells collect, 100 x their mean true
+# beam gain, less 3000 x the aim's error (deg), which keeps the error bounded (trainer_svc/env.py).
 rl:
   n_envs: 8
   n_steps: 256
@@ -34,5 +34,5 @@ rl:
   n_epochs: 10
   network: mlp-64
   normalize_reward: true
-  env: {mode: assisted, reward: linear, kind_weights: [0.45, 0.45, 0.1, 0.0], sigma_v_range: [0.002, 0.02],
-        start_offset_deg: 0.2, episode_steps: 128}
+  env: {mode: assisted, reward: signal, error_penalty: 3000.0, radius_range_deg: [0.3, 1.5],
+        kind_weights: [0.45, 0.45, 0.1, 0.0], sigma_v_range: [0.002, 0.02], start_offset_deg: 0.2, episode_steps: 128}

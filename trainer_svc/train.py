@@ -41,20 +41,23 @@ def load_hyperparams(policy: str) -> dict:
 
 
 def evaluate(policy, n_envs: int = 8, episodes: int = 1, seed: int = EVAL_SEED, config=None) -> dict:
-    """Deterministic episodes on held-out seeds: MAE and max pointing error in degrees, mean reward."""
+    """Deterministic episodes on held-out seeds: MAE and max pointing error in degrees, the signal kept
+    (mean true gain of every dwell), mean reward."""
     from trainer_svc.gym_env import TrackVecEnv
 
     env = TrackVecEnv(n_envs, config, seed=seed)
-    errors, rewards = [], []
+    errors, gains, rewards = [], [], []
     for _ in range(episodes):
         obs = env.reset()
         for _ in range(env.batch.cfg.episode_steps):
             action, _ = policy.predict(obs, deterministic=True)
             obs, reward, done, infos = env.step(action)
             errors.append([i["error_deg"] for i in infos])
+            gains.append([i["gain"] for i in infos])
             rewards.append(reward)
     e = np.asarray(errors)
-    return {"mae_deg": float(e.mean()), "max_deg": float(e.max()), "mean_reward": float(np.mean(rewards))}
+    return {"mae_deg": float(e.mean()), "max_deg": float(e.max()), "efficiency": float(np.mean(gains)),
+            "mean_reward": float(np.mean(rewards))}
 
 
 def save_policy(model, directory: Path, card: dict) -> Path:

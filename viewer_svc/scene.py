@@ -138,8 +138,10 @@ class Scene:
                 self.true_dir.visible = self.true_pt.visible = True
             self.aim.position = tuple(g.sky_points(step.aim_x_deg, step.aim_y_deg)[0])
             self.aim.visible = True
-            self.scans.points = g.sky_points(step.scan_x_deg, step.scan_y_deg)
-            self.scans.visible = True
+            # A step may scan fewer points than three, or none (its dwells all on the estimate).
+            if step.scan_x_deg:
+                self.scans.points = g.sky_points(step.scan_x_deg, step.scan_y_deg)
+            self.scans.visible = bool(step.scan_x_deg)
             ref_x, ref_y = reference_xy(step)
             centre = self._board(np.array([step.aim_x_deg - ref_x]), np.array([step.aim_y_deg - ref_y]))[0]
             self.fwhm_ring.position = tuple(centre - BOARD_CENTRE)

@@ -1,14 +1,21 @@
 """What a tracking policy sees and decides, independent of the bus.
 
-Each step the session scans three points on a circle around `scan_plan`'s
-centre, then asks `aim` where to point; the aim is clamped to the largest
-displacement per step before the dish goes there (paper section 2.3).
+A step has a fixed number of dwells: SCAN_POINTS scan dwells and one aim dwell
+in the paper's protocol (section 2.3).  Each step the session scans the first
+`n_scans` points of the three-point circle around `scan_plan`'s centre (three,
+the paper's protocol, unless the policy asks for fewer), then asks `aim` where
+to point; the aim is clamped to the largest displacement per step before the
+dish goes there.  The dwells the policy did not scan go on its best estimate:
+after the aim dwell the session re-aims at `aim_at(t)` for each of them, so the
+step takes as many moves and dwells as the paper's, whatever the allocation.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Protocol, Sequence
+
+from shared.observation import SCAN_ANGLES_DEG
 
 
 @dataclass(frozen=True)
@@ -22,20 +29,30 @@ class Dwell:
     t: float  # mid-time of the dwell
 
 
+SCAN_POINTS = len(SCAN_ANGLES_DEG)  # the paper's scan: three points on a circle; a step is these and one aim dwell
+
+
 @dataclass(frozen=True)
 class ScanPlan:
+    """Where this step scans: the circle's centre and radius, how many of its points (0 to
+    SCAN_POINTS: the rest of the step's dwells go on the estimate) and the pattern's rotation."""
+
     x_deg: float
     y_deg: float
     radius_deg: float
+    n_scans: int = SCAN_POINTS
+    rotation_deg: float = 0.0
 
 
 @dataclass(frozen=True)
 class StepInput:
-    scans: Sequence[Dwell]
-    previous_aim: Dwell | None
+    scans: Sequence[Dwell]                       # this step's, as many as the plan asked for
+    previous_aim: Dwell | None                   # the last dwell on the estimate, before these scans
     t_aim: float                                 # expected mid-time of the coming aim dwell
     ephemeris_xy: tuple[float, float] | None     # the ephemeris at t_aim, where known
     beamwidth_deg: float
+    previous_aims: Sequence[Dwell] = ()          # every dwell on the estimate in the last step (the last
+                                                 # of them is previous_aim): one in the paper's protocol
 
 
 class Policy(Protocol):
@@ -49,6 +66,10 @@ class Policy(Protocol):
     def scan_plan(self, t_scan: float) -> ScanPlan: ...
 
     def aim(self, step: StepInput) -> tuple[float, float]: ...
+
+    # Optional: aim_at(t) -> (x, y), where the estimate will be at t, for the dwells of a step that
+    # the plan did not scan (without it they stay on the aim); observe_aims(dwells), the step's dwells
+    # on the estimate once they are measured, before the next scan_plan.
 
     def estimate(self) -> tuple[float, float]:
         """The current estimate of the target (for the record)."""

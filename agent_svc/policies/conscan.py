@@ -22,6 +22,18 @@ Two things make it keep more signal than `fit` at a comparable error:
   error costs all four dwells); 1000 also prices the pointing error itself (MAE), and the
   steps to come, which profit from a good measurement now.  It is the exchange rate between
   the two targets: larger scans wider, with less error and less signal.
+* It may not scan at all (ScanPlan.n_scans = 0: the step's four dwells on the estimate) when
+  the same cost says measuring is not worth the scan loss: `skip_factor` x aim_weight x the
+  unmeasured covariance at the aim, against the best radius's cost.  At most `max_skips` steps
+  in a row, and the dwells on the estimate watch the level (observe_aims): a drop the filter did
+  not expect inflates its covariance, so the next step scans.
+
+Two settings are for a target without an ephemeris (a random walk): its process noise starts at
+3e-7 deg^2/s^3, what an Ornstein-Uhlenbeck velocity of sigma 0.01 deg/s and tau 600 s has
+(2 sigma^2 / tau; with 1e-8 the filter lagged the walk for its first tens of steps), and a fit
+whose centre lies beyond the largest jump (the source nearly out of the beam: after a long
+acquisition slew, the walk has moved on) moves the estimate there and starts the filter over
+instead of being folded in with a huge variance, which left the estimate behind for good.
 """
 
 from __future__ import annotations
@@ -30,7 +42,7 @@ import math
 
 import numpy as np
 
-from agent_svc.policies.base import ScanPlan, StepInput
+from agent_svc.policies.base import SCAN_POINTS, ScanPlan, StepInput
 from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, cap_jump, fit_beam_centre
 from agent_svc.policies.kalman import ConstantVelocityKF
 from shared import beam
@@ -43,12 +55,21 @@ class ConscanPolicy(FitPolicy):
     def __init__(self, scan_radius_deg: float = 1.0, min_radius_deg: float = 0.3, aim_weight: float = 1000.0,
                  jump_gate: float = 4.0, beamwidth_deg: float = 2.0, ln_noise_sd: float = LN_NOISE_SD,
                  accel_psd_range: tuple[float, float] = (1e-14, 1e-5), nis_memory: float = 0.03, q_drift: float = 1.02,
-                 accel_psd: float = 1e-8, known_motion_vel_sd: float = 0.002, known_motion_accel_psd: float = 1e-13):
+                 accel_psd: float = 3e-7, known_motion_vel_sd: float = 0.002, known_motion_accel_psd: float = 1e-13,
+                 may_skip: bool = True, skip_factor: float = 5.0, max_skips: int = 4, drop_gate: float = 4.0,
+                 reacquire: bool = True):
         super().__init__(scan_radius_deg=scan_radius_deg, accel_psd=accel_psd, accel_psd_range=accel_psd_range,
                          ln_noise_sd=ln_noise_sd)
         self.known_motion = (known_motion_vel_sd, known_motion_accel_psd)
         self.min_radius = min(min_radius_deg, scan_radius_deg)
         self.aim_weight = aim_weight
+        self.may_skip = may_skip
+        self.skip_factor = skip_factor
+        self.max_skips = max_skips
+        self.drop_gate = drop_gate
+        self.level_memory = 0.05
+        self.reacquire = reacquire
+        self.reacquire_vel_sd = 0.05  # deg/s: as fast as the targets move
         self.jump_gate = jump_gate
         self.nis_memory = nis_memory
         self.raise_above = self.above_high
@@ -94,19 +115,28 @@ class ConscanPolicy(FitPolicy):
         self.kf = ConstantVelocityKF(0.0, 0.0, t, self.initial_sd, vel_sd, q)
         self.above = 0.5
         self.radius = self.max_scan_radius_deg
+        self.skips = 0          # steps without a scan, in a row
+        self.peak_ln = None     # ln SNR on the beam's peak, as the dwells on the estimate see it
 
-    # --- the radius -----------------------------------------------------------------------
-    def _choose_radius(self, t_scan: float) -> float:
-        """The radius minimising the expected log-gain loss of this step's scans and aim."""
+    # --- the scan: its radius, or none --------------------------------------------------
+    def _choose_scan(self, t_scan: float) -> tuple[int, float]:
+        """(scan dwells, radius) minimising the expected log-gain loss of this step's scans and
+        dwells on the estimate; no scan (SCAN_POINTS more dwells on the estimate) is one option."""
         kf = self.kf
         F_scan, Q_scan = kf._transition(max(t_scan - kf.t, 0.0))
         P = F_scan @ kf.P @ F_scan.T + Q_scan
         F_aim, Q_aim = kf._transition(self.lead_s)
         H = np.zeros((2, 4))
         H[0, 0] = H[1, 1] = 1.0
+        best, best_cost = (SCAN_POINTS, self.max_scan_radius_deg), math.inf
+        if self.may_skip and self.eph_samples > 0 and self.skips < self.max_skips:
+            # Without a scan nothing is measured: the estimate's error grows to the aim, every dwell
+            # of the step pays it, and so do the steps after, which start from a worse estimate.
+            P_aim = F_aim @ P @ F_aim.T + Q_aim
+            best_cost = self.skip_factor * self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
+            best = (0, 0.0)
         # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis.
         r1_var = self.ln_noise_sd**2 / (4 * self.k**2 * 1.5)
-        best, best_cost = self.max_scan_radius_deg, math.inf
         for r in self.radii:
             R = np.eye(2) * r1_var / r**2
             S = H @ P @ H.T + R
@@ -114,36 +144,79 @@ class ConscanPolicy(FitPolicy):
             P_aim = F_aim @ ((np.eye(4) - K @ H) @ P) @ F_aim.T + Q_aim
             cost = 3 * r**2 + self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
             if cost < best_cost:
-                best, best_cost = float(r), cost
+                best, best_cost = (SCAN_POINTS, float(r)), cost
         return best
 
     def scan_plan(self, t_scan):
-        self.radius = self._choose_radius(t_scan)
+        n, self.radius = self._choose_scan(t_scan)
+        self.skips = 0 if n else self.skips + 1
         x, y = self._target(t_scan)
-        return ScanPlan(float(x), float(y), self.radius)
+        return ScanPlan(float(x), float(y), self.radius, n_scans=n)
 
     # --- the step -------------------------------------------------------------------------
     def aim(self, step: StepInput):
         kf = self.kf
-        dwells = list(step.scans) + ([step.previous_aim] if step.previous_aim else [])
-        t_ref = float(np.mean([d.t for d in step.scans]))
-        x0, y0 = self._target(t_ref)
-        velocity = tuple(self.eph_v + kf.s[2:])
-        fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg, self.ln_noise_sd)
-        if fit is not None:
-            z, R = cap_jump(*fit, x0, y0, self.max_jump)
-            kf.predict_to(t_ref)
-            innovation = z - self._target(t_ref)
-            d = kf.update(z - self._eph(t_ref), R, t_ref)
-            self._adapt(d * d)
-            if d > self.jump_gate:
-                # Far outside what the filter expected: the target jumped or manoeuvred.  Own up to it
-                # in the covariance, so the next scans widen until the filter is sure again.
-                kf.P[:2, :2] += np.outer(innovation, innovation) + np.eye(2) * float(innovation @ innovation)
+        if step.scans:
+            # The last step's dwells on the estimate are the fit's reference level (near the peak).
+            previous = list(step.previous_aims) or ([step.previous_aim] if step.previous_aim else [])
+            dwells = list(step.scans) + previous
+            t_ref = float(np.mean([d.t for d in step.scans]))
+            x0, y0 = self._target(t_ref)
+            velocity = tuple(self.eph_v + kf.s[2:])
+            fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg, self.ln_noise_sd)
+            if fit is not None and self._far(fit[0], x0, y0):
+                # The beam's centre lies beyond the scan (the source is out of the beam, or nearly):
+                # the fit's direction is sure, its distance is not.  Go there, as far as a step may,
+                # and start over from there: wide scans, the velocity free to be learned again.
+                z, _ = cap_jump(*fit, x0, y0, self.max_jump)
+                kf.predict_to(t_ref)
+                kf.s[:2] = z - self._eph(t_ref)
+                kf.P[:2, :2] = np.eye(2) * self.max_jump**2
+                kf.P[:2, 2:] = kf.P[2:, :2] = 0.0  # (a position set anew: nothing known of it from before)
+                kf.P[2:, 2:] += np.eye(2) * self.reacquire_vel_sd**2
+                kf.q = max(kf.q, self.accel_psd)
+            elif fit is not None:
+                z, R = cap_jump(*fit, x0, y0, self.max_jump)
+                kf.predict_to(t_ref)
+                innovation = z - self._target(t_ref)
+                d = kf.update(z - self._eph(t_ref), R, t_ref)
+                self._adapt(d * d)
+                if d > self.jump_gate:
+                    # Far outside what the filter expected: the target jumped or manoeuvred.  Own up to it
+                    # in the covariance, so the next scans widen until the filter is sure again.
+                    kf.P[:2, :2] += np.outer(innovation, innovation) + np.eye(2) * float(innovation @ innovation)
+            self.lead_s = max(step.t_aim - t_ref, 0.0)
         if step.ephemeris_xy is not None:
             self._fold_ephemeris(step.t_aim, step.ephemeris_xy)
-        self.lead_s = max(step.t_aim - t_ref, 0.0)
         x, y = self._target(step.t_aim)
+        return float(x), float(y)
+
+    def observe_aims(self, aims) -> None:
+        """The step's dwells on the estimate measure the beam's peak less k e^2 for an error e: a level
+        well below the peak's (a source that wandered off while the scans were skipped) is an error the
+        filter did not expect, so its covariance takes it up and the next step scans, wide."""
+        levels = [math.log(d.snr_linear) for d in aims if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+        if not levels:
+            return
+        level = float(np.mean(levels))
+        if self.peak_ln is None:
+            self.peak_ln = level
+            return
+        drop = self.peak_ln - level
+        if drop > self.drop_gate * self.ln_noise_sd / math.sqrt(len(levels)):
+            self.kf.P[:2, :2] += np.eye(2) * (drop / self.k)
+            self.skips = self.max_skips  # and no skipping until a scan has measured it
+        else:
+            # A slow mean of the levels, which an alarm does not move: the level on the estimate drifts
+            # with the sky (gain, flux) and rises as the filter converges; the noise averages out.
+            self.peak_ln += self.level_memory * (level - self.peak_ln)
+
+    def _far(self, z: np.ndarray, x0: float, y0: float) -> bool:
+        return self.reacquire and math.hypot(*(z - (x0, y0))) > self.max_jump
+
+    def aim_at(self, t: float) -> tuple[float, float]:
+        """The estimate at t: the step's dwells that were not scans follow it."""
+        x, y = self._target(t)
         return float(x), float(y)
 
     NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom

@@ -3,7 +3,8 @@
 The live agent and the training environment decode the action and encode the
 observation with the same codec: the scan circle is centred on the previous aim,
 the action moves the aim (`rl-paper`) or corrects the fit tracker's prediction
-(`rl`) and sets the next scan radius.  A model's codec comes from the env section
+(`rl`, whose fit tracker is the environment's batched one, agent_svc.policies.fit_batch,
+with n = 1) and sets the next scan radius.  A model's codec comes from the env section
 of the card.json beside its policy file (its defaults where there is none), so a
 model trained at another scale runs at the scale it learned.
 """
@@ -164,15 +165,17 @@ class AssistedRLPolicy(RLPolicy):
 
     def __init__(self, model_path: str | Path, name: str = "rl", snr_acc: float = 0.95,
                  beamwidth_deg: float | None = None):
-        from agent_svc.policies.fit import FitPolicy, ln_noise_sd
+        from agent_svc.policies.fit import ln_noise_sd
+        from agent_svc.policies.fit_batch import FitBatch
 
-        self.fit = FitPolicy(ln_noise_sd=ln_noise_sd(snr_acc))
+        # The training environment's tracker with n = 1, so the dish computes what training saw.
+        self.fit = FitBatch(1, ln_noise_sd=ln_noise_sd(snr_acc))
         super().__init__(model_path, name=name, beamwidth_deg=beamwidth_deg)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         super().reset(x_deg, y_deg, t, velocity)
-        self.fit.reset(x_deg, y_deg, t, velocity)
+        self.fit.reset(np.array([[x_deg, y_deg]]), np.array([t]), np.array([velocity], dtype=float))
 
     def _fit_inputs(self, step: StepInput) -> dict:
-        self.pred = np.array([self.fit.aim(step)])
-        return {"pred": self.pred, "velocity": np.array([self.fit.kf.velocity])}
+        self.pred = self.fit.aim_step(step)
+        return {"pred": self.pred, "velocity": self.fit.velocity}

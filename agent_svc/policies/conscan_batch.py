@@ -1,0 +1,350 @@
+"""The `conscan` tracker (agent_svc/policies/conscan.py) vectorised over n independent trackers.
+
+What ConscanPolicy does for one tracker, ConscanBatch does for n at once, with the tracker axis
+leading every array and no per-tracker Python loop in the step path: the ephemeris model (a
+last sample and its rate, the filter on the offset from it), the choice of the scan (the radius
+grid's cost against the no-scan option, stacked as (n, radii, 4, 4)), the fit of the scans plus
+the previous step's dwells on the estimate, the cap on a far fit, the reacquire branch, the
+Kalman update, the NIS-median adaptation of the process noise, the jump gate, and the level
+watch on the dwells on the estimate.  Where the scalar code skips (no scan this step, dwells with
+non-positive or non-finite SNR left out, fewer than three rows, an ill-conditioned fit, no usable
+level) a mask leaves that tracker as it was.  Same inputs give the same outputs and state as n
+ConscanPolicy instances, to float rounding (tests/test_conscan_batch.py).
+
+Two deliberate differences, as in fit_batch: a fit with non-finite positions or times is skipped
+here, where the scalar code would carry NaN on; and a tracker's ephemeris row that is not finite
+means "no ephemeris this step" (StepInput.ephemeris_xy = None), so trackers with and without one
+share a batch.
+
+The settings are a ConscanPolicy's, built from the same keyword arguments, so they are declared
+once, in conscan.py (and fit.py under it).  Positions are mount X/Y (deg), times seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agent_svc.policies.base import SCAN_POINTS, StepInput
+from agent_svc.policies.conscan import ConscanPolicy
+from agent_svc.policies.fit_batch import MAX_CONDITION
+from shared import beam, coords
+
+
+def _transition(dt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ConstantVelocityKF._transition for every tracker: F and Q (n, ..., 4, 4) for steps dt (n, ...)."""
+    F = np.broadcast_to(np.eye(4), dt.shape + (4, 4)).copy()
+    F[..., 0, 2] = F[..., 1, 3] = dt
+    Q = np.zeros(dt.shape + (4, 4))
+    Q[..., 0, 0] = Q[..., 1, 1] = dt ** 3 / 3 * q
+    Q[..., 0, 2] = Q[..., 2, 0] = Q[..., 1, 3] = Q[..., 3, 1] = dt ** 2 / 2 * q
+    Q[..., 2, 2] = Q[..., 3, 3] = dt * q
+    return F, Q
+
+
+def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """F P F^T over the leading axes."""
+    return F @ P @ np.swapaxes(F, -1, -2)
+
+
+def _masked_mean(values: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the last axis of the used entries (NaN where none) and how many there were."""
+    count = used.sum(axis=-1)
+    total = np.where(used, values, 0.0).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan), count
+
+
+class ConscanBatch:
+    """n conscan trackers stepping together."""
+
+    def __init__(self, n: int, **conscan_kwargs):
+        self.n = n
+        st = self.settings = ConscanPolicy(**conscan_kwargs)
+        # The initial states ConscanPolicy.reset gives, without and with a known rate (they depend on
+        # nothing else but the start).
+        st.reset(0.0, 0.0, 0.0)
+        self._start = (st.kf.P.copy(), float(st.kf.q), float(st.raise_above))
+        st.reset(0.0, 0.0, 0.0, velocity=(1.0, 0.0))
+        self._start_known = (st.kf.P.copy(), float(st.kf.q), float(st.raise_above))
+        self._above0, self._radius0 = float(st.above), float(st.radius)
+        self._H_pad = np.zeros((2, 4))  # K H is K in the first two columns
+        self._H_pad[0, 0] = self._H_pad[1, 1] = 1.0
+        self.lead_s = np.full(n, float(st.lead_s))   # reset keeps it, as the scalar code does
+        self.reset(np.zeros((n, 2)), np.zeros(n))
+        # What the last calls did, per tracker (for tests and for features of a learned policy).
+        self.fitted = np.zeros(n, dtype=bool)
+        self.reacquired = np.zeros(n, dtype=bool)
+        self.jumped = np.zeros(n, dtype=bool)
+        self.alarmed = np.zeros(n, dtype=bool)
+
+    # --- the state ------------------------------------------------------------------------
+    def reset(self, xy: np.ndarray, t: np.ndarray, velocity: np.ndarray | None = None,
+              which: np.ndarray | None = None) -> None:
+        """Start trackers from X/Y (n, 2) at times t (n,), the ephemeris' rate velocity (n, 2) deg/s
+        (none: zero, a start without an ephemeris); only those in `which` (n,) bool, if given."""
+        n = self.n
+        sel = np.ones(n, dtype=bool) if which is None else np.asarray(which, dtype=bool).reshape(n)
+        xy = np.asarray(xy, dtype=float).reshape(n, 2)
+        t = np.asarray(t, dtype=float).reshape(n)
+        v = np.zeros((n, 2)) if velocity is None else np.asarray(velocity, dtype=float).reshape(n, 2)
+        known = (v != 0).any(axis=1)             # `any(velocity)`: NaN counts as given, as there
+        P0 = np.where(known[:, None, None], self._start_known[0], self._start[0])
+        q0 = np.where(known, self._start_known[1], self._start[1])
+        raise0 = np.where(known, self._start_known[2], self._start[2])
+        fresh = {
+            "eph_t": t, "eph_xy": xy, "eph_v": v, "eph_samples": np.zeros(n, dtype=int),
+            "s": np.zeros((n, 4)),               # the offset from the ephemeris, and its rate
+            "P": P0, "t": t.copy(), "q": q0, "raise_above": raise0, "above": np.full(n, self._above0),
+            "radius": np.full(n, self._radius0), "skips": np.zeros(n, dtype=int),
+            "peak_ln": np.full(n, np.nan),       # NaN: not seen yet (the scalar's None)
+        }
+        for name, value in fresh.items():
+            if which is None:
+                setattr(self, name, np.array(value, copy=True))
+            else:
+                getattr(self, name)[sel] = value[sel]
+
+    def _eph(self, t: np.ndarray) -> np.ndarray:
+        return self.eph_xy + self.eph_v * (t - self.eph_t)[:, None]
+
+    def _position_at(self, t: np.ndarray) -> np.ndarray:
+        return self.s[:, :2] + self.s[:, 2:] * (t - self.t)[:, None]
+
+    def _target(self, t: np.ndarray) -> np.ndarray:
+        return self._eph(t) + self._position_at(t)
+
+    def _predict_to(self, t: np.ndarray, mask: np.ndarray) -> None:
+        """ConstantVelocityKF.predict_to where mask (no process noise backwards, nothing for dt = 0)."""
+        dt = t - self.t
+        move = mask & (dt != 0)
+        dt = np.where(move, dt, 0.0)
+        F, Q = _transition(dt, self.q)
+        s = np.einsum("nij,nj->ni", F, self.s)
+        P = _sandwich(F, self.P) + np.where((dt > 0)[:, None, None], Q, 0.0)
+        self.s = np.where(move[:, None], s, self.s)
+        self.P = np.where(move[:, None, None], P, self.P)
+        self.t = np.where(move, t, self.t)
+
+    def _fold_ephemeris(self, t: np.ndarray, sample: np.ndarray, given: np.ndarray) -> None:
+        """ConscanPolicy._fold_ephemeris where given."""
+        self._predict_to(t, given)
+        first = given & (self.eph_samples == 0)
+        self.s[:, :2] = np.where(first[:, None], self.s[:, :2] - (sample - self._eph(t)), self.s[:, :2])
+        later = given & ~first & (t > self.eph_t)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate = (sample - self.eph_xy) / (t - self.eph_t)[:, None]
+        self.eph_v = np.where(later[:, None], rate, self.eph_v)
+        self.eph_t = np.where(given, t, self.eph_t)
+        self.eph_xy = np.where(given[:, None], sample, self.eph_xy)
+        self.eph_samples = self.eph_samples + given
+
+    # --- the scan: its radius, or none --------------------------------------------------
+    def _choose_scan(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ConscanPolicy._choose_scan for every tracker: scan dwells (n,) and radius (n,)."""
+        st = self.settings
+        F_scan, Q_scan = _transition(np.maximum(t_scan - self.t, 0.0), self.q)
+        P = _sandwich(F_scan, self.P) + Q_scan                                  # (n, 4, 4)
+        F_aim, Q_aim = _transition(self.lead_s, self.q)
+        may_skip = st.may_skip & (self.eph_samples > 0) & (self.skips < st.max_skips)
+        P_skip = _sandwich(F_aim, P) + Q_aim
+        skip_cost = st.skip_factor * st.aim_weight * (P_skip[:, 0, 0] + P_skip[:, 1, 1])
+        best_cost = np.where(may_skip, skip_cost, np.inf)
+        # The radius grid, as (n, radii, ...): fit_beam_centre's covariance for three dwells at r.
+        r = st.radii
+        r1_var = st.ln_noise_sd ** 2 / (4 * st.k ** 2 * 1.5)
+        R = np.eye(2) * r1_var / (r ** 2)[:, None, None]                        # (radii, 2, 2)
+        Pg = P[:, None]
+        S = Pg[..., :2, :2] + R
+        K = Pg[..., :, :2] @ np.linalg.inv(S)                                   # (n, radii, 4, 2)
+        IKH = np.eye(4) - K @ self._H_pad
+        P_aim = _sandwich(F_aim[:, None], IKH @ Pg) + Q_aim[:, None]
+        cost = 3 * r ** 2 + st.aim_weight * (P_aim[..., 0, 0] + P_aim[..., 1, 1])
+        cost = np.where(np.isnan(cost), np.inf, cost)  # the scalar's `cost < best` passes a NaN over
+        i = np.argmin(cost, axis=1)                    # the first of equal costs, as the scalar loop
+        scan = cost[np.arange(self.n), i] < best_cost
+        n_scans = np.where(scan | ~may_skip, SCAN_POINTS, 0)
+        radius = np.where(scan, r[i], np.where(may_skip, 0.0, st.max_scan_radius_deg))
+        return n_scans, radius
+
+    def scan_plan(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ConscanPolicy.scan_plan for scans at t_scan (n,): centre X, Y (n,), radius (n,), scan dwells (n,)."""
+        t_scan = np.asarray(t_scan, dtype=float).reshape(self.n)
+        n_scans, self.radius = self._choose_scan(t_scan)
+        self.skips = np.where(n_scans > 0, 0, self.skips + 1)
+        xy = self._target(t_scan)
+        return xy[:, 0], xy[:, 1], self.radius.copy(), n_scans
+
+    # --- the step -------------------------------------------------------------------------
+    def aim(self, scan_xy: np.ndarray, scan_snr: np.ndarray, scan_t: np.ndarray, n_scans: np.ndarray,
+            t_aim: np.ndarray, beamwidth_deg: float, prev_xy: np.ndarray | None = None,
+            prev_snr: np.ndarray | None = None, prev_t: np.ndarray | None = None,
+            n_prev: np.ndarray | None = None, ephemeris_xy: np.ndarray | None = None) -> np.ndarray:
+        """The aim X/Y (n, 2) at t_aim (n,), from this step's scan dwells (X/Y (n, m, 2), linear SNR
+        (n, m), mid-times (n, m), of which the first n_scans (n,) were made: 0 or 3, the rest are
+        ignored), the last step's dwells on the estimate (X/Y (n, p, 2), SNR (n, p), times (n, p),
+        the first n_prev (n,) of them real) and the ephemeris at t_aim (n, 2; a non-finite row: none)."""
+        n, st = self.n, self.settings
+        xy = np.asarray(scan_xy, dtype=float).reshape(n, -1, 2)
+        snr = np.asarray(scan_snr, dtype=float).reshape(n, -1)
+        t = np.asarray(scan_t, dtype=float).reshape(n, -1)
+        t_aim = np.asarray(t_aim, dtype=float).reshape(n)
+        made = np.arange(xy.shape[1]) < np.asarray(n_scans).reshape(n, 1)    # (n, m)
+        scanned = made.any(axis=1)
+        t_ref, _ = _masked_mean(t, made)
+        t_ref = np.where(scanned, t_ref, self.t)  # (a placeholder where there is no fit)
+        used = made
+        if prev_snr is not None:
+            pxy = np.asarray(prev_xy, dtype=float).reshape(n, -1, 2)
+            psnr = np.asarray(prev_snr, dtype=float).reshape(n, -1)
+            pt = np.asarray(prev_t, dtype=float).reshape(n, -1)
+            count = np.full(n, psnr.shape[1]) if n_prev is None else np.asarray(n_prev).reshape(n)
+            xy, snr, t = (np.concatenate([xy, pxy], axis=1), np.concatenate([snr, psnr], axis=1),
+                          np.concatenate([t, pt], axis=1))
+            used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
+        c0 = self._target(t_ref)
+        velocity = self.eph_v + self.s[:, 2:]
+        z, R, ok = self._fit_centre(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg)
+        ok &= scanned
+        off = z - c0
+        jump = np.hypot(off[:, 0], off[:, 1])
+        far = ok & st.reacquire & (jump > st.max_jump)
+        z, R = self._cap_jump(z, R, c0, jump)
+        # The reacquire branch: go as far as a step may, and start the filter over from there.
+        self._predict_to(t_ref, ok)
+        s = self.s.copy()
+        s[:, :2] = z - self._eph(t_ref)
+        P = self.P.copy()
+        P[:, :2, :2] = np.eye(2) * st.max_jump ** 2
+        P[:, :2, 2:] = P[:, 2:, :2] = 0.0
+        P[:, 2:, 2:] += np.eye(2) * st.reacquire_vel_sd ** 2
+        self.s = np.where(far[:, None], s, self.s)
+        self.P = np.where(far[:, None, None], P, self.P)
+        self.q = np.where(far, np.maximum(self.q, st.accel_psd), self.q)
+        # The fit folded in, the process noise adapted, and a jump owned up to in the covariance.
+        fold = ok & ~far
+        innovation = z - self._target(t_ref)
+        d = self._update(z - self._eph(t_ref), R, fold)
+        self._adapt(d * d, fold)
+        jumped = fold & (d > st.jump_gate)
+        grow = (np.einsum("ni,nj->nij", innovation, innovation)
+                + np.eye(2) * np.einsum("ni,ni->n", innovation, innovation)[:, None, None])
+        self.P[:, :2, :2] = np.where(jumped[:, None, None], self.P[:, :2, :2] + grow, self.P[:, :2, :2])
+        self.lead_s = np.where(scanned, np.maximum(t_aim - t_ref, 0.0), self.lead_s)
+        self.fitted, self.reacquired, self.jumped = ok, far, jumped
+        if ephemeris_xy is not None:
+            sample = np.asarray(ephemeris_xy, dtype=float).reshape(n, 2)
+            given = np.isfinite(sample).all(axis=1)
+            self._fold_ephemeris(t_aim, np.where(given[:, None], sample, 0.0), given)
+        return self._target(t_aim)
+
+    def aim_at(self, t: np.ndarray) -> np.ndarray:
+        """The estimates X/Y (n, 2) at t (n,): the step's dwells that were not scans follow them."""
+        return self._target(np.asarray(t, dtype=float).reshape(self.n))
+
+    def estimate(self) -> np.ndarray:
+        """The current estimates X/Y (n, 2)."""
+        return self._target(self.t)
+
+    def observe_aims(self, snr: np.ndarray, n_aims: np.ndarray | None = None) -> None:
+        """ConscanPolicy.observe_aims: the step's dwells on the estimate, their linear SNR (n, p), the
+        first n_aims (n,) of each row real; a level below the slow mean inflates the covariance."""
+        st = self.settings
+        snr = np.asarray(snr, dtype=float).reshape(self.n, -1)
+        real = np.ones(snr.shape, dtype=bool) if n_aims is None else \
+            np.arange(snr.shape[1]) < np.asarray(n_aims).reshape(self.n, 1)
+        usable = real & (snr > 0) & np.isfinite(snr)
+        level, count = _masked_mean(np.log(np.where(usable, snr, 1.0)), usable)
+        seen = count > 0
+        first = seen & np.isnan(self.peak_ln)
+        later = seen & ~first
+        drop = self.peak_ln - level
+        with np.errstate(invalid="ignore", divide="ignore"):
+            alarm = later & (drop > st.drop_gate * st.ln_noise_sd / np.sqrt(count))
+        grow = np.eye(2) * np.where(alarm, drop / st.k, 0.0)[:, None, None]
+        self.P[:, :2, :2] = np.where(alarm[:, None, None], self.P[:, :2, :2] + grow, self.P[:, :2, :2])
+        self.skips = np.where(alarm, st.max_skips, self.skips)
+        calm = later & ~alarm
+        self.peak_ln = np.where(first, level, np.where(calm, self.peak_ln + st.level_memory * (level - self.peak_ln),
+                                                       self.peak_ln))
+        self.alarmed = alarm
+
+    # --- one tracker on live steps (n = 1) --------------------------------------------------
+    def aim_step(self, step: StepInput) -> np.ndarray:
+        """ConscanPolicy.aim of one tracker on a live step: the aim X/Y as (1, 2)."""
+        scans = list(step.scans)
+        prev = list(step.previous_aims) or ([step.previous_aim] if step.previous_aim else [])
+        eph = np.full((1, 2), np.nan) if step.ephemeris_xy is None else np.array([step.ephemeris_xy], dtype=float)
+        return self.aim(np.array([(d.x_deg, d.y_deg) for d in scans], dtype=float).reshape(1, -1, 2),
+                        np.array([d.snr_linear for d in scans], dtype=float).reshape(1, -1),
+                        np.array([d.t for d in scans], dtype=float).reshape(1, -1), np.array([len(scans)]),
+                        np.array([step.t_aim]), step.beamwidth_deg,
+                        np.array([(d.x_deg, d.y_deg) for d in prev], dtype=float).reshape(1, -1, 2),
+                        np.array([d.snr_linear for d in prev], dtype=float).reshape(1, -1),
+                        np.array([d.t for d in prev], dtype=float).reshape(1, -1), np.array([len(prev)]), eph)
+
+    def observe_aims_step(self, dwells) -> None:
+        """ConscanPolicy.observe_aims of one tracker on the live step's dwells on the estimate."""
+        self.observe_aims(np.array([d.snr_linear for d in dwells], dtype=float).reshape(1, -1))
+
+    # --- the pieces of ConscanPolicy.aim, batched --------------------------------------------
+    def _fit_centre(self, xy, snr, t, t_ref, c0, velocity, beamwidth_deg):
+        """fit_beam_centre for every tracker, each moving at its own velocity (n, 2): the centre
+        (n, 2), its covariance (n, 2, 2) and whether the fit exists (n,); where it does not, the
+        centre is c0 and the covariance the identity.  A NaN SNR leaves a dwell out."""
+        k = beam.log_gain_curvature(beamwidth_deg)
+        usable = (snr > 0) & np.isfinite(snr)
+        p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]
+        with np.errstate(invalid="ignore"):
+            u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+        rows = np.stack([np.ones_like(u), 2 * k * u, 2 * k * v], axis=-1)
+        rhs = np.log(np.where(usable, snr, 1.0)) + k * (u * u + v * v)
+        rows = np.where(usable[..., None], rows, 0.0)
+        rhs = np.where(usable, rhs, 0.0)
+        AtA = np.einsum("nmi,nmj->nij", rows, rows)
+        Atb = np.einsum("nmi,nm->ni", rows, rhs)
+        ok = (usable.sum(axis=1) >= 3) & np.isfinite(AtA).all(axis=(1, 2)) & np.isfinite(Atb).all(axis=1)
+        AtA = np.where(ok[:, None, None], AtA, np.eye(3))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ok &= ~(np.linalg.cond(AtA) > MAX_CONDITION)
+        AtA = np.where(ok[:, None, None], AtA, np.eye(3))
+        Atb = np.where(ok[:, None], Atb, 0.0)
+        sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+        cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * self.settings.ln_noise_sd ** 2
+        c0_safe = np.where(np.isfinite(c0), c0, 0.0)
+        cx, cy = coords.from_local_offsets(c0_safe[:, 0], c0_safe[:, 1], sol[:, 1], sol[:, 2])
+        scale = np.stack([np.ones(self.n), 1.0 / np.cos(np.radians(c0_safe[:, 0]))], axis=-1)
+        R = cov_uv * scale[:, :, None] * scale[:, None, :]
+        z = np.where(ok[:, None], np.stack([cx, cy], axis=-1), c0)
+        R = np.where(ok[:, None, None], R, np.eye(2))
+        return z, R, ok
+
+    def _cap_jump(self, z, R, c0, jump):
+        """cap_jump for every tracker (jump: |z - c0|, already measured)."""
+        far = jump > self.settings.max_jump
+        scale = np.where(far, self.settings.max_jump / np.where(far, jump, 1.0), 1.0)
+        z = np.where(far[:, None], c0 + (z - c0) * scale[:, None], z)
+        R = np.where(far[:, None, None], R + np.eye(2) * (jump ** 2)[:, None, None], R)
+        return z, R
+
+    def _update(self, z, R, mask):
+        """ConstantVelocityKF.update at the filter's own time where mask; the Mahalanobis distance (n,)."""
+        innov = z - self.s[:, :2]
+        S = self.P[:, :2, :2] + R
+        S = np.where(mask[:, None, None], S, np.eye(2))
+        K = self.P[:, :, :2] @ np.linalg.inv(S)
+        s = self.s + np.einsum("nij,nj->ni", K, innov)
+        P = (np.eye(4) - K @ self._H_pad) @ self.P
+        d = np.sqrt(np.einsum("ni,ni->n", innov, np.linalg.solve(S, innov[..., None])[..., 0]))
+        self.s = np.where(mask[:, None], s, self.s)
+        self.P = np.where(mask[:, None, None], P, self.P)
+        return np.where(mask, d, np.nan)
+
+    def _adapt(self, nis, mask):
+        """ConscanPolicy._adapt where a fit was folded in."""
+        st = self.settings
+        above = (1 - st.nis_memory) * self.above + st.nis_memory * (nis > st.NIS_MEDIAN)
+        lo, hi = st.q_range
+        step = np.where(above < st.above_low, st.q_step, st.q_drift)
+        q = np.where(above > self.raise_above, np.minimum(self.q * st.q_step, hi), np.maximum(self.q / step, lo))
+        self.above = np.where(mask, above, self.above)
+        self.q = np.where(mask, q, self.q)
