@@ -26,8 +26,7 @@ import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
-from agent_svc.policies.fit_batch import MAX_CONDITION
-from shared import beam, coords
+from agent_svc.policies.fit_batch import fit_beam_centres
 
 
 def _transition(dt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -203,7 +202,8 @@ class ConscanBatch:
             used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
         c0 = self._target(t_ref)
         velocity = self.eph_v + self.s[:, 2:]
-        z, R, ok = self._fit_centre(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg)
+        z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
+                                    self.settings.ln_noise_sd)
         ok &= scanned
         off = z - c0
         jump = np.hypot(off[:, 0], off[:, 1])
@@ -287,37 +287,6 @@ class ConscanBatch:
         self.observe_aims(np.array([d.snr_linear for d in dwells], dtype=float).reshape(1, -1))
 
     # --- the pieces of ConscanPolicy.aim, batched --------------------------------------------
-    def _fit_centre(self, xy, snr, t, t_ref, c0, velocity, beamwidth_deg):
-        """fit_beam_centre for every tracker, each moving at its own velocity (n, 2): the centre
-        (n, 2), its covariance (n, 2, 2) and whether the fit exists (n,); where it does not, the
-        centre is c0 and the covariance the identity.  A NaN SNR leaves a dwell out."""
-        k = beam.log_gain_curvature(beamwidth_deg)
-        usable = (snr > 0) & np.isfinite(snr)
-        p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]
-        with np.errstate(invalid="ignore"):
-            u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
-        rows = np.stack([np.ones_like(u), 2 * k * u, 2 * k * v], axis=-1)
-        rhs = np.log(np.where(usable, snr, 1.0)) + k * (u * u + v * v)
-        rows = np.where(usable[..., None], rows, 0.0)
-        rhs = np.where(usable, rhs, 0.0)
-        AtA = np.einsum("nmi,nmj->nij", rows, rows)
-        Atb = np.einsum("nmi,nm->ni", rows, rhs)
-        ok = (usable.sum(axis=1) >= 3) & np.isfinite(AtA).all(axis=(1, 2)) & np.isfinite(Atb).all(axis=1)
-        AtA = np.where(ok[:, None, None], AtA, np.eye(3))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ok &= ~(np.linalg.cond(AtA) > MAX_CONDITION)
-        AtA = np.where(ok[:, None, None], AtA, np.eye(3))
-        Atb = np.where(ok[:, None], Atb, 0.0)
-        sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
-        cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * self.settings.ln_noise_sd ** 2
-        c0_safe = np.where(np.isfinite(c0), c0, 0.0)
-        cx, cy = coords.from_local_offsets(c0_safe[:, 0], c0_safe[:, 1], sol[:, 1], sol[:, 2])
-        scale = np.stack([np.ones(self.n), 1.0 / np.cos(np.radians(c0_safe[:, 0]))], axis=-1)
-        R = cov_uv * scale[:, :, None] * scale[:, None, :]
-        z = np.where(ok[:, None], np.stack([cx, cy], axis=-1), c0)
-        R = np.where(ok[:, None, None], R, np.eye(2))
-        return z, R, ok
-
     def _cap_jump(self, z, R, c0, jump):
         """cap_jump for every tracker (jump: |z - c0|, already measured)."""
         far = jump > self.settings.max_jump

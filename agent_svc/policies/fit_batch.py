@@ -28,6 +28,41 @@ from agent_svc.policies.fit import FitPolicy
 from shared import beam, coords
 
 MAX_CONDITION = 1e10  # fit_beam_centre's limit on the normal equations' condition number
+
+
+def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd):
+    """fit.fit_beam_centre for n trackers at once, each moving at its own velocity (n, 2), from its
+    dwells' positions xy (n, m, 2), linear SNRs (n, m) and times (n, m): the centre (n, 2) at t_ref
+    (n,), its covariance (n, 2, 2) and whether the fit exists (n,).  Where it does not (fewer than
+    three usable dwells, an ill-conditioned system), the centre is c0 and the covariance the
+    identity.  A non-positive or NaN SNR leaves a dwell out."""
+    n = len(c0)
+    k = beam.log_gain_curvature(beamwidth_deg)
+    usable = (snr > 0) & np.isfinite(snr)
+    p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]   # back along the motion to t_ref
+    with np.errstate(invalid="ignore"):
+        u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+    rows = np.stack([np.ones_like(u), 2 * k * u, 2 * k * v], axis=-1)
+    rhs = np.log(np.where(usable, snr, 1.0)) + k * (u * u + v * v)
+    rows = np.where(usable[..., None], rows, 0.0)
+    rhs = np.where(usable, rhs, 0.0)
+    AtA = np.einsum("nmi,nmj->nij", rows, rows)
+    Atb = np.einsum("nmi,nm->ni", rows, rhs)
+    ok = (usable.sum(axis=1) >= 3) & np.isfinite(AtA).all(axis=(1, 2)) & np.isfinite(Atb).all(axis=1)
+    AtA = np.where(ok[:, None, None], AtA, np.eye(3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok &= ~(np.linalg.cond(AtA) > MAX_CONDITION)
+    AtA = np.where(ok[:, None, None], AtA, np.eye(3))
+    Atb = np.where(ok[:, None], Atb, 0.0)
+    sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
+    cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * ln_noise_sd ** 2
+    c0_safe = np.where(np.isfinite(c0), c0, 0.0)
+    cx, cy = coords.from_local_offsets(c0_safe[:, 0], c0_safe[:, 1], sol[:, 1], sol[:, 2])
+    scale = np.stack([np.ones(n), 1.0 / np.cos(np.radians(c0_safe[:, 0]))], axis=-1)
+    R = cov_uv * scale[:, :, None] * scale[:, None, :]
+    z = np.where(ok[:, None], np.stack([cx, cy], axis=-1), c0)
+    R = np.where(ok[:, None, None], R, np.eye(2))
+    return z, R, ok
 NIS_CAP = 50.0        # FitPolicy._adapt's cap on one step's NIS
 
 
@@ -83,7 +118,7 @@ class FitBatch:
             snr = np.concatenate([snr, np.asarray(prev_snr, dtype=float).reshape(self.n, 1)], axis=1)
             t = np.concatenate([t, np.asarray(prev_t, dtype=float).reshape(self.n, 1)], axis=1)
         c0 = self.position_at(t_ref)
-        z, R, ok = self._fit_centre(xy, snr, t, t_ref, c0, beamwidth_deg)
+        z, R, ok = fit_beam_centres(xy, snr, t, t_ref, c0, self.s[:, 2:], beamwidth_deg, self.settings.ln_noise_sd)
         z, R = self._cap_jump(z, R, c0)
         d = self._update(z, R, t_ref, ok)
         if self.settings.adaptive:
@@ -102,35 +137,6 @@ class FitBatch:
                           if prev is not None else ()))
 
     # --- the pieces of FitPolicy.aim, batched -----------------------------------------------
-    def _fit_centre(self, xy, snr, t, t_ref, c0, beamwidth_deg):
-        """fit_beam_centre for every tracker: the centre (n, 2), its covariance (n, 2, 2) and whether
-        the fit exists (n,); where it does not, the centre is c0 and the covariance the identity."""
-        k = beam.log_gain_curvature(beamwidth_deg)
-        usable = (snr > 0) & np.isfinite(snr)                         # (n, m)
-        vel = self.s[:, None, 2:]
-        p = xy - vel * (t - t_ref[:, None])[..., None]                # back along the motion to t_ref
-        u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
-        rows = np.stack([np.ones_like(u), 2 * k * u, 2 * k * v], axis=-1)
-        rhs = np.log(np.where(usable, snr, 1.0)) + k * (u * u + v * v)
-        rows = np.where(usable[..., None], rows, 0.0)
-        rhs = np.where(usable, rhs, 0.0)
-        AtA = np.einsum("nmi,nmj->nij", rows, rows)
-        Atb = np.einsum("nmi,nm->ni", rows, rhs)
-        ok = (usable.sum(axis=1) >= 3) & np.isfinite(AtA).all(axis=(1, 2)) & np.isfinite(Atb).all(axis=1)
-        eye3 = np.eye(3)
-        AtA = np.where(ok[:, None, None], AtA, eye3)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ok &= ~(np.linalg.cond(AtA) > MAX_CONDITION)
-        AtA = np.where(ok[:, None, None], AtA, eye3)
-        sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
-        cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * self.settings.ln_noise_sd ** 2
-        cx, cy = coords.from_local_offsets(c0[:, 0], c0[:, 1], sol[:, 1], sol[:, 2])
-        scale = np.stack([np.ones(self.n), 1.0 / np.cos(np.radians(c0[:, 0]))], axis=-1)
-        R = cov_uv * scale[:, :, None] * scale[:, None, :]
-        z = np.where(ok[:, None], np.stack([cx, cy], axis=-1), c0)
-        R = np.where(ok[:, None, None], R, np.eye(2))
-        return z, R, ok
-
     def _cap_jump(self, z, R, c0):
         """cap_jump for every tracker."""
         off = z - c0
