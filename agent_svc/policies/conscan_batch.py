@@ -26,18 +26,7 @@ import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
-from agent_svc.policies.fit_batch import fit_beam_centres
-
-
-def _transition(dt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ConstantVelocityKF._transition for every tracker: F and Q (n, ..., 4, 4) for steps dt (n, ...)."""
-    F = np.broadcast_to(np.eye(4), dt.shape + (4, 4)).copy()
-    F[..., 0, 2] = F[..., 1, 3] = dt
-    Q = np.zeros(dt.shape + (4, 4))
-    Q[..., 0, 0] = Q[..., 1, 1] = dt ** 3 / 3 * q
-    Q[..., 0, 2] = Q[..., 2, 0] = Q[..., 1, 3] = Q[..., 3, 1] = dt ** 2 / 2 * q
-    Q[..., 2, 2] = Q[..., 3, 3] = dt * q
-    return F, Q
+from agent_svc.policies.fit_batch import cap_jumps, fit_beam_centres, kf_transition
 
 
 def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -117,7 +106,7 @@ class ConscanBatch:
         dt = t - self.t
         move = mask & (dt != 0)
         dt = np.where(move, dt, 0.0)
-        F, Q = _transition(dt, self.q)
+        F, Q = kf_transition(dt, self.q)
         s = np.einsum("nij,nj->ni", F, self.s)
         P = _sandwich(F, self.P) + np.where((dt > 0)[:, None, None], Q, 0.0)
         self.s = np.where(move[:, None], s, self.s)
@@ -141,9 +130,9 @@ class ConscanBatch:
     def _choose_scan(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """ConscanPolicy._choose_scan for every tracker: scan dwells (n,) and radius (n,)."""
         st = self.settings
-        F_scan, Q_scan = _transition(np.maximum(t_scan - self.t, 0.0), self.q)
+        F_scan, Q_scan = kf_transition(np.maximum(t_scan - self.t, 0.0), self.q)
         P = _sandwich(F_scan, self.P) + Q_scan                                  # (n, 4, 4)
-        F_aim, Q_aim = _transition(self.lead_s, self.q)
+        F_aim, Q_aim = kf_transition(self.lead_s, self.q)
         may_skip = st.may_skip & (self.eph_samples > 0) & (self.skips < st.max_skips)
         P_skip = _sandwich(F_aim, P) + Q_aim
         skip_cost = st.skip_factor * st.aim_weight * (P_skip[:, 0, 0] + P_skip[:, 1, 1])
@@ -205,10 +194,8 @@ class ConscanBatch:
         z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
                                     self.settings.ln_noise_sd)
         ok &= scanned
-        off = z - c0
-        jump = np.hypot(off[:, 0], off[:, 1])
+        z, R, jump = cap_jumps(z, R, c0, st.max_jump)
         far = ok & st.reacquire & (jump > st.max_jump)
-        z, R = self._cap_jump(z, R, c0, jump)
         # The reacquire branch: go as far as a step may, and start the filter over from there.
         self._predict_to(t_ref, ok)
         s = self.s.copy()
@@ -287,14 +274,6 @@ class ConscanBatch:
         self.observe_aims(np.array([d.snr_linear for d in dwells], dtype=float).reshape(1, -1))
 
     # --- the pieces of ConscanPolicy.aim, batched --------------------------------------------
-    def _cap_jump(self, z, R, c0, jump):
-        """cap_jump for every tracker (jump: |z - c0|, already measured)."""
-        far = jump > self.settings.max_jump
-        scale = np.where(far, self.settings.max_jump / np.where(far, jump, 1.0), 1.0)
-        z = np.where(far[:, None], c0 + (z - c0) * scale[:, None], z)
-        R = np.where(far[:, None, None], R + np.eye(2) * (jump ** 2)[:, None, None], R)
-        return z, R
-
     def _update(self, z, R, mask):
         """ConstantVelocityKF.update at the filter's own time where mask; the Mahalanobis distance (n,)."""
         innov = z - self.s[:, :2]

@@ -66,6 +66,30 @@ def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd
 NIS_CAP = 50.0        # FitPolicy._adapt's cap on one step's NIS
 
 
+def kf_transition(dt: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """ConstantVelocityKF._transition for every tracker: F and Q (n, ..., 4, 4) for steps dt (n, ...)
+    at white-acceleration densities q (n, ...)."""
+    F = np.broadcast_to(np.eye(4), dt.shape + (4, 4)).copy()
+    F[..., 0, 2] = F[..., 1, 3] = dt
+    Q = np.zeros(dt.shape + (4, 4))
+    Q[..., 0, 0] = Q[..., 1, 1] = dt ** 3 / 3 * q
+    Q[..., 0, 2] = Q[..., 2, 0] = Q[..., 1, 3] = Q[..., 3, 1] = dt ** 2 / 2 * q
+    Q[..., 2, 2] = Q[..., 3, 3] = dt * q
+    return F, Q
+
+
+def cap_jumps(z: np.ndarray, R: np.ndarray, c0: np.ndarray, max_jump_deg: float):
+    """fit.cap_jump for every tracker: the fits z (n, 2) and covariances R (n, 2, 2) capped at
+    max_jump_deg from c0 (n, 2), and the jump (n,) each fit asked for."""
+    off = z - c0
+    jump = np.hypot(off[:, 0], off[:, 1])
+    far = jump > max_jump_deg
+    scale = np.where(far, max_jump_deg / np.where(far, jump, 1.0), 1.0)
+    z = np.where(far[:, None], c0 + off * scale[:, None], z)
+    R = np.where(far[:, None, None], R + np.eye(2) * (jump ** 2)[:, None, None], R)
+    return z, R, jump
+
+
 class FitBatch:
     """n fit trackers stepping together; positions are mount X/Y (deg), times seconds."""
 
@@ -119,7 +143,7 @@ class FitBatch:
             t = np.concatenate([t, np.asarray(prev_t, dtype=float).reshape(self.n, 1)], axis=1)
         c0 = self.position_at(t_ref)
         z, R, ok = fit_beam_centres(xy, snr, t, t_ref, c0, self.s[:, 2:], beamwidth_deg, self.settings.ln_noise_sd)
-        z, R = self._cap_jump(z, R, c0)
+        z, R, _ = cap_jumps(z, R, c0, self.settings.max_jump)
         d = self._update(z, R, t_ref, ok)
         if self.settings.adaptive:
             self._adapt(d * d, ok)
@@ -137,26 +161,10 @@ class FitBatch:
                           if prev is not None else ()))
 
     # --- the pieces of FitPolicy.aim, batched -----------------------------------------------
-    def _cap_jump(self, z, R, c0):
-        """cap_jump for every tracker."""
-        off = z - c0
-        jump = np.hypot(off[:, 0], off[:, 1])
-        far = jump > self.settings.max_jump
-        scale = np.where(far, self.settings.max_jump / np.where(far, jump, 1.0), 1.0)
-        z = np.where(far[:, None], c0 + off * scale[:, None], z)
-        R = np.where(far[:, None, None], R + np.eye(2) * (jump ** 2)[:, None, None], R)
-        return z, R
-
     def _update(self, z, R, t_ref, ok):
         """ConstantVelocityKF.update (with its predict_to) where ok; the Mahalanobis distance (n,)."""
         dt = t_ref - self.t
-        F = np.broadcast_to(np.eye(4), (self.n, 4, 4)).copy()
-        F[:, 0, 2] = F[:, 1, 3] = dt
-        q = np.where(dt > 0, self.q, 0.0)                             # no process noise backwards
-        Q = np.zeros((self.n, 4, 4))
-        Q[:, 0, 0] = Q[:, 1, 1] = dt ** 3 / 3 * q
-        Q[:, 0, 2] = Q[:, 2, 0] = Q[:, 1, 3] = Q[:, 3, 1] = dt ** 2 / 2 * q
-        Q[:, 2, 2] = Q[:, 3, 3] = dt * q
+        F, Q = kf_transition(dt, np.where(dt > 0, self.q, 0.0))       # no process noise backwards
         s = np.einsum("nij,nj->ni", F, self.s)
         P = F @ self.P @ F.transpose(0, 2, 1) + Q
         innov = z - s[:, :2]
