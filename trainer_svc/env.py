@@ -92,6 +92,11 @@ def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
 REWARDS = ("eq4", "linear", "signal")
 
 
+def check_reward(name: str) -> None:
+    if name not in REWARDS:
+        raise ValueError(f"unknown reward {name!r}; known: {', '.join(REWARDS)}")
+
+
 def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | None = None) -> np.ndarray:
     """The step's reward from its aim dwell's true error and (signal) the mean true gain of its dwells.
 
@@ -104,8 +109,7 @@ def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | N
         return -100.0 * np.asarray(error_deg)
     if cfg.reward == "signal":
         return 100.0 * np.asarray(step_gain) - cfg.error_penalty * np.asarray(error_deg)
-    if cfg.reward != "eq4":
-        raise ValueError(f"unknown reward {cfg.reward!r}; known: {', '.join(REWARDS)}")
+    check_reward(cfg.reward)
     return eq4_reward(error_deg, cfg.sim.beamwidth_deg)
 
 
@@ -113,8 +117,7 @@ class TrackBatch:
     """n independent dishes and targets stepping together."""
 
     def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None):
-        if cfg.reward not in REWARDS:
-            raise ValueError(f"unknown reward {cfg.reward!r}; known: {', '.join(REWARDS)}")
+        check_reward(cfg.reward)
         self.n, self.cfg = n, cfg
         self.codec = cfg.codec()
         self.assisted = isinstance(self.codec, AssistedCodec)
