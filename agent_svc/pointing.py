@@ -32,12 +32,11 @@ from __future__ import annotations
 import datetime as dt
 import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from agent_svc.session import Arrival, Ephemeris, Measurement, StepInterrupted, Telescope, TrackingStopped
+from shared.atomic import replace_atomically
 from shared.config import ConfigError
 from shared.messages import AgentStep
 from shared.mount_geometry import geometry_of
@@ -139,20 +138,12 @@ def load(path: str | Path, geometry: str | None = None) -> PointingFile:
 
 
 def save(pf: PointingFile) -> None:
-    """Replace the file whole: written beside it, flushed, renamed over it."""
+    """Replace the file whole: written beside it, synced, renamed over it."""
     p = pf.path
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                json.dump(pf.to_dict(), f, separators=(",", ":"))
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, p)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        text = json.dumps(pf.to_dict(), separators=(",", ":"))
+        replace_atomically(p, lambda tmp: tmp.write_text(text), durable=True)
     except OSError as exc:
         raise PointingFileError(f"{p}: cannot write the pointing-model file: {exc.strerror or exc}") from None
 

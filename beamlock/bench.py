@@ -180,8 +180,9 @@ def format_paper_snr(rows: list[dict]) -> list[str]:
 
 def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
           progress: bool = True, endpoint: str | None = None, plots: str | None = None,
-          noise_profile: str | None = None) -> dict:
-    """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative)."""
+          noise_profile: str | None = None, peak_snr_db: float | None = None) -> dict:
+    """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative);
+    peak_snr_db: and at this peak SNR (the receiver's on-axis carrier-to-noise) instead of its own."""
     # Keyed by the scenario's own name (an argument may be a file path), as the rows are.
     loaded = {sc.name: sc for sc in (load_scenario(_scenario_path(arg)) for arg in scenarios)}
     for sc in loaded.values():
@@ -191,6 +192,10 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
         from shared.scenario import replace_sim
 
         loaded = {name: replace_sim(sc, noise_profile=noise_profile) for name, sc in loaded.items()}
+    if peak_snr_db is not None:
+        from shared.scenario import replace_receiver
+
+        loaded = {name: replace_receiver(sc, peak_snr_db=float(peak_snr_db)) for name, sc in loaded.items()}
     jobs = [(s, p, seed) for s in loaded for p in policies for seed in range(1, seeds + 1)]
     runs: list[Run] = []
     session = sup = None
@@ -215,6 +220,7 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
         pngs = [str(p) for p in write_all(runs, rows, loaded, plots)]
     return {"plots": pngs, "mode": "stack" if stack else "inprocess", "seeds": seeds,
             "noise_profile": noise_profile or "as in each scenario",
+            "peak_snr_db": peak_snr_db if peak_snr_db is not None else "as in each scenario",
             "machine": f"{platform.node()} {platform.machine()} {platform.python_version()}",
             "floor": floors(loaded), "rows": rows,
             "runs": [{"scenario": r.scenario, "policy": r.policy, "seed": r.seed, **r.summary} for r in runs]}

@@ -321,13 +321,30 @@ def cmd_train(args) -> int:
     return 0
 
 
+def _peak_snr_db(text: str) -> float:
+    """--peak-snr-db: a number in [receiver] peak_snr_db's range."""
+    import math
+
+    from shared.config import ReceiverConfig
+
+    meta = {f.name: f.metadata for f in dataclasses.fields(ReceiverConfig)}["peak_snr_db"]
+    lo, hi = meta["lo"], meta["hi"]
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(f"{text} is outside [{lo:g}, {hi:g}] dB")
+    return value
+
+
 def cmd_bench(args) -> int:
     from beamlock import bench
 
     if args.perf:
-        from beamlock.perf import decision_latency, env_throughput
+        from beamlock.perf import all_env_throughput
 
-        rows = decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted") + bench.perf_stack()
+        rows = all_env_throughput() + bench.perf_stack()
         print(bench.format_perf(rows))
         if args.json:
             bench.write_json({"perf": rows}, args.json)
@@ -335,7 +352,8 @@ def cmd_bench(args) -> int:
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else bench.PUBLIC_SCENARIOS
     policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
     result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
-                         endpoint=args.connect, plots=args.plots, noise_profile=args.noise_profile)
+                         endpoint=args.connect, plots=args.plots, noise_profile=args.noise_profile,
+                         peak_snr_db=args.peak_snr_db)
     print(bench.format_table(result["rows"], result["floor"]))
     if args.json:
         bench.write_json(result, args.json)
@@ -422,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(fn=cmd_track, config=None)
 
     tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
-    tn.add_argument("--policy", choices=("rl", "rl-paper"), default="rl")
+    tn.add_argument("--policy", choices=("rl", "rl-fit", "rl-paper"), default="rl")
     tn.add_argument("--timesteps", type=int, default=200_000)
     tn.add_argument("--seed", type=int, default=0)
     tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
@@ -434,7 +452,7 @@ def build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(fn=cmd_train)
 
     tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
-    tu.add_argument("--policy", choices=("rl", "rl-paper"), default="rl")
+    tu.add_argument("--policy", choices=("rl", "rl-fit", "rl-paper"), default="rl")
     tu.add_argument("--study", default="beamlock")
     tu.add_argument("--storage", default=None,
                     help="journal:PATH (default runs/tune/<study>.journal; runs/ is $BEAMLOCK_RUNS if set), an RDB URL, or grpc://HOST:PORT")
@@ -462,6 +480,8 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--plots", default=None, metavar="DIR", help="write the PNG plots here")
     bn.add_argument("--noise-profile", default=None, choices=("paper-additive", "paper-multiplicative"),
                     help="run every scenario in this noise profile (default: each scenario's own)")
+    bn.add_argument("--peak-snr-db", type=_peak_snr_db, default=None, metavar="DB",
+                    help="run every scenario at this on-axis peak SNR (default: each scenario's [receiver] peak_snr_db)")
     bn.add_argument("--perf", action="store_true",
                     help="the speed figures instead: decision latency, env steps/s, mount round trip, stack wall time")
     bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")

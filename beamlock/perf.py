@@ -21,7 +21,7 @@ def _median_ms(fn, n: int) -> float:
     return statistics.median(samples)
 
 
-def decision_latency(policies=("fit", "rl", "rl-paper"), n: int = 300) -> list[dict]:
+def decision_latency(policies=("fit", "conscan", "rl", "rl-paper"), n: int = 300) -> list[dict]:
     """Median time of one decision (observation build + network forward + action), one thread."""
     import torch
 
@@ -57,13 +57,15 @@ def decision_latency(policies=("fit", "rl", "rl-paper"), n: int = 300) -> list[d
 
 
 def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> list[dict]:
-    from trainer_svc.env import EnvConfig, TrackBatch
+    from trainer_svc.env import EnvConfig
+    from trainer_svc.gym_env import action_space, make_batch
 
     rows = []
     for n in n_envs:
-        b = TrackBatch(n, EnvConfig(mode=mode), seed=0)
+        cfg = EnvConfig(mode=mode, reward="signal") if mode == "scheduled" else EnvConfig(mode=mode)
+        b = make_batch(n, cfg, seed=0)
         b.reset()
-        a = np.zeros((n, 3))
+        a = np.zeros((n, action_space(b).shape[0]))
         t0 = time.perf_counter()
         for _ in range(steps):
             b.step(a)
@@ -73,8 +75,14 @@ def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> lis
     return rows
 
 
+def all_env_throughput() -> list[dict]:
+    """Decision latency and the env's steps/s in each mode (the scheduled one is the shipped `rl`'s)."""
+    return (decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted")
+            + env_throughput((8, 64), mode="scheduled"))
+
+
 def main(quiet: bool = False) -> list[dict]:
-    rows = decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted")
+    rows = all_env_throughput()
     for r in [] if quiet else rows:
         if "error" in r:
             print(f"{r['what']:<40} {r['error']}")

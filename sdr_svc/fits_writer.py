@@ -19,12 +19,12 @@ pointing has SPECSYS 'TOPOCENT' and no pointing keys.
 from __future__ import annotations
 
 import datetime as dt
-import os
 from pathlib import Path
 
 import numpy as np
 
 from sdr_svc.spectrum import LineSpectrum
+from shared.atomic import replace_atomically
 from shared.hi_line import C_KMS
 
 
@@ -89,11 +89,4 @@ def write_spectrum(directory: str | Path, spec: LineSpectrum, dwell_id: int, lab
             hdu.header[key] = (value, comment)
     line.header["BUNIT"] = ("Tsys", "line over the fitted baseline, minus one")
     path = Path(directory) / file_name(spec, dwell_id)
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        fits.HDUList([primary, line]).writeto(tmp, overwrite=True)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    return path
+    return replace_atomically(path, lambda tmp: fits.HDUList([primary, line]).writeto(tmp, overwrite=True))

@@ -19,6 +19,7 @@ import numpy as np
 
 from sdr_svc.sigmf_format import DATA_SUFFIX, EXTENSION, META_SUFFIX, SIGMF_VERSION, WRITE_DATATYPE, iso_utc
 from sdr_svc.sources.base import IqCapture
+from shared.atomic import replace_atomically
 
 SESSION_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
@@ -83,9 +84,7 @@ class SigmfRecording:
     def _write_meta(self) -> None:
         text = ('{"global": ' + json.dumps(self._global()) + ',\n"captures": [' + ",\n".join(self._captures)
                 + '],\n"annotations": [' + ",\n".join(self._annotations) + "]}\n")
-        tmp = self.meta_path.with_name(self.meta_path.name + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, self.meta_path)
+        replace_atomically(self.meta_path, lambda tmp: tmp.write_text(text))
 
     def add(self, cap: IqCapture, label: str, annotation: dict) -> None:
         """Append one dwell: its samples, a capture (frequency, start time) and its annotation."""

@@ -245,3 +245,9 @@ def replace_sim(scenario: Scenario, **changes) -> Scenario:
     """A copy with some [sim] values changed (used by tests and benchmarks)."""
     sim = dataclasses.replace(scenario.config.sim, **changes)
     return dataclasses.replace(scenario, config=dataclasses.replace(scenario.config, sim=sim))
+
+
+def replace_receiver(scenario: Scenario, **changes) -> Scenario:
+    """A copy with some [receiver] values changed (benchmarks: the same scenario at another peak SNR)."""
+    receiver = dataclasses.replace(scenario.config.receiver, **changes)
+    return dataclasses.replace(scenario, config=dataclasses.replace(scenario.config, receiver=receiver))

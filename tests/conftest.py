@@ -244,6 +244,34 @@ def in_thread(fn) -> tuple[threading.Thread, dict]:
     return t, out
 
 
+class Scripted:
+    """A network stand-in for a learned policy: answers the given actions in turn and keeps the
+    observations it was shown."""
+
+    def __init__(self, actions):
+        self.actions, self.seen = list(actions), []
+
+    def predict(self, obs, deterministic=True):
+        self.seen.append(obs.copy())
+        return self.actions[len(self.seen) - 1][None], None
+
+
+def recorded_dwells(batch) -> list:
+    """What a training env's encoders and receiver say at each dwell of its first dish, as the live
+    agent gets it: the env's dwells are logged as they happen (a list it appends to)."""
+    from agent_svc.policies.base import Dwell
+
+    log, dwell = [], batch._dwell
+
+    def logged(commanded, t_mid):
+        enc, snr, err = dwell(commanded, t_mid)
+        log.append(Dwell(float(enc[0, 0]), float(enc[0, 1]), float(snr[0]), 0.0, float(t_mid[0])))
+        return enc, snr, err
+
+    batch._dwell = logged
+    return log
+
+
 def scenario_file(tmp_path: Path, base: str = "paper-m33.toml", site_name: str = SITE, **sections) -> Path:
     """A copy of a shipped scenario with the test site name and some sections changed."""
     import tomllib

@@ -102,3 +102,18 @@ def test_plots_are_written_as_png(short, tmp_path):
     for f in files:
         data = f.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_bench_runs_a_scenario_at_another_peak_snr(short, tmp_path):
+    """--peak-snr-db: the same scenario, seed and policy at 12 dB measure lower SNRs, and the result
+    says so; a value outside the receiver's range is refused before anything runs."""
+    import subprocess
+    import sys
+
+    plain = bench.bench((str(short.source),), ("fit",), 1, progress=False)
+    low = bench.bench((str(short.source),), ("fit",), 1, progress=False, peak_snr_db=12.0)
+    assert low["peak_snr_db"] == 12.0 and plain["peak_snr_db"] == "as in each scenario"
+    assert plain["rows"][0]["mean_snr_db"] - low["rows"][0]["mean_snr_db"] > 15.0
+    out = subprocess.run([sys.executable, "-m", "beamlock.cli", "bench", "--peak-snr-db", "95"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "95 is outside [-30, 80] dB" in out.stderr

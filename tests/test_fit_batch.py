@@ -222,7 +222,9 @@ def test_the_live_rl_policy_runs_the_batched_tracker_as_fitpolicy_would():
     from agent_svc.policies import make_policy
     from agent_svc.policies.rl import AssistedRLPolicy
 
-    pol = make_policy("rl", 1.0)  # the shipped model
+    from shared.paths import MODELS
+
+    pol = make_policy("rl", 1.0, model=str(MODELS / "rl-fit"))  # the fit tracker's corrector
     assert isinstance(pol, AssistedRLPolicy) and isinstance(pol.fit, FitBatch)
     fit = FitPolicy()
     pol.reset(-20.0, 35.0, 0.0, (0.001, 0.002))

@@ -18,11 +18,13 @@ from stable_baselines3 import PPO  # noqa: E402
 from agent_svc.policies import make_policy  # noqa: E402
 from agent_svc.policies.base import Dwell, StepInput  # noqa: E402
 from agent_svc.policies.rl import ModelError, RLPolicy  # noqa: E402
-from conftest import scenario_file  # noqa: E402
+from conftest import Scripted, recorded_dwells, scenario_file  # noqa: E402
 from sdr_svc.estimator import estimate_snr  # noqa: E402
 from shared import coords  # noqa: E402
 from shared.codec import ASSISTED, CODECS, PAPER, AssistedCodec, codec_from_env, from_card  # noqa: E402
 from shared.paths import MODELS  # noqa: E402
+
+RL_FIT = MODELS / "rl-fit"  # the fit tracker's corrector, an `rl` model of the assisted mode
 from shared.snr import simulated_estimate  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 from trainer_svc.env import EnvConfig, TrackBatch, eq4_reward  # noqa: E402
@@ -111,38 +113,14 @@ def test_on_axis_dwells_match_the_simulators_statistics():
     assert np.mean(sim) == pytest.approx(np.mean(real), rel=0.01)
 
 
-class Scripted:
-    """A network stand-in: answers the given actions in turn and keeps the observations it was shown."""
-
-    def __init__(self, actions):
-        self.actions, self.seen = list(actions), []
-
-    def predict(self, obs, deterministic=True):
-        self.seen.append(obs.copy())
-        return self.actions[len(self.seen) - 1][None], None
-
-
-def recorded_dwells(batch: TrackBatch) -> list[Dwell]:
-    """What the env's encoders and receiver say at each dwell of its first dish, as the live agent gets it."""
-    log, dwell = [], batch._dwell
-
-    def logged(commanded, t_mid):
-        enc, snr, err = dwell(commanded, t_mid)
-        log.append(Dwell(float(enc[0, 0]), float(enc[0, 1]), float(snr[0]), 0.0, float(t_mid[0])))
-        return enc, snr, err
-
-    batch._dwell = logged
-    return log
-
-
-@pytest.mark.parametrize("name, mode", [("rl-paper", "paper"), ("rl", "assisted")])
-def test_the_live_policy_and_the_env_observe_and_decide_alike(name, mode):
+@pytest.mark.parametrize("name, mode, model", [("rl-paper", "paper", None), ("rl", "assisted", RL_FIT)])
+def test_the_live_policy_and_the_env_observe_and_decide_alike(name, mode, model):
     # The env's dwells fed to the live policy (the shipped model, its net answering the env's actions):
     # the same observation values, the same aims and scan radii, bit for bit.
     batch = TrackBatch(1, EnvConfig(mode=mode), seed=5)
     log = recorded_dwells(batch)
     actions = np.random.default_rng(2).uniform(-1.0, 1.0, size=(12, 3))
-    pol = make_policy(name, 1.0)
+    pol = make_policy(name, 1.0, model=model and str(model))
     pol.net = Scripted(actions)
     obs = batch.reset()
     pol.reset(float(batch.aim[0, 0]), float(batch.aim[0, 1]), 0.0)
@@ -171,7 +149,7 @@ def test_codecs_come_from_env_configs_and_refuse_wrong_values():
                      ({"mode": "assisted", "radius_range_deg": [1.8, 0.5]}, "lo < hi")]:
         with pytest.raises(ValueError, match=why):
             codec_from_env(env)
-    for name, mode in (("rl", "assisted"), ("rl-paper", "paper")):  # the shipped cards: trained at the defaults
+    for name, mode in (("rl-fit", "assisted"), ("rl-paper", "paper")):  # the shipped cards: trained at the defaults
         assert from_card(json.loads((MODELS / name / "card.json").read_text()), mode) == CODECS[mode]()
 
 
@@ -186,7 +164,7 @@ def model_dir(path, name: str, card: dict | None):
 
 def test_a_models_card_sets_its_codec_and_the_defaults_stand_in_without_one(tmp_path):
     card = {"policy": "rl", "env": {"mode": "assisted", "residual_deg": 0.02}}
-    pol = make_policy("rl", 1.0, model=str(model_dir(tmp_path / "tuned", "rl", card)))
+    pol = make_policy("rl", 1.0, model=str(model_dir(tmp_path / "tuned", "rl-fit", card)))
     assert pol.codec.residual_deg == 0.02
     pol.net = Scripted([np.array([1.0, 1.0, 0.3])])
     pol.reset(10.0, 20.0, 0.0)
@@ -196,30 +174,30 @@ def test_a_models_card_sets_its_codec_and_the_defaults_stand_in_without_one(tmp_
     u, v = coords.local_offsets(*pol.pred[0], x, y)  # the full correction, on both axes
     assert u == pytest.approx(0.02, abs=1e-12) and v == pytest.approx(0.02, abs=1e-12)
     for i, card in enumerate([None, {"policy": "rl"}]):
-        assert make_policy("rl", 1.0, model=str(model_dir(tmp_path / f"plain{i}", "rl", card))).codec == ASSISTED
+        assert make_policy("rl", 1.0, model=str(model_dir(tmp_path / f"plain{i}", "rl-fit", card))).codec == ASSISTED
 
 
 def test_a_card_of_another_mode_or_with_wrong_values_is_a_clear_error(tmp_path):
-    cases = [("rl", {"env": {"mode": "paper"}}, "env mode 'paper' where 'assisted' is needed"),
-             ("rl-paper", {"env": {"mode": "assisted"}}, "env mode 'assisted' where 'paper' is needed"),
-             ("rl", {"env": {"residual_deg": -0.1}}, "residual_deg must be positive")]
-    for i, (name, card, why) in enumerate(cases):
+    cases = [("rl", "rl-fit", {"env": {"mode": "paper"}}, "env mode 'paper' where 'assisted' is needed"),
+             ("rl-paper", "rl-paper", {"env": {"mode": "assisted"}}, "env mode 'assisted' where 'paper' is needed"),
+             ("rl", "rl-fit", {"env": {"residual_deg": -0.1}}, "residual_deg must be positive")]
+    for i, (name, weights, card, why) in enumerate(cases):
         with pytest.raises(ModelError, match=why):
-            make_policy(name, 1.0, model=str(model_dir(tmp_path / str(i), name, card)))
-    junk = model_dir(tmp_path / "junk", "rl", None)
+            make_policy(name, 1.0, model=str(model_dir(tmp_path / str(i), weights, card)))
+    junk = model_dir(tmp_path / "junk", "rl-fit", None)
     (junk / "card.json").write_text("{not json")
     with pytest.raises(ModelError, match="card.json"):
         make_policy("rl", 1.0, model=str(junk))
 
 
 def test_a_swap_takes_the_new_models_codec_and_a_refused_one_changes_nothing(tmp_path):
-    pol = make_policy("rl", 1.0)
+    pol = make_policy("rl", 1.0, model=str(RL_FIT))
     wide = {"env": {"mode": "assisted", "residual_deg": 0.02, "radius_range_deg": [0.4, 2.0]}}
-    pol.swap_model(model_dir(tmp_path / "wide", "rl", wide))
+    pol.swap_model(model_dir(tmp_path / "wide", "rl-fit", wide))
     assert pol.codec.residual_deg == 0.02 and pol.max_scan_radius_deg == 2.0
     net, codec = pol.net, pol.codec
     with pytest.raises(ModelError, match="env mode 'paper'"):
-        pol.swap_model(model_dir(tmp_path / "mislabelled", "rl", {"env": {"mode": "paper"}}))
+        pol.swap_model(model_dir(tmp_path / "mislabelled", "rl-fit", {"env": {"mode": "paper"}}))
     with pytest.raises(ModelError, match="expects observations of shape"):
         pol.swap_model(MODELS / "rl-paper")  # the paper's 13 values: its weights say so before its card
     assert pol.net is net and pol.codec is codec
@@ -320,7 +298,7 @@ def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(
     monkeypatch.setenv("BEAMLOCK_RUNS", str(tmp_path / "runs"))
     small = {"n_envs": 2, "n_steps": 16, "batch_size": 32, "n_epochs": 1,
              "env": {"residual_deg": 0.02, "episode_steps": 8}}
-    training.train("rl", timesteps=32, eval_every=32, out=tmp_path / "m", run_name="smoke", progress=False,
+    training.train("rl-fit", timesteps=32, eval_every=32, out=tmp_path / "m", run_name="smoke", progress=False,
                    overrides=small, eval_envs=2)
     card = json.loads((tmp_path / "m" / "card.json").read_text())
     env = card["env"]
@@ -344,8 +322,8 @@ def test_a_model_scales_to_the_beam_it_observes():
                                                          observation_step_deg=0.09)
     assert PaperCodec(max_radius_deg=1.0, max_step_deg=1.0).scaled(2.0) == PaperCodec(max_radius_deg=2.0,
                                                                                       max_step_deg=2.0)
-    wide, narrow = make_policy("rl", 1.0), make_policy("rl", 1.0, beamwidth_deg=0.18)
-    assert wide.codec == make_policy("rl", 1.0, beamwidth_deg=2.0).codec  # the beam it was trained on
+    wide, narrow = make_policy("rl", 1.0, model=str(RL_FIT)), make_policy("rl", 1.0, model=str(RL_FIT), beamwidth_deg=0.18)
+    assert wide.codec == make_policy("rl", 1.0, model=str(RL_FIT), beamwidth_deg=2.0).codec  # the beam it was trained on
     assert narrow.codec.radius_range_deg == pytest.approx(tuple(r * 0.09 for r in wide.codec.radius_range_deg))
     # The same scan, k times smaller, gives the same observation.
     k = 0.09

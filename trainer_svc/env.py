@@ -74,12 +74,33 @@ class EnvConfig:
     # beam gain of the step's four dwells (the aim and the scans its action chose) - error_penalty x D.
     reward: str = "eq4"
     error_penalty: float = 1000.0  # per deg of the aim's error, in the "signal" reward
+    # The error the "signal" penalty counts at most (none: no cap): a lost target costs a bounded
+    # amount a step, so one lost episode does not drown a batch's advantages.
+    error_cap_deg: float | None = None
+    # `scheduled`: the penalty for a target whose rate the tracker was not given (a random walk, a drift, a
+    # source known only by where it starts), where the observer wants the signal more than the position
+    # (none: error_penalty).
+    error_penalty_free: float | None = None
+    # Each episode's peak SNR drawn uniformly in dB from this range (none: the receiver's peak_snr_db).
+    peak_snr_db_range: tuple[float, float] | None = None
+    # `scheduled` (rl on the conscan tracker, trainer_svc/schedule_env.py): the ephemeris of a sidereal or
+    # fixed target is off the truth by a constant offset of up to eph_offset_deg per axis (a pointing-model
+    # error) that drifts at up to eph_drift_deg_s per axis (the model's error changes across the sky);
+    # the action scales conscan's radius by up to radius_scale_max and its no-scan cost by skip_scale_max.
+    eph_offset_deg: float = 0.5
+    eph_drift_deg_s: float = 2e-5
+    radius_scale_max: float = 2.0
+    skip_scale_max: float = 10.0
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
 
-    def codec(self) -> Codec:
+    def codec(self):
         """The codec of this mode at this scale (a model's card rebuilds it from the same fields)."""
+        if self.mode == "scheduled":
+            from agent_svc.policies.schedule import schedule_codec_from_env
+
+            return schedule_codec_from_env(dataclasses.asdict(self))
         return codec_from_env(dataclasses.asdict(self))
 
 
@@ -97,7 +118,8 @@ def check_reward(name: str) -> None:
         raise ValueError(f"unknown reward {name!r}; known: {', '.join(REWARDS)}")
 
 
-def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | None = None) -> np.ndarray:
+def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | None = None,
+              penalty: np.ndarray | None = None) -> np.ndarray:
     """The step's reward from its aim dwell's true error and (signal) the mean true gain of its dwells.
 
     "signal" is what an observer keeps: the signal collected over the step (the paper's SNR reward,
@@ -108,7 +130,8 @@ def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | N
     if cfg.reward == "linear":
         return -100.0 * np.asarray(error_deg)
     if cfg.reward == "signal":
-        return 100.0 * np.asarray(step_gain) - cfg.error_penalty * np.asarray(error_deg)
+        counted = np.asarray(error_deg) if cfg.error_cap_deg is None else np.minimum(error_deg, cfg.error_cap_deg)
+        return 100.0 * np.asarray(step_gain) - (cfg.error_penalty if penalty is None else penalty) * counted
     check_reward(cfg.reward)
     return eq4_reward(error_deg, cfg.sim.beamwidth_deg)
 
@@ -117,8 +140,7 @@ class TrackBatch:
     """n independent dishes and targets stepping together."""
 
     def __init__(self, n: int, cfg: EnvConfig = EnvConfig(), seed: int | None = None):
-        check_reward(cfg.reward)
-        self.n, self.cfg = n, cfg
+        self._init_world(n, cfg, seed)
         self.codec = cfg.codec()
         self.assisted = isinstance(self.codec, AssistedCodec)
         if self.assisted:
@@ -126,21 +148,8 @@ class TrackBatch:
             from agent_svc.policies.fit_batch import FitBatch
 
             self.tracker = FitBatch(n, ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc))
-        self.rng = np.random.default_rng(seed)
-        self.noise = NoiseModel(cfg.sim, self.rng)
-        s = cfg.sim
-        self.move_s = s.moving_period_s / s.moves_per_step
-        self.dwell_s = s.dwell_s
         self.norm = SignalNormaliser(n)
         z = np.zeros(n)
-        self.kind = np.zeros(n, dtype=int)
-        self.t = z.copy()
-        self.steps = np.zeros(n, dtype=int)
-        self.dec, self.ha0 = z.copy(), z.copy()
-        self.p0 = np.zeros((n, 2))       # drift / fixed / walk position
-        self.v = np.zeros((n, 2))        # drift / walk velocity
-        self.sigma_v = z.copy()
-        self.walk_t = z.copy()
         self.aim = np.zeros((n, 2))      # commanded aim X/Y
         self.prev_step_uv = np.zeros((n, 2))
         self.aim_level_raw = z.copy()
@@ -154,6 +163,26 @@ class TrackBatch:
         self.scan_gain = z.copy()        # mean true beam gain of the last scan's three dwells
         self.step_gain = z.copy()        # and of the last step's four (the aim and that scan)
         self.last_obs = np.zeros((n, self.codec.builder.size), dtype=np.float32)
+
+    def _init_world(self, n: int, cfg: EnvConfig, seed: int | None) -> None:
+        """The dishes and their targets, whatever the protocol that steps them."""
+        check_reward(cfg.reward)
+        self.n, self.cfg = n, cfg
+        self.rng = np.random.default_rng(seed)
+        self.noise = NoiseModel(cfg.sim, self.rng)
+        s = cfg.sim
+        self.move_s = s.moving_period_s / s.moves_per_step
+        self.dwell_s = s.dwell_s
+        z = np.zeros(n)
+        self.kind = np.zeros(n, dtype=int)
+        self.t = z.copy()
+        self.steps = np.zeros(n, dtype=int)
+        self.dec, self.ha0 = z.copy(), z.copy()
+        self.p0 = np.zeros((n, 2))       # drift / fixed / walk position
+        self.v = np.zeros((n, 2))        # drift / walk velocity
+        self.sigma_v = z.copy()
+        self.walk_t = z.copy()
+        self.peak_snr = np.full(n, 10 ** (cfg.receiver.peak_snr_db / 10))
 
     # --- targets -------------------------------------------------------------------------
     def _draw_targets(self, idx: np.ndarray) -> None:
@@ -180,17 +209,23 @@ class TrackBatch:
                      rng.uniform(-c.drift_max_deg_s, c.drift_max_deg_s, size=(m, 2)))
         self.v[idx] = np.where((kinds == 3)[:, None], 0.0, v)
         self.walk_t[idx] = 0.0
+        if c.peak_snr_db_range is not None:
+            self.peak_snr[idx] = 10 ** (rng.uniform(*c.peak_snr_db_range, size=m) / 10)
 
     def move_step_s(self) -> float:
         return 4 * (self.move_s + self.dwell_s)
 
-    def target_xy(self, t: np.ndarray) -> np.ndarray:
-        """True X/Y of each target at times t (n,); random walks advance, so t must not decrease."""
-        out = np.empty((self.n, 2))
+    def _sidereal_xy(self, t: np.ndarray, out: np.ndarray) -> None:
+        """X/Y of the sidereal targets at times t (n,), written into their rows of out (n, 2)."""
         sid = self.kind == 0
         if sid.any():
             enu = coords.hadec_to_enu(self.ha0[sid] + SIDEREAL_DEG_S * t[sid], self.dec[sid], self.cfg.site.lat_deg)
             out[sid] = np.stack(coords.enu_to_xy(enu), axis=-1)
+
+    def target_xy(self, t: np.ndarray) -> np.ndarray:
+        """True X/Y of each target at times t (n,); random walks advance, so t must not decrease."""
+        out = np.empty((self.n, 2))
+        self._sidereal_xy(t, out)
         walk = self.kind == 1
         if walk.any():
             dt = np.maximum(t[walk] - self.walk_t[walk], 0.0)
@@ -216,7 +251,7 @@ class TrackBatch:
         enc = self.noise.encoder_reading(true)
         tgt = self.target_xy(t_mid)
         err = coords.separation_deg(true[:, 0], true[:, 1], tgt[:, 0], tgt[:, 1])
-        snr = (10 ** (self.cfg.receiver.peak_snr_db / 10) * self.noise.signal_factor(self.n)
+        snr = (self.peak_snr * self.noise.signal_factor(self.n)
                * beam.gain(err, self.cfg.sim.beamwidth_deg))
         return enc, simulated_estimate(snr, self.cfg.receiver.samples_per_dwell, self.rng), err
 

@@ -1,5 +1,6 @@
 """The environment as gymnasium and Stable-Baselines3 see it: one dish (gymnasium.Env,
-registered as beamlock/Track-v0) or a batch of them (an SB3 VecEnv) over the same TrackBatch."""
+registered as beamlock/Track-v0) or a batch of them (an SB3 VecEnv) over the same batch: a
+TrackBatch, or in the scheduled mode a ScheduleBatch (trainer_svc/schedule_env.py)."""
 
 from __future__ import annotations
 
@@ -17,6 +18,20 @@ ENV_ID = "beamlock/Track-v0"
 ACTION_SPACE = spaces.Box(low=-1.0, high=1.0, shape=(3,), dtype=np.float32)
 
 
+def make_batch(n: int, config: EnvConfig, seed: int | None = None) -> TrackBatch:
+    """The batch that steps this config's protocol."""
+    if config.mode == "scheduled":
+        from trainer_svc.schedule_env import ScheduleBatch
+
+        return ScheduleBatch(n, config, seed=seed)
+    return TrackBatch(n, config, seed=seed)
+
+
+def action_space(batch: TrackBatch) -> spaces.Box:
+    size = getattr(batch.codec, "action_size", 3)
+    return spaces.Box(low=-1.0, high=1.0, shape=(size,), dtype=np.float32)
+
+
 def observation_space(batch: TrackBatch) -> spaces.Box:
     return spaces.Box(low=batch.codec.builder.low, high=batch.codec.builder.high, dtype=np.float32)
 
@@ -28,19 +43,19 @@ class TrackEnv(gym.Env):
 
     def __init__(self, config: EnvConfig | None = None):
         self.config = config or EnvConfig()
-        self.batch = TrackBatch(1, self.config)
+        self.batch = make_batch(1, self.config)
         self.observation_space = observation_space(self.batch)
-        self.action_space = ACTION_SPACE
+        self.action_space = action_space(self.batch)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if seed is not None:
-            self.batch = TrackBatch(1, self.config, seed=seed)
+            self.batch = make_batch(1, self.config, seed=seed)
         obs = self.batch.reset()
         return obs[0], {"error_deg": float(self.batch.last_error[0])}
 
     def step(self, action):
-        obs, reward, err, truncated = self.batch.step(np.asarray(action, dtype=float).reshape(1, 3))
+        obs, reward, err, truncated = self.batch.step(np.asarray(action, dtype=float).reshape(1, -1))
         return obs[0], float(reward[0]), False, bool(truncated[0]), {"error_deg": float(err[0])}
 
 
@@ -48,10 +63,11 @@ class TrackVecEnv(VecEnv):
     """n dishes stepping together in numpy; all episodes end together and reset together."""
 
     def __init__(self, n: int, config: EnvConfig | None = None, seed: int | None = None):
-        self.batch = TrackBatch(n, config or EnvConfig(), seed=seed)
+        self.batch = make_batch(n, config or EnvConfig(), seed=seed)
         self.render_mode = None
-        super().__init__(n, observation_space(self.batch), ACTION_SPACE)
-        self._actions = np.zeros((n, 3))
+        space = action_space(self.batch)
+        super().__init__(n, observation_space(self.batch), space)
+        self._actions = np.zeros((n, space.shape[0]))
         self._episode_return = np.zeros(n)
         self._episode_error = np.zeros(n)
 
@@ -100,7 +116,7 @@ class TrackVecEnv(VecEnv):
         return [indices] if isinstance(indices, int) else indices
 
     def seed(self, seed: int | None = None):
-        self.batch = TrackBatch(self.num_envs, self.batch.cfg, seed=seed)
+        self.batch = make_batch(self.num_envs, self.batch.cfg, seed=seed)
         return [seed] * self.num_envs
 
 

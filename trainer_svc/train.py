@@ -104,8 +104,13 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     network = hp.pop("network")
     normalize_reward = hp.pop("normalize_reward", False)
     env_overrides = hp.pop("env", {})
+    log_std_init = hp.pop("log_std_init", None)
     learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
     policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {"net_arch": [64, 64]}
+    if log_std_init is not None:
+        # The action noise PPO starts exploring with (SB3's default, 0, is a standard deviation of 1:
+        # for `rl` on conscan, an action of zero is conscan itself, and one of 1 ten times its skip cost).
+        policy_kwargs["log_std_init"] = float(log_std_init)
     run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
     run_dir = runs_dir() / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -119,7 +124,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     venv = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=hp.get("gamma", 0.99)) if normalize_reward else env
     config = {"policy": policy, "timesteps": timesteps, "seed": seed, "device": device, "n_envs": n_envs,
               "hyperparameters": {**hp, "learning_rate": lr, "network": network,
-                                  "normalize_reward": normalize_reward},
+                                  "normalize_reward": normalize_reward,
+                                  **({"log_std_init": log_std_init} if log_std_init is not None else {})},
               "env": dataclasses.asdict(env.batch.cfg), "command": command}
     (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
     model = PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,

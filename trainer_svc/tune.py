@@ -52,6 +52,10 @@ def sample_params(trial, policy: str) -> dict:
         p["learning_rate"] = {"schedule": "cosine", "initial": lr0, "final": lr0 * 5.4e-4}
     else:
         p["learning_rate"] = trial.suggest_float("learning_rate", 3e-5, 3e-3, log=True)
+    if policy == "rl":  # the scheduler's reach over conscan's radius and its cost of not scanning
+        p["env"] = {"radius_scale_max": trial.suggest_float("radius_scale_max", 1.2, 3.0),
+                    "skip_scale_max": trial.suggest_float("skip_scale_max", 2.0, 30.0, log=True)}
+    elif policy == "rl-fit":
         p["env"] = {"residual_deg": trial.suggest_float("residual_deg", 0.01, 0.1, log=True)}
     return p
 

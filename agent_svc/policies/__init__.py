@@ -20,12 +20,18 @@ class UnknownPolicyError(ValueError):
 def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None,
                 beamwidth_deg: float | None = None) -> Policy:
     if name in LEARNED:
-        from agent_svc.policies.rl import AssistedRLPolicy, RLPolicy
+        from agent_svc.policies.rl import AssistedRLPolicy, RLPolicy, ScheduledRLPolicy, model_mode
 
         # Each model runs at the scale it was trained at: its card's env rebuilds its codec, scaled to
-        # the beam it will see (beamwidth_deg) from the one it was trained on.
+        # the beam it will see (beamwidth_deg) from the one it was trained on.  An `rl` model is either
+        # the scheduler of the conscan tracker (the shipped one) or the fit tracker's corrector
+        # (models/rl-fit): its card says which.
         if name == "rl":
-            return AssistedRLPolicy(model or MODELS / name, snr_acc=snr_acc, beamwidth_deg=beamwidth_deg)
+            path = model or MODELS / name
+            if model_mode(path) == "scheduled":
+                return ScheduledRLPolicy(path, scan_radius_deg=scan_radius_deg, snr_acc=snr_acc,
+                                         beamwidth_deg=beamwidth_deg)
+            return AssistedRLPolicy(path, snr_acc=snr_acc, beamwidth_deg=beamwidth_deg)
         return RLPolicy(model or MODELS / name, name=name, beamwidth_deg=beamwidth_deg)
     cls = POLICIES.get(name)
     if cls is None:

@@ -85,6 +85,8 @@ class ConscanBatch:
             "P": P0, "t": t.copy(), "q": q0, "raise_above": raise0, "above": np.full(n, self._above0),
             "radius": np.full(n, self._radius0), "skips": np.zeros(n, dtype=int),
             "peak_ln": np.full(n, np.nan),       # NaN: not seen yet (the scalar's None)
+            "aim_ln": np.full(n, np.nan),
+            "known_rate": known,                 # started with the target's rate (an ephemeris that moves)
         }
         for name, value in fresh.items():
             if which is None:
@@ -127,16 +129,19 @@ class ConscanBatch:
         self.eph_samples = self.eph_samples + given
 
     # --- the scan: its radius, or none --------------------------------------------------
-    def _choose_scan(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ConscanPolicy._choose_scan for every tracker: scan dwells (n,) and radius (n,)."""
+    def scan_costs(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ConscanPolicy._choose_scan's comparison for every tracker, before it is made: the best
+        radius of the grid (n,), its cost (n,), the no-scan option's cost (n,; what it would be where
+        skipping is not allowed), whether skipping is allowed (n,), and the position variance at the
+        aim without a measurement (n,: the trace of its X/Y block, deg^2)."""
         st = self.settings
         F_scan, Q_scan = kf_transition(np.maximum(t_scan - self.t, 0.0), self.q)
         P = _sandwich(F_scan, self.P) + Q_scan                                  # (n, 4, 4)
         F_aim, Q_aim = kf_transition(self.lead_s, self.q)
         may_skip = st.may_skip & (self.eph_samples > 0) & (self.skips < st.max_skips)
         P_skip = _sandwich(F_aim, P) + Q_aim
-        skip_cost = st.skip_factor * st.aim_weight * (P_skip[:, 0, 0] + P_skip[:, 1, 1])
-        best_cost = np.where(may_skip, skip_cost, np.inf)
+        unmeasured = P_skip[:, 0, 0] + P_skip[:, 1, 1]
+        skip_cost = st.skip_factor * st.aim_weight * unmeasured
         # The radius grid, as (n, radii, ...): fit_beam_centre's covariance for three dwells at r.
         r = st.radii
         r1_var = st.ln_noise_sd ** 2 / (4 * st.k ** 2 * 1.5)
@@ -149,15 +154,35 @@ class ConscanBatch:
         cost = 3 * r ** 2 + st.aim_weight * (P_aim[..., 0, 0] + P_aim[..., 1, 1])
         cost = np.where(np.isnan(cost), np.inf, cost)  # the scalar's `cost < best` passes a NaN over
         i = np.argmin(cost, axis=1)                    # the first of equal costs, as the scalar loop
-        scan = cost[np.arange(self.n), i] < best_cost
+        return r[i], cost[np.arange(self.n), i], skip_cost, may_skip, unmeasured
+
+    def _choose_scan(self, t_scan: np.ndarray, radius_scale: np.ndarray | None = None,
+                     skip_scale: np.ndarray | None = None, costs: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """ConscanPolicy._choose_scan for every tracker: scan dwells (n,) and radius (n,).  A learned
+        scheduler (agent_svc/policies/schedule.py) may scale the no-scan option's cost (skip_scale,
+        (n,)) and the chosen radius (radius_scale, (n,), within the grid's range); without them this
+        is conscan's choice exactly.  costs: scan_costs(t_scan) as the caller already has it, from
+        this same state (the scheduler's features are made of them)."""
+        st = self.settings
+        r_best, scan_cost, skip_cost, may_skip, _ = self.scan_costs(t_scan) if costs is None else costs
+        if skip_scale is not None:
+            skip_cost = skip_cost * np.asarray(skip_scale, dtype=float).reshape(self.n)
+        best_cost = np.where(may_skip, skip_cost, np.inf)
+        scan = scan_cost < best_cost
         n_scans = np.where(scan | ~may_skip, SCAN_POINTS, 0)
-        radius = np.where(scan, r[i], np.where(may_skip, 0.0, st.max_scan_radius_deg))
+        if radius_scale is not None:
+            scaled = r_best * np.asarray(radius_scale, dtype=float).reshape(self.n)
+            r_best = np.clip(scaled, st.radii[0], st.radii[-1])
+        radius = np.where(scan, r_best, np.where(may_skip, 0.0, st.max_scan_radius_deg))
         return n_scans, radius
 
-    def scan_plan(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """ConscanPolicy.scan_plan for scans at t_scan (n,): centre X, Y (n,), radius (n,), scan dwells (n,)."""
+    def scan_plan(self, t_scan: np.ndarray, radius_scale: np.ndarray | None = None,
+                  skip_scale: np.ndarray | None = None, costs: tuple | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """ConscanPolicy.scan_plan for scans at t_scan (n,): centre X, Y (n,), radius (n,), scan dwells
+        (n,); radius_scale, skip_scale and costs as _choose_scan takes them."""
         t_scan = np.asarray(t_scan, dtype=float).reshape(self.n)
-        n_scans, self.radius = self._choose_scan(t_scan)
+        n_scans, self.radius = self._choose_scan(t_scan, radius_scale, skip_scale, costs)
         self.skips = np.where(n_scans > 0, 0, self.skips + 1)
         xy = self._target(t_scan)
         return xy[:, 0], xy[:, 1], self.radius.copy(), n_scans
@@ -254,6 +279,7 @@ class ConscanBatch:
         self.peak_ln = np.where(first, level, np.where(calm, self.peak_ln + st.level_memory * (level - self.peak_ln),
                                                        self.peak_ln))
         self.alarmed = alarm
+        self.aim_ln = np.where(seen, level, np.nan)  # the mean ln SNR of these dwells (a learned scheduler's input)
 
     # --- one tracker on live steps (n = 1) --------------------------------------------------
     def aim_step(self, step: StepInput) -> np.ndarray:

@@ -179,3 +179,96 @@ class AssistedRLPolicy(RLPolicy):
     def _fit_inputs(self, step: StepInput) -> dict:
         self.pred = self.fit.aim_step(step)
         return {"pred": self.pred, "velocity": self.fit.velocity}
+
+
+def scheduled_codec(path: str | Path):
+    """The ScheduleCodec of a scheduled model's card (card.json beside its policy file); a card of
+    another mode or with wrong values is a ModelError.  Its features are in the beam's units, so the
+    codec is the same at any beam."""
+    from agent_svc.policies.schedule import schedule_codec_from_env
+
+    card_path = policy_file(path).parent / "card.json"
+    try:
+        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+        if not isinstance(card, dict):
+            raise ValueError(f"a model card is a JSON object, got {type(card).__name__}")
+        return schedule_codec_from_env(card.get("env", {"mode": "scheduled"}))
+    except (ValueError, TypeError) as exc:
+        raise ModelError(f"{card_path}: {exc}") from None
+
+
+def model_mode(path: str | Path) -> str:
+    """The env mode a model was trained in, from its card ("assisted" for a card that names none, as
+    the models before the scheduled mode were); a missing model or unreadable card is a ModelError."""
+    card_path = policy_file(path).parent / "card.json"
+    try:
+        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    except ValueError as exc:
+        raise ModelError(f"{card_path}: {exc}") from None
+    env = card.get("env") if isinstance(card, dict) else None
+    mode = env.get("mode", "assisted") if isinstance(env, dict) else "assisted"
+    return mode if isinstance(mode, str) else "assisted"
+
+
+class ScheduledRLPolicy:
+    """`rl`: the conscan tracker estimates and the network schedules its scans (the radius, and
+    whether to scan at all): agent_svc/policies/schedule.py.  The tracker is the training
+    environment's ConscanBatch with n = 1, set up for this dish as `conscan` is (the scenario's
+    widest scan, its beam and measuring accuracy), so the dish computes what training saw."""
+
+    needs_ephemeris = True
+    mode = "scheduled"
+
+    def __init__(self, model_path: str | Path, name: str = "rl", scan_radius_deg: float = 1.0,
+                 snr_acc: float = 0.95, beamwidth_deg: float | None = None):
+        from agent_svc.policies.conscan_batch import ConscanBatch
+        from agent_svc.policies.fit import ln_noise_sd
+        from agent_svc.policies.schedule import SCHEDULED
+
+        self.name = name
+        self.beamwidth_deg = beamwidth_deg or TRAINED_BEAMWIDTH_DEG
+        self.net = load_policy(model_path, SCHEDULED.builder)
+        self.codec = scheduled_codec(model_path)
+        self.tracker = ConscanBatch(1, scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
+                                    beamwidth_deg=self.beamwidth_deg)
+        self.steps = 0
+
+    @property
+    def max_scan_radius_deg(self) -> float:
+        return self.tracker.settings.max_scan_radius_deg
+
+    def swap_model(self, model_path: str | Path) -> None:
+        """Use another scheduled model from the next step on; a bad file or card leaves this one."""
+        from agent_svc.policies.schedule import SCHEDULED
+
+        net, codec = load_policy(model_path, SCHEDULED.builder), scheduled_codec(model_path)
+        self.net, self.codec = net, codec
+
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
+        self.tracker.reset(np.array([[x_deg, y_deg]]), np.array([t]), np.array([velocity], dtype=float))
+        self.steps = 0
+
+    def scan_plan(self, t_scan):
+        t = np.array([t_scan], dtype=float)
+        costs = self.tracker.scan_costs(t)
+        obs = self.codec.features(self.tracker, costs, np.array([self.steps]), self.beamwidth_deg)
+        action, _ = self.net.predict(obs, deterministic=True)
+        radius_scale, skip_scale = self.codec.decode(action)
+        x, y, radius, n_scans = self.tracker.scan_plan(t, radius_scale, skip_scale, costs)
+        self.steps += 1
+        return ScanPlan(float(x[0]), float(y[0]), float(radius[0]), n_scans=int(n_scans[0]))
+
+    def aim(self, step: StepInput):
+        x, y = self.tracker.aim_step(step)[0]
+        return float(x), float(y)
+
+    def aim_at(self, t: float) -> tuple[float, float]:
+        x, y = self.tracker.aim_at(np.array([t]))[0]
+        return float(x), float(y)
+
+    def observe_aims(self, aims) -> None:
+        self.tracker.observe_aims_step(aims)
+
+    def estimate(self):
+        x, y = self.tracker.estimate()[0]
+        return float(x), float(y)

@@ -1,0 +1,203 @@
+"""`rl` as the scheduler of the conscan tracker (env mode "scheduled"): agent_svc/policies/schedule.py,
+trainer_svc/schedule_env.py, agent_svc/policies/rl.py's ScheduledRLPolicy."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from conftest import Scripted, recorded_dwells, scenario_file
+from agent_svc.policies import make_policy
+from agent_svc.policies.conscan_batch import ConscanBatch
+from agent_svc.policies.rl import ModelError, ScheduledRLPolicy
+from agent_svc.policies.schedule import FEATURE_NAMES, SCHEDULED, ScheduleCodec
+from agent_svc.session import TrackingSession
+from beamlock.inprocess import LocalTelescope
+from shared.paths import MODELS
+from shared.scenario import load_scenario
+from sim_svc.world import World
+from trainer_svc.env import EnvConfig
+from trainer_svc.schedule_env import ScheduleBatch
+
+# An hour and ten minutes of M33 with a 0.5 deg pointing-model error: conscan skips in its second half.
+SHORT = {"start": "2025-08-22T00:00:00+07:00", "end": "2025-08-22T01:10:00+07:00"}
+CFG = EnvConfig(mode="scheduled", reward="signal", error_penalty=1000.0, error_cap_deg=0.5, episode_steps=40,
+                peak_snr_db_range=(6.0, 35.0), kind_weights=(0.4, 0.3, 0.15, 0.15))
+
+
+def _zero_action_model(directory, cfg=CFG, bias=(0.0, 0.0)):
+    """A scheduled model whose action is `bias` whatever it sees (its action layer zeroed)."""
+    import torch
+    from stable_baselines3 import PPO
+
+    from trainer_svc.gym_env import TrackVecEnv
+    from trainer_svc.train import save_policy
+
+    model = PPO("MlpPolicy", TrackVecEnv(2, cfg, seed=0), n_steps=16, batch_size=32, device="cpu")
+    with torch.no_grad():
+        model.policy.action_net.weight.zero_()
+        model.policy.action_net.bias.copy_(torch.tensor(bias))
+    save_policy(model, directory, {"policy": "rl", "env": dataclasses.asdict(cfg)})
+    return directory
+
+
+@pytest.fixture(scope="module")
+def short_m33(tmp_path_factory):
+    return load_scenario(scenario_file(tmp_path_factory.mktemp("sched"), base="pointing-error.toml", scenario=SHORT))
+
+
+def _session(scenario, policy):
+    return TrackingSession(scenario, policy, LocalTelescope(World(scenario, speed=0.0), scenario)).run()
+
+
+def _record(result):
+    return [(s.scan_x_deg, s.scan_y_deg, s.scan_radius_deg, s.aim_cmd_x_deg, s.aim_cmd_y_deg, s.aim_dwells,
+             s.error_deg) for s in result.steps]
+
+
+def _numbers(record):
+    return np.array([v for r in record for part in (*r[:5], r[6]) for v in np.ravel(part)], dtype=float)
+
+
+def test_an_action_of_zero_is_conscan_itself_on_the_dish(short_m33, tmp_path):
+    """Through the live path (features, the network, decode, the scaled plan), a model that always
+    says 0 tracks exactly as conscan does: same scans, same skips, same aims."""
+    model = _zero_action_model(tmp_path / "zero")
+    radius = short_m33.agent.scan_radius_deg
+    rl = make_policy("rl", radius, model=str(model))
+    assert isinstance(rl, ScheduledRLPolicy)
+    ours, theirs = _session(short_m33, rl), _session(short_m33, make_policy("conscan", radius))
+    assert ours.phase == theirs.phase == "DONE"
+    assert len(ours.steps) > 50
+    assert sum(1 for s in theirs.steps if not s.scan_x_deg) > 0  # conscan skipped: the skip path is covered
+    ours, theirs = _record(ours), _record(theirs)
+    assert [r[5] for r in ours] == [r[5] for r in theirs]  # the same allocation, step by step
+    # ConscanBatch computes what ConscanPolicy does, to float rounding (tests/test_conscan_batch.py)
+    assert np.allclose(_numbers(ours), _numbers(theirs), rtol=0, atol=1e-7)
+
+
+def test_the_action_moves_the_plan_as_it_says(short_m33, tmp_path):
+    """Skipping made ten times cheaper skips more than conscan; ten times dearer, less; a radius
+    scale of 2 scans wider."""
+    radius = short_m33.agent.scan_radius_deg
+
+    def run(bias):
+        pol = make_policy("rl", radius, model=str(_zero_action_model(tmp_path / f"b{bias}", bias=bias)))
+        steps = _session(short_m33, pol).steps[20:]
+        scanned = [s for s in steps if s.scan_x_deg]
+        return sum(1 for s in steps if not s.scan_x_deg), np.mean([s.scan_radius_deg for s in scanned])
+
+    skips0, radius0 = run((0.0, 0.0))
+    more, _ = run((0.0, 1.0))
+    fewer, _ = run((0.0, -1.0))
+    _, wider = run((1.0, -1.0))
+    assert fewer < skips0 < more
+    assert wider > 1.5 * radius0
+
+
+def test_a_step_is_four_moves_and_four_dwells_whatever_it_scans():
+    b = ScheduleBatch(16, CFG, seed=3)
+    b.reset()
+    step_s = 4 * (b.move_s + b.dwell_s)
+    for action in ([0.0, 1.0], [0.0, -1.0], [0.5, 1.0]):
+        for _ in range(5):
+            t0 = b.t.copy()
+            obs, reward, err, _ = b.step(np.tile(action, (16, 1)))
+            assert np.allclose(b.t - t0, step_s)
+            assert obs.shape == (16, len(FEATURE_NAMES)) and obs.dtype == np.float32 and np.isfinite(obs).all()
+            # The reward is the step's signal less the capped error's penalty.
+            expect = 100.0 * b.step_gain - CFG.error_penalty * np.minimum(err, CFG.error_cap_deg)
+            assert np.allclose(reward, expect)
+    assert (b.n_scans == 0).any() and (b.n_scans == 3).any()
+
+
+def test_the_env_tracks_with_conscan_at_zero_action():
+    """The environment's sources are tracked: with an ephemeris to 0.02 deg, without one to 0.06."""
+    cfg = dataclasses.replace(CFG, episode_steps=120, peak_snr_db_range=None)
+    b = ScheduleBatch(48, cfg, seed=5)
+    b.reset()
+    errors = np.array([b.step(np.zeros((48, 2)))[2] for _ in range(cfg.episode_steps)])[20:]
+    with_eph = np.isin(b.kind, (0, 3))
+    assert errors[:, with_eph].mean() < 0.02
+    assert errors[:, b.kind == 1].mean() < 0.06
+
+
+def test_the_env_refuses_a_bad_config():
+    for change, why in [({"reward": "eq4"}, "reward is 'signal'"), ({"eph_offset_deg": -1.0}, "eph_offset_deg"),
+                        ({"error_cap_deg": 0.0}, "error_cap_deg must be positive"),
+                        ({"peak_snr_db_range": (30.0, 6.0)}, "lo <= hi"),
+                        ({"radius_scale_max": 0.9}, "radius_scale_max must be a finite number above 1")]:
+        with pytest.raises(ValueError, match=why):
+            ScheduleBatch(2, dataclasses.replace(CFG, **change))
+
+
+def test_the_codec_refuses_bad_scales_and_bad_actions_change_nothing():
+    with pytest.raises(ValueError, match="radius_scale_max must be a finite number above 1"):
+        ScheduleCodec(radius_scale_max=1.0)
+    with pytest.raises(ValueError, match="skip_scale_max"):
+        ScheduleCodec(skip_scale_max=float("nan"))
+    radius_scale, skip_scale = SCHEDULED.decode(np.array([[np.nan, 7.0], [-3.0, np.inf]]))
+    assert np.allclose(radius_scale, [1.0, 0.5]) and np.allclose(skip_scale, [0.1, 0.1])
+
+
+def test_the_plan_scales_stay_in_the_grid_and_default_to_conscan():
+    batch = ConscanBatch(3, scan_radius_deg=1.0)
+    batch.reset(np.zeros((3, 2)), np.zeros(3))
+    t = np.full(3, 7.0)
+    _, _, plain, n_plain = batch.scan_plan(t)
+    batch.reset(np.zeros((3, 2)), np.zeros(3))
+    _, _, scaled, _ = batch.scan_plan(t, radius_scale=np.array([1.0, 100.0, 1e-6]))
+    assert (n_plain == 3).all()
+    assert scaled[0] == plain[0]
+    assert scaled[1] == pytest.approx(batch.settings.radii[-1]) and scaled[2] == pytest.approx(batch.settings.radii[0])
+
+
+def test_a_model_of_another_mode_is_refused_and_the_old_one_kept(tmp_path):
+    pol = make_policy("rl", 1.0, model=str(_zero_action_model(tmp_path / "zero")))
+    net = pol.net
+    with pytest.raises(ModelError, match="expects observations of shape"):
+        pol.swap_model(MODELS / "rl-fit")
+    bad = _zero_action_model(tmp_path / "bad")
+    card = json.loads((bad / "card.json").read_text())
+    card["env"]["radius_scale_max"] = 0.5
+    (bad / "card.json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match="radius_scale_max"):
+        pol.swap_model(bad)
+    assert pol.net is net
+
+
+def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path):
+    """The env's dwells fed to the live policy, its network answering the env's actions: the same
+    observations bit for bit, the same plans, and the same tracker state after every step."""
+    from agent_svc.policies.base import StepInput
+
+    batch = ScheduleBatch(1, dataclasses.replace(CFG, episode_steps=200), seed=11)
+    log = recorded_dwells(batch)
+    actions = np.random.default_rng(4).uniform(-1.0, 1.0, size=(120, 2))
+    actions[::3, 1] = 1.0  # skipping often, so both kinds of step are replayed
+    pol = ScheduledRLPolicy(_zero_action_model(tmp_path / "zero"), scan_radius_deg=CFG.max_radius_deg)
+    pol.net = Scripted(actions)
+    obs = batch.reset()
+    tr = batch.tracker
+    pol.reset(float(tr.eph_xy[0, 0]), float(tr.eph_xy[0, 1]), 0.0, tuple(tr.eph_v[0]))
+    prev_aims, kinds = [log[-1]], set()
+    for a in actions:
+        log.clear()
+        plan = pol.scan_plan(float(batch.t[0] + batch.lead_s / 2))
+        np.testing.assert_array_equal(pol.net.seen[-1], obs)
+        obs = batch.step(a[None])[0]
+        n = int(batch.n_scans[0])
+        kinds.add(n)
+        assert (plan.n_scans, plan.radius_deg) == (n, batch.radius_deg[0])
+        scans, aim_dwell = (log[:3] if n else []), log[3]
+        eph = batch.ephemeris(np.array([aim_dwell.t]))[0]
+        pol.aim(StepInput(scans, prev_aims[-1], aim_dwell.t, tuple(eph), CFG.sim.beamwidth_deg, tuple(prev_aims)))
+        aims = [aim_dwell] + (log[4:7] if n == 0 else [])
+        pol.observe_aims(aims)
+        prev_aims = aims
+        for name in ("s", "P", "q", "skips", "peak_ln", "eph_xy", "eph_v"):
+            np.testing.assert_allclose(getattr(pol.tracker, name), getattr(tr, name), rtol=1e-12, atol=1e-15)
+    assert kinds == {0, 3}
