@@ -61,13 +61,14 @@ def follow_session(bus: Bus, agent_id: str, session_id: str, hint: threading.Eve
     t0 = last_heard = time.monotonic()
     key = bus.keys.state("agent")
     while True:
-        now = time.monotonic()
         try:
             st = bus.request(key, timeout=min(5.0, silence_s), replier=agent_id)
         except BusError as exc:
-            if now - last_heard > silence_s:
+            # Counted to now, after the request's own wait: the silence it just measured counts.
+            silent = time.monotonic() - last_heard
+            if silent > silence_s:
                 raise ClientError(f"the agent running session {session_id} has not answered for "
-                                  f"{now - last_heard:.0f} s ({exc}); its outcome is unknown") from None
+                                  f"{silent:.0f} s ({exc}); its outcome is unknown") from None
         else:
             last_heard = time.monotonic()
             state = st.state if isinstance(st, ServiceState) else {}

@@ -356,7 +356,7 @@ SUBJECTS: tuple[Subject, ...] = (
             used_by="nothing in the code (the tests; an operator, `docs/OPERATIONS.md` section 5)",
             rate="on demand"),
     Subject("trainer/query/model", "query", payload=(ModelQuery,), replies=(ModelBlob,), owner="trainer",
-            reject_note=" for an unknown name (`unknown model 'nope'; known: rl, rl-paper`)",
+            reject_note=" for an unknown name (`unknown model 'nope'; known: rl, rl-fit, rl-paper`)",
             used_by="agent (`AgentService.resolve_model`, for a `registry:NAME` model in `agent.start` or "
                     "`agent.model`; timeout 30 s)",
             rate="per `registry:` model, at a session's start or a switch"),
