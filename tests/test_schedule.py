@@ -132,6 +132,12 @@ def test_the_env_refuses_a_bad_config():
                         ({"radius_scale_max": 0.9}, "radius_scale_max must be a finite number above 1")]:
         with pytest.raises(ValueError, match=why):
             ScheduleBatch(2, dataclasses.replace(CFG, **change))
+    # The fields every mode shares are checked for every mode.
+    from trainer_svc.env import TrackBatch
+
+    for change, why in [({"peak_snr_db_range": (30.0, 6.0)}, "lo <= hi"), ({"error_cap_deg": -1.0}, "error_cap_deg")]:
+        with pytest.raises(ValueError, match=why):
+            TrackBatch(2, EnvConfig(mode="assisted", reward="signal", **change))
 
 
 def test_the_codec_refuses_bad_scales_and_bad_actions_change_nothing():

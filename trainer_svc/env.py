@@ -167,6 +167,10 @@ class TrackBatch:
     def _init_world(self, n: int, cfg: EnvConfig, seed: int | None) -> None:
         """The dishes and their targets, whatever the protocol that steps them."""
         check_reward(cfg.reward)
+        if cfg.error_cap_deg is not None and not cfg.error_cap_deg > 0:
+            raise ValueError(f"error_cap_deg must be positive, got {cfg.error_cap_deg!r}")
+        if cfg.peak_snr_db_range is not None and not cfg.peak_snr_db_range[0] <= cfg.peak_snr_db_range[1]:
+            raise ValueError(f"peak_snr_db_range needs lo <= hi, got {cfg.peak_snr_db_range!r}")
         self.n, self.cfg = n, cfg
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)

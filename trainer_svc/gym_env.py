@@ -14,8 +14,6 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 from trainer_svc.env import EnvConfig, TrackBatch
 
 ENV_ID = "beamlock/Track-v0"
-# Symmetric, as SB3 wants; the paper's radius factor a2 in [0, 1] is (a + 1) / 2 of the third value.
-ACTION_SPACE = spaces.Box(low=-1.0, high=1.0, shape=(3,), dtype=np.float32)
 
 
 def make_batch(n: int, config: EnvConfig, seed: int | None = None) -> TrackBatch:
@@ -28,6 +26,8 @@ def make_batch(n: int, config: EnvConfig, seed: int | None = None) -> TrackBatch
 
 
 def action_space(batch: TrackBatch) -> spaces.Box:
+    """Symmetric, as SB3 wants: three values (the paper's radius factor a2 in [0, 1] is (a + 1) / 2 of the
+    third), or the codec's action_size (the scheduled mode's two)."""
     size = getattr(batch.codec, "action_size", 3)
     return spaces.Box(low=-1.0, high=1.0, shape=(size,), dtype=np.float32)
 

@@ -45,10 +45,6 @@ class ScheduleBatch(TrackBatch):
         for name in ("eph_offset_deg", "eph_drift_deg_s"):
             if not np.isfinite(getattr(cfg, name)) or getattr(cfg, name) < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(cfg, name)!r}")
-        if cfg.error_cap_deg is not None and not cfg.error_cap_deg > 0:
-            raise ValueError(f"error_cap_deg must be positive, got {cfg.error_cap_deg!r}")
-        if cfg.peak_snr_db_range is not None and not cfg.peak_snr_db_range[0] <= cfg.peak_snr_db_range[1]:
-            raise ValueError(f"peak_snr_db_range needs lo <= hi, got {cfg.peak_snr_db_range!r}")
         self._init_world(n, cfg, seed)
         self.codec = cfg.codec()
         self.tracker = ConscanBatch(n, **conscan_settings(dataclasses.asdict(cfg)))

@@ -79,9 +79,8 @@ def model_codec(path: str | Path, mode: str, beamwidth_deg: float | None = None)
     the defaults of `mode` without one; a card of another mode or with wrong values is a ModelError.
     Given the beam the model will observe, the codec is scaled from the beam it was trained on
     (Codec.scaled), so a model trained on a 2 deg beam scans a 0.18 deg one at the same widths."""
-    card_path = policy_file(path).parent / "card.json"
+    card_path, card = read_card(path)
     try:
-        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
         codec = from_card(card, mode)
         env = card.get("env", {}) if isinstance(card, dict) else {}
         sim = env.get("sim", {}) if isinstance(env, dict) else {}
@@ -89,7 +88,17 @@ def model_codec(path: str | Path, mode: str, beamwidth_deg: float | None = None)
         if beamwidth_deg is not None and beamwidth_deg != trained:
             codec = codec.scaled(float(beamwidth_deg) / float(trained))
         return codec
-    except (ValueError, TypeError) as exc:  # JSONDecodeError is a ValueError
+    except (ValueError, TypeError) as exc:
+        raise ModelError(f"{card_path}: {exc}") from None
+
+
+def read_card(path: str | Path) -> tuple[Path, object]:
+    """(where, what) of the card.json beside a model's policy file: its parsed JSON, {} where there is
+    none; a model that is missing or a card that is not JSON is a ModelError."""
+    card_path = policy_file(path).parent / "card.json"
+    try:
+        return card_path, (json.loads(card_path.read_text()) if card_path.is_file() else {})
+    except ValueError as exc:  # JSONDecodeError is a ValueError
         raise ModelError(f"{card_path}: {exc}") from None
 
 
@@ -187,9 +196,8 @@ def scheduled_codec(path: str | Path):
     codec is the same at any beam."""
     from agent_svc.policies.schedule import schedule_codec_from_env
 
-    card_path = policy_file(path).parent / "card.json"
+    card_path, card = read_card(path)
     try:
-        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
         if not isinstance(card, dict):
             raise ValueError(f"a model card is a JSON object, got {type(card).__name__}")
         return schedule_codec_from_env(card.get("env", {"mode": "scheduled"}))
@@ -197,14 +205,17 @@ def scheduled_codec(path: str | Path):
         raise ModelError(f"{card_path}: {exc}") from None
 
 
+def load_scheduled(path: str | Path):
+    """(network, codec) of a scheduled model: the weights are checked first, then the card."""
+    from agent_svc.policies.schedule import SCHEDULED
+
+    return load_policy(path, SCHEDULED.builder), scheduled_codec(path)
+
+
 def model_mode(path: str | Path) -> str:
     """The env mode a model was trained in, from its card ("assisted" for a card that names none, as
     the models before the scheduled mode were); a missing model or unreadable card is a ModelError."""
-    card_path = policy_file(path).parent / "card.json"
-    try:
-        card = json.loads(card_path.read_text()) if card_path.is_file() else {}
-    except ValueError as exc:
-        raise ModelError(f"{card_path}: {exc}") from None
+    _, card = read_card(path)
     env = card.get("env") if isinstance(card, dict) else None
     mode = env.get("mode", "assisted") if isinstance(env, dict) else "assisted"
     return mode if isinstance(mode, str) else "assisted"
@@ -223,12 +234,10 @@ class ScheduledRLPolicy:
                  snr_acc: float = 0.95, beamwidth_deg: float | None = None):
         from agent_svc.policies.conscan_batch import ConscanBatch
         from agent_svc.policies.fit import ln_noise_sd
-        from agent_svc.policies.schedule import SCHEDULED
 
         self.name = name
         self.beamwidth_deg = beamwidth_deg or TRAINED_BEAMWIDTH_DEG
-        self.net = load_policy(model_path, SCHEDULED.builder)
-        self.codec = scheduled_codec(model_path)
+        self.net, self.codec = load_scheduled(model_path)
         self.tracker = ConscanBatch(1, scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
                                     beamwidth_deg=self.beamwidth_deg)
         self.steps = 0
@@ -239,10 +248,7 @@ class ScheduledRLPolicy:
 
     def swap_model(self, model_path: str | Path) -> None:
         """Use another scheduled model from the next step on; a bad file or card leaves this one."""
-        from agent_svc.policies.schedule import SCHEDULED
-
-        net, codec = load_policy(model_path, SCHEDULED.builder), scheduled_codec(model_path)
-        self.net, self.codec = net, codec
+        self.net, self.codec = load_scheduled(model_path)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.tracker.reset(np.array([[x_deg, y_deg]]), np.array([t]), np.array([velocity], dtype=float))
