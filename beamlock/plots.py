@@ -113,12 +113,20 @@ def summary(rows, path: Path) -> Path:
 MARKERS = "osD^vPX*"
 
 
-def efficiency_against_mae(rows, path: Path) -> Path:
+def efficiency_against_mae(rows, path: Path, scenarios_by_name: dict | None = None) -> Path:
     """The signal kept against the pointing error: every policy a point per scenario (the row's
-    figures over its seeds).  Up and to the left is better."""
+    figures over its seeds).  Up and to the left is better.  A random-walk scenario also gets the
+    Kalman frontier of what scan-and-aim trackers can trade there (shared/tracking_bound.py)."""
+    from shared.tracking_bound import scenario_frontier
+
     plt = _plt()
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))
     fig, ax = plt.subplots(figsize=(7.5, 4.8))
+    walks = [(n, sc) for n, sc in (scenarios_by_name or {}).items() if n in scenarios]
+    for style, (name, sc) in zip(("--", "-.", ":"), [w for w in walks if scenario_frontier(w[1])]):
+        points = scenario_frontier(sc, np.linspace(0.25, 1.1, 30))
+        ax.plot([p.mae_deg for p in points], [p.efficiency for p in points], style, color="0.35", lw=1,
+                label=f"{name}: Kalman frontier")
     for r in rows:
         if r.get("mae_deg") and r.get("efficiency") is not None:
             ax.plot(r["mae_deg"], r["efficiency"], MARKERS[scenarios.index(r["scenario"]) % len(MARKERS)],
@@ -143,7 +151,7 @@ def write_all(runs, rows, scenarios: dict, directory: str | Path) -> list[Path]:
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     first_seed = [r for r in runs if r.seed == min(x.seed for x in runs)]
-    out = [summary(rows, d / "summary-mae.png"), efficiency_against_mae(rows, d / "efficiency-mae.png")]
+    out = [summary(rows, d / "summary-mae.png"), efficiency_against_mae(rows, d / "efficiency-mae.png", scenarios)]
     for name, sc in scenarios.items():
         out.append(trajectory(first_seed, name, d / f"{name}-trajectory.png"))
         out.append(error_over_time(first_seed, name, sc.t_start, d / f"{name}-error.png"))
