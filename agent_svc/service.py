@@ -12,6 +12,7 @@ from pathlib import Path
 
 from agent_svc.pointing import PointingLearner
 from agent_svc.policies import policy_for
+from agent_svc.policies.rl import model_mode, read_card
 from agent_svc.recorder import SessionRecorder
 from agent_svc.stack import StackRefused, check_stack, prepare_stack
 from agent_svc.session import TrackingSession
@@ -39,6 +40,7 @@ class AgentService:
         self._stop = threading.Event()
         self.session: TrackingSession | None = None
         self.ended: dict[str, dict] = {}
+        self.model = ""  # the running session's model, as asked for at its start or last switch
         self.status = AgentStatus(session_id="", phase="IDLE", policy="", t=0.0, step=0, error_deg=None,
                                   snr_db=None)
         rt.bus.serve(rt.keys.cmd_all("agent"), self.on_command, rt.worker)
@@ -79,9 +81,21 @@ class AgentService:
         if swap is None:
             return Reply(accepted=False, reason=f"policy {session.policy.name!r} has no model to switch")
         try:
-            swap(self.resolve_model(spec))
+            path = self.resolve_model(spec)
+            # The card's env says what the model was trained for: a model of another env mode reads
+            # other observations and means other actions, whatever its file's shape allows.
+            _, card = read_card(path)
+            declared = isinstance(card, dict) and isinstance(card.get("env"), dict) and "mode" in card["env"]
+            trained = model_mode(path)
+            running = getattr(session.policy, "mode", trained)
+            if declared and trained != running:
+                return Reply(accepted=False, reason=f"model not switched: {spec} was trained in the env's "
+                                                    f"{trained!r} mode; the session's {session.policy.name!r} "
+                                                    f"runs {running!r} models")
+            swap(path)
         except (ValueError, BusError, OSError) as exc:
             return Reply(accepted=False, reason=f"model not switched: {exc}")
+        self.model = spec
         log.info("session %s now uses model %s", self.status.session_id, spec)
         return Reply(accepted=True, reason=f"switched to {spec}")
 
@@ -135,6 +149,7 @@ class AgentService:
         self.status = AgentStatus(session_id=sid, phase="IDLE", policy=msg.policy, t=scenario.t_start, step=0,
                                   error_deg=None, snr_db=None, message="starting", scenario=scenario.name,
                                   target=scenario.target)
+        self.model = msg.model
         self._thread.start()
         return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)}
                      | ({"record_iq": iq.data.get("meta", "")} if iq else {}))
@@ -252,7 +267,7 @@ class AgentService:
 
     def state(self) -> dict:
         """The current (or last) session's status, and the last sessions' final ones by id."""
-        return self.status.to_body() | {"ended": dict(self.ended)}
+        return self.status.to_body() | {"ended": dict(self.ended), "model": self.model}
 
     def close(self) -> None:
         self._stop.set()

@@ -1,4 +1,5 @@
-"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs, pointing."""
+"""The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs, pointing,
+workers, jobs, model."""
 
 from __future__ import annotations
 
@@ -304,6 +305,13 @@ class _ProgressPublisher:
 
 
 def cmd_train(args) -> int:
+    if args.remote:
+        from beamlock.training_cli import cmd_train_remote
+
+        return cmd_train_remote(args)
+    for flag, value in (("--worker", args.worker), ("--name", args.name), ("--detach", args.detach)):
+        if value:
+            raise ValueError(f"{flag} is for a job on a worker: add --remote")
     from trainer_svc.train import train
 
     pub = _ProgressPublisher(args, args.policy)
@@ -447,8 +455,15 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model; runs/ is $BEAMLOCK_RUNS if set)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
-    tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
+    tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+                    help="publish progress on this router; with --remote, the router of the workers "
+                         f"(default {DEFAULT_ENDPOINT})")
     tn.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
+    tn.add_argument("--remote", action="store_true",
+                    help="train on an idle worker (python -m trainer_svc.worker) and register the model there")
+    tn.add_argument("--worker", default=None, metavar="NAME", help="with --remote: this worker (beamlock workers)")
+    tn.add_argument("--name", default=None, help="with --remote: the model's registry name (default <policy>-<job>)")
+    tn.add_argument("--detach", action="store_true", help="with --remote: submit and exit (beamlock jobs follows it)")
     tn.set_defaults(fn=cmd_train)
 
     tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
@@ -516,6 +531,10 @@ def build_parser() -> argparse.ArgumentParser:
     pm.add_argument("--plot", default=None, metavar="PNG", help="also draw its samples and residuals")
     pm.add_argument("--json", action="store_true", help="the file's fit and sessions as JSON (not its samples)")
     pm.set_defaults(fn=cmd_pointing)
+
+    from beamlock.training_cli import add_parsers as add_training_parsers
+
+    add_training_parsers(sub, common)
 
     ec = sub.add_parser("echo", help="print live messages on a key expression as JSON lines")
     common(ec)

@@ -7,6 +7,8 @@ Nothing else in the code base writes a key as a literal string.  The layout:
     beamlock/<site>/<service>/tm/<topic>      telemetry (published)
     beamlock/<site>/<service>/state           the service's current state (queryable)
     beamlock/<site>/<service>/hw/<dev>/<verb> simulated hardware links (sim only)
+    beamlock/<site>/<service>/at/<instance>/<name>  requests to one instance of a service that runs
+                                              many (the training workers: run, cancel, state)
     beamlock/<site>/alive/<service>/<instance> liveliness tokens
 
 `docs/PROTOCOL.md` lists every key with its publisher, listeners, schema and
@@ -19,8 +21,8 @@ import re
 from dataclasses import dataclass
 
 ROOT = "beamlock"
-SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "viewer", "cli")
-KINDS = ("cmd", "query", "tm", "state", "hw")
+SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "worker", "viewer", "cli")
+KINDS = ("cmd", "query", "tm", "state", "hw", "at")
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -46,7 +48,8 @@ class KeyParts:
     site: str
     service: str
     kind: str  # one of KINDS, or "alive"
-    name: str  # verb, topic or query name; "" for state; "<dev>/<verb>" for hw; instance for alive
+    name: str  # verb, topic or query name; "" for state; "<dev>/<verb>" for hw; "<instance>/<name>" for at;
+    # instance for alive
 
 
 @dataclass(frozen=True)
@@ -95,8 +98,20 @@ class Keys:
     def hw_all(self) -> str:
         return f"{self._svc('sim')}/hw/**"
 
+    def at(self, service: str, instance: str, name: str) -> str:
+        """A request to one instance of a service that runs many (a training worker)."""
+        return f"{self._svc(service)}/at/{_check_chunk('instance', instance)}/{_check_chunk('name', name)}"
+
+    def at_all(self, service: str, name: str) -> str:
+        """The same request to every instance (one answer each: `beamlock workers`)."""
+        return f"{self._svc(service)}/at/*/{_check_chunk('name', name)}"
+
     def alive(self, service: str, instance: str) -> str:
         return f"{self.prefix}/alive/{_check_service(service)}/{_check_chunk('instance', instance)}"
+
+    def alive_of(self, service: str) -> str:
+        """Every instance's token of one service (the training workers the job board watches)."""
+        return f"{self.prefix}/alive/{_check_service(service)}/*"
 
     def alive_all(self) -> str:
         return f"{self.prefix}/alive/**"
@@ -134,6 +149,10 @@ def parse(key: str) -> KeyParts:
         if len(rest) != 2:
             raise KeyError_(f"hw key must be .../hw/<device>/<verb>: {key!r}")
         return KeyParts(site, service, kind, "/".join(_check_chunk("hw", r) for r in rest))
+    if kind == "at":
+        if len(rest) != 2:
+            raise KeyError_(f"at key must be .../at/<instance>/<name>: {key!r}")
+        return KeyParts(site, service, kind, "/".join(_check_chunk("at", r) for r in rest))
     if kind in ("cmd", "query", "tm"):
         if len(rest) != 1:
             raise KeyError_(f"{kind} key must end in exactly one name: {key!r}")

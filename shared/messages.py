@@ -293,6 +293,86 @@ class TrainingProgress(Message):
     max_deg: float | None = spec(default=None)
     mean_reward: float | None = spec(default=None)
     done: bool = spec(default=False)
+    job_id: str = spec(default="", doc="a job's progress, from the worker that runs it; \"\" for a local run")
+    worker: str = spec(default="")
+    efficiency: float | None = spec(default=None, doc="the held-out evaluation's signal kept")
+    steps_per_s: float | None = spec(default=None, doc="training steps a second since the run (or attempt) began")
+
+
+# --- training workers and their jobs ----------------------------------------------------
+
+TRAINABLE = ("rl", "rl-fit", "rl-paper")
+JOB_STATES = ("running", "lost", "done", "failed", "cancelled")
+JOB_ENDS = ("done", "failed", "cancelled")  # what a worker reports when a job ends on it
+MAX_TIMESTEPS = 1_000_000_000
+
+
+@message("trainer.job")
+class TrainJob(Message):
+    """A training job, as `beamlock train --remote` submits it to the trainer's job board."""
+
+    policy: str = spec(choices=TRAINABLE)
+    timesteps: int = spec(1, MAX_TIMESTEPS)
+    seed: int = spec(0, 2**31 - 1, default=0)
+    eval_every: int = spec(1, MAX_TIMESTEPS, default=20_000, doc="steps between evaluations and checkpoints")
+    name: str = spec(default="", max_len=64, doc="the model's registry name (default: <policy>-<job id>)")
+    worker: str = spec(default="", max_len=MAX_SRC_LEN, doc="the worker to run it on (default: any idle one)")
+    command: str = spec(default="", max_len=NOTE_LEN, doc="the command line that submitted it, for the card")
+
+
+@message("trainer.job_ref")
+class JobRef(Message):
+    job_id: str = spec(max_len=64)
+
+
+@message("trainer.jobs")
+class JobList(Message):
+    jobs: list[dict] = spec(max_bytes=4 * MAX_MAP_BYTES)
+
+
+@message("trainer.checkpoint")
+class JobCheckpoint(Message):
+    """A running job's checkpoint (the whole PPO model), kept by the board to resume the job on
+    another worker if this one is lost."""
+
+    job_id: str = spec(max_len=64)
+    attempt: int = spec(1, None)
+    timesteps: int = spec(0, None)
+    blob: bytes = spec(max_len=MAX_PAYLOAD_BYTES, doc="the checkpoint's ppo.zip")
+
+
+@message("trainer.job_end")
+class JobEnd(Message):
+    """A worker's last word on a job: done (with the model to register), failed or cancelled."""
+
+    job_id: str = spec(max_len=64)
+    attempt: int = spec(1, None)
+    state: str = spec(choices=JOB_ENDS)
+    reason: str = spec(default="", max_len=REASON_LEN)
+    card: dict = spec(default={}, max_bytes=4 * MAX_MAP_BYTES)
+    weights: bytes = spec(default=b"", max_len=MAX_PAYLOAD_BYTES, doc="policy.pt, for a done job")
+
+
+@message("worker.run")
+class WorkerRun(Message):
+    """The board hands a job to one worker; a resumed job carries its last checkpoint."""
+
+    job_id: str = spec(max_len=64)
+    attempt: int = spec(1, None)
+    job: dict = spec(doc="the trainer.job's fields")
+    checkpoint: bytes = spec(default=b"", max_len=MAX_PAYLOAD_BYTES)
+
+
+@message("worker.state")
+class WorkerState(Message):
+    worker: str = spec(max_len=MAX_SRC_LEN)
+    host: str
+    device: str = spec(choices=("cpu", "cuda"))
+    cores: int = spec(1, None)
+    busy: bool
+    job_id: str = spec(default="", max_len=64)
+    timesteps: int = spec(0, None, default=0)
+    total: int = spec(0, None, default=0)
 
 
 @message("agent.step")

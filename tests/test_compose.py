@@ -363,10 +363,10 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
     it, and an observer may read telemetry, state and liveliness.  A new key without rules fails here."""
     from shared.subjects import SUBJECTS
 
-    def owner_role(service: str, key: str) -> str:
+    def owner_roles(service: str, key: str) -> tuple[str, ...]:
         if key.endswith("/trainer/tm/progress"):
-            return "operator"  # published by `beamlock train`/`tune`, not the trainer service
-        return "agent" if service == "agent" else "services"
+            return ("operator", "services")  # `beamlock train`/`tune`, and the workers (services)
+        return ("agent",) if service == "agent" else ("services",)
 
     problems = []
 
@@ -377,10 +377,12 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
     for s in SUBJECTS:
         for key in s.examples():
             service = key.split("/")[3] if s.direction == "liveliness" else key.split("/")[2]
-            role = owner_role(service, key)
+            roles = owner_roles(service, key)
+            role = roles[0]
             if s.direction == "telemetry":
-                need(role, "put", "ingress", key)
-                need(role, "declare_subscriber", "egress", key)  # else its session drops what it publishes
+                for role in roles:
+                    need(role, "put", "ingress", key)
+                    need(role, "declare_subscriber", "egress", key)  # else its session drops what it publishes
                 for reader in ACL_ROLES:
                     need(reader, "declare_subscriber", "ingress", key)
                     need(reader, "put", "egress", key)
@@ -403,6 +405,14 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
             assert not _allowed(acl, role, "query", "ingress", f"{k}/mount/cmd/{verb}"), (role, verb)
         for verb in ("start", "stop", "model"):
             assert not _allowed(acl, role, "query", "ingress", f"{k}/agent/cmd/{verb}"), (role, verb)
+    # The board hands jobs to workers, and workers report to the board; submitting and cancelling are the
+    # operator's.
+    for key in (f"{k}/worker/at/w1/run", f"{k}/worker/at/w1/cancel", f"{k}/worker/at/w1/state",
+                f"{k}/trainer/cmd/checkpoint", f"{k}/trainer/cmd/job_end"):
+        assert _allowed(acl, "services", "query", "ingress", key) and _allowed(acl, "services", "reply", "egress", key)
+    for role in ("observer", "services", "agent"):
+        for verb in ("submit", "cancel"):
+            assert not _allowed(acl, role, "query", "ingress", f"{k}/trainer/cmd/{verb}"), (role, verb)
     assert not _allowed(acl, "agent", "query", "ingress", f"{k}/mount/cmd/home")
     assert not _allowed(acl, "agent", "query", "ingress", f"{k}/agent/cmd/start")
     assert not any(_allowed(acl, "observer", m, "ingress", f"{k}/mount/tm/state")

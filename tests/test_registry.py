@@ -75,7 +75,7 @@ def test_bad_models_are_refused_and_the_session_keeps_its_model(stack, tmp_path)
     junk.mkdir()
     (junk / "policy.pt").write_bytes(b"not a model")
     for bad, why in (("registry:nope", "unknown model"), (str(junk), "not a beamlock policy file"),
-                     (str(MODELS / "rl-paper"), "expects observations of shape")):
+                     (str(MODELS / "rl-paper"), "was trained in the env's 'paper' mode; the session's 'rl' runs 'scheduled' models")):
         r = bus.request(KEYS.cmd("agent", "model"), AgentModel(model=bad))
         assert isinstance(r, Reply) and not r.accepted and why in r.reason, (bad, r.reason)
     r = bus.request(KEYS.cmd("agent", "model"), AgentModel(model="registry:rl"))

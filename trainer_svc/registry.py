@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
+import tempfile
 from pathlib import Path
 
 from shared.paths import MODELS
@@ -40,6 +42,30 @@ class ModelRegistry:
             out.append({"name": n, "policy": card.get("policy", n), "timesteps": card.get("timesteps"),
                         "eval": card.get("eval", {}), "bytes": (self.root / n / "policy.pt").stat().st_size})
         return out
+
+    def register(self, name: str, card: dict, weights: bytes) -> Path:
+        """A new model, whole or not at all: written beside the others, then renamed into place.  An
+        existing name is refused (a registered model never changes under a session using it)."""
+        from trainer_svc.train import write_card
+
+        if not isinstance(name, str) or not _NAME.match(name):
+            raise RegistryError(f"model name {name!r} must be 1-64 letters, digits, '_', '.', '-', "
+                                "starting with a letter or digit")
+        if not weights:
+            raise RegistryError(f"model {name!r} has no weights")
+        target = self.root / name
+        if target.exists():
+            raise RegistryError(f"model {name!r} is already registered")
+        self.root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=self.root))
+        try:
+            (tmp / "policy.pt").write_bytes(weights)
+            write_card(tmp, {"policy": card.get("policy", name), **card})
+            tmp.rename(target)  # atomic; fails if the name appeared meanwhile
+        except OSError as exc:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise RegistryError(f"model {name!r} not registered: {exc}") from None
+        return target
 
     def _dir(self, name: str) -> Path:
         if not isinstance(name, str) or not _NAME.match(name) or not (self.root / name / "policy.pt").is_file():

@@ -79,13 +79,25 @@ def write_card(directory: Path, card: dict) -> None:
     (directory / "CARD.md").write_text("\n".join(lines) + "\n")
 
 
+class TrainingCancelled(RuntimeError):
+    """should_stop() said so: the run ended early, at the timesteps in the message."""
+
+
 def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
           eval_every: int = 20_000, out: Path | None = None, run_name: str | None = None, progress: bool = True,
-          threads: int = 1, overrides: dict | None = None, on_eval=None, eval_envs: int = 8) -> dict:
+          threads: int = 1, overrides: dict | None = None, on_eval=None, eval_envs: int = 8,
+          on_checkpoint=None, should_stop=None, resume: Path | None = None, command: str | None = None,
+          run_dir: Path | None = None) -> dict:
     """Train, evaluate every eval_every steps on held-out seeds, save the policy with its card.
 
     overrides: hyperparameters (and an "env" map) replacing those of hyperparams.yaml (tuning);
-    on_eval(timesteps, result): called after each evaluation; it may raise to end the run (pruning).
+    on_eval(timesteps, result): called after each evaluation; it may raise to end the run (pruning);
+    on_checkpoint(timesteps, path): after each evaluation, the whole PPO model (weights and optimiser
+        state, `ppo.zip`) saved at that point, what `resume` takes;
+    should_stop(): polled every step; True ends the run with TrainingCancelled (a cancelled job);
+    resume: a `ppo.zip` checkpoint to go on from: its timesteps count towards `timesteps`.  The
+        reward normaliser's statistics (`normalize_reward`) start afresh;
+    run_dir: the run's folder (config, TensorBoard, checkpoints); default runs/<run_name>.
     """
     import torch
     from stable_baselines3 import PPO
@@ -112,11 +124,12 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
         # for `rl` on conscan, an action of zero is conscan itself, and one of 1 ten times its skip cost).
         policy_kwargs["log_std_init"] = float(log_std_init)
     run_name = run_name or f"{policy}-{dt.datetime.now().strftime('%Y%m%dT%H%M%S')}-s{seed}"
-    run_dir = runs_dir() / run_name
+    run_dir = Path(run_dir) if run_dir else runs_dir() / run_name
     run_dir.mkdir(parents=True, exist_ok=True)
     out = Path(out) if out else run_dir / "model"
-    argv = ["beamlock", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(("cli.py", "beamlock")) else sys.argv
-    command = " ".join(shlex.quote(a) for a in argv)
+    if command is None:
+        argv = ["beamlock", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(("cli.py", "beamlock")) else sys.argv
+        command = " ".join(shlex.quote(a) for a in argv)
     from trainer_svc.env import EnvConfig
 
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})
@@ -128,8 +141,14 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
                                   **({"log_std_init": log_std_init} if log_std_init is not None else {})},
               "env": dataclasses.asdict(env.batch.cfg), "command": command}
     (run_dir / "config.json").write_text(json.dumps(config, indent=2, default=str))
-    model = PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,
-                device=device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp)
+    if resume is not None:
+        model = PPO.load(str(resume), env=venv, device=device, tensorboard_log=str(run_dir / "tb"))
+        if model.num_timesteps >= timesteps:
+            raise ValueError(f"the checkpoint is at {model.num_timesteps} steps, the run asks for {timesteps}")
+    else:
+        model = PPO("MlpPolicy", venv, learning_rate=learning_rate, policy_kwargs=policy_kwargs, seed=seed,
+                    device=device, tensorboard_log=str(run_dir / "tb"), verbose=0, **hp)
+    resumed_from = model.num_timesteps
     history: list[dict] = []
 
     class EvalInDegrees(BaseCallback):
@@ -137,9 +156,11 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
 
         def __init__(self):
             super().__init__()
-            self.next_eval = eval_every
+            self.next_eval = (resumed_from // eval_every + 1) * eval_every
 
         def _on_step(self) -> bool:
+            if should_stop is not None and should_stop():
+                raise TrainingCancelled(f"cancelled at {self.num_timesteps} of {timesteps} steps")
             if self.num_timesteps >= self.next_eval:
                 self.next_eval += eval_every
                 result = evaluate(self.model.policy, n_envs=eval_envs, config=env_cfg) | {"timesteps": self.num_timesteps}
@@ -152,17 +173,23 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
                     venv.save(str(ckpt / "vecnormalize.pkl"))  # the return statistics, to resume training
                 if on_eval is not None:
                     on_eval(self.num_timesteps, result)
+                if on_checkpoint is not None:
+                    self.model.save(str(ckpt / "ppo.zip"))
+                    on_checkpoint(self.num_timesteps, ckpt / "ppo.zip")
             return True
 
     wall0 = time.perf_counter()
-    model.learn(total_timesteps=timesteps, callback=EvalInDegrees(), progress_bar=progress)
+    model.learn(total_timesteps=timesteps - resumed_from, callback=EvalInDegrees(), progress_bar=progress,
+                reset_num_timesteps=resume is None)
     wall = time.perf_counter() - wall0
     final = evaluate(model.policy, n_envs=eval_envs, episodes=2, config=env_cfg)
     card = {"policy": policy, "command": command, "seed": seed, "timesteps": timesteps,
+            "timesteps_done": int(model.num_timesteps),
             "wall_s": round(wall, 1), "machine": f"{platform.node()} {platform.processor() or platform.machine()}, "
             f"{torch.get_num_threads()} torch thread(s), device {device}",
             "parameters": count_parameters(model.policy), "hyperparameters": config["hyperparameters"],
-            "env": config["env"], "eval": final, "history": history}
+            "env": config["env"], "eval": final, "history": history,
+            **({"resumed_from": resumed_from} if resume is not None else {})}
     save_policy(model, out, card)
     (run_dir / "history.json").write_text(json.dumps(history, indent=2))
     return card
