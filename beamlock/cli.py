@@ -379,6 +379,14 @@ def cmd_perf(args) -> int:
 
 
 def cmd_tune(args) -> int:
+    if args.remote:
+        from beamlock.training_cli import cmd_tune_remote
+
+        return cmd_tune_remote(args)
+    for flag, value in (("--workers", args.workers), ("--proxy-host", args.proxy_host != "127.0.0.1"),
+                        ("--best-timesteps", args.best_timesteps != 200_000)):
+        if value:
+            raise ValueError(f"{flag} is for a study on the workers: add --remote")
     from trainer_svc import tune
 
     storage = args.storage or tune.default_storage(args.study)
@@ -479,8 +487,19 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--train-best", default=None, metavar="NAME",
                     help="train the best trial's config for --timesteps and register it as models/NAME")
     tu.add_argument("--json", action="store_true")
-    tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="publish progress on this router")
+    tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+                    help="publish progress on this router; with --remote, the workers' router")
     tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
+    tu.add_argument("--remote", action="store_true",
+                    help="run the study on idle workers through Optuna's gRPC storage proxy (started here "
+                         "unless --storage grpc://... names one); --trials is then the study's complete trials")
+    tu.add_argument("--workers", type=int, default=None, metavar="N", help="with --remote: this many workers (default all idle)")
+    tu.add_argument("--proxy-host", default="127.0.0.1",
+                    help="with --remote: the address the study server listens on, and the workers reach it at")
+    tu.add_argument("--proxy-port", type=int, default=0, help="with --remote: its port (default a free one)")
+    tu.add_argument("--best-timesteps", type=int, default=200_000,
+                    help="with --remote --train-best: training steps for the best trial's model")
+    tu.add_argument("--quiet", "-q", action="store_true", help="with --remote: print only the jobs' changes of state")
     tu.set_defaults(fn=cmd_tune)
 
     bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")

@@ -157,3 +157,122 @@ def add_parsers(sub, common) -> None:
     md.add_argument("name", nargs="?", default=None, help="for use: the registry model")
     md.add_argument("--json", action="store_true")
     md.set_defaults(fn=cmd_model)
+
+
+def cmd_tune_remote(args) -> int:
+    """One study on N idle workers through Optuna's gRPC storage proxy (started here unless
+    --storage names one); then, with --train-best, its best trial trained on a worker and registered."""
+    from services import training
+    from services.control import ClientError
+    from shared.messages import TrainJob
+    from shared.paths import runs_dir
+
+    storage = args.storage
+    if storage and not storage.startswith("grpc://"):
+        raise ValueError("tune --remote shares its study through a study server: give --storage grpc://HOST:PORT, "
+                         "or none to start one here")
+    server = None
+    with _bus(args) as bus:
+        idle = [w.worker for w in training.workers(bus, 2.0) if not w.busy]
+        n = args.workers or len(idle)
+        if n < 1 or len(idle) < n:
+            raise ClientError(f"{n or 'any'} worker(s) asked for, {len(idle)} idle"
+                              + (f" ({', '.join(idle)})" if idle else "; start one: python -m trainer_svc.worker"))
+        try:
+            if storage is None:
+                from trainer_svc.study_server import StudyServer
+
+                server = StudyServer(runs_dir() / "tune" / f"{args.study}.db", bus, host=args.proxy_host,
+                                     port=args.proxy_port)
+                storage = server.url
+            print(f"study {args.study} at {storage}: {args.trials} complete trials of {args.timesteps} steps "
+                  f"on {n} worker(s)", flush=True)
+            job_ids = _submit_all(bus, args, storage, idle[:n])
+            t0 = time.monotonic()
+            ends = _follow_all(bus, job_ids, t0, quiet=args.quiet)
+            out = _study_summary(server.storage if server else storage, args.study)
+            if server is not None:
+                out["stale_failed"] = server.failed
+            if args.json:
+                print(json.dumps(out | {"jobs": {e["job_id"]: e["state"] for e in ends}}))
+            else:
+                print(f"study {out['study']}: {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
+                      f"pruned, {out['failed']} failed; best MAE {out['best_mae_deg']} deg with {out['best_params']} "
+                      f"({time.monotonic() - t0:.0f} s)")
+            if any(e["state"] != "done" for e in ends):
+                print("jobs not done: " + "; ".join(f"{e['job_id']} {e['state']}: {e['reason']}" for e in ends
+                                                    if e["state"] != "done"), file=sys.stderr)
+                return 1
+            if args.train_best:
+                if out["best_params"] is None:
+                    raise ClientError(f"study {args.study} has no complete trial to train")
+                job = TrainJob(policy=args.policy, timesteps=args.best_timesteps, eval_every=max(1, args.best_timesteps // 10),
+                               name=args.train_best, overrides=out["best_params"],
+                               command=f"beamlock tune --remote --study {args.study} --train-best {args.train_best}")
+                job_id, worker = training.submit(bus, job.validate())
+                print(f"job {job_id}: the best trial, {args.best_timesteps} steps, on {worker}", flush=True)
+                end = training.follow_job(bus, job_id)
+                if end["state"] != "done":
+                    print(f"job {job_id} {end['state']}: {end['reason']}", file=sys.stderr)
+                    return 1
+                print(f"job {job_id} done: model {end['model']} registered")
+        finally:
+            if server is not None:
+                server.close()
+    return 0
+
+
+def _submit_all(bus, args, storage: str, workers: list[str]) -> list[str]:
+    """One tune job per worker, or none: a refused one cancels those already started."""
+    from services import training
+    from services.control import ClientError
+    from shared.messages import TrainJob
+
+    started: list[str] = []
+    try:
+        for i, worker in enumerate(workers):
+            job = TrainJob(policy=args.policy, timesteps=args.timesteps, seed=(args.seed or 0) + i,
+                           eval_every=max(1, args.timesteps // 4), worker=worker, kind="tune", study=args.study,
+                           storage=storage, complete_trials=args.trials, prune_above=args.prune_above,
+                           command=f"beamlock tune --remote --study {args.study}")
+            job_id, _ = training.submit(bus, job.validate())
+            started.append(job_id)
+            print(f"job {job_id}: trials on {worker}", flush=True)
+    except ClientError:
+        for job_id in started:
+            try:
+                training.cancel(bus, job_id)
+            except ClientError:
+                pass
+        raise
+    return started
+
+
+def _follow_all(bus, job_ids: list[str], t0: float, quiet: bool = False) -> list[dict]:
+    from services import training
+
+    ended: dict[str, dict] = {}
+    seen: dict[str, tuple] = {}
+    while len(ended) < len(job_ids):
+        for j in training.jobs(bus):
+            if j["job_id"] not in job_ids or j["job_id"] in ended:
+                continue
+            now = (j["state"], j["worker"], j["attempt"])
+            if now != seen.get(j["job_id"]) and (not quiet or j["state"] != "running"):
+                print(f"{time.monotonic() - t0:6.1f} s job {j['job_id']}: {j['state']} on {j['worker']}"
+                      + (f" (attempt {j['attempt']})" if j["attempt"] > 1 else "")
+                      + (f"; {j['reason']}" if j["reason"] else ""), flush=True)
+            seen[j["job_id"]] = now
+            if j["state"] in ("done", "failed", "cancelled"):
+                ended[j["job_id"]] = j
+        time.sleep(1.0)
+    return [ended[i] for i in job_ids]
+
+
+def _study_summary(storage, study: str) -> dict:
+    import optuna
+
+    from trainer_svc import tune
+
+    return tune.summary(optuna.load_study(study_name=study, storage=tune.make_storage(storage)
+                                          if isinstance(storage, str) else storage))

@@ -304,6 +304,7 @@ class TrainingProgress(Message):
 TRAINABLE = ("rl", "rl-fit", "rl-paper")
 JOB_STATES = ("running", "lost", "done", "failed", "cancelled")
 JOB_ENDS = ("done", "failed", "cancelled")  # what a worker reports when a job ends on it
+JOB_KINDS = ("train", "tune")
 MAX_TIMESTEPS = 1_000_000_000
 
 
@@ -318,6 +319,22 @@ class TrainJob(Message):
     name: str = spec(default="", max_len=64, doc="the model's registry name (default: <policy>-<job id>)")
     worker: str = spec(default="", max_len=MAX_SRC_LEN, doc="the worker to run it on (default: any idle one)")
     command: str = spec(default="", max_len=NOTE_LEN, doc="the command line that submitted it, for the card")
+    kind: str = spec(choices=JOB_KINDS, default="train",
+                     doc="train: one model, registered; tune: trials of a shared Optuna study, `timesteps` each")
+    overrides: dict = spec(default={}, doc="train: hyperparameters (and an `env` map) over hyperparams.yaml's")
+    study: str = spec(default="", max_len=64, doc="tune: the study's name")
+    storage: str = spec(default="", max_len=256, doc="tune: the study server, grpc://HOST:PORT")
+    complete_trials: int = spec(0, 100_000, default=0, doc="tune: run trials until the study has this many complete")
+    prune_above: float | None = spec(0.0, None, default=None, doc="tune: also prune trials whose MAE exceeds it (deg)")
+
+    def check(self) -> None:
+        if self.kind == "tune":
+            if not (self.study and self.storage.startswith("grpc://") and self.complete_trials >= 1):
+                raise SchemaError("trainer.job: a tune job needs its study, a grpc:// storage and complete_trials >= 1")
+            if self.name:
+                raise SchemaError("trainer.job: a tune job registers no model: it takes no name")
+        elif self.study or self.storage or self.complete_trials or self.prune_above is not None:
+            raise SchemaError("trainer.job: study, storage, complete_trials and prune_above are for a tune job")
 
 
 @message("trainer.job_ref")

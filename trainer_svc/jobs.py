@@ -117,7 +117,7 @@ class JobBoard:
         if not idle:
             raise JobRefused("no worker is free: " + (", ".join(f"{w} runs {self._job_on(w)}" for w in sorted(self.workers))
                                                       or "none is connected"))
-        names = {j.model_name for j in self.jobs.values() if j.state != "failed"}
+        names = {j.model_name for j in self.jobs.values() if j.state != "failed" and j.spec.get("kind") != "tune"}
         if job.name and job.name in names:
             raise JobRefused(f"a job already makes model {job.name!r}")
         return idle

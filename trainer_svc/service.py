@@ -151,7 +151,7 @@ class TrainerService:
             job = self.board.check_end(e.job_id, e.attempt, _worker_of(env), e.state)
         except jobmod.JobRefused as exc:
             return Reply(accepted=False, reason=str(exc))
-        if e.state != "done":
+        if e.state != "done" or job.spec.get("kind") == "tune":  # a tune job's trials are in its study
             self.board.ended(job, e.state, e.reason)
             self._dispatch()
             return Reply(accepted=True, reason=f"job {job.job_id} {e.state}")

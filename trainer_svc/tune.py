@@ -64,16 +64,27 @@ class Pruned(Exception):
     pass
 
 
-def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int, evals: int = 4,
-         prune_above: float | None = None, seed: int | None = None, progress=None) -> dict:
-    """progress(run, steps, total, result): called after each evaluation (the bus publisher)."""
+def tune(policy: str, trials: int | None, storage: str, study_name: str, timesteps: int, evals: int = 4,
+         prune_above: float | None = None, seed: int | None = None, progress=None, worker: str | None = None,
+         until_complete: int | None = None, should_stop=None, runs: Path | None = None) -> dict:
+    """progress(run, steps, total, result): called after each evaluation (the bus publisher).
+
+    trials: the trials this process runs (None: no limit of its own); until_complete: stop once the
+    study has that many complete trials, counting every process's (a study shared by workers: it
+    ends with its full number, whoever ran them; a process that joins a finished study runs none);
+    worker: the name each trial records as its `worker` attribute (default <host>-<pid>; the study
+    server keeps Optuna's heartbeat for the trials of live workers by it); should_stop(): polled
+    during training, True ends the run (train.TrainingCancelled); runs: where the trials' runs go
+    (default runs/)."""
     import optuna
+    from optuna.study import MaxTrialsCallback
+    from optuna.trial import TrialState
 
     load_hyperparams(policy)  # an unknown policy fails here, before any study is touched
     pruner = optuna.pruners.MedianPruner(n_startup_trials=2, n_warmup_steps=0)
     study = optuna.create_study(study_name=study_name, storage=make_storage(storage), direction="minimize",
                                 load_if_exists=True, pruner=pruner, sampler=optuna.samplers.TPESampler(seed=seed))
-    worker = f"{socket.gethostname()}-{os.getpid()}"
+    worker = worker or f"{socket.gethostname()}-{os.getpid()}"
 
     def objective(trial) -> float:
         params = sample_params(trial, policy)
@@ -91,17 +102,30 @@ def tune(policy: str, trials: int, storage: str, study_name: str, timesteps: int
 
         try:
             card = train(policy, timesteps=timesteps, seed=trial.number, eval_every=max(1, timesteps // evals),
-                         run_name=run, progress=False, overrides=params,
-                         on_eval=report, eval_envs=4)
+                         run_name=run, progress=False, overrides=params, on_eval=report, eval_envs=4,
+                         should_stop=should_stop, run_dir=Path(runs) / run if runs else None)
         except Pruned:
             raise optuna.TrialPruned() from None
         return card["eval"]["mae_deg"]
 
-    study.optimize(objective, n_trials=trials)
+    def complete() -> int:
+        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+    callbacks = []
+    if until_complete is not None:
+        callbacks.append(MaxTrialsCallback(until_complete, states=(TrialState.COMPLETE,)))
+    if until_complete is None or complete() < until_complete:
+        # TrainingCancelled (a cancelled job) is not caught: the trial is marked failed and the run ends.
+        study.optimize(objective, n_trials=trials, callbacks=callbacks, catch=())
+    return summary(study)
+
+
+def summary(study) -> dict:
     states = [t.state.name for t in study.trials]
     best = study.best_trial if any(s == "COMPLETE" for s in states) else None
-    return {"study": study_name, "trials": len(states), "complete": states.count("COMPLETE"),
-            "pruned": states.count("PRUNED"), "best_mae_deg": best.value if best else None,
+    return {"study": study.study_name, "trials": len(states), "complete": states.count("COMPLETE"),
+            "pruned": states.count("PRUNED"), "failed": states.count("FAIL"),
+            "best_mae_deg": best.value if best else None,
             "best_params": best.user_attrs.get("params") if best else None}
 
 

@@ -106,16 +106,20 @@ class WorkerService:
         from trainer_svc.train import TrainingCancelled, train
 
         t0 = time.monotonic()
-        first = {"steps": None}
+        # Steps trained in this attempt, over its runs (a tune job's trials each count from 0; a resumed
+        # job from its checkpoint's steps): the rate is this worker's own.
+        last: dict[str, int] = {f"job-{j.job_id}": _checkpoint_steps(resume) if resume else 0}
+        trained = [0]
 
-        def publish(timesteps: int, result: dict | None, done: bool = False) -> None:
+        def publish(timesteps: int, result: dict | None, done: bool = False, run: str = "") -> None:
+            run = run or f"job-{j.job_id}"
             j.timesteps = timesteps
-            if first["steps"] is None:
-                first["steps"] = timesteps if resume else 0
-            rate = (timesteps - first["steps"]) / max(time.monotonic() - t0, 1e-9)
+            trained[0] += max(timesteps - last.get(run, 0), 0)
+            last[run] = max(timesteps, last.get(run, 0))
+            rate = trained[0] / max(time.monotonic() - t0, 1e-9)
             r = result or {}
             self.rt.bus.publish(self.rt.keys.tm("trainer", "progress"), TrainingProgress(
-                run=f"job-{j.job_id}", policy=j.job.policy, timesteps=timesteps, total=j.job.timesteps,
+                run=run, policy=j.job.policy, timesteps=timesteps, total=j.job.timesteps,
                 mae_deg=r.get("mae_deg"), max_deg=r.get("max_deg"), mean_reward=r.get("mean_reward"),
                 efficiency=r.get("efficiency"), steps_per_s=rate, done=done, job_id=j.job_id, worker=self.name))
 
@@ -129,10 +133,14 @@ class WorkerService:
                 j.cancel.set()
 
         end: JobEnd
+        if j.job.kind == "tune":
+            self._tune(j, publish)
+            return
         try:
             card = train(policy=j.job.policy, timesteps=j.job.timesteps, seed=j.job.seed, device=self.device,
                          eval_every=j.job.eval_every, out=directory / "model", run_dir=directory, progress=False,
                          threads=self.threads, on_eval=lambda steps, result: publish(steps, result),
+                         overrides=j.job.overrides or None,
                          on_checkpoint=checkpoint, should_stop=j.cancel.is_set, resume=resume,
                          command=j.job.command or f"beamlock train --remote --policy {j.job.policy} "
                                                   f"--timesteps {j.job.timesteps} --seed {j.job.seed}")
@@ -145,6 +153,33 @@ class WorkerService:
         except Exception as exc:  # a job that cannot train: said to the board, the worker goes on
             log.exception("job %s failed", j.job_id)
             end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="failed", reason=f"{type(exc).__name__}: {exc}")
+        self._end(j, end)
+
+    def _tune(self, j: RunningJob, publish) -> None:
+        """Trials of the job's study until it has its complete ones (other workers' count too)."""
+        import torch
+
+        from trainer_svc import tune
+        from trainer_svc.train import TrainingCancelled
+
+        torch.set_num_threads(self.threads)
+        job = j.job
+        try:
+            out = tune.tune(job.policy, None, job.storage, job.study, job.timesteps, prune_above=job.prune_above,
+                            seed=job.seed, progress=lambda run, steps, total, result: publish(steps, result, run=run),
+                            worker=self.name, until_complete=job.complete_trials, should_stop=j.cancel.is_set,
+                            runs=self.runs / f"job-{j.job_id}" / f"attempt-{j.attempt}")
+            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="done",
+                         reason=f"study {out['study']}: {out['complete']} complete, {out['pruned']} pruned, "
+                                f"{out['failed']} failed", card={"tune": out})
+        except TrainingCancelled as exc:
+            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="cancelled", reason=str(exc))
+        except Exception as exc:
+            log.exception("tune job %s failed", j.job_id)
+            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="failed", reason=f"{type(exc).__name__}: {exc}")
+        self._end(j, end)
+
+    def _end(self, j: RunningJob, end: JobEnd) -> None:
         with self._lock:
             self.job = None
             self.done_jobs += 1
@@ -171,6 +206,18 @@ class WorkerService:
         j = self.job
         if j is not None:
             j.cancel.set()  # ends at its next step; the board hears of it as a lost worker if we go first
+
+
+def _checkpoint_steps(path: Path) -> int:
+    """The timesteps a PPO checkpoint (SB3's zip) had trained; 0 if it does not say."""
+    import json
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            return int(json.loads(z.read("data")).get("num_timesteps", 0))
+    except (OSError, KeyError, ValueError, zipfile.BadZipFile):
+        return 0
 
 
 def build(rt: ServiceRuntime, config) -> WorkerService:
