@@ -1136,6 +1136,111 @@ def test_trainer_model(trainer, batch):
     trainer["model"].run(batch)
 
 
+# =============================================================== the job board and a worker
+
+def board_on_valid(verb: str):
+    """No worker is connected to the fuzzed board: nothing it is asked can start, end or change a job."""
+    def judge(h: Handler, msg, reply, before) -> None:
+        where = f"trainer/{verb} <- {msg!r:.300}"
+        if verb == "jobs":
+            assert isinstance(reply, M.JobList) and reply.jobs == [], f"{where}: {reply!r:.300}"
+        elif verb == "submit":
+            assert_rejected(reply, where, "worker")
+        else:
+            assert_rejected(reply, where, "unknown job")
+        assert state_of(h.t, "trainer")["jobs"] == {}, where
+    return judge
+
+
+BOARD_KEYS = {"submit": KEYS.cmd("trainer", "submit"), "cancel": KEYS.cmd("trainer", "cancel"),
+              "checkpoint": KEYS.cmd("trainer", "checkpoint"), "job_end": KEYS.cmd("trainer", "job_end"),
+              "jobs": KEYS.query("trainer", "jobs")}
+
+
+@pytest.fixture(scope="module")
+def board(agent_stack):
+    return {v: Handler(f"trainer/{v}", key, agent_stack, board_on_valid(v), service="trainer")
+            for v, key in BOARD_KEYS.items()}
+
+
+@fuzz(40)
+@given(batch=requests(M.TrainJob))
+def test_trainer_submit(board, batch):
+    board["submit"].run(batch)
+
+
+@fuzz(67)
+@given(batch=requests(M.JobRef))
+def test_trainer_cancel(board, batch):
+    board["cancel"].run(batch)
+
+
+@fuzz(42)
+@given(batch=requests(M.JobCheckpoint))
+def test_trainer_checkpoint(board, batch):
+    board["checkpoint"].run(batch)
+
+
+@fuzz(36)
+@given(batch=requests(M.JobEnd))
+def test_trainer_job_end(board, batch):
+    board["job_end"].run(batch)
+
+
+@fuzz(38)
+@given(batch=requests(None, optional=True))
+def test_trainer_jobs(board, batch):
+    board["jobs"].run(batch)
+
+
+@pytest.fixture(scope="module")
+def worker_stack(tmp_path_factory):
+    from trainer_svc.worker.__main__ import SERVICE as WORKER
+
+    m = MemoryStack()
+    m.running["worker"] = WORKER.start(["--site", SITE, "--instance", "fuzzed", "--runs",
+                                        str(tmp_path_factory.mktemp("fuzz-runs"))], m.hub.transport())
+    yield Stack("worker", m)
+    m.close()
+
+
+def worker_on_valid(verb: str):
+    """Only the job board hands out work (the fuzzer is not it), and the worker runs nothing."""
+    def judge(h: Handler, msg, reply, before) -> None:
+        where = f"worker/{verb} <- {msg!r:.300}"
+        if verb == "state":
+            assert isinstance(reply, M.WorkerState) and reply.worker == "fuzzed" and not reply.busy, where
+        else:
+            assert_rejected(reply, where, "jobs come from the trainer's job board" if verb == "run" else
+                            "is not running here")
+        assert not answer(h.t, KEYS.at("worker", "fuzzed", "state"), None).busy, where
+    return judge
+
+
+@pytest.fixture(scope="module")
+def worker(worker_stack):
+    return {v: Handler(f"worker/at/<instance>/{v}", KEYS.at("worker", "fuzzed", v), worker_stack, worker_on_valid(v),
+                       service="worker") for v in ("run", "cancel", "state")}
+
+
+@fuzz(40)
+@given(batch=requests(M.WorkerRun))
+def test_worker_run(worker, batch):
+    worker["run"].run(batch)
+
+
+@fuzz(67)
+@given(batch=requests(M.JobRef))
+def test_worker_cancel(worker, batch):
+    worker["cancel"].run(batch)
+
+
+@fuzz(48)
+@given(batch=requests(None, optional=True))
+def test_worker_state(worker, batch):
+    worker["state"].run(batch)
+
+
 # =============================================================== every service's state
 
 def state_on_valid(h: Handler, msg, reply, before) -> None:
@@ -1143,7 +1248,7 @@ def state_on_valid(h: Handler, msg, reply, before) -> None:
 
 
 STATE_OF = {"mount": "mount_stack", "sim": "sim_stack", "sdr": "sdr_stack", "ephemeris": "eph_stack",
-            "agent": "agent_stack", "trainer": "agent_stack"}
+            "agent": "agent_stack", "trainer": "agent_stack", "worker": "worker_stack"}
 
 
 @pytest.mark.parametrize("service", sorted(STATE_OF))
@@ -1321,6 +1426,8 @@ def test_every_handler_saw_enough_cases(request):
                 "ephemeris/query/position", "sim/cmd/load", "sim/query/truth", "sim/hw/mount/goto",
                 "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/mount/home", "sim/hw/sdr/iq", "agent/cmd/start", "agent/cmd/stop",
                 "agent/cmd/model", "agent/cmd/<unknown>", "trainer/query/models", "trainer/query/model",
+                "trainer/submit", "trainer/cancel", "trainer/checkpoint", "trainer/job_end", "trainer/jobs",
+                "worker/at/<instance>/run", "worker/at/<instance>/cancel", "worker/at/<instance>/state",
                 "<service>/state"]
     short = {h: CASES[h] for h in handlers if CASES[h] < MIN_CASES}
     assert not short, f"handlers with fewer than {MIN_CASES} cases: {short}"
