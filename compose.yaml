@@ -19,12 +19,14 @@
 # Profiles are the host roles of DESIGN.md section 7; every service is also
 # in `all`:
 #
-#   control   router, agent, ephemeris, viewer   (the router lives with the control role)
+#   control   router, agent, ephemeris, trainer, viewer   (the router lives with the control role;
+#             the trainer is the model registry and the training workers' job board)
 #   dish      mount                        (next to the mount's hardware)
 #   receiver  sdr                          (next to the SDR)
 #   sim       sim                          (the simulated hardware and sky, instead of dish hardware)
 #   router    router alone                 (a dedicated router host)
-#   trainer   trainer                      (serves the model registry; trains with `beamlock train`)
+#   trainer   worker                       (a training worker: takes jobs from the trainer's board,
+#                                           `beamlock train --remote`, `beamlock tune --remote`)
 #
 # One machine, simulated end to end:
 #
@@ -50,8 +52,15 @@
 #       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile receiver up -d
 #   simulation instead of hardware (on any host):
 #       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile sim up -d
-#   training box (the model registry; optional: tracking does not need it):
+#   training boxes, one or many (optional: tracking does not need them):
 #       BEAMLOCK_ROUTER=tcp/<control-host>:7447 docker compose --profile trainer up -d
+#     with a GPU (the NVIDIA container toolkit on the host): BEAMLOCK_WORKER_DEVICE=cuda, and give
+#     the container the GPU in a compose.override.yaml on that host:
+#       services:
+#         worker:
+#           deploy: {resources: {reservations: {devices: [{driver: nvidia, count: 1, capabilities: [gpu]}]}}}
+#     The worker refuses to start with --device cuda where torch sees no GPU.  Its jobs' runs and
+#     checkpoints stay in the `runs` volume; the models go to the trainer's registry.
 #
 #   Use the same BEAMLOCK_SITE everywhere.  The services only make outgoing
 #   connections, so only the router host needs an open port.  On hosts without
@@ -191,12 +200,25 @@ services:
       - sessions:/app/sessions    # the agent's session recordings (shared/paths.py sessions_dir())
 
   trainer:
+    # The model registry and the training workers' job board.
     <<: *beamlock
-    profiles: [trainer, all]
+    profiles: [control, all]
     command: ["python", "-m", "trainer_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
     healthcheck:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
+
+  worker:
+    # A training worker (one per training box; CPU unless BEAMLOCK_WORKER_DEVICE=cuda, above).
+    <<: *beamlock
+    profiles: [trainer, all]
+    command: ["python", "-m", "trainer_svc.worker", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}",
+              "--device", "${BEAMLOCK_WORKER_DEVICE:-cpu}", "--runs", "/app/runs"]
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "worker"]
+    volumes:
+      - runs:/app/runs            # its jobs' runs: TensorBoard logs, checkpoints
 
   viewer:
     # The operator's 3D page; open http://<control-host>:8080/ (a closed network only: no login).
@@ -211,4 +233,5 @@ services:
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "viewer"]
 
 volumes:
+  runs:
   sessions:

@@ -32,7 +32,7 @@ ROUTER_CONF = ROOT / "deploy" / "router.json5"
 ZENOH_VERSION = "1.10.2"
 # DESIGN.md section 7: the host roles and what runs on each.
 ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control",
-         "trainer": "trainer", "viewer": "control"}
+         "trainer": "control", "worker": "trainer", "viewer": "control"}
 SERVICES = tuple(ROLES)
 
 HEALTH_TIMEOUT_S = 30.0
@@ -145,9 +145,13 @@ def test_service_definition(compose, service):
     assert svc.get("restart") == "unless-stopped"
     deps = svc.get("depends_on")
     assert deps and "router" in deps, deps
-    assert svc["command"][:7] == ["python", "-m", f"{service}_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
+    module = "trainer_svc.worker" if service == "worker" else f"{service}_svc"
+    assert svc["command"][:7] == ["python", "-m", module, "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
                                   "--site", "${BEAMLOCK_SITE:-kmitl}"]
-    if service == "viewer":  # its page binds every address of its container, on the port compose publishes
+    if service == "worker":  # CPU unless the host says cuda; its runs in a volume
+        assert svc["command"][7:] == ["--device", "${BEAMLOCK_WORKER_DEVICE:-cpu}", "--runs", "/app/runs"]
+        assert svc["volumes"] == ["runs:/app/runs"]
+    elif service == "viewer":  # its page binds every address of its container, on the port compose publishes
         assert svc["command"][7:] == ["--host", "${BEAMLOCK_VIEWER_HOST:-0.0.0.0}", "--http-port",
                                       "${BEAMLOCK_VIEWER_PORT:-8080}"]
         assert svc["ports"] == ["${BEAMLOCK_VIEWER_PORT:-8080}:${BEAMLOCK_VIEWER_PORT:-8080}/tcp"]
@@ -170,10 +174,10 @@ def test_profiles_follow_the_host_roles(compose):
     everything = set(services)
     assert enabled("all") == everything
     assert enabled("sim", "dish", "receiver", "control", "trainer") == everything
-    assert enabled("trainer") == {"trainer"}
+    assert enabled("trainer") == {"worker"}
     assert enabled("dish") == {"mount"}
     assert enabled("receiver") == {"sdr"}
-    assert enabled("control") == {"router", "agent", "ephemeris", "viewer"}
+    assert enabled("control") == {"router", "agent", "ephemeris", "trainer", "viewer"}
     assert enabled("router") == {"router"}
     # Where the router is not enabled (a dish or receiver host) the dependency must not be required.
     for service in SERVICES:
