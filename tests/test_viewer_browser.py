@@ -12,6 +12,7 @@ import io
 import os
 import re
 import shutil
+import sys
 from pathlib import Path
 from urllib.parse import urlparse
 
@@ -20,6 +21,7 @@ import pytest
 from conftest import SITE, Bench, Collector, scenario_file, wait_until
 
 from shared.keys import Keys
+from trainer_svc.registry import MODELS
 from viewer_svc.geometry import ColourScale
 
 pytestmark = pytest.mark.e2e
@@ -42,6 +44,12 @@ def stack(tmp_path_factory):
     b.service("sim", "--scenario", path, "--speed", SPEED, "--config", path)
     for name in ("mount", "sdr", "ephemeris", "agent"):
         b.service(name, "--config", path)
+    # The registry (with the shipped rl) and one training worker, for the page's Training folder.
+    models = tmp / "models"
+    shutil.copytree(MODELS / "rl", models / "rl")
+    b.service("trainer", "--models", str(models))
+    b.spawn("worker", [sys.executable, "-m", "trainer_svc.worker", "--connect", b.endpoint, "--site", SITE,
+                       "--instance", "page-worker", "--runs", str(tmp / "runs")])
     b.service("viewer", "--config", path, "--scenario", path, "--http-port", "0", "--rate", "2")
     session = b.client()
     from services.bus import Bus
@@ -139,9 +147,8 @@ def test_start_renders_the_scene_and_the_snr_map_and_the_readouts_run(stack, pag
 
 
 def test_every_service_is_listed_alive(page):
-    for svc in ("sim", "mount", "sdr", "ephemeris", "agent", "viewer"):
+    for svc in ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer"):
         page.locator("li", has_text=re.compile(rf"^{svc}: alive \(")).first.wait_for(timeout=5_000)
-    page.locator("li", has_text=re.compile(r"^trainer: NOT ALIVE")).first.wait_for(timeout=5_000)
 
 
 def test_stop_in_the_browser_stops_the_agent(stack, page):
@@ -236,3 +243,59 @@ def test_a_refused_start_is_reported_with_the_stacks_reason(stack, tmp_path):
     assert not ok and text.startswith("start rejected") and "elevation_limit_deg" in text
     assert after == before  # the refused start left the running session (chosen above) alone
     assert before[1] in ("ACQUIRE", "TRACK")
+
+
+def _image(pg, locator) -> np.ndarray:
+    import imageio.v3 as iio
+
+    return iio.imread(io.BytesIO(locator.screenshot()))[..., :3].astype(int)
+
+
+def _largest_image(pg):
+    """The SNR map: the page's largest <img> (the colour bar is the other)."""
+    imgs = pg.locator("img")
+    sizes = [(imgs.nth(i).bounding_box() or {"width": 0, "height": 0}) for i in range(imgs.count())]
+    areas = [b["width"] * b["height"] for b in sizes]
+    return imgs.nth(int(np.argmax(areas)))
+
+
+def _coloured(img: np.ndarray) -> int:
+    """Pixels of strong colour (the map's viridis, the curve's green): not the greys and whites."""
+    flat = img.reshape(-1, 3)
+    return int(((flat.max(axis=1) - flat.min(axis=1)) > 60).sum())
+
+
+def test_the_snr_map_image_a_learning_curve_and_a_model_put_on_the_session(stack, page):
+    from services import training
+    from services.bus import Bus
+    from shared.messages import TrainJob
+
+    b, session, url = stack
+    bus = Bus(session, Keys(SITE), "cli", "page-training-test")
+    # The SNR map as an image: drawn from the session's dwells once it tracks (the start shows axes only).
+    status = Collector(session, Keys(SITE).tm("agent", "status"))
+    try:
+        page.get_by_role("combobox", name="Policy").click()
+        page.get_by_role("option", name="rl", exact=True).click()
+        page.get_by_role("button", name="Start").click()
+        status.wait_for(lambda m: m.phase == "TRACK" and m.policy == "rl" and m.session_id.startswith("viewer-"), 60,
+                        "a viewer session tracking with rl")
+    finally:
+        status.close()
+    page.get_by_text("SNR over the X-Y offsets from the target").first.wait_for(timeout=10_000)
+    wait_until(lambda: _coloured(_image(page, _largest_image(page))) > 5_000, 30, "the SNR map image's colours")
+    # A job on the worker: its learning curve on the page, and its model in the dropdown.
+    wait_until(lambda: [w.worker for w in training.workers(bus, 0.5)] == ["page-worker"], 60, "the worker")
+    job_id, _ = training.submit(bus, TrainJob(policy="rl", timesteps=4096, eval_every=2048, name="page-rl"))
+    end = training.follow_job(bus, job_id, timeout_s=180)
+    assert end["state"] == "done", end
+    page.get_by_text(f"job {job_id}", exact=False).first.wait_for(timeout=20_000)
+    curve = page.locator(".uplot", has=page.locator(".u-title", has_text="learning curve: held-out MAE (deg)"))
+    wait_until(lambda: _coloured(_image(page, curve.locator("canvas").first)) > 50, 20, "the learning curve drawn")
+    page.get_by_text("training steps").first.wait_for(timeout=5_000)  # its x axis, labelled
+    page.get_by_role("combobox", name="Model").click()
+    page.get_by_role("option", name="page-rl").click()
+    page.get_by_role("button", name="Use model").click()
+    wait_until(lambda: notice(page).startswith("OK use model"), 60, "the use-model notice")
+    assert bus.request(Keys(SITE).state("agent")).state["model"] == "registry:page-rl"
+    bus.close()

@@ -95,6 +95,9 @@ class Controller:
     def stow(self) -> None:
         self.worker.submit(lambda: self._report("stow", self.do_stow))
 
+    def use_model(self, name: str) -> None:
+        self.worker.submit(lambda: self._report("use model", lambda: self.do_use_model(name)))
+
     def _report(self, what: str, fn: Callable[[], str]) -> None:
         try:
             text = fn()
@@ -155,6 +158,11 @@ class Controller:
         ended = self._end_session("stow from the viewer")
         reply = self._request("mount", "stow", Command(commander=self.bus.src, reason="stow from the viewer"))
         return f"mount stowing (command {reply.cmd_id}; {ended})"
+
+    def do_use_model(self, name: str) -> str:
+        from services.training import use_model
+
+        return f"{use_model(self.bus, name)} (registry model {name})"
 
     def close(self) -> None:
         self.worker.close()

@@ -13,7 +13,7 @@ import numpy as np
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime
 from shared.config import to_dict
-from shared.messages import AgentStatus, Position, PositionQuery, ServiceState
+from shared.messages import AgentStatus, Position, PositionQuery, ServiceState, TrainingProgress
 from shared.scenario import load_scenario
 from shared.schema import SchemaError
 from viewer_svc.control import Controller, initial_target, load_targets
@@ -21,11 +21,13 @@ from viewer_svc.geometry import ColourScale
 from viewer_svc.model import ViewerModel
 from viewer_svc.panel import Panel
 from viewer_svc.scene import Scene
+from viewer_svc.training import TrainingView
 
 log = logging.getLogger(__name__)
 TRACK_HORIZON_S = 3600.0  # the predicted track: the ephemeris for the next hour
 TRACK_POINTS = 61
 TRACK_RETRY_S = 10.0  # after the ephemeris failed to answer, wait this long (wall time) before asking again
+TRAINING_POLL_S = 2.0  # how often the page asks the board, the workers and the registry
 
 
 class ViewerService:
@@ -45,10 +47,13 @@ class ViewerService:
         self.server.scene.configure_environment_map(hdri="warehouse" if environment_map else None)
         self.colours = ColourScale()
         beamwidth = self.base.config.sim.beamwidth_deg
-        self.scene = Scene(self.server, beamwidth, self.colours, board_half_deg=max(3.0, 1.5 * beamwidth))
+        board_half = max(3.0, 1.5 * beamwidth)
+        self.scene = Scene(self.server, beamwidth, self.colours, board_half_deg=board_half)
         self.controller = Controller(rt.bus, self.base, self._notify, extra_targets=extra)
+        self.training = TrainingView()
         self.panel = Panel(self.server, self.controller, initial_target(self.base), self.colours,
-                           self.base.config.site.utc_offset_hours)
+                           self.base.config.site.utc_offset_hours, training=self.training, beamwidth_deg=beamwidth,
+                           map_half_deg=board_half)
         self.eph_worker = Worker("viewer-ephemeris")
         self._track_pending = threading.Event()
         self._track_failed_at = -float("inf")
@@ -59,9 +64,13 @@ class ViewerService:
         bus.subscribe(k.tm("agent", "status"), self._on_status, rt.worker)
         bus.watch_liveliness(k.alive_all(), lambda parts, alive: self.model.on_alive(parts.service, parts.name, alive),
                              rt.worker)
+        bus.subscribe(k.tm("trainer", "progress"), lambda key, env, m: self.training.on_progress(m), rt.worker)
+        self._training_thread = threading.Thread(target=self._training_loop, name="viewer-training-poll",
+                                                 daemon=True)
         self._prime()
         self._thread = threading.Thread(target=self._render_loop, name="viewer-render", daemon=True)
         self._thread.start()
+        self._training_thread.start()
         log.info("viewer on %s (%.3g Hz)", self.url, rate_hz)
 
     @property
@@ -115,6 +124,21 @@ class ViewerService:
         finally:
             self._track_pending.clear()
 
+    def _training_loop(self) -> None:
+        """The workers, the jobs and the models, every TRAINING_POLL_S (each ask bounded by its timeout)."""
+        from services import training
+        from services.control import ClientError
+
+        while not self._stop.wait(TRAINING_POLL_S):
+            try:
+                workers = training.workers(self.rt.bus, wait_s=1.0)
+                jobs = training.jobs(self.rt.bus)
+                models = training.models(self.rt.bus)
+            except (ClientError, BusError, SchemaError) as exc:  # no trainer on this site: nothing to show
+                log.debug("no training listing: %s", exc)
+                continue
+            self.training.on_listing(workers, jobs, models)
+
     # --- output ------------------------------------------------------------------------------
     def _render_loop(self) -> None:
         while not self._stop.wait(self.period):
@@ -136,6 +160,7 @@ class ViewerService:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(2.0)
+        self._training_thread.join(2.0)
         self.controller.close()
         self.eph_worker.close()
         self.server.stop()
