@@ -13,14 +13,18 @@
 #   BEAMLOCK_LOG          log level of the services                 (default INFO)
 #   BEAMLOCK_VIEWER_PORT  port of the viewer's page, published too   (default 8080)
 #   BEAMLOCK_VIEWER_HOST  address the page binds in its container    (default 0.0.0.0)
+#   BEAMLOCK_STUDY_PORT   port of the study server, published too   (default 13000)
+#   BEAMLOCK_STUDY_HOST, BEAMLOCK_STUDY_DB  the address it binds, its sqlite file (0.0.0.0, /app/runs/tune/studies.db)
+#   BEAMLOCK_WORKER_DEVICE  cpu or cuda, for the trainer profile's worker   (default cpu)
 #   BEAMLOCK_USER, BEAMLOCK_PASSWORD_FILE, BEAMLOCK_TLS_ROOT_CA, BEAMLOCK_TLS_CERT, BEAMLOCK_TLS_KEY
 #                         the services' login and TLS files, for a secured router (below)
 #
 # Profiles are the host roles of DESIGN.md section 7; every service is also
 # in `all`:
 #
-#   control   router, agent, ephemeris, trainer, viewer   (the router lives with the control role;
-#             the trainer is the model registry and the training workers' job board)
+#   control   router, agent, ephemeris, trainer, study, viewer   (the router lives with the control
+#             role; the trainer is the model registry and the training workers' job board, the study
+#             the Optuna study server they tune through, on port 13000)
 #   dish      mount                        (next to the mount's hardware)
 #   receiver  sdr                          (next to the SDR)
 #   sim       sim                          (the simulated hardware and sky, instead of dish hardware)
@@ -207,6 +211,22 @@ services:
     healthcheck:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
+
+  study:
+    # The Optuna study server (gRPC storage proxy) that `beamlock tune --remote --storage
+    # grpc://<control-host>:13000` runs its study through; its studies stay in the `runs` volume.
+    <<: *beamlock
+    profiles: [control, all]
+    command: ["python", "-m", "trainer_svc.study", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}",
+              "--host", "${BEAMLOCK_STUDY_HOST:-0.0.0.0}", "--port", "${BEAMLOCK_STUDY_PORT:-13000}",
+              "--db", "${BEAMLOCK_STUDY_DB:-/app/runs/tune/studies.db}"]
+    ports:
+      - "${BEAMLOCK_STUDY_PORT:-13000}:${BEAMLOCK_STUDY_PORT:-13000}/tcp"
+    healthcheck:
+      <<: *healthcheck_timing
+      test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "study"]
+    volumes:
+      - runs:/app/runs
 
   worker:
     # A training worker (one per training box; CPU unless BEAMLOCK_WORKER_DEVICE=cuda, above).

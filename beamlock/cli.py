@@ -349,6 +349,14 @@ def _peak_snr_db(text: str) -> float:
 def cmd_bench(args) -> int:
     from beamlock import bench
 
+    if args.farm:
+        from beamlock import farm_bench
+
+        result = farm_bench.run(jobs=args.farm_jobs, progress=lambda line: print(line, file=sys.stderr))
+        print(farm_bench.format_result(result))
+        if args.json:
+            bench.write_json({"farm": result}, args.json)
+        return 0
     if args.perf:
         from beamlock.perf import all_env_throughput
 
@@ -519,6 +527,10 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--perf", action="store_true",
                     help="the speed figures instead: decision latency, env steps/s, mount round trip, stack wall time")
     bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    bn.add_argument("--farm", action="store_true",
+                    help="the training farm's figures: jobs per minute, job end to a usable model, the time to notice "
+                         "a lost worker (starts its own router, trainer and two workers)")
+    bn.add_argument("--farm-jobs", type=int, default=8, help="with --farm: the jobs timed for jobs per minute")
     bn.set_defaults(fn=cmd_bench)
 
     pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")

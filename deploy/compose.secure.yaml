@@ -17,7 +17,7 @@
 #   BEAMLOCK_CERTS          directory of ca.pem, router.pem, router-key.pem (router) and, for
 #                           mutual TLS, client.pem, client-key.pem (services)     ./deploy/certs
 #   BEAMLOCK_SERVICES_USER / BEAMLOCK_SERVICES_PASSWORD_FILE
-#                           the login of sim, mount, sdr, ephemeris, trainer, worker
+#                           the login of sim, mount, sdr, ephemeris, trainer, worker, study
 #                           services / ./deploy/secrets/services.password.example
 #   BEAMLOCK_AGENT_USER / BEAMLOCK_AGENT_PASSWORD_FILE
 #                           the agent's     agent / ./deploy/secrets/agent.password.example
@@ -67,6 +67,8 @@ services:
   trainer: *services_login
 
   worker: *services_login
+
+  study: *services_login
 
   agent:
     environment:

@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass
 
 ROOT = "beamlock"
-SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "worker", "viewer", "cli")
+SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "worker", "study", "viewer", "cli")
 KINDS = ("cmd", "query", "tm", "state", "hw", "at")
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")

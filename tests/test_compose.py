@@ -18,6 +18,7 @@ import subprocess
 import sys
 import time
 import tomllib
+from pathlib import Path
 
 import pytest
 import yaml
@@ -32,7 +33,7 @@ ROUTER_CONF = ROOT / "deploy" / "router.json5"
 ZENOH_VERSION = "1.10.2"
 # DESIGN.md section 7: the host roles and what runs on each.
 ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control",
-         "trainer": "control", "worker": "trainer", "viewer": "control"}
+         "trainer": "control", "study": "control", "worker": "trainer", "viewer": "control"}
 SERVICES = tuple(ROLES)
 
 HEALTH_TIMEOUT_S = 30.0
@@ -145,10 +146,15 @@ def test_service_definition(compose, service):
     assert svc.get("restart") == "unless-stopped"
     deps = svc.get("depends_on")
     assert deps and "router" in deps, deps
-    module = "trainer_svc.worker" if service == "worker" else f"{service}_svc"
+    module = {"worker": "trainer_svc.worker", "study": "trainer_svc.study"}.get(service, f"{service}_svc")
     assert svc["command"][:7] == ["python", "-m", module, "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}",
                                   "--site", "${BEAMLOCK_SITE:-kmitl}"]
-    if service == "worker":  # CPU unless the host says cuda; its runs in a volume
+    if service == "study":  # every address of its container, on the port compose publishes; its db in a volume
+        assert svc["command"][7:] == ["--host", "${BEAMLOCK_STUDY_HOST:-0.0.0.0}", "--port", "${BEAMLOCK_STUDY_PORT:-13000}",
+                                      "--db", "${BEAMLOCK_STUDY_DB:-/app/runs/tune/studies.db}"]
+        assert svc["ports"] == ["${BEAMLOCK_STUDY_PORT:-13000}:${BEAMLOCK_STUDY_PORT:-13000}/tcp"]
+        assert svc["volumes"] == ["runs:/app/runs"]
+    elif service == "worker":  # CPU unless the host says cuda; its runs in a volume
         assert svc["command"][7:] == ["--device", "${BEAMLOCK_WORKER_DEVICE:-cpu}", "--runs", "/app/runs"]
         assert svc["volumes"] == ["runs:/app/runs"]
     elif service == "viewer":  # its page binds every address of its container, on the port compose publishes
@@ -177,7 +183,7 @@ def test_profiles_follow_the_host_roles(compose):
     assert enabled("trainer") == {"worker"}
     assert enabled("dish") == {"mount"}
     assert enabled("receiver") == {"sdr"}
-    assert enabled("control") == {"router", "agent", "ephemeris", "trainer", "viewer"}
+    assert enabled("control") == {"router", "agent", "ephemeris", "trainer", "study", "viewer"}
     assert enabled("router") == {"router"}
     # Where the router is not enabled (a dish or receiver host) the dependency must not be required.
     for service in SERVICES:
@@ -230,12 +236,15 @@ def _container_env(compose, service: str, endpoint: str) -> dict[str, str]:
     return {k: str(v) for k, v in interpolate(compose["services"][service].get("environment", {}), env).items()}
 
 
-def _argv(compose, service: str, what: str, endpoint: str) -> list[str]:
+def _argv(compose, service: str, what: str, endpoint: str, tmp_path=None) -> list[str]:
     """The service's command or health check, interpolated, with this Python for `python`."""
     raw = compose["services"][service]["command"] if what == "command" else compose["services"][service]["healthcheck"]["test"][1:]
-    # Here the viewer's page binds loopback on a free port instead of every address on 8080.
+    # Here the viewer's page and the study server bind loopback on free ports instead of every address
+    # on 8080 and 13000, and the study keeps its studies under tmp_path, not in /app.
     argv = interpolate(raw, {"BEAMLOCK_ROUTER": endpoint, "BEAMLOCK_SITE": SITE, "BEAMLOCK_VIEWER_HOST": "127.0.0.1",
-                             "BEAMLOCK_VIEWER_PORT": str(free_port())})
+                             "BEAMLOCK_VIEWER_PORT": str(free_port()), "BEAMLOCK_STUDY_HOST": "127.0.0.1",
+                             "BEAMLOCK_STUDY_PORT": str(free_port()),
+                             "BEAMLOCK_STUDY_DB": str((tmp_path or Path("/nonexistent")) / "studies.db")})
     assert argv[0] == "python", argv
     return [sys.executable, *argv[1:]]
 
@@ -247,12 +256,12 @@ def _health(argv: list[str], env: dict[str, str]) -> subprocess.CompletedProcess
 
 @pytest.mark.e2e
 @pytest.mark.parametrize("service", SERVICES)
-def test_service_starts_connects_and_is_healthy(compose, bench, monkeypatch, service):
+def test_service_starts_connects_and_is_healthy(compose, bench, monkeypatch, service, tmp_path):
     endpoint = bench.router()
     env = _container_env(compose, service, endpoint)
     for k, v in env.items():
         monkeypatch.setenv(k, v)  # the container's environment, inherited by the process spawned below
-    proc = bench.spawn(service, _argv(compose, service, "command", endpoint))
+    proc = bench.spawn(service, _argv(compose, service, "command", endpoint, tmp_path))
     bench.wait_alive(service, proc=proc)
 
     health = _argv(compose, service, "healthcheck", endpoint)

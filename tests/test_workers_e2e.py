@@ -140,7 +140,7 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
     wait_until(lost_event, 30, "the job reported lost")
     lost = lost_event()
     noticed = lost["t"] - killed
-    assert 0 <= noticed < 30 and f"worker {victim} lost" in lost["reason"], lost
+    assert 0 <= noticed < 30 and f"attempt 1 failed: worker {victim} lost" in lost["reason"], lost
     end = training.follow_job(bus, job_id, timeout_s=300)
     assert end["state"] == "done", end
     assert end["worker"] != victim and end["attempt"] == 2

@@ -90,7 +90,7 @@ class JobBoard:
                     self._end(job, "failed", f"worker {name} lost, attempt {job.attempt} of {MAX_ATTEMPTS}: given up")
                 else:
                     job.state, job.reason = "lost", (
-                        f"worker {name} lost at {job.timesteps} steps; resumes from "
+                        f"attempt {job.attempt} failed: worker {name} lost at {job.timesteps} steps; resumes from "
                         f"{job.checkpoint_timesteps if job.checkpoint else 0} when a worker is free")
                     job.events.append({"t": now, "event": "lost", "reason": job.reason})
                 lost.append(job)

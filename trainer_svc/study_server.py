@@ -10,7 +10,8 @@ retried by Optuna's RetryFailedTrialCallback: a copy with the same parameters wa
 and the next free worker runs it, so a lost worker costs the study no budget silently.
 
 `beamlock tune --remote` runs one in its own process for the study it drives;
-`python -m trainer_svc.study_server` runs one as a service of its own (compose's `study`).
+`python -m trainer_svc.study` runs one as a service of its own (compose's `study`), which
+`beamlock tune --remote --storage grpc://HOST:PORT` then uses.
 """
 
 from __future__ import annotations
@@ -97,8 +98,28 @@ class StudyServer:
             self.failed += failed
         return failed
 
+    def state(self) -> dict:
+        import optuna
+
+        studies = {}
+        for frozen in self.storage.get_all_studies():
+            study_id = self.storage.get_study_id_from_name(frozen.study_name)
+            trials = self.storage.get_all_trials(study_id, deepcopy=False)
+            counts: dict[str, int] = {}
+            for t in trials:
+                counts[t.state.name] = counts.get(t.state.name, 0) + 1
+            studies[frozen.study_name] = counts
+        return {"url": self.url, "optuna": optuna.__version__, "studies": studies, "stale_failed": list(self.failed),
+                "workers_alive": sorted(self.live)}
+
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5)
         self.server.stop(grace=1)
         self._watcher.close()
+
+
+def build(rt, config) -> StudyServer:
+    """The study server as a service (python -m trainer_svc.study)."""
+    a = rt.args
+    return StudyServer(a.db, rt.bus, host=a.host, port=a.port, advertise=a.advertise or None)
