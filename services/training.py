@@ -28,45 +28,36 @@ def workers(bus: Bus, wait_s: float = 2.0) -> list[WorkerState]:
     return sorted(found, key=lambda w: w.worker)
 
 
-def jobs(bus: Bus) -> list[dict]:
+def _ask(bus: Bus, key: str, msg, answer: type, who: str, timeout: float = ASK_TIMEOUT_S, refused: str = ""):
+    """The typed answer (or an accepted reply, for answer=Reply) to one request; ClientError naming
+    `who` for no answer, or a refusal with its reason."""
     try:
-        r = bus.request(bus.keys.query("trainer", "jobs"), timeout=ASK_TIMEOUT_S)
+        r = bus.request(key, msg, timeout=timeout)
     except BusError as exc:
-        raise ClientError(f"the trainer's job board: {exc}") from None
-    if not isinstance(r, JobList):
-        raise ClientError(f"the trainer's job board: {getattr(r, 'reason', r)}")
-    return r.jobs
+        raise ClientError(f"{who}: {exc}") from None
+    if not isinstance(r, answer) or (answer is Reply and not r.accepted):
+        raise ClientError(f"{refused or who + ':'} {getattr(r, 'reason', r)}".strip())
+    return r
+
+
+def jobs(bus: Bus) -> list[dict]:
+    return _ask(bus, bus.keys.query("trainer", "jobs"), None, JobList, "the trainer's job board").jobs
 
 
 def models(bus: Bus) -> list[dict]:
-    try:
-        r = bus.request(bus.keys.query("trainer", "models"), timeout=ASK_TIMEOUT_S)
-    except BusError as exc:
-        raise ClientError(f"the model registry: {exc}") from None
-    if not isinstance(r, ModelList):
-        raise ClientError(f"the model registry: {getattr(r, 'reason', r)}")
-    return r.models
+    return _ask(bus, bus.keys.query("trainer", "models"), None, ModelList, "the model registry").models
 
 
 def submit(bus: Bus, job: TrainJob) -> tuple[str, str]:
     """(job id, worker), or ClientError with the board's reason (no worker free, ...)."""
-    try:
-        r = bus.request(bus.keys.cmd("trainer", "submit"), job, timeout=SUBMIT_TIMEOUT_S)
-    except BusError as exc:
-        raise ClientError(f"the trainer's job board: {exc}") from None
-    if not (isinstance(r, Reply) and r.accepted):
-        raise ClientError(f"job refused: {getattr(r, 'reason', r)}")
+    r = _ask(bus, bus.keys.cmd("trainer", "submit"), job, Reply, "the trainer's job board", SUBMIT_TIMEOUT_S,
+             "job refused:")
     return r.data["job_id"], r.data["worker"]
 
 
 def cancel(bus: Bus, job_id: str) -> str:
-    try:
-        r = bus.request(bus.keys.cmd("trainer", "cancel"), JobRef(job_id=job_id), timeout=SUBMIT_TIMEOUT_S)
-    except BusError as exc:
-        raise ClientError(f"the trainer's job board: {exc}") from None
-    if not (isinstance(r, Reply) and r.accepted):
-        raise ClientError(f"not cancelled: {getattr(r, 'reason', r)}")
-    return r.reason
+    return _ask(bus, bus.keys.cmd("trainer", "cancel"), JobRef(job_id=job_id), Reply, "the trainer's job board",
+                SUBMIT_TIMEOUT_S, "not cancelled:").reason
 
 
 def job(bus: Bus, job_id: str) -> dict:
@@ -113,10 +104,5 @@ def follow_job(bus: Bus, job_id: str, on_change: Callable[[dict], None] | None =
 def use_model(bus: Bus, name: str) -> str:
     """Put registry model NAME on the running session, between steps; the agent checks it against
     the policy it replaces and refuses a mismatch, saying why (ClientError)."""
-    try:
-        r = bus.request(bus.keys.cmd("agent", "model"), AgentModel(model=f"registry:{name}"), timeout=MODEL_TIMEOUT_S)
-    except BusError as exc:
-        raise ClientError(f"agent: {exc}") from None
-    if not (isinstance(r, Reply) and r.accepted):
-        raise ClientError(f"model not used: {getattr(r, 'reason', r)}")
-    return r.reason
+    return _ask(bus, bus.keys.cmd("agent", "model"), AgentModel(model=f"registry:{name}"), Reply, "agent",
+                MODEL_TIMEOUT_S, "model not used:").reason

@@ -318,28 +318,35 @@ REQUESTS = ("mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/hom
             "sdr/cmd/dwell", "sdr/cmd/reset", "agent/cmd/start", "agent/cmd/stop", "agent/cmd/model",
             "sim/cmd/load", "sim/query/truth", "ephemeris/query/position", "trainer/query/models",
             "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
+            "trainer/cmd/submit", "trainer/cmd/cancel", "trainer/query/jobs", "trainer/cmd/checkpoint",
+            "trainer/cmd/job_end", "worker/at/w1/run", "worker/at/w1/cancel",
             "mount/state", "sdr/state", "ephemeris/state", "sim/state", "trainer/state", "viewer/state",
-            "agent/state")
+            "worker/state", "study/state", "worker/at/w1/state", "agent/state")
 STATES = tuple(k for k in REQUESTS if k.endswith("/state"))
 SERVICES_SERVE = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
                   "sdr/cmd/dwell", "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
                   "trainer/query/models", "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop",
-                  "sim/hw/mount/read", "sim/hw/sdr/iq", *(s for s in STATES if s != "agent/state")}
+                  "sim/hw/mount/read", "sim/hw/sdr/iq", *(s for s in STATES if s != "agent/state"),
+                  # the trainer's job board, and a worker's own requests
+                  "trainer/cmd/submit", "trainer/cmd/cancel", "trainer/query/jobs", "trainer/cmd/checkpoint",
+                  "trainer/cmd/job_end", "worker/at/w1/run", "worker/at/w1/cancel"}
 AGENT_ASKS = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/heartbeat", "sdr/cmd/dwell",
               "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
-              "trainer/query/models", "trainer/query/model", *STATES}
-TOKEN_SERVICES = ("mount", "sdr", "ephemeris", "sim", "trainer", "viewer", "agent", "cli")
+              "trainer/query/models", "trainer/query/model", "trainer/query/jobs", *STATES}
+TOKEN_SERVICES = ("mount", "sdr", "ephemeris", "sim", "trainer", "worker", "study", "viewer", "agent", "cli")
 
 EXPECTED = {
     "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"},
-                "services": {"mount/tm/state", "sdr/tm/snr"}, "observer": set()},
+                "services": {"mount/tm/state", "sdr/tm/snr", "trainer/tm/progress"}, "observer": set()},
     "ask": {"operator": set(REQUESTS) | {"*/state"}, "agent": AGENT_ASKS | {"*/state"},
             "services": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
-                         "ephemeris/query/position", *STATES, "*/state"},
+                         "ephemeris/query/position", *STATES, "*/state",
+                         # the board to its workers, a worker's reports to the board: not submit or cancel
+                         "worker/at/w1/run", "worker/at/w1/cancel", "trainer/cmd/checkpoint", "trainer/cmd/job_end"},
             "observer": {*STATES, "*/state"}},
     "serve": {"agent": {"agent/cmd/start", "agent/cmd/stop", "agent/cmd/model", "agent/state"},
               "services": SERVICES_SERVE, "observer": set()},
-    "token": {"agent": {"agent"}, "services": {"mount", "sdr", "ephemeris", "sim", "trainer", "viewer"},
+    "token": {"agent": {"agent"}, "services": {"mount", "sdr", "ephemeris", "sim", "trainer", "worker", "study", "viewer"},
               "observer": set()},
 }
 
@@ -445,7 +452,7 @@ def test_every_role_message_by_message(module_bench, sec):
     # `beamlock status`'s wildcard get reaches each service that serves its state (the rule that lets the
     # query out to them includes beamlock/*/*/state), and the agent's state only from the agent.
     assert result["serve_all_states"] == {"agent": {"agent/state"}, "observer": set(),
-                                          "services": {s for s in STATES if s != "agent/state"}}
+                                          "services": {s for s in STATES if s != "agent/state" and "/at/" not in s}}
     assert result["watch"] == set(ROLES)
 
     # Subscriptions, one per session: exact keys and beamlock/<site>/*/tm/* for everyone; beamlock/<site>/**
