@@ -168,3 +168,13 @@ def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
     assert end["state"] == "cancelled" and "cancelled at" in end["reason"]
     assert "rl-" + job_id not in {m["name"] for m in training.models(bus)}
     forged_worker.close()
+
+
+def test_a_worker_shutting_down_leaves_its_job_to_be_resumed_not_cancelled(board):
+    memory, bus, _ = board
+    job_id, worker = training.submit(bus, job(timesteps=8 * 8192, eval_every=8192))
+    wait_until(lambda: training.job(bus, job_id)["checkpoint_timesteps"] > 0, 120, "a first checkpoint")
+    memory.stop(worker)  # SIGTERM's path: the core closes, then its token goes
+    end = training.follow_job(bus, job_id, timeout_s=180)
+    assert end["state"] == "done" and end["attempt"] == 2 and end["worker"] != worker, end
+    assert [e["event"] for e in end["events"]] == ["started", "lost", "resumed", "done"]

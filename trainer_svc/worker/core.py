@@ -54,6 +54,7 @@ class WorkerService:
         self._lock = threading.Lock()
         self.job: RunningJob | None = None
         self.done_jobs = 0
+        self._closing = False
         keys, w = rt.keys, rt.worker
         rt.bus.serve(keys.at("worker", self.name, "run"), self.on_run, w)
         rt.bus.serve(keys.at("worker", self.name, "cancel"), self.on_cancel, w)
@@ -183,6 +184,11 @@ class WorkerService:
         with self._lock:
             self.job = None
             self.done_jobs += 1
+        if self._closing and end.state == "cancelled":
+            # Stopped because this worker is shutting down, not by anyone's cancel: say nothing, and the
+            # board, seeing the worker go, resumes the job elsewhere from its last checkpoint.
+            log.info("job %s left to the board to resume (this worker is stopping)", j.job_id)
+            return
         self._report("job_end", end, tries=REPORT_TRIES)
         log.info("job %s %s", j.job_id, end.state)
 
@@ -203,9 +209,10 @@ class WorkerService:
         return self.worker_state().to_body() | {"jobs_ended": self.done_jobs, "runs": str(self.runs)}
 
     def close(self) -> None:
+        self._closing = True
         j = self.job
         if j is not None:
-            j.cancel.set()  # ends at its next step; the board hears of it as a lost worker if we go first
+            j.cancel.set()  # ends at its next step; the board sees the worker go and resumes the job
 
 
 def _checkpoint_steps(path: Path) -> int:
