@@ -211,6 +211,8 @@ services:
     healthcheck:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
+    volumes:
+      - models:/app/models        # the registry: the image's shipped models on first start, then every job's
 
   study:
     # The Optuna study server (gRPC storage proxy) that `beamlock tune --remote --storage
@@ -253,5 +255,6 @@ services:
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "viewer"]
 
 volumes:
+  models:
   runs:
   sessions:

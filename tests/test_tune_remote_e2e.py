@@ -73,3 +73,27 @@ def test_a_study_on_two_workers_survives_a_killed_worker(two_workers, tmp_path):
     assert len(complete) >= TRIALS and summary["complete"] == len(complete)
     assert summary["best_mae_deg"] == pytest.approx(min(t.value for t in complete))
     assert set(summary["jobs"].values()) == {"done"}
+
+
+def test_a_study_through_a_study_server_of_its_own(two_workers, tmp_path):
+    """compose's way: the study server as a service (python -m trainer_svc.study), named with --storage."""
+    from services.launcher import free_port
+
+    bench, bus, workers = two_workers
+    port = free_port()
+    bench.spawn("study", [sys.executable, "-m", "trainer_svc.study", "--connect", bench.endpoint, "--site", SITE,
+                          "--host", "127.0.0.1", "--port", str(port), "--db", str(tmp_path / "studies.db")])
+    bench.wait_alive("study")
+    p = subprocess.run([sys.executable, "-m", "beamlock", "tune", "--remote", "--workers", "2", "--policy", "rl",
+                        "--trials", "2", "--timesteps", "8192", "--study", "ext", "--json", "--quiet",
+                        "--storage", f"grpc://127.0.0.1:{port}", "--connect", bench.endpoint, "--site", SITE],
+                       cwd=ROOT, env=dict(os.environ, BEAMLOCK_RUNS=str(tmp_path / "runs")), capture_output=True,
+                       text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    summary = json.loads(p.stdout.strip().splitlines()[-1])
+    assert summary["complete"] >= 2 and set(summary["jobs"].values()) == {"done"}
+    # The service holds the study (the CLI started no server of its own) and saw both workers.
+    state = bus.request(KEYS.state("study")).state
+    assert state["studies"]["ext"]["COMPLETE"] == summary["complete"]
+    assert state["workers_alive"] == ["t1", "t2"] and state["url"] == f"grpc://127.0.0.1:{port}"
+    assert not (tmp_path / "runs" / "tune" / "ext.db").exists()
