@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import re
 import logging
+import shutil
 import tempfile
 import threading
 import time
@@ -28,6 +30,7 @@ from shared.scenario import from_dict
 log = logging.getLogger(__name__)
 REGISTRY_PREFIX = "registry:"
 FILE_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
+MODEL_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")  # the registry's (trainer_svc/registry.py)
 ENDED_KEPT = 16  # final statuses kept for clients that ask after the session (state's "ended")
 PREEMPT_WAIT_S = 30.0  # a stopped session ends at its next move or dwell: a step at most
 
@@ -60,16 +63,31 @@ class AgentService:
         return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: start, stop, model")
 
     def resolve_model(self, spec: str) -> str:
-        """A model path, fetching registry:NAME from the model registry (the trainer service) into a local file first."""
+        """A model path, fetching registry:NAME from the model registry (the trainer service) into the
+        agent's model cache first: `<sessions>/.models/<name>-<sha256 of its weights and card, 12 hex>/`,
+        written whole (a folder beside it, renamed into place) and reused when the same model comes
+        again, so repeated switches neither grow the disk nor write outside the agent's folder."""
         if not spec.startswith(REGISTRY_PREFIX):
             return spec
         name = spec[len(REGISTRY_PREFIX):]
+        if not MODEL_NAME.fullmatch(name):
+            raise ValueError(f"registry: {name[:70]!r} is not a model name (letters, digits, '_', '.', '-')")
         blob = self.rt.bus.request(self.rt.keys.query("trainer", "model"), ModelQuery(name=name), timeout=30.0)
         if not isinstance(blob, ModelBlob):
             raise ValueError(f"registry: {getattr(blob, 'reason', blob)}")
-        directory = Path(tempfile.mkdtemp(prefix=f"beamlock-model-{name}-"))
-        (directory / "policy.pt").write_bytes(blob.weights)
-        (directory / "card.json").write_text(json.dumps(blob.card))
+        card = json.dumps(blob.card, sort_keys=True)
+        digest = hashlib.sha256(blob.weights + card.encode()).hexdigest()[:12]
+        cache = self.sessions_dir / ".models"
+        directory = cache / f"{name}-{digest}"
+        if not (directory / "policy.pt").is_file():
+            cache.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{name}-", dir=cache))
+            (tmp / "policy.pt").write_bytes(blob.weights)
+            (tmp / "card.json").write_text(card)
+            try:
+                tmp.rename(directory)
+            except OSError:  # another fetch of the same model got there first: it is the same model
+                shutil.rmtree(tmp, ignore_errors=True)
         return str(directory)
 
     def switch_model(self, spec: str) -> Reply:

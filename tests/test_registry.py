@@ -85,3 +85,19 @@ def test_bad_models_are_refused_and_the_session_keeps_its_model(stack, tmp_path)
     bus.request(KEYS.cmd("agent", "stop"), Command(commander=bus.src))
     steps.close()
     bus.close()
+
+
+def test_registry_models_are_cached_in_the_agents_folder_once(stack, tmp_path):
+    from shared.paths import sessions_dir
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:10:00+07:00"})
+    sc = load_scenario(path)
+    s = stack.transport()
+    for _ in range(2):
+        assert run_track(s, sc, "rl", 3, show_status=False, model="registry:rl")["phase"] == "DONE"
+    cached = [p for p in (sessions_dir() / ".models").iterdir() if p.name.startswith("rl-")]
+    assert len(cached) == 1 and (cached[0] / "policy.pt").read_bytes() == (MODELS / "rl" / "policy.pt").read_bytes()
+    bus = stack.bus("cache-test")
+    with pytest.raises(Exception, match="is not a model name"):
+        start_track(bus, sc, "rl", 1, "bad-name", model="registry:../rl", preempt=True)
+    bus.close()
