@@ -188,8 +188,10 @@ class TrainerService:
                 self.rt.worker.submit(self._dispatch)
 
     def state(self) -> dict:
+        running = sum(j.state == "running" for j in self.board.jobs.values())
         return {"models": self.registry.names(), "root": str(self.registry.root),
-                "workers": sorted(self.board.workers), "jobs": {j.job_id: j.state for j in self.board.jobs.values()}}
+                "workers": sorted(self.board.workers), "jobs": {j.job_id: j.state for j in self.board.jobs.values()},
+                "state": f"{len(self.board.workers)} workers, {running} jobs running"}  # `beamlock status`'s column
 
     def close(self) -> None:
         self._closed.set()

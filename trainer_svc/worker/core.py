@@ -206,7 +206,9 @@ class WorkerService:
         return None
 
     def state(self) -> dict:
-        return self.worker_state().to_body() | {"jobs_ended": self.done_jobs, "runs": str(self.runs)}
+        w = self.worker_state()
+        return w.to_body() | {"jobs_ended": self.done_jobs, "runs": str(self.runs),
+                              "state": f"busy: job {w.job_id}" if w.busy else "idle"}  # `beamlock status`'s column
 
     def close(self) -> None:
         self._closing = True
