@@ -175,12 +175,14 @@ def test_a_model_of_another_mode_is_refused_and_the_old_one_kept(tmp_path):
     assert pol.net is net
 
 
-def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path):
+@pytest.mark.parametrize("servo_fraction", [0.0, 1.0], ids=["paper-timing", "servo-timing"])
+def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path, servo_fraction):
     """The env's dwells fed to the live policy, its network answering the env's actions: the same
-    observations bit for bit, the same plans, and the same tracker state after every step."""
+    observations bit for bit, the same plans, and the same tracker state after every step, in
+    either timing (in servo timing the scan-to-aim lead is the dish's own, as the session's is)."""
     from agent_svc.policies.base import StepInput
 
-    batch = ScheduleBatch(1, dataclasses.replace(CFG, episode_steps=200), seed=11)
+    batch = ScheduleBatch(1, dataclasses.replace(CFG, episode_steps=200, servo_fraction=servo_fraction), seed=11)
     log = recorded_dwells(batch)
     actions = np.random.default_rng(4).uniform(-1.0, 1.0, size=(120, 2))
     actions[::3, 1] = 1.0  # skipping often, so both kinds of step are replayed
@@ -192,18 +194,68 @@ def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path):
     prev_aims, kinds = [log[-1]], set()
     for a in actions:
         log.clear()
-        plan = pol.scan_plan(float(batch.t[0] + batch.lead_s / 2))
+        # The session's aim time: the scans' end plus the lead measured the step before (its aim_lead_s).
+        t_start, lead = float(batch.t[0]), float(np.ravel(batch.lead_s)[0])
+        plan = pol.scan_plan(t_start + lead / 2)
         np.testing.assert_array_equal(pol.net.seen[-1], obs)
         obs = batch.step(a[None])[0]
         n = int(batch.n_scans[0])
         kinds.add(n)
         assert (plan.n_scans, plan.radius_deg) == (n, batch.radius_deg[0])
         scans, aim_dwell = (log[:3] if n else []), log[3]
-        eph = batch.ephemeris(np.array([aim_dwell.t]))[0]
-        pol.aim(StepInput(scans, prev_aims[-1], aim_dwell.t, tuple(eph), CFG.sim.beamwidth_deg, tuple(prev_aims)))
+        t_aim = (scans[-1].t + batch.dwell_s / 2 if n else t_start) + lead
+        if servo_fraction == 0:
+            assert t_aim == pytest.approx(aim_dwell.t, abs=1e-9)  # paper timing: the lead is exact
+        eph = batch.ephemeris(np.array([t_aim]))[0]
+        pol.aim(StepInput(scans, prev_aims[-1], t_aim, tuple(eph), CFG.sim.beamwidth_deg, tuple(prev_aims)))
         aims = [aim_dwell] + (log[4:7] if n == 0 else [])
         pol.observe_aims(aims)
         prev_aims = aims
         for name in ("s", "P", "q", "skips", "peak_ln", "eph_xy", "eph_v"):
             np.testing.assert_allclose(getattr(pol.tracker, name), getattr(tr, name), rtol=1e-12, atol=1e-15)
     assert kinds == {0, 3}
+
+
+def test_servo_moves_take_what_the_sims_timing_model_gives():
+    """The env's servo move times are the simulator's (shared/servo.py TimingModel), deadband aside."""
+    from shared.config import MountConfig, SimConfig
+    from shared.servo import AxisRates, TimingModel
+
+    b = ScheduleBatch(64, dataclasses.replace(CFG, servo_fraction=1.0), seed=2)
+    b.reset()
+    rng = np.random.default_rng(9)
+    b.at = rng.uniform(-30, 30, size=(64, 2))
+    target = b.at + rng.uniform(-2, 2, size=(64, 2)) * rng.choice([1e-5, 1.0], size=(64, 1))
+    sim = dataclasses.replace(CFG.sim, timing="servo", settle_s=0.7)
+    b.cfg = dataclasses.replace(b.cfg, sim=sim)
+    timing = TimingModel(sim)
+    rates = AxisRates(*MountConfig().axis_rates).limit(timing.servo_rates)
+    got = b.move_s_to(target)
+    for i in range(64):
+        within = np.all(np.abs(target[i] - b.at[i]) < MountConfig().deadband_deg)  # the mount does not drive
+        want = 0.0 if within else timing.move_duration(b.at[i], target[i], rates)
+        assert got[i] == pytest.approx(want, rel=1e-12, abs=1e-12)
+    assert (got == 0).any() and (got > 1).any()
+    b.servo[:] = False  # paper timing: its share of the moving period, whatever the move
+    assert np.all(b.move_s_to(target) == b.move_s)
+
+
+def test_servo_timing_steps_follow_the_scans_and_still_track():
+    cfg = dataclasses.replace(CFG, episode_steps=100, peak_snr_db_range=None, servo_fraction=0.5)
+    b = ScheduleBatch(32, cfg, seed=5)
+    b.reset()
+    durations, errors = [], []
+    for _ in range(cfg.episode_steps):
+        t0 = b.t.copy()
+        errors.append(b.step(np.zeros((32, 2)))[2])
+        durations.append(b.t - t0)
+    d, e = np.array(durations)[20:], np.array(errors)[20:]
+    paper_step = 4 * (b.move_s + b.dwell_s)
+    assert np.allclose(d[:, ~b.servo], paper_step)
+    servo = d[:, b.servo]
+    assert servo.std() > 0.5 and servo.mean() > paper_step  # at 0.1 deg/s a scan's moves take longer
+    with_eph = np.isin(b.kind, (0, 3))
+    assert e[:, with_eph & b.servo].mean() < 0.03 and e[:, with_eph & ~b.servo].mean() < 0.02
+    bad = dataclasses.replace(CFG, servo_fraction=1.5)
+    with pytest.raises(ValueError, match="servo_fraction must be in"):
+        ScheduleBatch(2, bad)

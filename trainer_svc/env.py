@@ -91,6 +91,11 @@ class EnvConfig:
     eph_drift_deg_s: float = 2e-5
     radius_scale_max: float = 2.0
     skip_scale_max: float = 10.0
+    # `scheduled`: the fraction of episodes in `servo` timing (shared/servo.py), the rest in the paper's.
+    # Under servo timing a move takes the slower axis' slew at the sim's servo rates (sim.servo's
+    # preset) plus sim.settle_s, and none within the mount's default deadband; under the paper's, its
+    # share of the moving period.  A dish keeps its timing for the episode.
+    servo_fraction: float = 0.0
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)

@@ -6,7 +6,10 @@ scans the plan's points (three, or none), the tracker aims (its fit folded into 
 ephemeris folded in), the dish goes there within the largest step and dwells, then spends the
 dwells it did not scan on the estimate, re-aimed for each; the tracker watches their level.  Paper
 timing: every move takes moving_period_s / moves_per_step and every dwell dwell_s, so a step is
-four moves and four dwells whatever the allocation.
+four moves and four dwells whatever the allocation.  Servo timing (a `servo_fraction` of the
+episodes): a move takes what the axes need (shared/servo.py's TimingModel: the slower axis' slew
+at the sim's servo rates, plus settling; nothing within the mount's deadband), so a step's length
+follows its scan radius and the target's motion, and the scan-to-aim lead is each dish's own.
 
 The reward is the signal the step's four dwells collect, 100 x their mean true beam gain, less
 error_penalty x the mean true error of its dwells on the estimate (deg), as in TrackBatch's
@@ -29,6 +32,7 @@ from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.policies.conscan_batch import ConscanBatch
 from agent_svc.policies.schedule import conscan_settings
 from shared import beam, coords
+from shared.config import MountConfig
 from shared.observation import scan_offsets_uv
 from trainer_svc.env import EnvConfig, TrackBatch, reward_of
 
@@ -45,7 +49,13 @@ class ScheduleBatch(TrackBatch):
         for name in ("eph_offset_deg", "eph_drift_deg_s"):
             if not np.isfinite(getattr(cfg, name)) or getattr(cfg, name) < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(cfg, name)!r}")
+        if not 0.0 <= cfg.servo_fraction <= 1.0:
+            raise ValueError(f"servo_fraction must be in [0, 1], got {cfg.servo_fraction!r}")
         self._init_world(n, cfg, seed)
+        self.servo = np.zeros(n, dtype=bool)                 # this episode in servo timing
+        self.rates = np.array(cfg.sim.servo_rates, dtype=float)  # deg/s per axis (MountConfig's are the same)
+        self.deadband = MountConfig().deadband_deg
+        self.at = np.zeros((n, 2))                           # where each dish was last commanded
         self.codec = cfg.codec()
         self.tracker = ConscanBatch(n, **conscan_settings(dataclasses.asdict(cfg)))
         self.bw = cfg.sim.beamwidth_deg
@@ -78,12 +88,22 @@ class ScheduleBatch(TrackBatch):
         return out
 
     # --- dwells ------------------------------------------------------------------------------
+    def move_s_to(self, target: np.ndarray) -> np.ndarray:
+        """Each dish's move time (n,) from where it was commanded to target (n, 2): its timing's."""
+        d = np.abs(target - self.at)
+        need = np.max(d / self.rates, axis=1)
+        servo = np.where(np.all(d < self.deadband, axis=1), 0.0,
+                         need + np.where(need > 0, self.cfg.sim.settle_s, 0.0))
+        return np.where(self.servo, servo, self.move_s)
+
     def _dwell_where(self, xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Move to xy (n, 2) and dwell, where mask (n,); elsewhere the clock stands.  Returns the
         encoder X/Y, measured SNR, true error and mid-time (n,) of the dwells made."""
-        self.t = self.t + np.where(mask, self.move_s + self.dwell_s / 2, 0.0)
+        target = self._clamp(xy)
+        self.t = self.t + np.where(mask, self.move_s_to(target) + self.dwell_s / 2, 0.0)
+        self.at = np.where(mask[:, None], target, self.at)
         t_mid = self.t.copy()
-        enc, snr, err = self._dwell(self._clamp(xy), t_mid)
+        enc, snr, err = self._dwell(target, t_mid)
         self.t = self.t + np.where(mask, self.dwell_s / 2, 0.0)
         return enc, snr, err, t_mid
 
@@ -114,6 +134,9 @@ class ScheduleBatch(TrackBatch):
         near = self.start_truth + rng.uniform(-c.start_offset_deg, c.start_offset_deg, size=(n, 2))
         start = self._clamp(np.where(self.has_eph[:, None], eph0, near))
         velocity = np.where(self.has_eph[:, None], (ahead - eph0) / RATE_BASELINE_S, 0.0)
+        self.servo = rng.random(n) < c.servo_fraction if c.servo_fraction > 0 else np.zeros(n, dtype=bool)
+        self.at = start.copy()
+        self.lead_s = self.move_s + self.dwell_s / 2
         self.tracker.reset(start, self.t, velocity)
         # The first dwell, at the start: the first step's previous aim.
         self.t = self.t + self.dwell_s / 2
@@ -150,7 +173,11 @@ class ScheduleBatch(TrackBatch):
         everyone = np.ones(n, dtype=bool)
         enc0, snr0, err0, t0 = self._dwell_where(aim, everyone)
         gains[:, 0] = beam.gain(err0, self.bw)
-        self.lead_s = float(np.median(t0 - t_scan_end))  # paper timing: the same for every dish
+        # The session's aim_lead_s, measured each step: the same for every dish in paper timing (kept
+        # a scalar there, as before), each dish's own in servo timing.
+        lead = t0 - t_scan_end
+        paper = float(np.median(lead[~self.servo])) if not self.servo.all() else 0.0
+        self.lead_s = np.where(self.servo, lead, paper) if self.servo.any() else paper
         aims_xy, aims_snr, aims_t = [enc0], [snr0], [t0]
         errors, count = err0.copy(), np.ones(n)
         on_estimate = ~scanning
