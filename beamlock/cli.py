@@ -318,6 +318,7 @@ def cmd_train(args) -> int:
     try:
         card = train(policy=args.policy, timesteps=args.timesteps, seed=args.seed, device=args.device,
                      eval_every=args.eval_every, out=args.out, progress=not args.quiet,
+                     overrides={"env": dict(args.env)} if args.env else None,
                      on_eval=lambda steps, result: pub(f"train-{args.policy}-s{args.seed}", steps, args.timesteps,
                                                        result))
         pub(f"train-{args.policy}-s{args.seed}", args.timesteps, args.timesteps, card["eval"], done=True)
@@ -327,6 +328,19 @@ def cmd_train(args) -> int:
     print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out MAE "
           f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}")
     return 0
+
+
+def _env_setting(text: str) -> tuple[str, object]:
+    """--env KEY=VALUE: the value read as YAML (a number, a list, true/false, a word)."""
+    import yaml
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
+    try:
+        return key.strip(), yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not readable: {exc}") from None
 
 
 def _peak_snr_db(text: str) -> float:
@@ -471,6 +485,9 @@ def build_parser() -> argparse.ArgumentParser:
     tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model; runs/ is $BEAMLOCK_RUNS if set)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
+    tn.add_argument("--env", action="append", type=_env_setting, default=[], metavar="KEY=VALUE",
+                    help="an environment setting over hyperparams.yaml's (trainer_svc/env.py EnvConfig), e.g. "
+                         "servo_fraction=0.3; repeatable")
     tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
                     help="publish progress on this router; with --remote, the router of the workers "
                          f"(default {DEFAULT_ENDPOINT})")

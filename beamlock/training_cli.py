@@ -85,7 +85,8 @@ def cmd_train_remote(args) -> int:
 
     command = "beamlock " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[0].endswith("beamlock") else ""
     job = TrainJob(policy=args.policy, timesteps=args.timesteps, seed=args.seed, eval_every=args.eval_every,
-                   name=args.name or "", worker=args.worker or "", command=command[:1024]).validate()
+                   name=args.name or "", worker=args.worker or "", command=command[:1024],
+                   overrides={"env": dict(args.env)} if args.env else {}).validate()
     with _bus(args) as bus:
         job_id, worker = training.submit(bus, job)
         print(f"job {job_id}: {args.policy}, {args.timesteps} steps, on worker {worker}", flush=True)

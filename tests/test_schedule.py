@@ -259,3 +259,15 @@ def test_servo_timing_steps_follow_the_scans_and_still_track():
     bad = dataclasses.replace(CFG, servo_fraction=1.5)
     with pytest.raises(ValueError, match="servo_fraction must be in"):
         ScheduleBatch(2, bad)
+
+
+def test_train_takes_env_settings_and_refuses_unknown_ones_before_writing(tmp_path, monkeypatch):
+    from beamlock.cli import main
+
+    monkeypatch.setenv("BEAMLOCK_RUNS", str(tmp_path / "runs"))
+    assert main(["train", "--policy", "rl", "--timesteps", "64", "--env", "nope=1", "--quiet"]) == 2
+    assert not (tmp_path / "runs").exists()
+    assert main(["train", "--policy", "rl", "--timesteps", "64", "--eval-every", "1000000", "--env",
+                 "servo_fraction=0.5", "--env", "episode_steps=16", "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    card = json.loads((tmp_path / "m" / "card.json").read_text())
+    assert card["env"]["servo_fraction"] == 0.5 and card["env"]["episode_steps"] == 16

@@ -116,6 +116,12 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     network = hp.pop("network")
     normalize_reward = hp.pop("normalize_reward", False)
     env_overrides = hp.pop("env", {})
+    from trainer_svc.env import EnvConfig
+
+    known = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(env_overrides) - known)
+    if unknown:  # refused before anything is written
+        raise ValueError(f"unknown env setting(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     log_std_init = hp.pop("log_std_init", None)
     learning_rate = cosine_schedule(lr["initial"], lr["final"]) if isinstance(lr, dict) else float(lr)
     policy_kwargs = paper_policy_kwargs() if network == "paper-attention" else {"net_arch": [64, 64]}
@@ -130,7 +136,6 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     if command is None:
         argv = ["beamlock", *sys.argv[1:]] if sys.argv and sys.argv[0].endswith(("cli.py", "beamlock")) else sys.argv
         command = " ".join(shlex.quote(a) for a in argv)
-    from trainer_svc.env import EnvConfig
 
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})
     env = TrackVecEnv(n_envs, env_cfg, seed=seed)
