@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from conftest import SITE, Collector, scenario_file
+from conftest import SITE, Collector, scenario_file, wait_until
 from beamlock.client import run_track
 from services.control import start_track
 from shared.keys import Keys
@@ -93,11 +93,15 @@ def test_registry_models_are_cached_in_the_agents_folder_once(stack, tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:10:00+07:00"})
     sc = load_scenario(path)
     s = stack.transport()
+    bus = stack.bus("cache-test")
+    # The test before leaves its session running: end it first (the agent takes one session at a time).
+    bus.request(KEYS.cmd("agent", "stop"), Command(commander=bus.src))
+    wait_until(lambda: bus.request(KEYS.state("agent")).state["phase"] in ("IDLE", "DONE", "STOPPED", "ERROR"), 60,
+               "no session running")
     for _ in range(2):
         assert run_track(s, sc, "rl", 3, show_status=False, model="registry:rl")["phase"] == "DONE"
     cached = [p for p in (sessions_dir() / ".models").iterdir() if p.name.startswith("rl-")]
     assert len(cached) == 1 and (cached[0] / "policy.pt").read_bytes() == (MODELS / "rl" / "policy.pt").read_bytes()
-    bus = stack.bus("cache-test")
     with pytest.raises(Exception, match="is not a model name"):
         start_track(bus, sc, "rl", 1, "bad-name", model="registry:../rl", preempt=True)
     bus.close()
