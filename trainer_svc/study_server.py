@@ -24,7 +24,7 @@ from services.bus import Bus, Worker
 
 log = logging.getLogger(__name__)
 HEARTBEAT_S = 2
-GRACE_S = 6      # three missed heartbeats: the worker's token has been gone for 4-6 s
+GRACE_S = 6      # three missed heartbeats: a trial is failed 4-8 s after its worker's token went
 MAX_RETRY = 3    # retries of one trial's parameters
 
 
