@@ -40,7 +40,8 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str,
     if getattr(args, "speed", None) is not None:
         service_args["sim"].extend(["--speed", str(args.speed)])
     sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
-                     service_args=service_args, log_dir=Path(args.log_dir), services=services)
+                     service_args=service_args, log_dir=Path(args.log_dir), services=services,
+                     workers=getattr(args, "workers", 0) or 0)
     sup.start()
     sup.watch(lambda event: print(f"beamlock: {event}", file=sys.stderr))
     return sup
@@ -61,6 +62,8 @@ def _print_warnings(scenario) -> None:
 
 
 def cmd_up(args) -> int:
+    if args.workers < 0:
+        raise ValueError(f"--workers must be 0 or more, got {args.workers}")
     client = _client()
     endpoint = f"tcp/127.0.0.1:{args.port}"
     from shared.scenario import load_scenario
@@ -73,7 +76,8 @@ def cmd_up(args) -> int:
     site = config.site.name
     services = tuple(s for s in (HEADLESS if args.no_viewer else STACK) if s != "sim" or config.needs_simulator)
     sup = _start_stack(args, endpoint, args.scenario, site, services)
-    print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}; logs in {args.log_dir}/",
+    print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}"
+          + (f", {args.workers} training worker(s)" if args.workers else "") + f"; logs in {args.log_dir}/",
           file=sys.stderr)
     session = None
     try:
@@ -451,6 +455,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
     up.add_argument("--log-dir", default=str(logs_dir()), help="service logs (default $BEAMLOCK_LOGS or .beamlock/logs)")
     up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
+    up.add_argument("--workers", type=int, default=0, metavar="N",
+                    help="also start N training workers here (beamlock train --remote, tune --remote)")
     up.add_argument("--viewer-host", default=DEFAULT_HOST, help="address of the 3D page (0.0.0.0 to expose it)")
     up.add_argument("--viewer-port", type=int, default=DEFAULT_PORT, help="port of the 3D page (0: a free one)")
     up.set_defaults(fn=cmd_up)

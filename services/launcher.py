@@ -64,6 +64,8 @@ class Supervisor:
     service_args: dict[str, list[str]] = field(default_factory=dict)
     log_dir: Path = field(default_factory=logs_dir)
     services: tuple[str, ...] = STACK
+    workers: int = 0  # training workers (python -m trainer_svc.worker), named local-worker-1, -2, ...
+    worker_runs: Path | None = None  # where their jobs' runs go (default: theirs, runs/ or $BEAMLOCK_RUNS)
     children: list[Child] = field(default_factory=list)
     stopping: bool = False
 
@@ -97,6 +99,12 @@ class Supervisor:
         common = ["--connect", self.endpoint, "--site", self.site] + (["--config", self.config] if self.config else [])
         for name in self.services:
             child = Child(name, [py, "-m", f"{name}_svc", *common, *self.service_args.get(name, [])])
+            self.children.append(child)
+            self._spawn(child)
+        for i in range(1, self.workers + 1):
+            name = f"local-worker-{i}"
+            runs = ["--runs", str(self.worker_runs / name)] if self.worker_runs else []
+            child = Child(name, [py, "-m", "trainer_svc.worker", *common, "--instance", name, *runs])
             self.children.append(child)
             self._spawn(child)
 

@@ -155,3 +155,34 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
         workers[victim].popen.send_signal(signal.SIGCONT)
         wait_until(lambda: "stopping here" in workers[victim].output(), 60, "the woken worker to stop its job")
         workers[victim].stop(signal.SIGKILL)
+
+
+def test_the_launcher_starts_training_workers_with_the_stack(tmp_path):
+    """`beamlock up --workers N`'s part: the supervisor starts N workers beside the trainer, and stops them."""
+    from services.launcher import Supervisor, free_port
+
+    sup = Supervisor(endpoint=f"tcp/127.0.0.1:{free_port()}", site=SITE, services=("trainer",), workers=2,
+                     log_dir=tmp_path / "logs", worker_runs=tmp_path / "runs",
+                     service_args={"trainer": ["--models", str(tmp_path / "models")]})
+    sup.start()
+    try:
+        from beamlock.client import connect
+
+        session = connect(sup.endpoint)
+        bus = Bus(session, KEYS, "cli", "launcher-test")
+        wait_until(lambda: _known(bus) == ["local-worker-1", "local-worker-2"], 60, "the board to know both workers")
+        assert sorted(w.worker for w in training.workers(bus, 1.0)) == ["local-worker-1", "local-worker-2"]
+        bus.close()
+        session.close()
+    finally:
+        sup.stop()
+    assert all(c.proc.poll() is not None for c in sup.children)
+
+
+def _known(bus) -> list[str]:
+    from services.bus import BusError
+
+    try:
+        return bus.request(KEYS.state("trainer"), timeout=2.0).state["workers"]
+    except BusError:
+        return []
