@@ -12,67 +12,26 @@ A router, the trainer (registry and job board) and two workers as processes on 1
 
 from __future__ import annotations
 
-import os
 import shutil
 import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 SITE = "farm-bench"
-ROOT = Path(__file__).resolve().parents[1]
 
 
-class _Farm:
-    def __init__(self, workers: int):
-        from services.launcher import free_port
+def _start_farm(directory: Path, workers: int):
+    """A router, the trainer and `workers` workers, as `beamlock up --workers` starts them (services/launcher.py)."""
+    from services.launcher import Supervisor, free_port
 
-        self.dir = Path(tempfile.mkdtemp(prefix="beamlock-farm-"))
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.procs: dict[str, subprocess.Popen] = {}
-        env = dict(os.environ, BEAMLOCK_RUNS=str(self.dir / "runs"), BEAMLOCK_LOGS=str(self.dir / "logs"))
-        self.env = env
-        self._spawn("router", ["-m", "services.router", "--listen", self.endpoint])
-        self._wait_port()
-        self._spawn("trainer", ["-m", "trainer_svc", "--connect", self.endpoint, "--site", SITE,
-                                "--models", str(self.dir / "models")])
-        for i in range(workers):
-            self.worker(f"bench-w{i + 1}")
-
-    def _spawn(self, name: str, argv: list[str]) -> None:
-        log = open(self.dir / f"{name}.log", "w")
-        self.procs[name] = subprocess.Popen([sys.executable, *argv], cwd=ROOT, env=self.env, stdout=log,
-                                            stderr=subprocess.STDOUT)
-
-    def worker(self, name: str) -> None:
-        self._spawn(name, ["-m", "trainer_svc.worker", "--connect", self.endpoint, "--site", SITE, "--instance", name,
-                           "--runs", str(self.dir / name)])
-
-    def _wait_port(self, timeout_s: float = 20.0) -> None:
-        from services.launcher import parse_endpoint, port_open
-
-        host, port = parse_endpoint(self.endpoint)
-        deadline = time.monotonic() + timeout_s
-        while not port_open(host, port):
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the farm's router did not open {self.endpoint} in {timeout_s:g} s")
-            time.sleep(0.05)
-
-    def close(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGCONT)
-                p.terminate()
-        for p in self.procs.values():
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        shutil.rmtree(self.dir, ignore_errors=True)
+    sup = Supervisor(endpoint=f"tcp/127.0.0.1:{free_port()}", site=SITE, services=("trainer",), workers=workers,
+                     log_dir=directory / "logs", worker_runs=directory / "runs",
+                     service_args={"trainer": ["--models", str(directory / "models")]})
+    sup.start()
+    return sup
 
 
 def _wait(pred, timeout_s: float, what: str):
@@ -95,34 +54,29 @@ def _wait(pred, timeout_s: float, what: str):
 def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
     from beamlock.client import connect
     from services import training
-    from services.bus import Bus
+    from services.bus import Bus, InlineWorker
     from services.control import ClientError
     from shared.keys import Keys
     from shared.messages import ModelBlob, ModelQuery, TrainingProgress, TrainJob
-    from shared.schema import decode
 
-    farm = _Farm(workers)
+    directory = Path(tempfile.mkdtemp(prefix="beamlock-farm-"))
+    farm = _start_farm(directory, workers)
     session = None
     try:
         session = connect(farm.endpoint)
         keys = Keys(SITE)
         bus = Bus(session, keys, "cli", "farm-bench")
-        names = [f"bench-w{i + 1}" for i in range(workers)]
+        names = [f"local-worker-{i + 1}" for i in range(workers)]
         _wait(lambda: bus.request(keys.state("trainer")).state["workers"] == names, 90, "the workers up")
         done_at: dict[str, float] = {}
         lock = threading.Lock()
 
-        def on_progress(_key, payload):
-            try:
-                _, m = decode(payload)
-            except Exception:
-                return
-            if isinstance(m, TrainingProgress) and m.done and m.job_id:
+        def on_progress(_key, _env, m: TrainingProgress) -> None:
+            if m.done and m.job_id:
                 with lock:
                     done_at.setdefault(m.job_id, time.monotonic())
 
-        sub = session.declare_subscriber(keys.tm("trainer", "progress"), lambda s: on_progress(s.key_expr,
-                                                                                                  s.payload.to_bytes()))
+        bus.subscribe(keys.tm("trainer", "progress"), on_progress, InlineWorker())
         # --- jobs per minute, and job end to a usable model -------------------------------
         progress(f"farm-bench: {jobs} one-rollout rl jobs on {workers} workers")
         accept_s, handoff_s, submitted = [], [], []
@@ -161,8 +115,9 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
             _wait(lambda: all(not w.busy for w in training.workers(bus, 0.5)), 120, "idle workers")
             job_id, victim = training.submit(bus, TrainJob(policy="rl", timesteps=50 * 8192, eval_every=8192))
             _wait(lambda: training.job(bus, job_id)["checkpoint_timesteps"] > 0, 300, "a first checkpoint")
+            proc = next(c.proc for c in farm.children if c.name == victim)
             t_sig = time.time()
-            farm.procs[victim].send_signal(sig)
+            proc.send_signal(sig)
 
             def lost():
                 return next((e for e in training.job(bus, job_id)["events"] if e["event"] == "lost"), None)
@@ -170,12 +125,15 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
             event = _wait(lost, 60, f"the {how} worker's job reported")
             noticed[how] = event["t"] - t_sig
             training.cancel(bus, job_id)
-            farm.procs[victim].kill()
-            replacement = f"{victim}-again"
-            farm.worker(replacement)
-            _wait(lambda: replacement in bus.request(keys.state("trainer")).state["workers"], 90, "a new worker")
+            proc.kill()
+            proc.wait()
+
+            def restarted() -> bool:
+                farm.poll()  # the supervisor restarts it under its own name (after its back-off), as `up` does
+                return victim in bus.request(keys.state("trainer")).state["workers"]
+
+            _wait(restarted, 90, "the worker restarted")
             progress(f"farm-bench: a {how} worker's job reported failed after {noticed[how]:.2f} s")
-        sub.undeclare()
         bus.close()
         return {"workers": workers, "jobs": jobs, "wall_s": wall, "jobs_per_min": 60 * jobs / wall,
                 "submit_accept_s": {"median": statistics.median(accept_s), "max": max(accept_s)},
@@ -185,7 +143,8 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
     finally:
         if session is not None:
             session.close()
-        farm.close()
+        farm.stop()
+        shutil.rmtree(directory, ignore_errors=True)
 
 
 def format_result(r: dict) -> str:
