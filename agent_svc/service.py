@@ -14,7 +14,7 @@ from pathlib import Path
 
 from agent_svc.pointing import PointingLearner
 from agent_svc.policies import policy_for
-from agent_svc.policies.rl import model_mode, read_card
+from agent_svc.policies.rl import declared_mode
 from agent_svc.recorder import SessionRecorder
 from agent_svc.stack import StackRefused, check_stack, prepare_stack
 from agent_svc.session import TrackingSession
@@ -102,11 +102,9 @@ class AgentService:
             path = self.resolve_model(spec)
             # The card's env says what the model was trained for: a model of another env mode reads
             # other observations and means other actions, whatever its file's shape allows.
-            _, card = read_card(path)
-            declared = isinstance(card, dict) and isinstance(card.get("env"), dict) and "mode" in card["env"]
-            trained = model_mode(path)
+            trained = declared_mode(path)  # a card that names none is left to the loader's shape check
             running = getattr(session.policy, "mode", trained)
-            if declared and trained != running:
+            if trained is not None and trained != running:
                 return Reply(accepted=False, reason=f"model not switched: {spec} was trained in the env's "
                                                     f"{trained!r} mode; the session's {session.policy.name!r} "
                                                     f"runs {running!r} models")

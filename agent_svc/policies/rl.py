@@ -212,13 +212,19 @@ def load_scheduled(path: str | Path):
     return load_policy(path, SCHEDULED.builder), scheduled_codec(path)
 
 
+def declared_mode(path: str | Path) -> str | None:
+    """The env mode a model's card names, or None where it names none; a missing model or unreadable
+    card is a ModelError."""
+    _, card = read_card(path)
+    env = card.get("env") if isinstance(card, dict) else None
+    mode = env.get("mode") if isinstance(env, dict) else None
+    return mode if isinstance(mode, str) else None
+
+
 def model_mode(path: str | Path) -> str:
     """The env mode a model was trained in, from its card ("assisted" for a card that names none, as
     the models before the scheduled mode were); a missing model or unreadable card is a ModelError."""
-    _, card = read_card(path)
-    env = card.get("env") if isinstance(card, dict) else None
-    mode = env.get("mode", "assisted") if isinstance(env, dict) else "assisted"
-    return mode if isinstance(mode, str) else "assisted"
+    return declared_mode(path) or "assisted"
 
 
 class ScheduledRLPolicy:
