@@ -253,11 +253,16 @@ def cmd_status(args) -> int:
     if args.json:
         print(json.dumps([dict(zip(("service", "instance", "host", "pid", "since", "uptime", "state"), r)) for r in rows]))
         return 0
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(("service", "instance", "host", "pid", "since", "up", "state"))]
-    header = ("service", "instance", "host", "pid", "since", "up", "state")
+    print_table(("service", "instance", "host", "pid", "since", "up", "state"), rows)
+    return 0
+
+
+def print_table(header: tuple[str, ...], rows: list[tuple]) -> None:
+    """Columns as wide as their widest cell, two spaces apart (status, workers, jobs, model list)."""
+    rows = [tuple(str(v) for v in r) for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
     for r in (header, *rows):
         print("  ".join(v.ljust(w) for v, w in zip(r, widths)))
-    return 0
 
 
 def cmd_echo(args) -> int:

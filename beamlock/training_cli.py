@@ -28,10 +28,9 @@ def _bus(args):
 
 
 def _table(header: tuple[str, ...], rows: list[tuple]) -> None:
-    rows = [tuple(str(v) for v in r) for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
-    for r in (header, *rows):
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths)).rstrip())
+    from beamlock.cli import print_table
+
+    print_table(header, rows)
 
 
 def cmd_workers(args) -> int:
