@@ -18,6 +18,7 @@ from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, 
 from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
 from shared.config import DEFAULT_SITE, ConfigError
 from shared.paths import DEFAULT_SCENARIO, logs_dir
+from shared.policies import TRAINABLE
 from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
 
 DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", ZENOH_DEFAULT_ENDPOINT)
@@ -489,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(fn=cmd_track, config=None)
 
     tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
-    tn.add_argument("--policy", choices=("rl", "rl-fit", "rl-paper"), default="rl")
+    tn.add_argument("--policy", choices=TRAINABLE, default="rl")
     tn.add_argument("--timesteps", type=int, default=200_000)
     tn.add_argument("--seed", type=int, default=0)
     tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
@@ -511,7 +512,7 @@ def build_parser() -> argparse.ArgumentParser:
     tn.set_defaults(fn=cmd_train)
 
     tu = sub.add_parser("tune", help="Optuna study over PPO and env parameters; run it again elsewhere to add workers")
-    tu.add_argument("--policy", choices=("rl", "rl-fit", "rl-paper"), default="rl")
+    tu.add_argument("--policy", choices=TRAINABLE, default="rl")
     tu.add_argument("--study", default="beamlock")
     tu.add_argument("--storage", default=None,
                     help="journal:PATH (default runs/tune/<study>.journal; runs/ is $BEAMLOCK_RUNS if set), an RDB URL, or grpc://HOST:PORT")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from shared.policies import TRAINABLE
 from shared.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
 
 ANGLE = 360.0
@@ -301,7 +302,6 @@ class TrainingProgress(Message):
 
 # --- training workers and their jobs ----------------------------------------------------
 
-TRAINABLE = ("rl", "rl-fit", "rl-paper")
 JOB_STATES = ("running", "lost", "done", "failed", "cancelled")
 JOB_ENDS = ("done", "failed", "cancelled")  # what a worker reports when a job ends on it
 JOB_KINDS = ("train", "tune")
