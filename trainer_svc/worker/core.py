@@ -133,11 +133,7 @@ class WorkerService:
                 log.warning("job %s: the board has moved it on (%s); stopping here", j.job_id, r.reason)
                 j.cancel.set()
 
-        end: JobEnd
-        if j.job.kind == "tune":
-            self._tune(j, publish)
-            return
-        try:
+        def train_job() -> JobEnd:
             card = train(policy=j.job.policy, timesteps=j.job.timesteps, seed=j.job.seed, device=self.device,
                          eval_every=j.job.eval_every, out=directory / "model", run_dir=directory, progress=False,
                          threads=self.threads, on_eval=lambda steps, result: publish(steps, result),
@@ -147,36 +143,31 @@ class WorkerService:
                                                   f"--timesteps {j.job.timesteps} --seed {j.job.seed}")
             card["machine"] = f"worker {self.name}: {card['machine']}"
             publish(card["timesteps_done"], card["eval"], done=True)
-            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="done", card=card,
-                         weights=(directory / "model" / "policy.pt").read_bytes())
+            return JobEnd(job_id=j.job_id, attempt=j.attempt, state="done", card=card,
+                          weights=(directory / "model" / "policy.pt").read_bytes())
+
+        def tune_job() -> JobEnd:
+            """Trials of the job's study until it has its complete ones (other workers' count too)."""
+            import torch
+
+            from trainer_svc import tune
+
+            torch.set_num_threads(self.threads)
+            job = j.job
+            out = tune.tune(job.policy, None, job.storage, job.study, job.timesteps, prune_above=job.prune_above,
+                            seed=job.seed, progress=lambda run, steps, total, result: publish(steps, result, run=run),
+                            worker=self.name, until_complete=job.complete_trials, should_stop=j.cancel.is_set,
+                            runs=directory)
+            return JobEnd(job_id=j.job_id, attempt=j.attempt, state="done", card={"tune": out},
+                          reason=f"study {out['study']}: {out['complete']} complete, {out['pruned']} pruned, "
+                                 f"{out['failed']} failed")
+
+        try:
+            end = tune_job() if j.job.kind == "tune" else train_job()
         except TrainingCancelled as exc:
             end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="cancelled", reason=str(exc))
         except Exception as exc:  # a job that cannot train: said to the board, the worker goes on
             log.exception("job %s failed", j.job_id)
-            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="failed", reason=f"{type(exc).__name__}: {exc}")
-        self._end(j, end)
-
-    def _tune(self, j: RunningJob, publish) -> None:
-        """Trials of the job's study until it has its complete ones (other workers' count too)."""
-        import torch
-
-        from trainer_svc import tune
-        from trainer_svc.train import TrainingCancelled
-
-        torch.set_num_threads(self.threads)
-        job = j.job
-        try:
-            out = tune.tune(job.policy, None, job.storage, job.study, job.timesteps, prune_above=job.prune_above,
-                            seed=job.seed, progress=lambda run, steps, total, result: publish(steps, result, run=run),
-                            worker=self.name, until_complete=job.complete_trials, should_stop=j.cancel.is_set,
-                            runs=self.runs / f"job-{j.job_id}" / f"attempt-{j.attempt}")
-            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="done",
-                         reason=f"study {out['study']}: {out['complete']} complete, {out['pruned']} pruned, "
-                                f"{out['failed']} failed", card={"tune": out})
-        except TrainingCancelled as exc:
-            end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="cancelled", reason=str(exc))
-        except Exception as exc:
-            log.exception("tune job %s failed", j.job_id)
             end = JobEnd(job_id=j.job_id, attempt=j.attempt, state="failed", reason=f"{type(exc).__name__}: {exc}")
         self._end(j, end)
 
