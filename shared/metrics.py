@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from shared.noise import measuring_ln_sd
+
 
 def error_stats(errors_deg) -> dict:
     """MAE, max, RMS and SD (population) of pointing errors in degrees; NaN entries are ignored."""
@@ -50,7 +52,7 @@ def error_floor(pointing_error_deg: float, scan_radius_deg: float, snr_acc: floa
         sqrt(pi/2) * sd_ln / (2 k r sqrt(1.5)), k = 4 ln2 / BW^2 (0.0109 deg at r = 1 deg); a
         tracker that averages over steps (a Kalman filter) does better than one step.
     """
-    sd_ln = (1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2)
+    sd_ln = measuring_ln_sd(snr_acc)
     k = 4 * math.log(2) / beamwidth_deg**2
     per_step = math.sqrt(math.pi / 2) * sd_ln / (2 * k * scan_radius_deg * math.sqrt(1.5)) if scan_radius_deg else None
     return {"jitter_mae_deg": UNIFORM_SQUARE_MEAN_RADIUS * pointing_error_deg, "per_step_estimate_deg": per_step}

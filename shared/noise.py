@@ -18,9 +18,17 @@ by U(SNR_acc, 1) on every dwell.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from shared.config import SimConfig
+
+
+def measuring_ln_sd(snr_acc: float) -> float:
+    """The sd of ln U(snr_acc, 1), Eq. 6's factor on a dwell's log SNR, to first order: its width over
+    sqrt(12), relative to its mean (0.0148 at the paper's 0.95)."""
+    return (1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2)
 
 
 class NoiseModel:

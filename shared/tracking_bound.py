@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared import beam
+from shared.noise import measuring_ln_sd
 
 SCAN_POINTS = 3
 RAYLEIGH_MEAN = math.sqrt(math.pi / 2)  # E|e| / sd for an isotropic 2-D Gaussian e
@@ -43,11 +44,6 @@ class BoundPoint:
     efficiency: float   # the mean gain of a step's dwells at that error
 
 
-def ln_sd(snr_acc: float) -> float:
-    """sd of ln U(snr_acc, 1): the measuring factor's noise on a dwell's log SNR."""
-    return (1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2)
-
-
 def _cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
     F = np.array([[1.0, dt], [0.0, 1.0]])
     Q = q * np.array([[dt**3 / 3, dt**2 / 2], [dt**2 / 2, dt]])
@@ -58,7 +54,7 @@ def scan_variance(radius_deg: float, snr_acc: float = 0.95, jitter_deg: float = 
                   beamwidth_deg: float = 2.0) -> float:
     """Per-axis variance of one three-point scan's centre at radius r."""
     k = beam.log_gain_curvature(beamwidth_deg)
-    return ln_sd(snr_acc) ** 2 / (4 * k * k * 1.5 * radius_deg**2) + jitter_deg**2 / 3 / 1.5
+    return measuring_ln_sd(snr_acc) ** 2 / (4 * k * k * 1.5 * radius_deg**2) + jitter_deg**2 / 3 / 1.5
 
 
 def bound(radius_deg: float, *, accel_psd: float, step_s: float, lead_s: float, scan_every: int = 1,

@@ -23,12 +23,13 @@ import numpy as np
 from agent_svc.policies.base import Dwell, ScanPlan, StepInput
 from agent_svc.policies.kalman import ConstantVelocityKF
 from shared import beam, coords
+from shared.noise import measuring_ln_sd
 
 
 
 def ln_noise_sd(snr_acc: float) -> float:
     """sd of ln U(snr_acc, 1), the paper's measuring factor (0.0148 at 0.95); floored for snr_acc = 1."""
-    return max((1 - snr_acc) / math.sqrt(12) / ((1 + snr_acc) / 2), 1e-3)
+    return max(measuring_ln_sd(snr_acc), 1e-3)
 
 
 LN_NOISE_SD = ln_noise_sd(0.95)
