@@ -65,7 +65,7 @@ class Panel:
                              "this step's scan points · the board on the ground: each dwell's X, Y offset "
                              "from the target, with the beam's half-power circle around the aim")
         with gui.add_folder("SNR map"):
-            self.map_image = gui.add_image(self._map(None, 0), label="SNR over the X-Y offsets from the target")
+            self.map_image = gui.add_image(self._map(None), label="SNR over the X-Y offsets from the target")
         with gui.add_folder("Live plots"):
             self.snr_plot = _plot(gui, "aim SNR (dB)", "hours", "SNR (dB)", "#1f77b4")
             self.err_plot = _plot(gui, "pointing error (deg)", "hours", "error (deg)", "#d62728")
@@ -90,7 +90,7 @@ class Panel:
         self._map_t = -MAP_PERIOD_S
         self._training_seen = -1
 
-    def _map(self, snap: Snapshot | None, now: float) -> np.ndarray:
+    def _map(self, snap: Snapshot | None) -> np.ndarray:
         values = None if snap is None else snr_map.grid(snap.dwell_dx, snap.dwell_dy, snap.dwell_snr, self.map_half_deg)
         n = 0 if snap is None else int(snap.dwell_snr.size)
         return snr_map.render(values, self.map_half_deg, self.colours.lo, self.colours.hi, self.beamwidth_deg, n)
@@ -122,7 +122,7 @@ class Panel:
                 self.err_plot.data = (t[ok_err], snap.plot_err[ok_err])
         if snap.map_version != self._map_seen and now - self._map_t >= MAP_PERIOD_S:
             self._map_seen, self._map_t = snap.map_version, now
-            self.map_image.image = self._map(snap, now)
+            self.map_image.image = self._map(snap)
         self._update_training()
 
     def _update_training(self) -> None:
