@@ -1,10 +1,23 @@
 """A session's IQ recorded as SigMF: <directory>/<session>.sigmf-data and .sigmf-meta.
 
-Each dwell's samples are appended to the data file and flushed, and the metadata (a capture and an
-annotation per dwell) is rewritten whole into a temporary file that replaces the old one, so a
-session killed at any moment leaves a valid recording of every dwell it finished.  The metadata is
-kept as already-serialized entries, so a dwell costs one join and one write, not a re-encoding of
-the session.
+Each dwell's samples are appended to the data file and flushed, then its capture and annotation are
+written into the metadata in place, so a session killed at any moment leaves a valid recording of
+every dwell it finished.  Rewriting the metadata whole after every dwell (as this did) costs a
+dwell the whole session's metadata: an 8-hour session's 8,000 dwells wrote some 17 GB of it.  So
+the file keeps room, as JSON whitespace, at the end of its `captures` and `annotations` arrays:
+
+    {"global": {...},
+    "captures": [{...},
+    {...}                         ],
+    "annotations": [{...},
+    {...}                         ]}
+
+A dwell writes its two entries into that room, each with one pwrite (a process killed between
+them leaves a capture without its annotation, which SigMF allows; one killed during a pwrite
+cannot be: a signal is taken when the system call returns).  When the room runs out the file is
+written again whole, through a temporary file that replaces it, with room for as many entries
+again as it holds, so the whole session writes its metadata a few times over, not once a dwell.
+close() writes it compact.
 """
 
 from __future__ import annotations
@@ -21,6 +34,7 @@ from sdr_svc.sigmf_format import DATA_SUFFIX, EXTENSION, META_SUFFIX, SIGMF_VERS
 from sdr_svc.sources.base import IqCapture
 from shared.atomic import replace_atomically
 
+MIN_ROOM = 4096  # bytes of room an array starts with (a few dwells' entries)
 SESSION_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
 
@@ -66,8 +80,11 @@ class SigmfRecording:
         self.sample_rate = float(sample_rate_hz)
         self.samples = 0
         self.dwells = 0
-        self._captures: list[str] = []
+        self._captures: list[str] = []     # the entries, serialized (ASCII: json.dumps escapes the rest)
         self._annotations: list[str] = []
+        self._meta_fd: int | None = None
+        self._room: dict[str, list[int]] = {}  # per array: [offset of its room, bytes of room left]
+        self.meta_rewrites = 0
         try:
             self.meta_path.parent.mkdir(parents=True, exist_ok=True)
             self._data = open(self.data_path, "xb")  # exclusive: never onto another session's file
@@ -81,10 +98,40 @@ class SigmfRecording:
              "core:description": f"beamlock session {self.session_id}: one annotation per dwell",
              "core:extensions": [EXTENSION]}
 
-    def _write_meta(self) -> None:
-        text = ('{"global": ' + json.dumps(self._global()) + ',\n"captures": [' + ",\n".join(self._captures)
-                + '],\n"annotations": [' + ",\n".join(self._annotations) + "]}\n")
-        replace_atomically(self.meta_path, lambda tmp: tmp.write_text(text))
+    def _write_meta(self, compact: bool = False) -> None:
+        """The metadata whole, through a temporary file; with room after each array unless compact."""
+        self._close_meta()
+        captures, annotations = ",\n".join(self._captures), ",\n".join(self._annotations)
+        room_c = 0 if compact else max(MIN_ROOM, len(captures))
+        room_a = 0 if compact else max(MIN_ROOM, len(annotations))
+        head = '{"global": ' + json.dumps(self._global()) + ',\n"captures": [' + captures
+        middle = '],\n"annotations": [' + annotations
+        text = head + " " * room_c + middle + " " * room_a + "]}\n"
+        replace_atomically(self.meta_path, lambda tmp: tmp.write_bytes(text.encode("ascii")))
+        self.meta_rewrites += 1
+        if not compact:
+            self._room = {"captures": [len(head), room_c], "annotations": [len(head) + room_c + len(middle), room_a]}
+            self._meta_fd = os.open(self.meta_path, os.O_WRONLY)
+
+    def _append_meta(self, capture: str, annotation: str) -> None:
+        """One dwell's entries into the room kept for them, or the file whole when it has run out."""
+        entries = {"captures": capture, "annotations": annotation}
+        texts = {name: (",\n" if getattr(self, "_" + name) else "") + text for name, text in entries.items()}
+        self._captures.append(capture)
+        self._annotations.append(annotation)
+        if self._meta_fd is None or any(len(texts[name]) > self._room[name][1] for name in texts):
+            self._write_meta()
+            return
+        for name, text in texts.items():
+            room = self._room[name]
+            os.pwrite(self._meta_fd, text.encode("ascii"), room[0])
+            room[0] += len(text)
+            room[1] -= len(text)
+
+    def _close_meta(self) -> None:
+        if self._meta_fd is not None:
+            fd, self._meta_fd = self._meta_fd, None
+            os.close(fd)
 
     def add(self, cap: IqCapture, label: str, annotation: dict) -> None:
         """Append one dwell: its samples, a capture (frequency, start time) and its annotation."""
@@ -98,15 +145,14 @@ class SigmfRecording:
         except OSError as exc:
             raise RecordingError(f"{self.data_path}: {exc.strerror or exc}") from None
         start = self.samples
-        self._captures.append(json.dumps({"core:sample_start": start, "core:frequency": self.frequency_hz,
-                                          "core:datetime": iso_utc(cap.t_start)}))
+        capture = json.dumps({"core:sample_start": start, "core:frequency": self.frequency_hz,
+                              "core:datetime": iso_utc(cap.t_start)})
         ann = {"core:sample_start": start, "core:sample_count": int(iq.size), "core:label": label or "dwell"}
         ann.update({f"beamlock:{k}": _finite(v) for k, v in annotation.items() if _finite(v) is not None})
-        self._annotations.append(json.dumps(ann, allow_nan=False))
         self.samples += int(iq.size)
         self.dwells += 1
         try:
-            self._write_meta()
+            self._append_meta(capture, json.dumps(ann, allow_nan=False))
         except OSError as exc:
             raise RecordingError(f"{self.meta_path}: {exc.strerror or exc}") from None
 
@@ -115,10 +161,15 @@ class SigmfRecording:
                 "dwells": self.dwells, "samples": self.samples}
 
     def close(self) -> None:
+        """The data file closed, the metadata written compact (left with its room if that fails: still valid)."""
         try:
             self._data.close()
         except OSError:
             pass
+        try:
+            self._write_meta(compact=True)
+        except OSError:
+            self._close_meta()
 
 
 class IqRecorder:

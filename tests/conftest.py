@@ -30,11 +30,14 @@ SITE = "testsite"
 
 @pytest.fixture(scope="session", autouse=True)
 def writes_under_tmp(tmp_path_factory):
-    """$BEAMLOCK_SESSIONS, $BEAMLOCK_RUNS and $BEAMLOCK_LOGS (shared/paths.py) under tmp_path."""
+    """$BEAMLOCK_SESSIONS, $BEAMLOCK_RUNS and $BEAMLOCK_LOGS (shared/paths.py) under tmp_path, and
+    $SB3_LOGDIR: a PPO that learns without a tensorboard folder makes an empty log folder there
+    (stable_baselines3.common.logger.configure), in the system's temp folder without it."""
     base = tmp_path_factory.mktemp("written")
     mp = pytest.MonkeyPatch()
     for var in ("BEAMLOCK_SESSIONS", "BEAMLOCK_RUNS", "BEAMLOCK_LOGS"):
         mp.setenv(var, str(base / var.split("_")[1].lower()))
+    mp.setenv("SB3_LOGDIR", str(base / "sb3"))
     yield base
     mp.undo()
 

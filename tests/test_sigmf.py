@@ -68,6 +68,29 @@ def test_every_dwell_leaves_a_valid_recording_with_its_annotation(tmp_path):
     np.testing.assert_array_equal(f.read_samples(2048, 2048), caps[1].iq)  # bit-exact
 
 
+def test_a_dwell_writes_its_own_entries_and_the_metadata_is_written_whole_only_as_it_doubles(tmp_path):
+    rec = SigmfRecording(str(tmp_path), "s1", 1e6, 851e6, "x")
+    cap = capture(1.756e9, 0, n=64)
+    inode = rec.meta_path.stat().st_ino
+    replaced = 0
+    for i in range(400):
+        rec.add(cap, "aim", {"dwell_id": i + 1, "snr_db": 20.0, "label": "x" * (i % 7)})
+        meta = json.loads(rec.meta_path.read_text())  # valid JSON after every dwell, not closed
+        assert len(meta["captures"]) == len(meta["annotations"]) == i + 1
+        assert meta["annotations"][-1]["beamlock:dwell_id"] == i + 1
+        replaced += rec.meta_path.stat().st_ino != inode
+        inode = rec.meta_path.stat().st_ino
+    # Written whole when the room ran out, each time with as much room again: a handful of times
+    # in 400 dwells (each dwell once, as it was, would be 400).
+    assert 3 <= replaced == rec.meta_rewrites - 1 <= 8
+    padded = rec.meta_path.stat().st_size
+    validated(rec.meta_path)
+    rec.close()
+    f = validated(rec.meta_path)
+    assert len(f.get_annotations()) == 400 and f.sample_count == 64 * 400
+    assert rec.meta_path.stat().st_size < padded and "  " not in rec.meta_path.read_text()  # compact once closed
+
+
 def test_a_bad_directory_or_an_existing_recording_is_refused(tmp_path):
     (tmp_path / "file").write_text("x")
     with pytest.raises(RecordingError, match="is not a directory"):
