@@ -30,7 +30,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from shared import coords
-from shared.observation import AssistedObservationBuilder, ObservationBuilder, SignalNormaliser
+from shared.observation import SIGNAL_FLOORS, AssistedObservationBuilder, ObservationBuilder, SignalNormaliser
 
 
 def _number(name: str, value: Any) -> float:
@@ -61,12 +61,21 @@ class Codec(ABC):
     mode: ClassVar[str]
     initial_radius_factor: ClassVar[float]  # the first scan's, before any action
     min_radius_factor: float = 0.05
+    # What a normalised level of 0 is (shared/observation.py SignalNormaliser): the noise level, or,
+    # for a card written before this was a setting, the weakest level seen (LEGACY_SIGNAL_FLOOR).
+    signal_floor: str = "noise"
 
     def __post_init__(self) -> None:
         factor = _number("min_radius_factor", self.min_radius_factor)
         if not 0.0 <= factor <= 1.0:
             raise ValueError(f"min_radius_factor must be in [0, 1], got {factor!r}")
         object.__setattr__(self, "min_radius_factor", factor)
+        if self.signal_floor not in SIGNAL_FLOORS:
+            raise ValueError(f"signal_floor must be one of {', '.join(SIGNAL_FLOORS)}, got {self.signal_floor!r}")
+
+    def normaliser(self, n: int = 1) -> SignalNormaliser:
+        """A session's signal normaliser for n dishes, at this codec's floor."""
+        return SignalNormaliser(n, self.signal_floor)
 
     @property
     @abstractmethod
@@ -226,6 +235,7 @@ class AssistedCodec(Codec):
         return self.builder.build_assisted(*inputs, np.stack([pu, pv], axis=-1), vel_uv)
 
 
+LEGACY_SIGNAL_FLOOR = "seen"  # what every model card without a signal_floor was trained with
 CODECS: dict[str, type[Codec]] = {PaperCodec.mode: PaperCodec, AssistedCodec.mode: AssistedCodec}
 PAPER, ASSISTED = PaperCodec(), AssistedCodec()  # the defaults
 
@@ -242,7 +252,9 @@ def codec_from_env(env: Mapping[str, Any], mode: str | None = None) -> Codec:
     if mode is not None and got != mode:
         raise ValueError(f"env mode {got!r} where {mode!r} is needed")
     cls = CODECS[got]
-    return cls(**{f.name: env[f.name] for f in dataclasses.fields(cls) if f.name in env})
+    fields = {f.name: env[f.name] for f in dataclasses.fields(cls) if f.name in env}
+    fields.setdefault("signal_floor", LEGACY_SIGNAL_FLOOR)  # an env config has it; an older card does not
+    return cls(**fields)
 
 
 def from_card(card: Mapping[str, Any], mode: str | None = None) -> Codec:

@@ -36,10 +36,27 @@ def scan_offsets_uv(radius_deg) -> np.ndarray:
     return np.stack([r * np.cos(a), r * np.sin(a)], axis=-1)
 
 
-class SignalNormaliser:
-    """Running minimum and maximum of linear SNR per environment (paper section 2.1)."""
+SIGNAL_FLOORS = ("noise", "seen")
 
-    def __init__(self, n: int = 1):
+
+class SignalNormaliser:
+    """Linear SNR in [0, 1] per environment, 1.0 the strongest seen so far in the session (paper
+    section 2.1).  What 0.0 is, is the floor:
+
+        noise: the noise level, a linear SNR of 0 (the paper's "0.0 = noise level"): a level is its
+               fraction of the strongest seen;
+        seen:  the weakest level seen so far (the models trained before the floor was a setting).
+
+    With `seen` a session's first steps see only levels near the beam's peak, so their differences
+    are stretched over [0, 1] until a weak one widens the range: a network trained on it reacts to a
+    scan's asymmetry twice as strongly at the start as later, and the paper's agent swung by up to
+    0.3 deg over its first steps on M33 before settling (max error 0.33 deg, 0.06 deg after step 20).
+    """
+
+    def __init__(self, n: int = 1, floor: str = "noise"):
+        if floor not in SIGNAL_FLOORS:
+            raise ValueError(f"signal floor must be one of {', '.join(SIGNAL_FLOORS)}, got {floor!r}")
+        self.floor = floor
         self.lo = np.full(n, np.inf)
         self.hi = np.full(n, -np.inf)
 
@@ -47,6 +64,12 @@ class SignalNormaliser:
         m = slice(None) if mask is None else mask
         self.lo[m] = np.inf
         self.hi[m] = -np.inf
+
+    def with_floor(self, floor: str) -> "SignalNormaliser":
+        """The same session's range seen so far, normalised to another floor (a model swapped in)."""
+        other = SignalNormaliser(len(self.lo), floor)
+        other.lo, other.hi = self.lo.copy(), self.hi.copy()
+        return other
 
     def update(self, snr_linear: np.ndarray) -> None:
         s = np.asarray(snr_linear, dtype=float).reshape(len(self.lo), -1)
@@ -56,7 +79,8 @@ class SignalNormaliser:
     def __call__(self, snr_linear: np.ndarray) -> np.ndarray:
         s = np.asarray(snr_linear, dtype=float)
         shape = (len(self.lo),) + (1,) * (s.ndim - 1)
-        lo, hi = self.lo.reshape(shape), self.hi.reshape(shape)
+        hi = self.hi.reshape(shape)
+        lo = np.zeros_like(hi) if self.floor == "noise" else self.lo.reshape(shape)
         span = np.where(hi > lo, hi - lo, 1.0)
         return np.clip(np.where(hi > lo, (s - lo) / span, 1.0), 0.0, 1.0)
 

@@ -117,3 +117,21 @@ def test_a_manoeuvring_target_gets_a_wider_scan_than_a_quiet_one():
     walked = _synthetic_steps(moving, walk, 200)[100:]
     assert np.mean([r for r, _ in walked]) > r_quiet + 0.1
     assert np.mean([e for _, e in walked]) < 0.08
+
+
+def test_at_a_low_snr_counting_the_receivers_noise_nearly_halves_the_error(tmp_path, monkeypatch):
+    """At 12 dB the estimator's 2 / (N SNR) is a fifth to a third of a dwell's log variance: a filter
+    that leaves it out trusts its fits too much, reads the excess NIS as motion and follows the noise."""
+    import beamlock.inprocess as inprocess
+    from agent_svc.policies import policy_for
+
+    path = scenario_file(tmp_path, "pointing-error.toml", receiver={"peak_snr_db": 12.0},
+                         scenario={"start": "2025-08-22T00:00:00+07:00", "end": "2025-08-22T01:30:00+07:00"})
+    scenario = load_scenario(path)
+    assert policy_for("conscan", scenario).samples_per_dwell == scenario.config.receiver.samples_per_dwell
+    counted = run_inprocess(scenario, "conscan", 1)
+    monkeypatch.setattr(inprocess, "policy_for", lambda name, sc: make_policy(name, sc.agent.scan_radius_deg,
+                                                                              sc.config.sim.snr_acc))
+    alone = run_inprocess(scenario, "conscan", 1)
+    assert counted["mae_deg"] < 0.7 * alone["mae_deg"], (counted["mae_deg"], alone["mae_deg"])
+    assert counted["efficiency"] >= alone["efficiency"] - 0.005

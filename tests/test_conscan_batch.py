@@ -179,6 +179,25 @@ def test_batch_matches_with_other_settings_no_skipping_no_reacquire_a_wider_beam
     assert seen["skipped"] == 0 and seen["reacquired"] == 0 and seen["jumped"] >= 5, seen
 
 
+def test_batch_matches_counting_the_receivers_noise():
+    # 64 samples a dwell at 30 dB: the estimator's 2 / (N SNR) is a seventh of the measuring factor's
+    # variance on the peak, more at the scan points, so every branch that uses the noise sees it.
+    seen = run_lockstep({"scan_radius_deg": 1.0, "skip_factor": 1.0, "samples_per_dwell": 64}, n=8, steps=200, seed=4)
+    assert seen["scanned"] >= 800 and seen["skipped"] >= 20 and seen["alarmed"] >= 2, seen
+
+
+def test_the_receivers_noise_is_added_at_the_level_of_the_dwells():
+    plain, counted = ConscanPolicy(), ConscanPolicy(samples_per_dwell=2048)
+    sd = plain.ln_noise_sd
+    assert counted.ln_variance(None) == plain.ln_variance(math.log(15.8)) == sd**2  # no level, or not counted
+    # 12 dB on the peak: 2 / (2048 x 15.8) beside the factor's 0.0148^2; 6 dB lower, four times that.
+    assert counted.ln_variance(math.log(15.8)) == pytest.approx(sd**2 + 2 / (2048 * 15.8))
+    assert counted.ln_variance(math.log(15.8 / 4)) == pytest.approx(sd**2 + 8 / (2048 * 15.8))
+    batch = ConscanBatch(1, samples_per_dwell=2048)
+    np.testing.assert_allclose(batch.ln_variance(np.array([math.log(15.8), math.nan])),
+                               [counted.ln_variance(math.log(15.8)), sd**2])
+
+
 class OneTracker:
     """ConscanBatch(1) behind the scalar Policy interface: what a live `rl` on conscan would run."""
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import warnings
@@ -21,7 +22,9 @@ from agent_svc.policies.rl import ModelError, RLPolicy  # noqa: E402
 from conftest import Scripted, recorded_dwells, scenario_file  # noqa: E402
 from sdr_svc.estimator import estimate_snr  # noqa: E402
 from shared import coords  # noqa: E402
-from shared.codec import ASSISTED, CODECS, PAPER, AssistedCodec, codec_from_env, from_card  # noqa: E402
+from shared.codec import (ASSISTED, CODECS, LEGACY_SIGNAL_FLOOR, PAPER, AssistedCodec, codec_from_env,  # noqa: E402
+                          from_card)
+from shared.observation import SignalNormaliser  # noqa: E402
 from shared.paths import MODELS  # noqa: E402
 
 RL_FIT = MODELS / "rl-fit"  # the fit tracker's corrector, an `rl` model of the assisted mode
@@ -117,10 +120,11 @@ def test_on_axis_dwells_match_the_simulators_statistics():
 def test_the_live_policy_and_the_env_observe_and_decide_alike(name, mode, model):
     # The env's dwells fed to the live policy (the shipped model, its net answering the env's actions):
     # the same observation values, the same aims and scan radii, bit for bit.
-    batch = TrackBatch(1, EnvConfig(mode=mode), seed=5)
+    # (The env as the model was trained: its signal floor is its card's.)
+    pol = make_policy(name, 1.0, model=model and str(model))
+    batch = TrackBatch(1, EnvConfig(mode=mode, signal_floor=pol.codec.signal_floor), seed=5)
     log = recorded_dwells(batch)
     actions = np.random.default_rng(2).uniform(-1.0, 1.0, size=(12, 3))
-    pol = make_policy(name, 1.0, model=model and str(model))
     pol.net = Scripted(actions)
     obs = batch.reset()
     pol.reset(float(batch.aim[0, 0]), float(batch.aim[0, 1]), 0.0)
@@ -139,18 +143,42 @@ def test_the_live_policy_and_the_env_observe_and_decide_alike(name, mode, model)
 
 def test_codecs_come_from_env_configs_and_refuse_wrong_values():
     assert EnvConfig().codec() == PAPER and EnvConfig(mode="assisted").codec() == ASSISTED
-    tuned = codec_from_env({"mode": "assisted", "residual_deg": 0.02, "radius_range_deg": [0.4, 2.0], "tau_s": 9.0})
+    tuned = codec_from_env({"mode": "assisted", "residual_deg": 0.02, "radius_range_deg": [0.4, 2.0], "tau_s": 9.0,
+                            "signal_floor": "noise"})
     assert tuned == AssistedCodec(residual_deg=0.02, radius_range_deg=(0.4, 2.0))
     assert tuned.builder.max_radius_deg == 2.0 == tuned.largest_radius_deg
-    assert codec_from_env({}) == PAPER and codec_from_env({}, "assisted") == ASSISTED
+    # An env without a signal floor is a card from before it was a setting: the weakest level seen.
+    assert codec_from_env({}) == legacy(PAPER) and codec_from_env({}, "assisted") == legacy(ASSISTED)
     for env, why in [({"mode": "rl"}, "unknown env mode 'rl'"), ({"max_step_deg": 0}, "max_step_deg must be positive"),
                      ({"min_radius_factor": 1.5}, r"min_radius_factor must be in \[0, 1\]"),
                      ({"max_radius_deg": "1"}, "max_radius_deg must be a finite number"),
-                     ({"mode": "assisted", "radius_range_deg": [1.8, 0.5]}, "lo < hi")]:
+                     ({"mode": "assisted", "radius_range_deg": [1.8, 0.5]}, "lo < hi"),
+                     ({"signal_floor": "min"}, "signal_floor must be one of noise, seen")]:
         with pytest.raises(ValueError, match=why):
             codec_from_env(env)
-    for name, mode in (("rl-fit", "assisted"), ("rl-paper", "paper")):  # the shipped cards: trained at the defaults
-        assert from_card(json.loads((MODELS / name / "card.json").read_text()), mode) == CODECS[mode]()
+    # The shipped cards: trained at the defaults, rl-fit before the signal floor was a setting.
+    for name, mode, floor in (("rl-fit", "assisted", "seen"), ("rl-paper", "paper", "noise")):
+        card = json.loads((MODELS / name / "card.json").read_text())
+        assert from_card(card, mode) == dataclasses.replace(CODECS[mode](), signal_floor=floor)
+
+
+def legacy(codec):
+    return dataclasses.replace(codec, signal_floor=LEGACY_SIGNAL_FLOOR)
+
+
+def test_the_signal_floor_is_the_noise_level_or_the_weakest_level_seen():
+    levels = np.array([[800.0, 900.0, 1000.0]])
+    noise, seen = SignalNormaliser(1, "noise"), SignalNormaliser(1, "seen")
+    for norm in (noise, seen):
+        norm.update(levels)
+    np.testing.assert_allclose(noise(levels), [[0.8, 0.9, 1.0]])   # a fraction of the strongest
+    np.testing.assert_allclose(seen(levels), [[0.0, 0.5, 1.0]])    # stretched over what was seen
+    swapped = seen.with_floor("noise")                                # a model swapped in mid-session
+    np.testing.assert_allclose(swapped(levels), noise(levels))
+    assert seen.floor == "seen" and swapped.hi[0] == 1000.0
+    with pytest.raises(ValueError, match="signal floor must be one of noise, seen"):
+        SignalNormaliser(1, "zero")
+    assert PAPER.normaliser(3).floor == "noise" and len(PAPER.normaliser(3).hi) == 3
 
 
 def model_dir(path, name: str, card: dict | None):
@@ -174,7 +202,7 @@ def test_a_models_card_sets_its_codec_and_the_defaults_stand_in_without_one(tmp_
     u, v = coords.local_offsets(*pol.pred[0], x, y)  # the full correction, on both axes
     assert u == pytest.approx(0.02, abs=1e-12) and v == pytest.approx(0.02, abs=1e-12)
     for i, card in enumerate([None, {"policy": "rl"}]):
-        assert make_policy("rl", 1.0, model=str(model_dir(tmp_path / f"plain{i}", "rl-fit", card))).codec == ASSISTED
+        assert make_policy("rl", 1.0, model=str(model_dir(tmp_path / f"plain{i}", "rl-fit", card))).codec == legacy(ASSISTED)
 
 
 def test_a_card_of_another_mode_or_with_wrong_values_is_a_clear_error(tmp_path):
@@ -279,7 +307,8 @@ def test_rl_policy_is_built_on_the_envs_assisted_codec_and_runs_a_session(tmp_pa
     from sim_svc.world import World
 
     env = TrackVecEnv(2, ASSISTED_ENV, seed=0)
-    save_policy(PPO("MlpPolicy", env, n_steps=16, batch_size=32, device="cpu"), tmp_path / "rl", {"policy": "rl"})
+    save_policy(PPO("MlpPolicy", env, n_steps=16, batch_size=32, device="cpu"), tmp_path / "rl",
+                {"policy": "rl", "env": dataclasses.asdict(ASSISTED_ENV)})
     pol = make_policy("rl", 1.0, model=str(tmp_path / "rl"))
     assert isinstance(pol, AssistedRLPolicy) and pol.codec == env.batch.codec
     with pytest.raises(ModelError, match="expects observations of shape"):

@@ -186,7 +186,8 @@ def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path, servo_fracti
     log = recorded_dwells(batch)
     actions = np.random.default_rng(4).uniform(-1.0, 1.0, size=(120, 2))
     actions[::3, 1] = 1.0  # skipping often, so both kinds of step are replayed
-    pol = ScheduledRLPolicy(_zero_action_model(tmp_path / "zero"), scan_radius_deg=CFG.max_radius_deg)
+    pol = ScheduledRLPolicy(_zero_action_model(tmp_path / "zero"), scan_radius_deg=CFG.max_radius_deg,
+                            samples_per_dwell=CFG.receiver.samples_per_dwell)
     pol.net = Scripted(actions)
     obs = batch.reset()
     tr = batch.tracker

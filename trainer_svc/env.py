@@ -36,12 +36,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.snr import simulated_estimate
+from agent_svc.policies.schedule import SCHEDULED
 from shared import beam, coords
 from shared.codec import ASSISTED, PAPER, AssistedCodec, Codec, codec_from_env
 from shared.config import ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
-from shared.observation import SignalNormaliser, scan_offsets_uv
+from shared.observation import scan_offsets_uv
+from shared.snr import simulated_estimate
 
 SIDEREAL_DEG_S = 360.0 / 86164.0905
 KINDS = ("sidereal", "random_walk", "drift", "fixed")
@@ -57,6 +58,8 @@ class EnvConfig:
     max_radius_deg: float = PAPER.max_radius_deg
     min_radius_factor: float = PAPER.min_radius_factor
     max_step_deg: float = PAPER.max_step_deg
+    # What a normalised signal of 0 is in the observation (shared/observation.py SignalNormaliser).
+    signal_floor: str = PAPER.signal_floor
     start_offset_deg: float = 0.5
     kind_weights: tuple[float, float, float, float] = (0.4, 0.4, 0.15, 0.05)
     sigma_v_range: tuple[float, float] = (0.002, 0.025)
@@ -96,6 +99,8 @@ class EnvConfig:
     # preset) plus sim.settle_s, and none within the mount's default deadband; under the paper's, its
     # share of the moving period.  A dish keeps its timing for the episode.
     servo_fraction: float = 0.0
+    # `scheduled`: the tracker counts the receiver estimator's noise (ScheduleCodec.receiver_noise).
+    receiver_noise: bool = SCHEDULED.receiver_noise
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
@@ -153,7 +158,7 @@ class TrackBatch:
             from agent_svc.policies.fit_batch import FitBatch
 
             self.tracker = FitBatch(n, ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc))
-        self.norm = SignalNormaliser(n)
+        self.norm = self.codec.normaliser(n)
         z = np.zeros(n)
         self.aim = np.zeros((n, 2))      # commanded aim X/Y
         self.prev_step_uv = np.zeros((n, 2))

@@ -28,6 +28,11 @@ Two things make it keep more signal than `fit` at a comparable error:
   in a row, and the dwells on the estimate watch the level (observe_aims): a drop the filter did
   not expect inflates its covariance, so the next step scans.
 
+Its noise model is the dwells' own: the measuring factor's log noise, and, given the receiver's
+samples per dwell, the estimator's 2 / (N SNR) at the dwells' level (ln_variance), a fifth of the
+variance on the peak at 12 dB and a third at the half-power circle.  Left out, the filter trusted
+its fits too much at a low SNR, read the excess NIS as motion and followed the noise.
+
 Two settings are for a target without an ephemeris (a random walk): its process noise starts at
 3e-7 deg^2/s^3, what an Ornstein-Uhlenbeck velocity of sigma 0.01 deg/s and tau 600 s has
 (2 sigma^2 / tau; with 1e-8 the filter lagged the walk for its first tens of steps), and a fit
@@ -46,6 +51,13 @@ from agent_svc.policies.base import SCAN_POINTS, ScanPlan, StepInput
 from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, cap_jump, fit_beam_centre
 from agent_svc.policies.kalman import ConstantVelocityKF
 from shared import beam
+from shared.snr import estimate_ln_variance
+
+
+def _mean_ln(dwells) -> float | None:
+    """The mean ln SNR of the dwells that measured one (None: none did)."""
+    levels = [math.log(d.snr_linear) for d in dwells if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+    return float(np.mean(levels)) if levels else None
 
 
 class ConscanPolicy(FitPolicy):
@@ -57,10 +69,14 @@ class ConscanPolicy(FitPolicy):
                  accel_psd_range: tuple[float, float] = (1e-14, 1e-5), nis_memory: float = 0.03, q_drift: float = 1.02,
                  accel_psd: float = 3e-7, known_motion_vel_sd: float = 0.002, known_motion_accel_psd: float = 1e-13,
                  may_skip: bool = True, skip_factor: float = 5.0, max_skips: int = 4, drop_gate: float = 4.0,
-                 reacquire: bool = True):
+                 reacquire: bool = True, samples_per_dwell: int | None = None):
         super().__init__(scan_radius_deg=scan_radius_deg, accel_psd=accel_psd, accel_psd_range=accel_psd_range,
                          ln_noise_sd=ln_noise_sd)
         self.known_motion = (known_motion_vel_sd, known_motion_accel_psd)
+        # The receiver's samples per dwell: a dwell's ln SNR is noisier than the measuring factor alone by
+        # the estimator's own error, 2 / (N SNR) (shared/snr.py), which matters at a low SNR (None: not
+        # counted, the measuring factor alone).
+        self.samples_per_dwell = samples_per_dwell
         self.min_radius = min(min_radius_deg, scan_radius_deg)
         self.aim_weight = aim_weight
         self.may_skip = may_skip
@@ -135,10 +151,11 @@ class ConscanPolicy(FitPolicy):
             P_aim = F_aim @ P @ F_aim.T + Q_aim
             best_cost = self.skip_factor * self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
             best = (0, 0.0)
-        # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis.
-        r1_var = self.ln_noise_sd**2 / (4 * self.k**2 * 1.5)
+        # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis, at the level
+        # the scan points will have: the beam's peak (as the dwells on the estimate see it) less k r^2.
         for r in self.radii:
-            R = np.eye(2) * r1_var / r**2
+            level = None if self.peak_ln is None else self.peak_ln - self.k * r * r
+            R = np.eye(2) * self.ln_variance(level) / (4 * self.k**2 * 1.5) / r**2
             S = H @ P @ H.T + R
             K = P @ H.T @ np.linalg.inv(S)
             P_aim = F_aim @ ((np.eye(4) - K @ H) @ P) @ F_aim.T + Q_aim
@@ -163,7 +180,8 @@ class ConscanPolicy(FitPolicy):
             t_ref = float(np.mean([d.t for d in step.scans]))
             x0, y0 = self._target(t_ref)
             velocity = tuple(self.eph_v + kf.s[2:])
-            fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg, self.ln_noise_sd)
+            fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg,
+                                  math.sqrt(self.ln_variance(_mean_ln(step.scans))))
             if fit is not None and self._far(fit[0], x0, y0):
                 # The beam's centre lies beyond the scan (the source is out of the beam, or nearly):
                 # the fit's direction is sure, its distance is not.  Go there, as far as a step may,
@@ -203,13 +221,21 @@ class ConscanPolicy(FitPolicy):
             self.peak_ln = level
             return
         drop = self.peak_ln - level
-        if drop > self.drop_gate * self.ln_noise_sd / math.sqrt(len(levels)):
+        if drop > self.drop_gate * math.sqrt(self.ln_variance(level) / len(levels)):
             self.kf.P[:2, :2] += np.eye(2) * (drop / self.k)
             self.skips = self.max_skips  # and no skipping until a scan has measured it
         else:
             # A slow mean of the levels, which an alarm does not move: the level on the estimate drifts
             # with the sky (gain, flux) and rises as the filter converges; the noise averages out.
             self.peak_ln += self.level_memory * (level - self.peak_ln)
+
+    def ln_variance(self, ln_level: float | None) -> float:
+        """The variance of a dwell's ln SNR at a level (ln of the linear SNR; None: not known yet): the
+        measuring factor's, and the estimator's at that level where the samples per dwell are known."""
+        var = self.ln_noise_sd**2
+        if self.samples_per_dwell and ln_level is not None and math.isfinite(ln_level):
+            var += float(estimate_ln_variance(math.exp(ln_level), self.samples_per_dwell))
+        return var
 
     def _far(self, z: np.ndarray, x0: float, y0: float) -> bool:
         return self.reacquire and math.hypot(*(z - (x0, y0))) > self.max_jump

@@ -27,6 +27,7 @@ import numpy as np
 from agent_svc.policies.base import SCAN_POINTS, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
 from agent_svc.policies.fit_batch import cap_jumps, fit_beam_centres, kf_transition
+from shared.snr import estimate_ln_variance
 
 
 def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
@@ -142,10 +143,11 @@ class ConscanBatch:
         P_skip = _sandwich(F_aim, P) + Q_aim
         unmeasured = P_skip[:, 0, 0] + P_skip[:, 1, 1]
         skip_cost = st.skip_factor * st.aim_weight * unmeasured
-        # The radius grid, as (n, radii, ...): fit_beam_centre's covariance for three dwells at r.
+        # The radius grid, as (n, radii, ...): fit_beam_centre's covariance for three dwells at r, at the
+        # level the scan points will have (the peak as the dwells on the estimate see it, less k r^2).
         r = st.radii
-        r1_var = st.ln_noise_sd ** 2 / (4 * st.k ** 2 * 1.5)
-        R = np.eye(2) * r1_var / (r ** 2)[:, None, None]                        # (radii, 2, 2)
+        var = self.ln_variance(self.peak_ln[:, None] - st.k * r ** 2)          # (n, radii)
+        R = np.eye(2) * (var / (4 * st.k ** 2 * 1.5) / r ** 2)[..., None, None]  # (n, radii, 2, 2)
         Pg = P[:, None]
         S = Pg[..., :2, :2] + R
         K = Pg[..., :, :2] @ np.linalg.inv(S)                                   # (n, radii, 4, 2)
@@ -216,8 +218,10 @@ class ConscanBatch:
             used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
         c0 = self._target(t_ref)
         velocity = self.eph_v + self.s[:, 2:]
+        scan_usable = made & (snr[:, :made.shape[1]] > 0) & np.isfinite(snr[:, :made.shape[1]])
+        scan_ln, _ = _masked_mean(np.log(np.where(scan_usable, snr[:, :made.shape[1]], 1.0)), scan_usable)
         z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
-                                    self.settings.ln_noise_sd)
+                                    np.sqrt(self.ln_variance(scan_ln)))
         ok &= scanned
         z, R, jump = cap_jumps(z, R, c0, st.max_jump)
         far = ok & st.reacquire & (jump > st.max_jump)
@@ -271,7 +275,7 @@ class ConscanBatch:
         later = seen & ~first
         drop = self.peak_ln - level
         with np.errstate(invalid="ignore", divide="ignore"):
-            alarm = later & (drop > st.drop_gate * st.ln_noise_sd / np.sqrt(count))
+            alarm = later & (drop > st.drop_gate * np.sqrt(self.ln_variance(level) / count))
         grow = np.eye(2) * np.where(alarm, drop / st.k, 0.0)[:, None, None]
         self.P[:, :2, :2] = np.where(alarm[:, None, None], self.P[:, :2, :2] + grow, self.P[:, :2, :2])
         self.skips = np.where(alarm, st.max_skips, self.skips)
@@ -280,6 +284,17 @@ class ConscanBatch:
                                                        self.peak_ln))
         self.alarmed = alarm
         self.aim_ln = np.where(seen, level, np.nan)  # the mean ln SNR of these dwells (a learned scheduler's input)
+
+    def ln_variance(self, ln_level: np.ndarray) -> np.ndarray:
+        """ConscanPolicy.ln_variance of levels (any shape; NaN: not known yet)."""
+        st = self.settings
+        var = np.full(np.shape(ln_level), st.ln_noise_sd ** 2)
+        if not st.samples_per_dwell:
+            return var
+        known = np.isfinite(ln_level)
+        with np.errstate(over="ignore", invalid="ignore"):
+            extra = estimate_ln_variance(np.exp(np.where(known, ln_level, 0.0)), st.samples_per_dwell)
+        return var + np.where(known, extra, 0.0)
 
     # --- one tracker on live steps (n = 1) --------------------------------------------------
     def aim_step(self, step: StepInput) -> np.ndarray:

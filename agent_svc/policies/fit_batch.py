@@ -31,7 +31,7 @@ MAX_CONDITION = 1e10  # fit_beam_centre's limit on the normal equations' conditi
 
 
 def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd):
-    """fit.fit_beam_centre for n trackers at once, each moving at its own velocity (n, 2), from its
+    """fit.fit_beam_centre for n trackers at once (ln_noise_sd: one, or (n,) each its own), each moving at its own velocity (n, 2), from its
     dwells' positions xy (n, m, 2), linear SNRs (n, m) and times (n, m): the centre (n, 2) at t_ref
     (n,), its covariance (n, 2, 2) and whether the fit exists (n,).  Where it does not (fewer than
     three usable dwells, an ill-conditioned system), the centre is c0 and the covariance the
@@ -55,7 +55,7 @@ def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd
     AtA = np.where(ok[:, None, None], AtA, np.eye(3))
     Atb = np.where(ok[:, None], Atb, 0.0)
     sol = np.linalg.solve(AtA, Atb[..., None])[..., 0]
-    cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * ln_noise_sd ** 2
+    cov_uv = np.linalg.inv(AtA)[:, 1:, 1:] * np.reshape(np.asarray(ln_noise_sd, dtype=float) ** 2, (-1, 1, 1))
     c0_safe = np.where(np.isfinite(c0), c0, 0.0)
     cx, cy = coords.from_local_offsets(c0_safe[:, 0], c0_safe[:, 1], sol[:, 1], sol[:, 2])
     scale = np.stack([np.ones(n), 1.0 / np.cos(np.radians(c0_safe[:, 0]))], axis=-1)

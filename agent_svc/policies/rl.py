@@ -20,7 +20,7 @@ import numpy as np
 
 from agent_svc.policies.base import ScanPlan, StepInput
 from shared.codec import CODECS, Codec, from_card
-from shared.observation import ObservationBuilder, SignalNormaliser
+from shared.observation import ObservationBuilder
 
 # Where classes that policy files name have moved since (SB3 pickles the extractor's import path).
 MOVED_MODULES = {"trainer_svc.networks": "agent_svc.policies.networks"}
@@ -130,12 +130,13 @@ class RLPolicy:
         """Use another model, at the scale its card declares, from the next step on; a bad file or
         card leaves the current model in place."""
         self.net, self.codec = load_model(model_path, self.mode, self.beamwidth_deg)
+        self.norm = self.norm.with_floor(self.codec.signal_floor)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.aim_xy = (x_deg, y_deg)
         self.prev_step_uv = np.zeros(2)
         self.radius_factor = self.codec.initial_radius_factor
-        self.norm = SignalNormaliser(1)
+        self.norm = self.codec.normaliser(1)
 
     def scan_plan(self, t_scan):
         return ScanPlan(self.aim_xy[0], self.aim_xy[1], float(self.codec.radius_deg(self.radius_factor)))
@@ -237,15 +238,17 @@ class ScheduledRLPolicy:
     mode = "scheduled"
 
     def __init__(self, model_path: str | Path, name: str = "rl", scan_radius_deg: float = 1.0,
-                 snr_acc: float = 0.95, beamwidth_deg: float | None = None):
+                 snr_acc: float = 0.95, beamwidth_deg: float | None = None, samples_per_dwell: int | None = None):
         from agent_svc.policies.conscan_batch import ConscanBatch
         from agent_svc.policies.fit import ln_noise_sd
 
         self.name = name
         self.beamwidth_deg = beamwidth_deg or TRAINED_BEAMWIDTH_DEG
         self.net, self.codec = load_scheduled(model_path)
+        # The receiver's noise counted only where the model's tracker counted it in training.
         self.tracker = ConscanBatch(1, scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
-                                    beamwidth_deg=self.beamwidth_deg)
+                                    beamwidth_deg=self.beamwidth_deg,
+                                    samples_per_dwell=samples_per_dwell if self.codec.receiver_noise else None)
         self.steps = 0
 
     @property

@@ -64,10 +64,15 @@ class ScheduleCodec:
     action_size: ClassVar[int] = 2
     radius_scale_max: float = 2.0
     skip_scale_max: float = 10.0
+    # The tracker counts the receiver estimator's noise (ConscanPolicy.samples_per_dwell): a card
+    # written before it did has not (False, LEGACY_RECEIVER_NOISE), and its tracker runs as it learned.
+    receiver_noise: bool = True
 
     def __post_init__(self) -> None:
         for name in ("radius_scale_max", "skip_scale_max"):
             object.__setattr__(self, name, _number(name, getattr(self, name), 1.0))
+        if not isinstance(self.receiver_noise, bool):
+            raise ValueError(f"receiver_noise must be true or false, got {self.receiver_noise!r}")
 
     @property
     def builder(self) -> FeatureSpace:
@@ -93,7 +98,7 @@ class ScheduleCodec:
         with np.errstate(invalid="ignore", divide="ignore"):
             sd = np.sqrt(np.maximum(unmeasured, 1e-30)) / beamwidth_deg
             ratio = np.log10(np.maximum(skip_cost, 1e-30) / np.maximum(scan_cost, 1e-30))
-            drop = (batch.aim_ln - batch.peak_ln) / st.ln_noise_sd
+            drop = (batch.aim_ln - batch.peak_ln) / np.sqrt(batch.ln_variance(batch.aim_ln))
         speed = np.hypot(*(batch.eph_v + batch.s[:, 2:]).T) / (0.025 * beamwidth_deg)
         f = np.stack([
             batch.known_rate,
@@ -115,6 +120,7 @@ class ScheduleCodec:
 
 
 SCHEDULED = ScheduleCodec()
+LEGACY_RECEIVER_NOISE = False  # what every scheduled card without receiver_noise was trained with
 
 
 def schedule_codec_from_env(env: Mapping[str, Any]) -> ScheduleCodec:
@@ -123,15 +129,21 @@ def schedule_codec_from_env(env: Mapping[str, Any]) -> ScheduleCodec:
         raise ValueError(f"an env config is a mapping of its fields, got {type(env).__name__}")
     if env.get("mode") != ScheduleCodec.mode:
         raise ValueError(f"env mode {env.get('mode')!r} where {ScheduleCodec.mode!r} is needed")
-    return ScheduleCodec(**{f.name: env[f.name] for f in dataclasses.fields(ScheduleCodec) if f.name in env})
+    fields = {f.name: env[f.name] for f in dataclasses.fields(ScheduleCodec) if f.name in env}
+    fields.setdefault("receiver_noise", LEGACY_RECEIVER_NOISE)  # an env config has it; an older card does not
+    return ScheduleCodec(**fields)
 
 
 def conscan_settings(env: Mapping[str, Any]) -> dict:
     """The conscan tracker's keyword arguments for an env config: its widest scan and its beam, and
-    the measuring accuracy its noise model assumes (as make_policy sets up `conscan` for a scenario)."""
+    the noise its model assumes, the measuring accuracy and, where the codec counts it, the receiver's
+    samples per dwell (as make_policy sets up `conscan` for a scenario)."""
     from agent_svc.policies.fit import ln_noise_sd
 
     sim = env.get("sim", {}) or {}
+    receiver = env.get("receiver", {}) or {}
+    counted = schedule_codec_from_env(env).receiver_noise
     return {"scan_radius_deg": float(env.get("max_radius_deg", 1.0)),
             "beamwidth_deg": float(sim.get("beamwidth_deg", 2.0)),
-            "ln_noise_sd": ln_noise_sd(float(sim.get("snr_acc", 0.95)))}
+            "ln_noise_sd": ln_noise_sd(float(sim.get("snr_acc", 0.95))),
+            "samples_per_dwell": int(receiver.get("samples_per_dwell", 2048)) if counted else None}
