@@ -341,6 +341,37 @@ def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(
     assert card["eval"]["efficiency"] > 0.0
 
 
+def test_a_resumed_run_goes_on_with_the_reward_normalisers_statistics(tmp_path, monkeypatch):
+    """A checkpoint's ppo.zip carries the return statistics (normalize_reward), and a run resumed from
+    it starts from them, not afresh; a checkpoint without them still resumes, with fresh ones."""
+    import zipfile
+
+    import trainer_svc.train as training
+
+    monkeypatch.setenv("BEAMLOCK_RUNS", str(tmp_path / "runs"))
+    small = {"n_envs": 2, "n_steps": 16, "batch_size": 32, "n_epochs": 1, "env": {"episode_steps": 8}}
+    saved = []
+    training.train("rl-fit", timesteps=64, eval_every=32, out=tmp_path / "m", run_name="first", progress=False,
+                   overrides=small, eval_envs=2, on_checkpoint=lambda steps, path: saved.append((steps, path)))
+    steps, ckpt = saved[-1]
+    assert steps == 64 and training.REWARD_STATS in zipfile.ZipFile(ckpt).namelist()
+    import pickle
+
+    count = pickle.loads((ckpt.parent / "vecnormalize.pkl").read_bytes()).ret_rms.count
+    assert count > 64  # one return per env and step, and the initial epsilon
+    card = training.train("rl-fit", timesteps=96, eval_every=32, out=tmp_path / "m2", run_name="again",
+                          progress=False, overrides=small, eval_envs=2, resume=ckpt)
+    assert card["resumed_from"] == 64 and card["resumed_reward_stats"] == pytest.approx(count)
+    bare = tmp_path / "bare.zip"
+    with zipfile.ZipFile(ckpt) as src, zipfile.ZipFile(bare, "w") as dst:
+        for name in src.namelist():
+            if name != training.REWARD_STATS:
+                dst.writestr(name, src.read(name))
+    card = training.train("rl-fit", timesteps=96, eval_every=32, out=tmp_path / "m3", run_name="bare",
+                          progress=False, overrides=small, eval_envs=2, resume=bare)
+    assert card["resumed_from"] == 64 and "resumed_reward_stats" not in card
+
+
 def test_a_model_scales_to_the_beam_it_observes():
     """A model trained on the 2 deg beam, on a beam k times as wide, scans and steps k times as far and
     sees the same observation: the Gaussian beam is the same in units of its width."""

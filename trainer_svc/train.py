@@ -13,6 +13,7 @@ import platform
 import shlex
 import sys
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,28 @@ class TrainingCancelled(RuntimeError):
     """should_stop() said so: the run ended early, at the timesteps in the message."""
 
 
+REWARD_STATS = "beamlock_vecnormalize.pkl"  # the reward normaliser's statistics, inside a checkpoint's ppo.zip
+
+
+def _restore_reward_stats(resume: Path, env, fresh, run_dir: Path):
+    """(normaliser, how many returns its statistics had seen) for a run resumed from a checkpoint: the
+    statistics the checkpoint carries (REWARD_STATS, which SB3's loader passes over), or a fresh
+    normaliser (count None) for a checkpoint without them.  Restarting them would rescale every
+    reward the value function has learned, as a fresh run's first rollouts do."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    try:
+        with zipfile.ZipFile(resume) as z:
+            if REWARD_STATS not in z.namelist():
+                return fresh, None
+            stats = run_dir / "resumed-vecnormalize.pkl"
+            stats.write_bytes(z.read(REWARD_STATS))
+    except (OSError, zipfile.BadZipFile) as exc:
+        raise ValueError(f"{resume}: not a checkpoint to resume from ({exc})") from None
+    venv = VecNormalize.load(str(stats), env)
+    return venv, float(venv.ret_rms.count)
+
+
 def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
           eval_every: int = 20_000, out: Path | None = None, run_name: str | None = None, progress: bool = True,
           threads: int = 1, overrides: dict | None = None, on_eval=None, eval_envs: int = 8,
@@ -95,8 +118,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     on_checkpoint(timesteps, path): after each evaluation, the whole PPO model (weights and optimiser
         state, `ppo.zip`) saved at that point, what `resume` takes;
     should_stop(): polled every step; True ends the run with TrainingCancelled (a cancelled job);
-    resume: a `ppo.zip` checkpoint to go on from: its timesteps count towards `timesteps`.  The
-        reward normaliser's statistics (`normalize_reward`) start afresh;
+    resume: a `ppo.zip` checkpoint to go on from: its timesteps count towards `timesteps`, and the
+        reward normaliser's statistics (`normalize_reward`) it carries go on too (REWARD_STATS);
     run_dir: the run's folder (config, TensorBoard, checkpoints); default runs/<run_name>.
     """
     import torch
@@ -140,6 +163,9 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})
     env = TrackVecEnv(n_envs, env_cfg, seed=seed)
     venv = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=hp.get("gamma", 0.99)) if normalize_reward else env
+    restored_stats = None
+    if resume is not None and normalize_reward:
+        venv, restored_stats = _restore_reward_stats(Path(resume), env, venv, run_dir)
     config = {"policy": policy, "timesteps": timesteps, "seed": seed, "device": device, "n_envs": n_envs,
               "hyperparameters": {**hp, "learning_rate": lr, "network": network,
                                   "normalize_reward": normalize_reward,
@@ -180,6 +206,9 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
                     on_eval(self.num_timesteps, result)
                 if on_checkpoint is not None:
                     self.model.save(str(ckpt / "ppo.zip"))
+                    if isinstance(venv, VecNormalize):
+                        with zipfile.ZipFile(ckpt / "ppo.zip", "a") as z:  # one file to resume from, as sent
+                            z.write(ckpt / "vecnormalize.pkl", REWARD_STATS)
                     on_checkpoint(self.num_timesteps, ckpt / "ppo.zip")
             return True
 
@@ -194,7 +223,8 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
             f"{torch.get_num_threads()} torch thread(s), device {device}",
             "parameters": count_parameters(model.policy), "hyperparameters": config["hyperparameters"],
             "env": config["env"], "eval": final, "history": history,
-            **({"resumed_from": resumed_from} if resume is not None else {})}
+            **({"resumed_from": resumed_from} if resume is not None else {}),
+            **({"resumed_reward_stats": restored_stats} if restored_stats is not None else {})}
     save_policy(model, out, card)
     (run_dir / "history.json").write_text(json.dumps(history, indent=2))
     return card
