@@ -3,7 +3,7 @@
 Each dwell's samples are appended to the data file and flushed, then its capture and annotation are
 written into the metadata in place, so a session killed at any moment leaves a valid recording of
 every dwell it finished.  Rewriting the metadata whole after every dwell (as this did) costs a
-dwell the whole session's metadata: an 8-hour session's 8,000 dwells wrote some 17 GB of it.  So
+dwell the whole session's metadata: 8,000 dwells (an 8-hour session's) wrote 15 GB of it.  So
 the file keeps room, as JSON whitespace, at the end of its `captures` and `annotations` arrays:
 
     {"global": {...},
