@@ -115,8 +115,8 @@ class SigmfRecording:
 
     def _append_meta(self, capture: str, annotation: str) -> None:
         """One dwell's entries into the room kept for them, or the file whole when it has run out."""
-        entries = {"captures": capture, "annotations": annotation}
-        texts = {name: (",\n" if getattr(self, "_" + name) else "") + text for name, text in entries.items()}
+        sep = ",\n" if self._captures else ""  # the two arrays always hold as many entries
+        texts = {"captures": sep + capture, "annotations": sep + annotation}
         self._captures.append(capture)
         self._annotations.append(annotation)
         if self._meta_fd is None or any(len(texts[name]) > self._room[name][1] for name in texts):

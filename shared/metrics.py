@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 
+from shared import beam
 from shared.noise import measuring_ln_sd
 
 
@@ -53,6 +54,6 @@ def error_floor(pointing_error_deg: float, scan_radius_deg: float, snr_acc: floa
         tracker that averages over steps (a Kalman filter) does better than one step.
     """
     sd_ln = measuring_ln_sd(snr_acc)
-    k = 4 * math.log(2) / beamwidth_deg**2
+    k = beam.log_gain_curvature(beamwidth_deg)
     per_step = math.sqrt(math.pi / 2) * sd_ln / (2 * k * scan_radius_deg * math.sqrt(1.5)) if scan_radius_deg else None
     return {"jitter_mae_deg": UNIFORM_SQUARE_MEAN_RADIUS * pointing_error_deg, "per_step_estimate_deg": per_step}

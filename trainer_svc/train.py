@@ -87,23 +87,26 @@ class TrainingCancelled(RuntimeError):
 REWARD_STATS = "beamlock_vecnormalize.pkl"  # the reward normaliser's statistics, inside a checkpoint's ppo.zip
 
 
-def _restore_reward_stats(resume: Path, env, fresh, run_dir: Path):
-    """(normaliser, how many returns its statistics had seen) for a run resumed from a checkpoint: the
-    statistics the checkpoint carries (REWARD_STATS, which SB3's loader passes over), or a fresh
-    normaliser (count None) for a checkpoint without them.  Restarting them would rescale every
-    reward the value function has learned, as a fresh run's first rollouts do."""
+def _reward_normaliser(env, gamma: float, resume: Path | None, run_dir: Path):
+    """(normaliser, how many returns its statistics had seen) for `normalize_reward`: for a run resumed
+    from a checkpoint, the statistics it carries (REWARD_STATS, which SB3's loader passes over);
+    otherwise, or for a checkpoint without them, fresh ones (count None).  Restarting them on a
+    resume would rescale every reward the value function has learned, as a fresh run's first
+    rollouts do."""
     from stable_baselines3.common.vec_env import VecNormalize
 
-    try:
-        with zipfile.ZipFile(resume) as z:
-            if REWARD_STATS not in z.namelist():
-                return fresh, None
+    if resume is not None:
+        try:
+            with zipfile.ZipFile(resume) as z:
+                carried = z.read(REWARD_STATS) if REWARD_STATS in z.namelist() else None
+        except (OSError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"{resume}: not a checkpoint to resume from ({exc})") from None
+        if carried is not None:
             stats = run_dir / "resumed-vecnormalize.pkl"
-            stats.write_bytes(z.read(REWARD_STATS))
-    except (OSError, zipfile.BadZipFile) as exc:
-        raise ValueError(f"{resume}: not a checkpoint to resume from ({exc})") from None
-    venv = VecNormalize.load(str(stats), env)
-    return venv, float(venv.ret_rms.count)
+            stats.write_bytes(carried)
+            venv = VecNormalize.load(str(stats), env)
+            return venv, float(venv.ret_rms.count)
+    return VecNormalize(env, norm_obs=False, norm_reward=True, gamma=gamma), None
 
 
 def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, device: str = "cpu",
@@ -162,10 +165,9 @@ def train(policy: str = "rl-paper", timesteps: int = 200_000, seed: int = 0, dev
 
     env_cfg = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_overrides.items()})
     env = TrackVecEnv(n_envs, env_cfg, seed=seed)
-    venv = VecNormalize(env, norm_obs=False, norm_reward=True, gamma=hp.get("gamma", 0.99)) if normalize_reward else env
-    restored_stats = None
-    if resume is not None and normalize_reward:
-        venv, restored_stats = _restore_reward_stats(Path(resume), env, venv, run_dir)
+    resume = Path(resume) if resume is not None else None
+    venv, restored_stats = (_reward_normaliser(env, hp.get("gamma", 0.99), resume, run_dir)
+                            if normalize_reward else (env, None))
     config = {"policy": policy, "timesteps": timesteps, "seed": seed, "device": device, "n_envs": n_envs,
               "hyperparameters": {**hp, "learning_rate": lr, "network": network,
                                   "normalize_reward": normalize_reward,

@@ -54,9 +54,14 @@ from shared import beam
 from shared.snr import estimate_ln_variance
 
 
+def _ln_levels(dwells) -> list[float]:
+    """The ln SNR of the dwells that measured one (a positive, finite SNR)."""
+    return [math.log(d.snr_linear) for d in dwells if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+
+
 def _mean_ln(dwells) -> float | None:
     """The mean ln SNR of the dwells that measured one (None: none did)."""
-    levels = [math.log(d.snr_linear) for d in dwells if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+    levels = _ln_levels(dwells)
     return float(np.mean(levels)) if levels else None
 
 
@@ -213,7 +218,7 @@ class ConscanPolicy(FitPolicy):
         """The step's dwells on the estimate measure the beam's peak less k e^2 for an error e: a level
         well below the peak's (a source that wandered off while the scans were skipped) is an error the
         filter did not expect, so its covariance takes it up and the next step scans, wide."""
-        levels = [math.log(d.snr_linear) for d in aims if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+        levels = _ln_levels(aims)
         if not levels:
             return
         level = float(np.mean(levels))

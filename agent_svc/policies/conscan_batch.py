@@ -35,6 +35,13 @@ def _sandwich(F: np.ndarray, P: np.ndarray) -> np.ndarray:
     return F @ P @ np.swapaxes(F, -1, -2)
 
 
+def _mean_ln(snr: np.ndarray, real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean ln SNR (n,) of each row's real dwells that measured one (a positive, finite SNR; NaN
+    where none did), and how many did (n,): conscan.py's _ln_levels, batched."""
+    usable = real & (snr > 0) & np.isfinite(snr)
+    return _masked_mean(np.log(np.where(usable, snr, 1.0)), usable)
+
+
 def _masked_mean(values: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Mean over the last axis of the used entries (NaN where none) and how many there were."""
     count = used.sum(axis=-1)
@@ -207,6 +214,7 @@ class ConscanBatch:
         scanned = made.any(axis=1)
         t_ref, _ = _masked_mean(t, made)
         t_ref = np.where(scanned, t_ref, self.t)  # (a placeholder where there is no fit)
+        scan_ln, _ = _mean_ln(snr, made)          # the level the fit's noise is taken at
         used = made
         if prev_snr is not None:
             pxy = np.asarray(prev_xy, dtype=float).reshape(n, -1, 2)
@@ -218,8 +226,6 @@ class ConscanBatch:
             used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
         c0 = self._target(t_ref)
         velocity = self.eph_v + self.s[:, 2:]
-        scan_usable = made & (snr[:, :made.shape[1]] > 0) & np.isfinite(snr[:, :made.shape[1]])
-        scan_ln, _ = _masked_mean(np.log(np.where(scan_usable, snr[:, :made.shape[1]], 1.0)), scan_usable)
         z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
                                     np.sqrt(self.ln_variance(scan_ln)))
         ok &= scanned
@@ -268,8 +274,7 @@ class ConscanBatch:
         snr = np.asarray(snr, dtype=float).reshape(self.n, -1)
         real = np.ones(snr.shape, dtype=bool) if n_aims is None else \
             np.arange(snr.shape[1]) < np.asarray(n_aims).reshape(self.n, 1)
-        usable = real & (snr > 0) & np.isfinite(snr)
-        level, count = _masked_mean(np.log(np.where(usable, snr, 1.0)), usable)
+        level, count = _mean_ln(snr, real)
         seen = count > 0
         first = seen & np.isnan(self.peak_ln)
         later = seen & ~first
