@@ -172,6 +172,22 @@ def design_matrix(geometry: str, axis1, axis2, terms: Sequence[str] | None = Non
     return np.stack(cols, axis=-1)
 
 
+def offsets_per_mount(geometry: str, axis1: np.ndarray, axis2: np.ndarray,
+                      coefficients: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(d1, d2), degrees, for n mounts at once, each with its own model: axis angles (n,) and
+    coefficients (n, terms) in terms_of(geometry)'s order (the training env's dishes, a few times a
+    step, where building design_matrix would be most of the cost)."""
+    names = terms_of(geometry)
+    c = np.asarray(coefficients, dtype=float)
+    if c.ndim != 2 or c.shape[1] != len(names):
+        raise PointingModelError(f"coefficients of shape (n, {len(names)}) needed ({', '.join(names)}), got {c.shape}")
+    p, s = first_and_second(geometry, axis1, axis2)
+    shapes = _shapes(geometry, p, s, np)
+    dp = sum(c[:, i] * shapes[name][0] for i, name in enumerate(names))
+    ds = sum(c[:, i] * shapes[name][1] for i, name in enumerate(names))
+    return (ds, dp) if geometry == "xy" else (dp, ds)
+
+
 def offsets(geometry: str, axis1, axis2, coefficients: Mapping[str, float] | Sequence[float],
             terms: Sequence[str] | None = None) -> tuple[np.ndarray | float, np.ndarray | float]:
     """(d1, d2), degrees: how far the beam is off the axes' direction, as offsets of the axis angles.

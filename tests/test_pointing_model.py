@@ -22,7 +22,7 @@ from shared.messages import AgentStart, Reply
 from shared.pointing_fit import (PointingDataError, PointingFit, PointingSamples, UndeterminedTerms,
                                  fit_determined, fit_samples)
 from shared.pointing_model import (TERMS, PointingModel, PointingModelError, axes_to_sky, design_matrix,
-                                   offsets)
+                                   offsets, offsets_per_mount)
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import World
 
@@ -69,6 +69,20 @@ def test_each_terms_partials_match_finite_differences(geometry):
     # ...and the offsets are the design matrix times the coefficients, by name or by vector.
     by_name = offsets(geometry, a1, a2, dict(zip(TERMS[geometry], c)))
     np.testing.assert_allclose(np.stack(by_name, -1), D @ c, atol=1e-12)
+
+
+@pytest.mark.parametrize("geometry", GEOMETRIES)
+def test_many_mounts_at_once_give_each_its_own_models_offsets(geometry):
+    # The training env's dishes each have their own model: row i is mount i's offsets, nothing shared.
+    rng = np.random.default_rng(21)
+    a1, a2 = sky_axes(geometry, rng, 30)
+    c = rng.uniform(-0.3, 0.3, size=(30, len(TERMS[geometry])))
+    d1, d2 = offsets_per_mount(geometry, a1, a2, c)
+    for i in range(30):
+        e1, e2 = offsets(geometry, a1[i], a2[i], c[i])
+        assert (d1[i], d2[i]) == pytest.approx((e1, e2), abs=1e-12)
+    with pytest.raises(PointingModelError, match=r"coefficients of shape \(n, 7\)"):
+        offsets_per_mount(geometry, a1, a2, c[:, :5])
 
 
 @pytest.mark.parametrize("geometry", GEOMETRIES)
@@ -174,6 +188,33 @@ def test_the_world_points_the_beam_through_the_simulated_model():
         d1, d2 = model.offsets(*axes)
         assert (bx, by) == pytest.approx((axes[0] + d1, axes[1] + d2), abs=1e-12)
         assert 0.05 < coords.separation_deg(bx, by, *axes) < 0.8  # the model moves the beam
+
+
+def test_the_training_env_points_each_dish_through_its_own_drawn_model():
+    """`rl` trains over pointing-model errors: each episode's dish has a model drawn term by term, and
+    its beam lands where the world's would with that model."""
+    import dataclasses
+
+    from trainer_svc.env import EnvConfig
+    from trainer_svc.schedule_env import ScheduleBatch
+
+    cfg = EnvConfig(mode="scheduled", reward="signal", episode_steps=8, pointing_terms_deg=0.2)
+    b = ScheduleBatch(12, cfg, seed=4)
+    b.reset()
+    assert b.pointing_terms.shape == (12, 7) and np.abs(b.pointing_terms).max() <= 0.2
+    assert len({tuple(r) for r in b.pointing_terms}) == 12          # a model per dish
+    axes = np.stack(sky_axes("xy", np.random.default_rng(3), 12), -1)
+    beam = b.beam_xy(axes)
+    for i in range(12):
+        model = PointingModel("xy", dict(zip(TERMS["xy"], b.pointing_terms[i])))
+        assert tuple(beam[i]) == pytest.approx(model.beam_axes(*axes[i]), abs=1e-12)
+    # Off (the default), the beam is where the axes are.
+    off = ScheduleBatch(12, dataclasses.replace(cfg, pointing_terms_deg=0.0), seed=4)
+    off.reset()
+    assert not off.pointing_terms.any() and np.array_equal(off.beam_xy(axes), axes)
+    for bad in (-0.1, float("nan"), 6.0):
+        with pytest.raises(ValueError, match="pointing_terms_deg must be in"):
+            ScheduleBatch(2, dataclasses.replace(cfg, pointing_terms_deg=bad))
 
 
 def test_a_bad_pointing_term_in_the_scenario_names_section_and_key(tmp_path):

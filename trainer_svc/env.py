@@ -32,6 +32,7 @@ Episodes end by truncation at `episode_steps`, never by termination.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -42,10 +43,15 @@ from shared.codec import ASSISTED, PAPER, AssistedCodec, Codec, codec_from_env
 from shared.config import ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
 from shared.observation import scan_offsets_uv
+from shared.pointing_model import offsets_per_mount, terms_of
 from shared.snr import simulated_estimate
 
 SIDEREAL_DEG_S = 360.0 / 86164.0905
 KINDS = ("sidereal", "random_walk", "drift", "fixed")
+# The training dishes are the paper's X-over-Y mount; their axis angles are the X/Y the env works in.
+POINTING_GEOMETRY = "xy"
+POINTING_TERMS = terms_of(POINTING_GEOMETRY)
+MAX_POINTING_TERM_DEG = 5.0  # [sim.pointing]'s own bound on a term
 
 
 @dataclass(frozen=True)
@@ -92,6 +98,12 @@ class EnvConfig:
     # the action scales conscan's radius by up to radius_scale_max and its no-scan cost by skip_scale_max.
     eph_offset_deg: float = 0.5
     eph_drift_deg_s: float = 2e-5
+    # Each episode's mount has a pointing model (shared/pointing_model.py, the X/Y mount's seven terms:
+    # index offsets, collimation, non-perpendicularity, tilts, droop), every coefficient drawn from
+    # U(-a, a) deg with a = pointing_terms_deg, and applied as the simulator applies [sim.pointing]: the
+    # beam points where the axes are plus the model's offsets there, so the error a tracker must remove
+    # changes with where the source is on the sky.  0: none (and nothing drawn for it).
+    pointing_terms_deg: float = 0.0
     radius_scale_max: float = 2.0
     skip_scale_max: float = 10.0
     # `scheduled`: the fraction of episodes in `servo` timing (shared/servo.py), the rest in the paper's.
@@ -181,6 +193,9 @@ class TrackBatch:
             raise ValueError(f"error_cap_deg must be positive, got {cfg.error_cap_deg!r}")
         if cfg.peak_snr_db_range is not None and not cfg.peak_snr_db_range[0] <= cfg.peak_snr_db_range[1]:
             raise ValueError(f"peak_snr_db_range needs lo <= hi, got {cfg.peak_snr_db_range!r}")
+        if not (math.isfinite(cfg.pointing_terms_deg) and 0.0 <= cfg.pointing_terms_deg <= MAX_POINTING_TERM_DEG):
+            raise ValueError(f"pointing_terms_deg must be in [0, {MAX_POINTING_TERM_DEG:g}] deg, "
+                             f"got {cfg.pointing_terms_deg!r}")
         self.n, self.cfg = n, cfg
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)
@@ -197,6 +212,7 @@ class TrackBatch:
         self.sigma_v = z.copy()
         self.walk_t = z.copy()
         self.peak_snr = np.full(n, 10 ** (cfg.receiver.peak_snr_db / 10))
+        self.pointing_terms = np.zeros((n, len(POINTING_TERMS)))  # each mount's model, deg
 
     # --- targets -------------------------------------------------------------------------
     def _draw_targets(self, idx: np.ndarray) -> None:
@@ -225,6 +241,9 @@ class TrackBatch:
         self.walk_t[idx] = 0.0
         if c.peak_snr_db_range is not None:
             self.peak_snr[idx] = 10 ** (rng.uniform(*c.peak_snr_db_range, size=m) / 10)
+        if c.pointing_terms_deg > 0:
+            a = c.pointing_terms_deg
+            self.pointing_terms[idx] = rng.uniform(-a, a, size=(m, len(POINTING_TERMS)))
 
     def move_step_s(self) -> float:
         return 4 * (self.move_s + self.dwell_s)
@@ -259,12 +278,21 @@ class TrackBatch:
     def _clamp(self, xy: np.ndarray) -> np.ndarray:
         return np.clip(xy, -80.0, 80.0)
 
+    def beam_xy(self, axes_xy: np.ndarray) -> np.ndarray:
+        """Where each dish's beam points with its axes at axes_xy (n, 2): the axes plus its pointing
+        model's offsets there (sim_svc/world.py's PointingModel.beam_axes, batched over dishes)."""
+        if self.cfg.pointing_terms_deg == 0:
+            return axes_xy
+        d1, d2 = offsets_per_mount(POINTING_GEOMETRY, axes_xy[:, 0], axes_xy[:, 1], self.pointing_terms)
+        return axes_xy + np.stack([d1, d2], axis=-1)
+
     def _dwell(self, commanded: np.ndarray, t_mid: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Point at commanded X/Y (n, 2) and dwell: (encoder X/Y, measured SNR, true error)."""
         true = self.noise.true_position(commanded)
         enc = self.noise.encoder_reading(true)
         tgt = self.target_xy(t_mid)
-        err = coords.separation_deg(true[:, 0], true[:, 1], tgt[:, 0], tgt[:, 1])
+        sky = self.beam_xy(true)
+        err = coords.separation_deg(sky[:, 0], sky[:, 1], tgt[:, 0], tgt[:, 1])
         snr = (self.peak_snr * self.noise.signal_factor(self.n)
                * beam.gain(err, self.cfg.sim.beamwidth_deg))
         return enc, simulated_estimate(snr, self.cfg.receiver.samples_per_dwell, self.rng), err

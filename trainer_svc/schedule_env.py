@@ -15,9 +15,11 @@ The reward is the signal the step's four dwells collect, 100 x their mean true b
 error_penalty x the mean true error of its dwells on the estimate (deg), as in TrackBatch's
 "signal" reward; error_penalty_free where the tracker was not given the target's rate.
 
-The world is TrackBatch's (targets, noise, the beam, the SDR's estimate).  A sidereal or fixed target
-has an ephemeris, off the truth by a per-episode offset (a pointing-model error) that drifts slowly;
-the tracker starts from it with its rate, as a session with knowledge = "ephemeris" does.  A random
+The world is TrackBatch's (targets, noise, the beam, the SDR's estimate, and with pointing_terms_deg
+each dish's own pointing model, so the beam is off where the axes say by an amount that changes with
+where the source is).  A sidereal or fixed target has an ephemeris, off the truth by a per-episode
+offset that drifts slowly; the tracker starts from it with its rate, as a session with knowledge =
+"ephemeris" does.  A random
 walk or a drift has none: the tracker starts near it, at rest, and the "ephemeris" is where it was
 at the start, as in a session with knowledge = "start".
 """
