@@ -336,7 +336,8 @@ def cmd_train(args) -> int:
         pub.close()
     e = card["eval"]
     print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out MAE "
-          f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}")
+          f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}"
+          + (f"; {e['lost']} of {e['episodes']} episodes lost their target" if "lost" in e else ""))
     return 0
 
 

@@ -30,7 +30,7 @@ from shared.paths import MODELS  # noqa: E402
 RL_FIT = MODELS / "rl-fit"  # the fit tracker's corrector, an `rl` model of the assisted mode
 from shared.snr import simulated_estimate  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
-from trainer_svc.env import EnvConfig, TrackBatch, eq4_reward  # noqa: E402
+from trainer_svc.env import SKY_LIMIT_DEG, EnvConfig, TrackBatch, eq4_reward, fold_into  # noqa: E402
 from trainer_svc.gym_env import ENV_ID, TrackEnv, TrackVecEnv  # noqa: E402
 from agent_svc.policies.networks import count_parameters, paper_policy_kwargs  # noqa: E402
 from trainer_svc.train import cosine_schedule, evaluate, save_policy  # noqa: E402
@@ -67,6 +67,29 @@ def test_same_seed_same_episode_and_targets_move():
         assert np.array_equal(ra[0], rb[0]) and np.array_equal(ra[1], rb[1])
     moved = np.hypot(*(a.target_xy(a.t.copy()) - start).T)
     assert (moved[a.kind != 3] > 0.01).all()
+
+
+def test_walks_and_drifts_turn_back_at_the_edge_of_the_sky():
+    # A folded path is where a point bouncing between the limits is, and its direction there.
+    x = np.array([0.0, 50.0, 80.0, 160.0, -90.0, 310.0])
+    where, way = fold_into(x, 75.0)
+    np.testing.assert_allclose(where, [0.0, 50.0, 70.0, -10.0, -60.0, 10.0])
+    np.testing.assert_array_equal(way, [1, 1, -1, -1, -1, 1])
+    # Fast walks and drifts over long episodes never leave the mount's range, and stay on their path
+    # inside it (a step's motion is what it was before the edge).
+    cfg = EnvConfig(kind_weights=(0.0, 0.5, 0.5, 0.0), sigma_v_range=(0.02, 0.025), drift_max_deg_s=0.05,
+                    episode_steps=400)
+    b = TrackBatch(32, cfg, seed=9)
+    b.reset()
+    t, prev, reached = b.t.copy(), b.target_xy(b.t.copy()), 0.0
+    for _ in range(400):
+        t = t + 14.0
+        xy = b.target_xy(t)
+        assert np.abs(xy).max() <= SKY_LIMIT_DEG + 1e-9
+        assert np.abs(xy - prev).max() <= 0.05 * 14.0 + 1e-9   # no jump, only a turn
+        reached = max(reached, float(np.abs(xy).max()))
+        prev = xy
+    assert reached > SKY_LIMIT_DEG - 1.0   # some got to the edge and turned back
 
 
 def test_reward_is_eq4_inside_the_beam_and_zero_outside():
@@ -339,6 +362,7 @@ def test_training_writes_its_env_into_the_card_and_the_agent_runs_at_that_scale(
     assert make_policy("rl", 1.0, model=str(tmp_path / "m")).codec == AssistedCodec(residual_deg=0.02,
                                                                                     radius_range_deg=(0.3, 1.5))
     assert card["eval"]["efficiency"] > 0.0
+    assert card["eval"]["episodes"] == 4 and 0 <= card["eval"]["lost"] <= 4   # two episodes of two envs
 
 
 def test_a_resumed_run_goes_on_with_the_reward_normalisers_statistics(tmp_path, monkeypatch):

@@ -24,7 +24,9 @@ function stays bounded).
 
 Targets are drawn per episode: sidereal sources at random declinations and
 hour angles (exact spherical geometry of the sky's rotation), random walks of
-varied sigma_v, constant drifts, fixed sources; the first aim is off the
+varied sigma_v, constant drifts (both turning back at SKY_LIMIT_DEG, inside the
+dish's range), fixed sources; with pointing_terms_deg, each dish's own
+pointing model between its axes and its beam; the first aim is off the
 source by up to `start_offset_deg` per axis, as after a pointing-model error.
 Episodes end by truncation at `episode_steps`, never by termination.
 """
@@ -52,6 +54,17 @@ KINDS = ("sidereal", "random_walk", "drift", "fixed")
 POINTING_GEOMETRY = "xy"
 POINTING_TERMS = terms_of(POINTING_GEOMETRY)
 MAX_POINTING_TERM_DEG = 5.0  # [sim.pointing]'s own bound on a term
+# The dishes reach +-80 deg per axis (_clamp); a random walk or a drift turns back at this, so that its
+# dish can always scan around it and an episode never scores a target that has left the mount's range.
+SKY_LIMIT_DEG = 75.0
+SERVO_STEP_FACTOR = 2.0  # a servo-timed step lasts up to about twice the paper's 14 s (20-30 s at 0.1 deg/s)
+
+
+def fold_into(x: np.ndarray, limit: float) -> tuple[np.ndarray, np.ndarray]:
+    """x folded into [-limit, limit] as a path that turns back at each end (a triangle wave), and the
+    sign (+1 or -1) its direction has there: where a point moving along x really is, and which way."""
+    phase = np.mod(x - limit, 4.0 * limit) - 2.0 * limit
+    return np.abs(phase) - limit, np.where(phase >= 0.0, 1.0, -1.0)
 
 
 @dataclass(frozen=True)
@@ -238,6 +251,12 @@ class TrackBatch:
         v = np.where((kinds == 1)[:, None], rng.standard_normal((m, 2)) * sig[:, None],
                      rng.uniform(-c.drift_max_deg_s, c.drift_max_deg_s, size=(m, 2)))
         self.v[idx] = np.where((kinds == 3)[:, None], 0.0, v)
+        # A drift starts where its whole episode's path stays inside the sky (turning back at its edge
+        # is a reversal no source makes); SERVO_STEP_FACTOR allows for the longer steps of servo timing.
+        travel = self.v[idx] * (c.episode_steps * self.move_step_s() * SERVO_STEP_FACTOR)
+        lo, hi = -SKY_LIMIT_DEG - np.minimum(travel, 0.0), SKY_LIMIT_DEG - np.maximum(travel, 0.0)
+        fits = (kinds == 2)[:, None] & (lo <= hi)
+        self.p0[idx] = np.where(fits, np.clip(self.p0[idx], lo, hi), self.p0[idx])
         self.walk_t[idx] = 0.0
         if c.peak_snr_db_range is not None:
             self.peak_snr[idx] = 10 ** (rng.uniform(*c.peak_snr_db_range, size=m) / 10)
@@ -265,13 +284,16 @@ class TrackBatch:
             a = np.exp(-dt / self.cfg.tau_s)[:, None]
             kick = self.rng.standard_normal((int(walk.sum()), 2)) * self.sigma_v[walk][:, None] * np.sqrt(1 - a * a)
             v = np.clip(a * self.v[walk] + kick, -self.cfg.max_speed_deg_s, self.cfg.max_speed_deg_s)
-            self.p0[walk] = self.p0[walk] + 0.5 * (self.v[walk] + v) * dt[:, None]
-            self.v[walk] = v
+            self.p0[walk], turned = fold_into(self.p0[walk] + 0.5 * (self.v[walk] + v) * dt[:, None], SKY_LIMIT_DEG)
+            self.v[walk] = v * turned
             self.walk_t[walk] = t[walk]
             out[walk] = self.p0[walk]
-        lin = self.kind >= 2
-        if lin.any():
-            out[lin] = self.p0[lin] + self.v[lin] * t[lin][:, None]
+        drift = self.kind == 2
+        if drift.any():
+            out[drift] = fold_into(self.p0[drift] + self.v[drift] * t[drift][:, None], SKY_LIMIT_DEG)[0]
+        fixed = self.kind == 3
+        if fixed.any():
+            out[fixed] = self.p0[fixed]
         return out
 
     # --- hardware ------------------------------------------------------------------------

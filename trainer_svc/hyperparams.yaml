@@ -29,7 +29,9 @@ rl-paper:
 # Trained over sidereal and fixed sources whose ephemeris is off by up to 0.5 deg (drifting), random
 # walks and drifts with no ephemeris, and peak SNRs of 6-35 dB; 30 % of the episodes in servo timing
 # (trained on the paper's alone, the random walk under servo timing kept 0.76-0.79 of the signal, and
-# 0.90 with these).
+# 0.90 with these); every dish with its own pointing model, each of the seven terms up to 0.2 deg (the
+# tracker sees it as an offset that changes across the sky: trained with or without it, the models
+# scored alike within the spread between training seeds, on the pointing-model scenario too).
 rl:
   n_envs: 32
   n_steps: 256
@@ -47,7 +49,8 @@ rl:
   env: {mode: scheduled, reward: signal, error_penalty: 1500.0, error_penalty_free: 800.0, error_cap_deg: 0.5,
         peak_snr_db_range: [6.0, 35.0],
         eph_offset_deg: 0.5, eph_drift_deg_s: 2.0e-5, kind_weights: [0.45, 0.35, 0.1, 0.1],
-        sigma_v_range: [0.002, 0.02], start_offset_deg: 0.2, episode_steps: 256, servo_fraction: 0.3}
+        sigma_v_range: [0.002, 0.02], start_offset_deg: 0.2, episode_steps: 256, servo_fraction: 0.3,
+        pointing_terms_deg: 0.2}
 
 # The previous `rl` (models/rl-fit; run it with --policy rl --model models/rl-fit): the fit tracker's
 # prediction is an input and the action corrects it (residual) and picks a scan radius in 0.3-1.5 deg;
