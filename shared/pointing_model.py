@@ -157,6 +157,14 @@ def _shapes(geometry: str, p, s, xp) -> dict[str, tuple]:
             "AN": (-about_b[0], -about_b[1]), "AE": about_a, "TF": (0.0, -cos_s)}
 
 
+def _axis_offsets(geometry: str, shapes: dict[str, tuple], weights: Mapping[str, object]) -> tuple:
+    """(d1, d2): the terms' (dp, ds) shapes weighted by their coefficients (floats, or one per mount)
+    and summed, in the geometry's axis order (axis 1 is the second axis on an X/Y mount)."""
+    dp = sum(c * shapes[name][0] for name, c in weights.items())
+    ds = sum(c * shapes[name][1] for name, c in weights.items())
+    return (ds, dp) if geometry == "xy" else (dp, ds)
+
+
 def design_matrix(geometry: str, axis1, axis2, terms: Sequence[str] | None = None) -> np.ndarray:
     """The partials of the offsets (d1, d2) with respect to each term's coefficient, shape
     (..., 2, len(terms)): row 0 is axis 1's offset, row 1 axis 2's.  The model is linear, so this
@@ -182,10 +190,7 @@ def offsets_per_mount(geometry: str, axis1: np.ndarray, axis2: np.ndarray,
     if c.ndim != 2 or c.shape[1] != len(names):
         raise PointingModelError(f"coefficients of shape (n, {len(names)}) needed ({', '.join(names)}), got {c.shape}")
     p, s = first_and_second(geometry, axis1, axis2)
-    shapes = _shapes(geometry, p, s, np)
-    dp = sum(c[:, i] * shapes[name][0] for i, name in enumerate(names))
-    ds = sum(c[:, i] * shapes[name][1] for i, name in enumerate(names))
-    return (ds, dp) if geometry == "xy" else (dp, ds)
+    return _axis_offsets(geometry, _shapes(geometry, p, s, np), {name: c[:, i] for i, name in enumerate(names)})
 
 
 def offsets(geometry: str, axis1, axis2, coefficients: Mapping[str, float] | Sequence[float],
@@ -269,9 +274,8 @@ class PointingModel:
         a1, a2 = math.radians(axis1), math.radians(axis2)
         p, s = (a2, a1) if self.geometry == "xy" else (a1, a2)
         shapes = _shapes(self.geometry, p, min(max(s, -guard), guard), math)
-        dp = sum(c * shapes[t][0] for t, c in self.coefficients.items())
-        ds = sum(c * shapes[t][1] for t, c in self.coefficients.items())
-        return (float(ds), float(dp)) if self.geometry == "xy" else (float(dp), float(ds))
+        d1, d2 = _axis_offsets(self.geometry, shapes, self.coefficients)
+        return float(d1), float(d2)
 
     def beam_axes(self, axis1, axis2):
         """The axis angles a perfect mount would need to point where this one's beam points."""

@@ -19,9 +19,8 @@ The world is TrackBatch's (targets, noise, the beam, the SDR's estimate, and wit
 each dish's own pointing model, so the beam is off where the axes say by an amount that changes with
 where the source is).  A sidereal or fixed target has an ephemeris, off the truth by a per-episode
 offset that drifts slowly; the tracker starts from it with its rate, as a session with knowledge =
-"ephemeris" does.  A random
-walk or a drift has none: the tracker starts near it, at rest, and the "ephemeris" is where it was
-at the start, as in a session with knowledge = "start".
+"ephemeris" does.  A random walk or a drift has none: the tracker starts near it, at rest, and the
+"ephemeris" is where it was at the start, as in a session with knowledge = "start".
 """
 
 from __future__ import annotations
