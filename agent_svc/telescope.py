@@ -144,8 +144,10 @@ class BusTelescope:
 
         deadline = time.monotonic() + self.timeout
         with self._cond:
-            while not self._cond.wait_for(lambda: done() is not None or self._mount_left != left,
-                                          timeout=STATE_POLL_S):
+            # A stop ends the wait too (the session's end then stops the mount): a long slew, or a
+            # link that went with no word, would otherwise hold the session until the timeout.
+            while not self._cond.wait_for(lambda: done() is not None or self._mount_left != left
+                                          or self.stop_event.is_set(), timeout=STATE_POLL_S):
                 # No word for a while: telemetry may have been lost on a cut link, so ask the mount's
                 # state (what a late joiner does) and take that as its report.
                 if time.monotonic() > deadline:
@@ -160,6 +162,8 @@ class BusTelescope:
                     log.debug("mount state poll during command %d: %s cmd %d (%s)", cmd_id, polled.state,
                              polled.cmd_id, polled.reason)
                     self._on_state_locked(polled)
+            if done() is None and self.stop_event.is_set():
+                raise TrackingStopped("stopped by command")
             if done() is None:
                 raise _Outage(f"the mount left the bus during command {cmd_id}")
             st = done()

@@ -233,7 +233,8 @@ def module_bench(tmp_path_factory):
 
 def in_thread(fn) -> tuple[threading.Thread, dict]:
     """Run fn() in a daemon thread (a session a test follows while it meddles); its result lands in
-    out["result"], or the exception it raised in out["error"]."""
+    out["result"], or the exception it raised in out["error"], and the monotonic time it ended in
+    out["ended_at"] (a bound on fn is then timed without what the test did meanwhile)."""
     out: dict = {}
 
     def run():
@@ -241,6 +242,8 @@ def in_thread(fn) -> tuple[threading.Thread, dict]:
             out["result"] = fn()
         except Exception as exc:  # handed to the test
             out["error"] = exc
+        finally:
+            out["ended_at"] = time.monotonic()
 
     t = threading.Thread(target=run, daemon=True)
     t.start()

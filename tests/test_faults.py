@@ -76,7 +76,7 @@ def test_a_service_that_stays_away_ends_the_session_in_error_within_the_budget(m
     t.join(30)
     s = out["result"]
     assert s["phase"] == "ERROR" and "sdr dwell: no answer for" in s["message"] and "1 s budget" in s["message"]
-    assert time.monotonic() - t0 < 5
+    assert out["ended_at"] - t0 < 5
     steps.close()
 
 
@@ -86,12 +86,40 @@ def test_a_lost_agent_is_reported_by_the_client_within_its_bound(memory, scenari
     t, out = session_in_thread(memory, scenario, silence_s=1.0)
     steps.wait_for(lambda m: m.step >= 3, timeout=30, what="three steps")
     t0 = time.monotonic()
-    kill(memory, "agent")
+    kill(memory, "agent")  # its core's close may take seconds (its session thread parks): not the client's
     t.join(30)
     assert isinstance(out.get("error"), ClientError)
     assert "has not answered for" in str(out["error"]) and "outcome is unknown" in str(out["error"])
-    assert time.monotonic() - t0 < 5
+    assert out["ended_at"] - t0 < 5
     steps.close()
+
+
+def test_a_stop_during_a_long_slew_ends_the_session_at_once_and_halts_the_dish(memory, scenario):
+    """The acquiring slew takes minutes at the sim's real-time pace: a stop must not wait it out
+    (the agent once waited for the arrival before it looked at the stop)."""
+    from shared.messages import Command
+
+    memory.service("sim", "--speed", "1")
+    for name in ("mount", "sdr", "ephemeris"):
+        memory.service(name)
+    memory.service("agent")
+    mount = Collector(memory.transport(), KEYS.tm("mount", "state"))
+    t, out = session_in_thread(memory, scenario)
+    slewing = mount.wait_for(lambda m: m.state == "SLEWING", timeout=30, what="the acquiring slew")
+    bus = memory.bus()
+    t0 = time.monotonic()
+    reply = bus.request(KEYS.cmd("agent", "stop"), Command(commander=bus.src, reason="test"), timeout=5.0)
+    assert reply.accepted, reply
+    t.join(30)
+    assert "error" not in out, out.get("error")
+    assert out["result"]["phase"] == "STOPPED", out["result"]
+    assert out["ended_at"] - t0 < 4
+    # The dish was halted on its way: it stands short of where it was going.
+    halted = mount.wait_for(lambda m: m.cmd_id > slewing.cmd_id and m.state == "IDLE", timeout=10,
+                            what="the mount to stop")
+    assert not halted.arrived
+    assert abs(halted.measured_x_deg - slewing.commanded_x_deg) + abs(halted.measured_y_deg - slewing.commanded_y_deg) > 1
+    mount.close()
 
 
 def test_a_halt_whose_report_was_lost_after_the_slew_began_ends_the_wait(memory):
