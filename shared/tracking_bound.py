@@ -5,10 +5,11 @@ sigma_v and tau, so an acceleration of power spectral density q = 2 sigma_v^2 / 
 through the scans.  Model a step as the session runs it: every `scan_every` steps a scan of three
 points at radius r, which locates the beam centre to a per-axis variance
 
-    sd_ln^2 / (4 k^2 1.5 r^2)  +  jitter^2 / 1.5          (k = 4 ln2 / BW^2)
+    (sd_ln^2 + 2 / (N SNR(r))) / (4 k^2 1.5 r^2)  +  jitter^2 / 1.5          (k = 4 ln2 / BW^2)
 
-(fit_beam_centre's covariance, and the controller's jitter on the scan points), then the aim, a
-lead after the scans' middle.  For this linear-Gaussian model the Kalman filter is the best
+(fit_beam_centre's covariance, with the receiver estimator's variance at the scan points' SNR
+for N samples a dwell when a peak SNR is given, and the controller's jitter on the scan points),
+then the aim, a lead after the scans' middle.  For this linear-Gaussian model the Kalman filter is the best
 estimator there is, so its steady-state error at the aim, with the jitter on the aim itself, is
 the best MAE a tracker of that structure reaches at that radius; the radius sets what the scans
 cost in signal, so the pairs (efficiency, MAE) over r are the frontier of what such trackers can
@@ -19,7 +20,7 @@ conscan at r = 0.49 scored 0.0335-0.0369 (seeds 1-3) against 0.0345, fit at r = 
 against 0.0241.
 
 `python -m shared.tracking_bound` prints it for the public random-walk scenario under the paper's
-timing (14 s steps, the aim 7 s after the scans' middle).
+timing (14 s steps, the aim 7 s after the scans' middle), at its own peak SNR and at 12 dB.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 
 from shared import beam
 from shared.noise import measuring_ln_sd
+from shared.snr import estimate_ln_variance
 
 SCAN_POINTS = 3
 RAYLEIGH_MEAN = math.sqrt(math.pi / 2)  # E|e| / sd for an isotropic 2-D Gaussian e
@@ -51,20 +53,26 @@ def _cv_transition(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scan_variance(radius_deg: float, snr_acc: float = 0.95, jitter_deg: float = 0.01,
-                  beamwidth_deg: float = 2.0) -> float:
-    """Per-axis variance of one three-point scan's centre at radius r."""
+                  beamwidth_deg: float = 2.0, peak_snr_linear: float | None = None,
+                  samples_per_dwell: int = 2048) -> float:
+    """Per-axis variance of one three-point scan's centre at radius r.  With peak_snr_linear, the
+    receiver's estimator adds its 2 / (N SNR) to each scan dwell's log variance, at the SNR the
+    scan points have (under 1 % of the measuring factor's at 30 dB, a third at 12 dB)."""
     k = beam.log_gain_curvature(beamwidth_deg)
-    return measuring_ln_sd(snr_acc) ** 2 / (4 * k * k * 1.5 * radius_deg**2) + jitter_deg**2 / 3 / 1.5
+    ln_var = measuring_ln_sd(snr_acc) ** 2
+    if peak_snr_linear is not None:
+        ln_var += float(estimate_ln_variance(peak_snr_linear * math.exp(-k * radius_deg**2), samples_per_dwell))
+    return ln_var / (4 * k * k * 1.5 * radius_deg**2) + jitter_deg**2 / 3 / 1.5
 
 
 def bound(radius_deg: float, *, accel_psd: float, step_s: float, lead_s: float, scan_every: int = 1,
           snr_acc: float = 0.95, jitter_deg: float = 0.01, beamwidth_deg: float = 2.0,
-          cycles: int = 400) -> BoundPoint:
+          peak_snr_linear: float | None = None, samples_per_dwell: int = 2048, cycles: int = 400) -> BoundPoint:
     """The steady-state frontier point at one radius: the filter run to convergence over `cycles` cycles of
     `scan_every` steps, the aim error averaged over the last cycle's steps."""
     if not (radius_deg > 0 and accel_psd > 0 and step_s > 0 and lead_s >= 0 and scan_every >= 1):
         raise ValueError("the bound needs a radius, accel_psd and step_s above 0, lead_s >= 0 and scan_every >= 1")
-    R = scan_variance(radius_deg, snr_acc, jitter_deg, beamwidth_deg)
+    R = scan_variance(radius_deg, snr_acc, jitter_deg, beamwidth_deg, peak_snr_linear, samples_per_dwell)
     F_step, Q_step = _cv_transition(step_s, accel_psd)
     F_aim, Q_aim = _cv_transition(lead_s, accel_psd)
     jitter_var = jitter_deg**2 / 3
@@ -103,29 +111,33 @@ def random_walk_accel_psd(sigma_v_deg_s: float, tau_s: float) -> float:
 def scenario_frontier(scenario, radii_deg=np.arange(0.3, 1.05, 0.1), scan_every=(1,)) -> list[BoundPoint] | None:
     """The frontier for a scenario's random walk under the paper's timing (a step of four equal
     slots, a move and a dwell each: three scans, then the aim, two slots after the scans' middle),
-    the additive noise profile and its own beam and noise; None for any other scenario."""
-    target, sim = scenario.target, scenario.config.sim
+    the additive noise profile and its own beam, noise and receiver (its peak SNR and samples a
+    dwell); None for any other scenario."""
+    target, sim, receiver = scenario.target, scenario.config.sim, scenario.config.receiver
     if (target.get("kind") != "random_walk" or sim.timing != "paper" or sim.noise_profile != "paper-additive"
             or sim.moves_per_step != SCAN_POINTS + 1 or sim.dwells_per_step != SCAN_POINTS + 1):
         return None
     step_s = sim.moving_period_s + sim.measuring_period_s
     return frontier(radii_deg, scan_every, accel_psd=random_walk_accel_psd(target["sigma_v_deg_s"], target["tau_s"]),
                     step_s=step_s, lead_s=step_s / 2, snr_acc=sim.snr_acc, jitter_deg=sim.pointing_error,
-                    beamwidth_deg=sim.beamwidth_deg)
+                    beamwidth_deg=sim.beamwidth_deg, peak_snr_linear=10 ** (receiver.peak_snr_db / 10),
+                    samples_per_dwell=receiver.samples_per_dwell)
 
 
 def main() -> None:
     from pathlib import Path
 
-    from shared.scenario import load_scenario
+    from shared.scenario import load_scenario, replace_receiver
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "random-walk.toml")
     t = scenario.target
     print(f"random-walk (sigma_v {t['sigma_v_deg_s']} deg/s, tau {t['tau_s']:g} s), paper timing: "
           "14 s steps, the aim 7 s after the scans")
-    print(f"{'scan every':>10}  {'radius':>6}  {'best MAE':>9}  {'efficiency':>10}")
-    for p in scenario_frontier(scenario, scan_every=(1, 2, 3)):
-        print(f"{p.scan_every:>10}  {p.radius_deg:6.2f}  {p.mae_deg:9.4f}  {p.efficiency:10.3f}")
+    for sc in (scenario, replace_receiver(scenario, peak_snr_db=12.0)):
+        print(f"\npeak SNR {sc.config.receiver.peak_snr_db:g} dB")
+        print(f"{'scan every':>10}  {'radius':>6}  {'best MAE':>9}  {'efficiency':>10}")
+        for p in scenario_frontier(sc, scan_every=(1, 2, 3)):
+            print(f"{p.scan_every:>10}  {p.radius_deg:6.2f}  {p.mae_deg:9.4f}  {p.efficiency:10.3f}")
 
 
 if __name__ == "__main__":

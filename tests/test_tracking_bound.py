@@ -70,6 +70,30 @@ def test_random_walk_target_lies_beyond_the_frontier():
     assert best_at_088 == min(p.mae_deg for p in pts if p.efficiency >= 0.88 and p.scan_every == 1)
 
 
+def test_the_receiver_estimator_adds_its_variance_at_the_scan_points_snr():
+    k = beam.log_gain_curvature(2.0)
+    for db, r in ((30.0, 0.5), (12.0, 0.5), (12.0, 1.0)):
+        peak = 10 ** (db / 10)
+        snr_at_scan = peak * beam.gain(r, 2.0)
+        by_hand = 2 / (2048 * snr_at_scan) / (4 * k * k * 1.5 * r * r)
+        assert scan_variance(r, peak_snr_linear=peak) - scan_variance(r) == pytest.approx(by_hand, rel=1e-9)
+    # At 30 dB it hardly moves the frontier; at 12 dB the half-power scan's MAE grows by about 10 %.
+    at = dict(accel_psd=Q, step_s=14.0, lead_s=7.0)
+    plain, hi, lo = (bound(1.0, **at, **extra).mae_deg for extra in ({}, dict(peak_snr_linear=1000.0),
+                                                                       dict(peak_snr_linear=10 ** 1.2)))
+    assert hi / plain == pytest.approx(1.0, abs=0.01)
+    assert 1.05 < lo / plain < 1.15
+
+
+def test_at_12_db_matching_the_half_power_scans_error_costs_their_signal():
+    """BENCHMARKS.md's reading of the 12 dB target on random-walk (an MAE no worse than fit's):
+    on the frontier, an error as low as the half-power scan's keeps no more signal than it does."""
+    pts = frontier(np.linspace(0.2, 1.5, 60), accel_psd=Q, step_s=14.0, lead_s=7.0, peak_snr_linear=10 ** 1.2)
+    half_power = bound(1.0, accel_psd=Q, step_s=14.0, lead_s=7.0, peak_snr_linear=10 ** 1.2)
+    as_good = [p for p in pts if p.mae_deg <= half_power.mae_deg]
+    assert as_good and max(p.efficiency for p in as_good) <= half_power.efficiency + 1e-9
+
+
 @pytest.mark.parametrize("kwargs", [dict(radius_deg=0.0), dict(radius_deg=0.5, scan_every=0),
                                     dict(radius_deg=float("nan"))])
 def test_bad_arguments_are_refused(kwargs):
