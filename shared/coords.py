@@ -47,6 +47,17 @@ def hadec_to_enu(ha_deg: ArrayLike, dec_deg: ArrayLike, lat_deg: float) -> np.nd
                      math.sin(p) * np.sin(d) + math.cos(p) * np.cos(d) * np.cos(h)], axis=-1)
 
 
+def hadec_to_xy(ha_deg: ArrayLike, dec_deg: ArrayLike, lat_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Mount X/Y (deg) of hour angle / declination seen from latitude lat: enu_to_xy(hadec_to_enu(...)),
+    by component (the training env asks it of every sidereal target at every dwell)."""
+    h, d, p = np.radians(ha_deg), np.radians(dec_deg), math.radians(lat_deg)
+    cd, ch = np.cos(d), np.cos(h)
+    e = -cd * np.sin(h)
+    n = math.cos(p) * np.sin(d) - math.sin(p) * cd * ch
+    u = math.sin(p) * np.sin(d) + math.cos(p) * cd * ch
+    return np.degrees(np.arcsin(np.clip(e, -1.0, 1.0))), np.degrees(np.arctan2(n, u))
+
+
 def xy_to_enu(x_deg: ArrayLike, y_deg: ArrayLike) -> np.ndarray:
     """Unit vector(s) (east, north, up) of mount position X/Y, shape (..., 3)."""
     x = np.radians(x_deg)
@@ -96,11 +107,16 @@ def separation_deg(x1: ArrayLike, y1: ArrayLike, x2: ArrayLike, y2: ArrayLike) -
     it equals the X/Y Cartesian distance; elsewhere a step in Y is worth
     cos(X) degrees on the sky.
     """
-    a = xy_to_enu(x1, y1)
-    b = xy_to_enu(x2, y2)
+    # The two directions' unit vectors (xy_to_enu's), by component: np.cross and np.stack on small
+    # arrays cost more than the arithmetic (the training env measures every dwell with this).
+    x1, y1, x2, y2 = (np.radians(v) for v in (x1, y1, x2, y2))
+    c1, c2 = np.cos(x1), np.cos(x2)
+    a0, a1, a2 = np.sin(x1), c1 * np.sin(y1), c1 * np.cos(y1)
+    b0, b1, b2 = np.sin(x2), c2 * np.sin(y2), c2 * np.cos(y2)
+    k0, k1, k2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
     # atan2 of |a x b| and a.b is accurate for tiny angles, unlike acos.
-    cross = np.linalg.norm(np.cross(a, b), axis=-1)
-    dot = np.sum(a * b, axis=-1)
+    cross = np.sqrt(k0 * k0 + k1 * k1 + k2 * k2)
+    dot = a0 * b0 + a1 * b1 + a2 * b2
     return _scalar(np.degrees(np.arctan2(cross, dot)))
 
 

@@ -113,6 +113,23 @@ def test_separation_of_tiny_angles_is_accurate():
     assert coords.separation_deg(45.0, 45.0, 45.0, 45.0) == 0.0
 
 
+def test_separation_is_the_angle_between_the_unit_vectors(rng):
+    """The component-wise formula against the vectors' own cross and dot products."""
+    x1, y1, x2, y2 = rng.uniform(-80.0, 80.0, (4, 500))
+    a, b = coords.xy_to_enu(x1, y1), coords.xy_to_enu(x2, y2)
+    by_vectors = np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, axis=-1)))
+    np.testing.assert_allclose(coords.separation_deg(x1, y1, x2, y2), by_vectors, rtol=1e-12, atol=1e-12)
+
+
+def test_hadec_to_xy_is_the_enu_vector_in_mount_axes(rng):
+    ha, dec = rng.uniform(-180.0, 180.0, 500), rng.uniform(-89.0, 89.0, 500)
+    for lat in (13.73, -33.9, 60.0):
+        x, y = coords.hadec_to_xy(ha, dec, lat)
+        ex, ey = coords.enu_to_xy(coords.hadec_to_enu(ha, dec, lat))
+        np.testing.assert_array_equal(x, ex)
+        np.testing.assert_array_equal(y, ey)
+
+
 def test_separation_of_orthogonal_directions_is_90():
     assert coords.separation_deg(0.0, 0.0, 90.0, 0.0) == pytest.approx(90.0)
     assert coords.separation_deg(0.0, -45.0, 0.0, 45.0) == pytest.approx(90.0)

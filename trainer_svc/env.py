@@ -217,6 +217,7 @@ class TrackBatch:
         self.dwell_s = s.dwell_s
         z = np.zeros(n)
         self.kind = np.zeros(n, dtype=int)
+        self._index_kinds()
         self.t = z.copy()
         self.steps = np.zeros(n, dtype=int)
         self.dec, self.ha0 = z.copy(), z.copy()
@@ -232,6 +233,7 @@ class TrackBatch:
         c, rng, m = self.cfg, self.rng, len(idx)
         w = np.asarray(c.kind_weights, dtype=float)
         self.kind[idx] = rng.choice(len(KINDS), size=m, p=w / w.sum())
+        self._index_kinds()
         lat = c.site.lat_deg
         # Sidereal: a declination and hour angle where the source stays high for the episode.
         for i in idx:
@@ -264,35 +266,40 @@ class TrackBatch:
             a = c.pointing_terms_deg
             self.pointing_terms[idx] = rng.uniform(-a, a, size=(m, len(POINTING_TERMS)))
 
+    def _index_kinds(self) -> None:
+        """The rows of each kind of target (KINDS' order), kept for target_xy, which every dwell asks:
+        only _draw_targets changes a target's kind."""
+        self.rows_of_kind = tuple(np.flatnonzero(self.kind == k) for k in range(len(KINDS)))
+
     def move_step_s(self) -> float:
         return 4 * (self.move_s + self.dwell_s)
 
     def _sidereal_xy(self, t: np.ndarray, out: np.ndarray) -> None:
         """X/Y of the sidereal targets at times t (n,), written into their rows of out (n, 2)."""
-        sid = self.kind == 0
-        if sid.any():
-            enu = coords.hadec_to_enu(self.ha0[sid] + SIDEREAL_DEG_S * t[sid], self.dec[sid], self.cfg.site.lat_deg)
-            out[sid] = np.stack(coords.enu_to_xy(enu), axis=-1)
+        sid = self.rows_of_kind[0]
+        if sid.size:
+            x, y = coords.hadec_to_xy(self.ha0[sid] + SIDEREAL_DEG_S * t[sid], self.dec[sid], self.cfg.site.lat_deg)
+            out[sid, 0], out[sid, 1] = x, y
 
     def target_xy(self, t: np.ndarray) -> np.ndarray:
         """True X/Y of each target at times t (n,); random walks advance, so t must not decrease."""
         out = np.empty((self.n, 2))
         self._sidereal_xy(t, out)
-        walk = self.kind == 1
-        if walk.any():
-            dt = np.maximum(t[walk] - self.walk_t[walk], 0.0)
+        _, walk, drift, fixed = self.rows_of_kind
+        if walk.size:
+            t_walk = t[walk]
+            dt = np.maximum(t_walk - self.walk_t[walk], 0.0)
             a = np.exp(-dt / self.cfg.tau_s)[:, None]
-            kick = self.rng.standard_normal((int(walk.sum()), 2)) * self.sigma_v[walk][:, None] * np.sqrt(1 - a * a)
-            v = np.clip(a * self.v[walk] + kick, -self.cfg.max_speed_deg_s, self.cfg.max_speed_deg_s)
-            self.p0[walk], turned = fold_into(self.p0[walk] + 0.5 * (self.v[walk] + v) * dt[:, None], SKY_LIMIT_DEG)
+            kick = self.rng.standard_normal((walk.size, 2)) * self.sigma_v[walk][:, None] * np.sqrt(1 - a * a)
+            v_was = self.v[walk]
+            v = np.clip(a * v_was + kick, -self.cfg.max_speed_deg_s, self.cfg.max_speed_deg_s)
+            p, turned = fold_into(self.p0[walk] + 0.5 * (v_was + v) * dt[:, None], SKY_LIMIT_DEG)
+            self.p0[walk] = out[walk] = p
             self.v[walk] = v * turned
-            self.walk_t[walk] = t[walk]
-            out[walk] = self.p0[walk]
-        drift = self.kind == 2
-        if drift.any():
+            self.walk_t[walk] = t_walk
+        if drift.size:
             out[drift] = fold_into(self.p0[drift] + self.v[drift] * t[drift][:, None], SKY_LIMIT_DEG)[0]
-        fixed = self.kind == 3
-        if fixed.any():
+        if fixed.size:
             out[fixed] = self.p0[fixed]
         return out
 
@@ -326,10 +333,10 @@ class TrackBatch:
         t_mid = np.empty((self.n, 3))
         levels = np.empty((self.n, 3))
         gains = np.empty((self.n, 3))
+        points = np.stack(coords.from_local_offsets(self.aim[:, None, 0], self.aim[:, None, 1], uv[..., 0], uv[..., 1]), -1)
         for k in range(3):
-            pts = np.stack(coords.from_local_offsets(self.aim[:, 0], self.aim[:, 1], uv[:, k, 0], uv[:, k, 1]), -1)
             self.t = self.t + self.move_s + self.dwell_s / 2
-            enc, snr, err = self._dwell(self._clamp(pts), self.t)
+            enc, snr, err = self._dwell(self._clamp(points[:, k]), self.t)
             gains[:, k] = beam.gain(err, self.cfg.sim.beamwidth_deg)
             t_mid[:, k] = self.t
             self.t = self.t + self.dwell_s / 2

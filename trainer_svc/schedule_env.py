@@ -160,9 +160,9 @@ class ScheduleBatch(TrackBatch):
         uv = scan_offsets_uv(radius)                                   # (n, 3, 2)
         scan_xy, scan_snr, scan_t = np.zeros((n, SCAN_POINTS, 2)), np.ones((n, SCAN_POINTS)), np.zeros((n, SCAN_POINTS))
         gains = np.zeros((n, SCAN_POINTS + 1))
+        points = np.stack(coords.from_local_offsets(cx[:, None], cy[:, None], uv[..., 0], uv[..., 1]), -1)  # (n, 3, 2)
         for k in range(SCAN_POINTS):
-            pts = np.stack(coords.from_local_offsets(cx, cy, uv[:, k, 0], uv[:, k, 1]), -1)
-            enc, snr, err, t_mid = self._dwell_where(pts, scanning)
+            enc, snr, err, t_mid = self._dwell_where(points[:, k], scanning)
             scan_xy[:, k], scan_snr[:, k], scan_t[:, k] = enc, snr, t_mid
             gains[:, k + 1] = beam.gain(err, self.bw)
         t_scan_end = self.t.copy()

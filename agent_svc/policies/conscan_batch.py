@@ -3,7 +3,7 @@
 What ConscanPolicy does for one tracker, ConscanBatch does for n at once, with the tracker axis
 leading every array and no per-tracker Python loop in the step path: the ephemeris model (a
 last sample and its rate, the filter on the offset from it), the choice of the scan (the radius
-grid's cost against the no-scan option, stacked as (n, radii, 4, 4)), the fit of the scans plus
+grid's cost against the no-scan option, in closed form over the grid), the fit of the scans plus
 the previous step's dwells on the estimate, the cap on a far fit, the reacquire branch, the
 Kalman update, the NIS-median adaptation of the process noise, the jump gate, and the level
 watch on the dwells on the estimate.  Where the scalar code skips (no scan this step, dwells with
@@ -154,13 +154,18 @@ class ConscanBatch:
         # level the scan points will have (the peak as the dwells on the estimate see it, less k r^2).
         r = st.radii
         var = self.ln_variance(self.peak_ln[:, None] - st.k * r ** 2)          # (n, radii)
-        R = np.eye(2) * (var / (4 * st.k ** 2 * 1.5) / r ** 2)[..., None, None]  # (n, radii, 2, 2)
-        Pg = P[:, None]
-        S = Pg[..., :2, :2] + R
-        K = Pg[..., :, :2] @ np.linalg.inv(S)                                   # (n, radii, 4, 2)
-        IKH = np.eye(4) - K @ self._H_pad
-        P_aim = _sandwich(F_aim[:, None], IKH @ Pg) + Q_aim[:, None]
-        cost = 3 * r ** 2 + st.aim_weight * (P_aim[..., 0, 0] + P_aim[..., 1, 1])
+        rho = var / (4 * st.k ** 2 * 1.5) / r ** 2                              # R = rho I, (n, radii)
+        # The update's trace at the aim in closed form, for every radius at once (the scalar code's
+        # matrices, 20 % of a scheduled env step when done as (n, radii, 4, 4) products): with G the
+        # aim's position rows of F_aim, tr(G P+ G^T) = tr(G P G^T) - tr(S^-1 B^T B), B = G P[:, :2]
+        # and S = P_xy + rho I, a 2x2 inverse written out.
+        B = F_aim[:, :2, :] @ P[:, :, :2]                                       # (n, 2, 2)
+        M = np.swapaxes(B, -1, -2) @ B
+        a, d = P[:, 0, 0][:, None] + rho, P[:, 1, 1][:, None] + rho
+        b = (0.5 * (P[:, 0, 1] + P[:, 1, 0]))[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            gained = (d * M[:, 0, 0, None] + a * M[:, 1, 1, None] - b * (M[:, 0, 1] + M[:, 1, 0])[:, None]) / (a * d - b * b)
+        cost = 3 * r ** 2 + st.aim_weight * (unmeasured[:, None] - gained)
         cost = np.where(np.isnan(cost), np.inf, cost)  # the scalar's `cost < best` passes a NaN over
         i = np.argmin(cost, axis=1)                    # the first of equal costs, as the scalar loop
         return r[i], cost[np.arange(self.n), i], skip_cost, may_skip, unmeasured
