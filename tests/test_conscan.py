@@ -135,3 +135,22 @@ def test_at_a_low_snr_counting_the_receivers_noise_nearly_halves_the_error(tmp_p
     alone = run_inprocess(scenario, "conscan", 1)
     assert counted["mae_deg"] < 0.7 * alone["mae_deg"], (counted["mae_deg"], alone["mae_deg"])
     assert counted["efficiency"] >= alone["efficiency"] - 0.005
+
+
+def test_where_the_dish_slews_at_its_rates_it_scans_narrower_and_keeps_more(tmp_path, monkeypatch):
+    """Servo timing: a wider scan also lengthens the step and the lead to the aim (0.1 deg/s axes),
+    which conscan learns from its own dwells' times (move_time.py) and prices; without that it scans
+    as in the paper's timing and the walk runs away from its estimate between scans."""
+    import agent_svc.policies.conscan as conscan
+
+    path = scenario_file(tmp_path, "random-walk.toml", sim={"timing": "servo"},
+                         scenario={"start": "2025-08-21T20:00:00+07:00", "end": "2025-08-21T21:30:00+07:00"})
+    scenario = load_scenario(path)
+    priced = run_inprocess(scenario, "conscan", 1)
+    monkeypatch.setattr(conscan, "lead_per_radius", lambda sums, xy, r: np.zeros(len(r)))
+    unpriced = run_inprocess(scenario, "conscan", 1)
+    radius = {name: float(np.median([s.scan_radius_deg for s in run["_result"].steps if s.scan_radius_deg > 0]))
+              for name, run in (("priced", priced), ("unpriced", unpriced))}
+    assert radius["priced"] < 0.8 * radius["unpriced"], radius
+    assert priced["efficiency"] > unpriced["efficiency"] + 0.03, (priced["efficiency"], unpriced["efficiency"])
+    assert priced["mae_deg"] < unpriced["mae_deg"], (priced["mae_deg"], unpriced["mae_deg"])

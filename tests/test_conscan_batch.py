@@ -12,6 +12,7 @@ import pytest
 from agent_svc.policies.base import Dwell, ScanPlan, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
 from agent_svc.policies.conscan_batch import ConscanBatch
+from agent_svc.policies.move_time import seconds_per_degree
 from shared import beam, coords
 from shared.observation import scan_offsets_uv
 
@@ -26,7 +27,7 @@ def state_of(p: ConscanPolicy) -> dict:
     return {"s": kf.s, "P": kf.P, "t": kf.t, "q": kf.q, "above": p.above, "raise_above": p.raise_above,
             "skips": p.skips, "peak_ln": math.nan if p.peak_ln is None else p.peak_ln, "eph_t": p.eph_t,
             "eph_xy": p.eph_xy, "eph_v": p.eph_v, "eph_samples": p.eph_samples, "lead_s": p.lead_s,
-            "radius": p.radius}
+            "radius": p.radius, "lead_growth": p.lead_growth, "move_sums": p.move_sums[0]}
 
 
 def assert_same_state(batch: ConscanBatch, pols: list[ConscanPolicy]) -> None:
@@ -90,9 +91,26 @@ def corrupt(snr: np.ndarray, rng, rate: float) -> np.ndarray:
     return np.where(bad, rng.choice([math.nan, 0.0, -3.0, math.inf], size=snr.shape), snr)
 
 
-def run_lockstep(kwargs: dict, n: int, steps: int, seed: int) -> dict:
+SETTLE_S = 0.3
+
+
+def servo_times(t0, start_xy, points_xy, back_xy, rate_deg_s):
+    """Dwell mid-times (n, m) of dwells at points_xy (n, m, 2) reached one after another from start_xy
+    (n, 2) from t0, each move its larger axis' travel at rate_deg_s plus settling; and the mid-time
+    (n,) of a dwell at back_xy (n, 2) after them (the aim)."""
+    t, at, out = np.asarray(t0, dtype=float), start_xy, []
+    for j in range(points_xy.shape[1]):
+        t = t + SETTLE_S + np.max(np.abs(points_xy[:, j] - at), axis=-1) / rate_deg_s + DWELL_S / 2
+        out.append(t)
+        t, at = t + DWELL_S / 2, points_xy[:, j]
+    t_back = t + SETTLE_S + np.max(np.abs(back_xy - at), axis=-1) / rate_deg_s + DWELL_S / 2
+    return np.stack(out, axis=1), t_back
+
+
+def run_lockstep(kwargs: dict, n: int, steps: int, seed: int, rate_deg_s: float | None = None) -> dict:
     """n scalar trackers and one batch of n through the same steps; asserts the same plans, aims and
-    state at every step and returns how often each branch was taken."""
+    state at every step and returns how often each branch was taken.  rate_deg_s: the moves take
+    their travel at this rate (a dish in servo timing), not a fixed time."""
     rng = np.random.default_rng(seed)
     sky = Sky(n, rng, steps)
     pols = [ConscanPolicy(**kwargs) for _ in range(n)]
@@ -124,11 +142,17 @@ def run_lockstep(kwargs: dict, n: int, steps: int, seed: int) -> dict:
         sx, sy = coords.from_local_offsets(x[:, None], y[:, None], uv[..., 0], uv[..., 1])
         s_xy = np.stack([sx, sy], axis=-1) + rng.normal(0, 0.002, (n, 3, 2))  # encoder jitter
         s_t = t0 + (MOVE_S + DWELL_S) * np.arange(1, 4) - DWELL_S / 2 + np.zeros((n, 1))
+        t_aim = t0 + (MOVE_S + DWELL_S) * n_scans + MOVE_S + DWELL_S / 2
+        if rate_deg_s is not None:
+            last = prev_xy[np.arange(n), np.maximum(n_prev - 1, 0)]
+            origin = np.where((n_prev > 0)[:, None], last, np.column_stack([x, y]))
+            servo_t, servo_aim = servo_times(t0, origin, s_xy, np.column_stack([x, y]), rate_deg_s)
+            s_t = servo_t
+            t_aim = np.where(n_scans > 0, servo_aim, t_aim)
         s_snr = corrupt(gain_at(s_xy, sky.target(s_t), rng), rng, 0.04)
         if k % 17 == 5:  # every dwell at one place: singular normal equations, no fit
             s_xy[::3] = s_xy[::3, :1]
             s_t[::3] = s_t[::3, :1]
-        t_aim = t0 + (MOVE_S + DWELL_S) * n_scans + MOVE_S + DWELL_S / 2
         eph = np.where(sky.has_eph[:, None], sky.ephemeris(t_aim), np.nan)
         got = batch.aim(s_xy, s_snr, s_t, n_scans, t_aim, BW, prev_xy, prev_snr, prev_t, n_prev, eph)
         for i, p in enumerate(pols):
@@ -160,6 +184,8 @@ def run_lockstep(kwargs: dict, n: int, steps: int, seed: int) -> dict:
         seen["scanned"] += (n_scans > 0).sum()
         assert_same_state(batch, pols)
     truth = sky.target(t_aim)
+    seen["lead_growth"] = batch.lead_growth.copy()
+    seen["s_per_deg"] = seconds_per_degree(batch.move_sums)
     seen["median_error"] = float(np.median(coords.separation_deg(got[:, 0], got[:, 1], truth[:, 0], truth[:, 1])))
     return seen
 
@@ -170,6 +196,7 @@ def test_batch_steps_like_n_scalar_trackers_skipping_jumping_and_reacquiring():
     assert seen["reacquired"] >= 3 and seen["jumped"] >= 2 and seen["alarmed"] >= 5, seen
     assert seen["no_fit"] >= 5, seen  # scans that could not pin the centre down (bad SNR, singular)
     assert seen["median_error"] < 0.05, seen  # and they tracked: the comparison was not of lost trackers
+    assert not seen["lead_growth"].any(), seen   # every move the same time: nothing learned of moving
 
 
 def test_batch_matches_with_other_settings_no_skipping_no_reacquire_a_wider_beam():
@@ -177,6 +204,18 @@ def test_batch_matches_with_other_settings_no_skipping_no_reacquire_a_wider_beam
               "beamwidth_deg": 2.5, "aim_weight": 300.0, "jump_gate": 3.0}
     seen = run_lockstep(kwargs, n=8, steps=200, seed=8)
     assert seen["skipped"] == 0 and seen["reacquired"] == 0 and seen["jumped"] >= 5, seen
+
+
+def test_batch_matches_where_the_moves_take_their_travel_at_the_axes_rate():
+    """A dish that slews (servo timing): both learn how long it takes to move, and price a wider scan's
+    longer lead alike."""
+    seen = run_lockstep({"scan_radius_deg": 1.0, "skip_factor": 1.0}, n=8, steps=160, seed=6, rate_deg_s=1.0)
+    assert seen["scanned"] >= 600 and seen["skipped"] >= 10, seen
+    # It learned the dish's 1 s per degree, and the lead grows by (1 + 1/sqrt 3) chords of travel per
+    # degree of radius: a chord is 1.2-1.7 radii of larger-axis travel near X = 0, more far from it,
+    # where a step on the sky in Y is a longer one for the Y axis.
+    np.testing.assert_allclose(seen["s_per_deg"], 1.0, rtol=1e-9)
+    assert np.all(seen["lead_growth"] > 1.577 * 1.2), seen["lead_growth"]
 
 
 def test_batch_matches_counting_the_receivers_noise():

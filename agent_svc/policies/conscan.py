@@ -50,6 +50,7 @@ import numpy as np
 from agent_svc.policies.base import SCAN_POINTS, ScanPlan, StepInput
 from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, cap_jump, fit_beam_centre
 from agent_svc.policies.kalman import ConstantVelocityKF
+from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared import beam
 from shared.snr import estimate_ln_variance
 
@@ -99,6 +100,9 @@ class ConscanPolicy(FitPolicy):
         # (a zero radius measures nothing: the grid starts just above it)
         self.radii = np.linspace(max(self.min_radius, 1e-3), max(self.max_scan_radius_deg, 1e-3), 24)
         self.lead_s = 5.0      # scan middle to aim middle, measured each step
+        self.lead_radius = 0.0  # the scan radius of the step it was measured at
+        self.lead_growth = 0.0  # s per deg of radius the lead grows by (move_time.py; 0 in paper timing)
+        self.move_sums = fresh_sums(1)
         self.eph_t = 0.0       # the ephemeris model: its last sample, and its rate
         self.eph_xy = np.zeros(2)
         self.eph_v = np.zeros(2)
@@ -138,6 +142,8 @@ class ConscanPolicy(FitPolicy):
         self.radius = self.max_scan_radius_deg
         self.skips = 0          # steps without a scan, in a row
         self.peak_ln = None     # ln SNR on the beam's peak, as the dwells on the estimate see it
+        self.move_sums = fresh_sums(1)  # how long the dish takes to move: learned anew on each track
+        self.lead_growth = 0.0
 
     # --- the scan: its radius, or none --------------------------------------------------
     def _choose_scan(self, t_scan: float) -> tuple[int, float]:
@@ -159,6 +165,9 @@ class ConscanPolicy(FitPolicy):
         # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis, at the level
         # the scan points will have: the beam's peak (as the dwells on the estimate see it) less k r^2.
         for r in self.radii:
+            if self.lead_growth:
+                # A dish that slews at its rates: a wider scan also lengthens the lead to the aim.
+                F_aim, Q_aim = kf._transition(max(self.lead_s + self.lead_growth * (r - self.lead_radius), 0.0))
             level = None if self.peak_ln is None else self.peak_ln - self.k * r * r
             R = np.eye(2) * self.ln_variance(level) / (4 * self.k**2 * 1.5) / r**2
             S = H @ P @ H.T + R
@@ -209,10 +218,21 @@ class ConscanPolicy(FitPolicy):
                     # in the covariance, so the next scans widen until the filter is sure again.
                     kf.P[:2, :2] += np.outer(innovation, innovation) + np.eye(2) * float(innovation @ innovation)
             self.lead_s = max(step.t_aim - t_ref, 0.0)
+            self._learn_move_time(step)
         if step.ephemeris_xy is not None:
             self._fold_ephemeris(step.t_aim, step.ephemeris_xy)
         x, y = self._target(step.t_aim)
         return float(x), float(y)
+
+    def _learn_move_time(self, step: StepInput) -> None:
+        """This scan step's moves between its scan points folded into the move-time fit, and what it
+        says of the lead per degree of radius."""
+        xy = np.array([[(d.x_deg, d.y_deg) for d in step.scans]], dtype=float)
+        t = np.array([[d.t for d in step.scans]], dtype=float)
+        self.move_sums = fold_moves(self.move_sums, xy, t, np.ones(t.shape, dtype=bool))
+        if len(step.scans) == SCAN_POINTS:
+            self.lead_growth = float(lead_per_radius(self.move_sums, xy, np.array([self.radius]))[0])
+            self.lead_radius = self.radius
 
     def observe_aims(self, aims) -> None:
         """The step's dwells on the estimate measure the beam's peak less k e^2 for an error e: a level

@@ -27,6 +27,7 @@ import numpy as np
 from agent_svc.policies.base import SCAN_POINTS, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
 from agent_svc.policies.fit_batch import cap_jumps, fit_beam_centres, kf_transition
+from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared.snr import estimate_ln_variance
 
 
@@ -66,6 +67,7 @@ class ConscanBatch:
         self._H_pad = np.zeros((2, 4))  # K H is K in the first two columns
         self._H_pad[0, 0] = self._H_pad[1, 1] = 1.0
         self.lead_s = np.full(n, float(st.lead_s))   # reset keeps it, as the scalar code does
+        self.lead_radius = np.zeros(n)
         self.reset(np.zeros((n, 2)), np.zeros(n))
         # What the last calls did, per tracker (for tests and for features of a learned policy).
         self.fitted = np.zeros(n, dtype=bool)
@@ -95,6 +97,8 @@ class ConscanBatch:
             "peak_ln": np.full(n, np.nan),       # NaN: not seen yet (the scalar's None)
             "aim_ln": np.full(n, np.nan),
             "known_rate": known,                 # started with the target's rate (an ephemeris that moves)
+            "move_sums": fresh_sums(n),          # how long the dish takes to move (move_time.py)
+            "lead_growth": np.zeros(n),          # s per deg of radius the lead grows by
         }
         for name, value in fresh.items():
             if which is None:
@@ -155,17 +159,25 @@ class ConscanBatch:
         r = st.radii
         var = self.ln_variance(self.peak_ln[:, None] - st.k * r ** 2)          # (n, radii)
         rho = var / (4 * st.k ** 2 * 1.5) / r ** 2                              # R = rho I, (n, radii)
+        # The lead to the aim at each radius: the measured one, longer for a wider scan where the dish
+        # slews at its rates (lead_growth; 0 in paper timing).
+        lead = np.maximum(self.lead_s[:, None] + self.lead_growth[:, None] * (r - self.lead_radius[:, None]), 0.0)
         # The update's trace at the aim in closed form, for every radius at once (the scalar code's
-        # matrices, 20 % of a scheduled env step when done as (n, radii, 4, 4) products): with G the
-        # aim's position rows of F_aim, tr(G P+ G^T) = tr(G P G^T) - tr(S^-1 B^T B), B = G P[:, :2]
-        # and S = P_xy + rho I, a 2x2 inverse written out.
-        B = F_aim[:, :2, :] @ P[:, :, :2]                                       # (n, 2, 2)
+        # matrices, 20 % of a scheduled env step when done as (n, radii, 4, 4) products).  With G =
+        # [I, lead I] the aim's position rows of F_aim: tr(G P+ G^T) = tr(G P G^T) - tr(S^-1 B^T B),
+        # B = G P[:, :2] = A + lead C, S = A + rho I, A = P_xy, C = P_vx, the 2x2 inverse written out.
+        A, C = P[:, None, :2, :2], P[:, None, 2:, :2]
+        L = lead[..., None, None]
+        B = A + L * C                                                           # (n, radii, 2, 2)
         M = np.swapaxes(B, -1, -2) @ B
+        q, Lr = self.q[:, None], lead
+        unmeasured_r = (P[:, 0, 0] + P[:, 1, 1])[:, None] + 2 * Lr * (P[:, 0, 2] + P[:, 1, 3])[:, None] \
+            + Lr ** 2 * (P[:, 2, 2] + P[:, 3, 3])[:, None] + 2 * q * Lr ** 3 / 3
         a, d = P[:, 0, 0][:, None] + rho, P[:, 1, 1][:, None] + rho
         b = (0.5 * (P[:, 0, 1] + P[:, 1, 0]))[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
-            gained = (d * M[:, 0, 0, None] + a * M[:, 1, 1, None] - b * (M[:, 0, 1] + M[:, 1, 0])[:, None]) / (a * d - b * b)
-        cost = 3 * r ** 2 + st.aim_weight * (unmeasured[:, None] - gained)
+            gained = (d * M[..., 0, 0] + a * M[..., 1, 1] - b * (M[..., 0, 1] + M[..., 1, 0])) / (a * d - b * b)
+        cost = 3 * r ** 2 + st.aim_weight * (unmeasured_r - gained)
         cost = np.where(np.isnan(cost), np.inf, cost)  # the scalar's `cost < best` passes a NaN over
         i = np.argmin(cost, axis=1)                    # the first of equal costs, as the scalar loop
         return r[i], cost[np.arange(self.n), i], skip_cost, may_skip, unmeasured
@@ -257,12 +269,28 @@ class ConscanBatch:
                 + np.eye(2) * np.einsum("ni,ni->n", innovation, innovation)[:, None, None])
         self.P[:, :2, :2] = np.where(jumped[:, None, None], self.P[:, :2, :2] + grow, self.P[:, :2, :2])
         self.lead_s = np.where(scanned, np.maximum(t_aim - t_ref, 0.0), self.lead_s)
+        self._learn_move_time(scan_xy, scan_t, n_scans, scanned)
         self.fitted, self.reacquired, self.jumped = ok, far, jumped
         if ephemeris_xy is not None:
             sample = np.asarray(ephemeris_xy, dtype=float).reshape(n, 2)
             given = np.isfinite(sample).all(axis=1)
             self._fold_ephemeris(t_aim, np.where(given[:, None], sample, 0.0), given)
         return self._target(t_aim)
+
+    def _learn_move_time(self, scan_xy, scan_t, n_scans, scanned) -> None:
+        """ConscanPolicy._learn_move_time where a scan was made: the moves between the scan points
+        folded in, and the lead's growth per degree of radius."""
+        n = self.n
+        xy = np.asarray(scan_xy, dtype=float).reshape(n, -1, 2)
+        t = np.asarray(scan_t, dtype=float).reshape(n, -1)
+        counts = np.asarray(n_scans).reshape(n)
+        made = (np.arange(xy.shape[1]) < counts[:, None]) & scanned[:, None]
+        self.move_sums = fold_moves(self.move_sums, xy, t, made)
+        full = scanned & (counts == SCAN_POINTS)
+        if full.any():
+            growth = lead_per_radius(self.move_sums, xy[:, :SCAN_POINTS], self.radius)
+            self.lead_growth = np.where(full, growth, self.lead_growth)
+            self.lead_radius = np.where(full, self.radius, self.lead_radius)
 
     def aim_at(self, t: np.ndarray) -> np.ndarray:
         """The estimates X/Y (n, 2) at t (n,): the step's dwells that were not scans follow them."""
