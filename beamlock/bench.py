@@ -180,18 +180,20 @@ def format_paper_snr(rows: list[dict]) -> list[str]:
 
 def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: bool = False,
           progress: bool = True, endpoint: str | None = None, plots: str | None = None,
-          noise_profile: str | None = None, peak_snr_db: float | None = None) -> dict:
+          noise_profile: str | None = None, peak_snr_db: float | None = None, timing: str | None = None) -> dict:
     """noise_profile: run every scenario in this profile instead of its own (e.g. paper-multiplicative);
-    peak_snr_db: and at this peak SNR (the receiver's on-axis carrier-to-noise) instead of its own."""
+    peak_snr_db: and at this peak SNR (the receiver's on-axis carrier-to-noise) instead of its own;
+    timing: and in this timing model ([sim] timing: servo, the axes' rates) instead of its own."""
     # Keyed by the scenario's own name (an argument may be a file path), as the rows are.
     loaded = {sc.name: sc for sc in (load_scenario(_scenario_path(arg)) for arg in scenarios)}
     for sc in loaded.values():
         for w in sc.warnings:  # stale TLE elements, say: once per scenario, whatever the seeds
             print(f"beamlock bench: {sc.name}: warning: {w}", file=sys.stderr)
-    if noise_profile:
+    sim_changes = {k: v for k, v in (("noise_profile", noise_profile), ("timing", timing)) if v}
+    if sim_changes:
         from shared.scenario import replace_sim
 
-        loaded = {name: replace_sim(sc, noise_profile=noise_profile) for name, sc in loaded.items()}
+        loaded = {name: replace_sim(sc, **sim_changes) for name, sc in loaded.items()}
     if peak_snr_db is not None:
         from shared.scenario import replace_receiver
 
@@ -221,6 +223,7 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
     return {"plots": pngs, "mode": "stack" if stack else "inprocess", "seeds": seeds,
             "noise_profile": noise_profile or "as in each scenario",
             "peak_snr_db": peak_snr_db if peak_snr_db is not None else "as in each scenario",
+            "timing": timing or "as in each scenario",
             "machine": f"{platform.node()} {platform.machine()} {platform.python_version()}",
             "floor": floors(loaded), "rows": rows,
             "runs": [{"scenario": r.scenario, "policy": r.policy, "seed": r.seed, **r.summary} for r in runs]}

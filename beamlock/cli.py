@@ -16,7 +16,7 @@ from pathlib import Path
 
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
-from shared.config import DEFAULT_SITE, ConfigError
+from shared.config import DEFAULT_SITE, TIMING_MODELS, ConfigError
 from shared.paths import DEFAULT_SCENARIO, logs_dir
 from shared.policies import TRAINABLE
 from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
@@ -394,7 +394,7 @@ def cmd_bench(args) -> int:
     policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
     result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
                          endpoint=args.connect, plots=args.plots, noise_profile=args.noise_profile,
-                         peak_snr_db=args.peak_snr_db)
+                         peak_snr_db=args.peak_snr_db, timing=args.timing)
     print(bench.format_table(result["rows"], result["floor"]))
     if args.json:
         bench.write_json(result, args.json)
@@ -554,6 +554,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="run every scenario in this noise profile (default: each scenario's own)")
     bn.add_argument("--peak-snr-db", type=_peak_snr_db, default=None, metavar="DB",
                     help="run every scenario at this on-axis peak SNR (default: each scenario's [receiver] peak_snr_db)")
+    bn.add_argument("--timing", default=None, choices=TIMING_MODELS,
+                    help="run every scenario in this timing model: servo, each move at the axes' rates "
+                         "(default: each scenario's [sim] timing)")
     bn.add_argument("--perf", action="store_true",
                     help="the speed figures instead: decision latency, env steps/s, mount round trip, stack wall time")
     bn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")

@@ -117,3 +117,18 @@ def test_bench_runs_a_scenario_at_another_peak_snr(short, tmp_path):
     out = subprocess.run([sys.executable, "-m", "beamlock.cli", "bench", "--peak-snr-db", "95"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "95 is outside [-30, 80] dB" in out.stderr
+
+
+def test_bench_runs_a_scenario_in_servo_timing(short):
+    """--timing servo: each move at the axes' rates, so the session's steps last longer (fewer of
+    them in the same hours) and the result says which timing it ran; an unknown one is refused."""
+    import subprocess
+    import sys
+
+    plain = bench.bench((str(short.source),), ("fit",), 1, progress=False)
+    servo = bench.bench((str(short.source),), ("fit",), 1, progress=False, timing="servo")
+    assert servo["timing"] == "servo" and plain["timing"] == "as in each scenario"
+    assert servo["rows"][0]["steps"] < 0.9 * plain["rows"][0]["steps"], (servo["rows"][0]["steps"], plain["rows"][0]["steps"])
+    out = subprocess.run([sys.executable, "-m", "beamlock.cli", "bench", "--timing", "warp"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "invalid choice: 'warp'" in out.stderr
