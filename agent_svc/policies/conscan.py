@@ -22,6 +22,11 @@ Two things make it keep more signal than `fit` at a comparable error:
   error costs all four dwells); 1000 also prices the pointing error itself (MAE), and the
   steps to come, which profit from a good measurement now.  It is the exchange rate between
   the two targets: larger scans wider, with less error and less signal.
+* Where the dish slews at its rates (servo timing, a real mount) a wider scan also lengthens the
+  lead from the scans to the aim, over which the estimate goes stale.  It learns how long its dish
+  takes to move from the times between its scan dwells (move_time.py) and predicts each radius to
+  the aim over that radius's own lead.  In the paper's timing every move takes the same time and
+  this is nothing.
 * It may not scan at all (ScanPlan.n_scans = 0: the step's four dwells on the estimate) when
   the same cost says measuring is not worth the scan loss: `skip_factor` x aim_weight x the
   unmeasured covariance at the aim, against the best radius's cost.  At most `max_skips` steps
