@@ -167,12 +167,14 @@ class ConscanBatch:
         # [I, lead I] the aim's position rows of F_aim: tr(G P+ G^T) = tr(G P G^T) - tr(S^-1 B^T B),
         # B = G P[:, :2] = A + lead C, S = A + rho I, A = P_xy, C = P_vx, the 2x2 inverse written out.
         A, C = P[:, None, :2, :2], P[:, None, 2:, :2]
-        L = lead[..., None, None]
-        B = A + L * C                                                           # (n, radii, 2, 2)
+        B = A + lead[..., None, None] * C                                       # (n, radii, 2, 2)
         M = np.swapaxes(B, -1, -2) @ B
-        q, Lr = self.q[:, None], lead
-        unmeasured_r = (P[:, 0, 0] + P[:, 1, 1])[:, None] + 2 * Lr * (P[:, 0, 2] + P[:, 1, 3])[:, None] \
-            + Lr ** 2 * (P[:, 2, 2] + P[:, 3, 3])[:, None] + 2 * q * Lr ** 3 / 3
+        # tr(G P G^T) + the positions' tr(Q_aim): the aim's variance at each radius's lead, unmeasured.
+        def trace(i: int, j: int) -> np.ndarray:  # of the 2x2 block of P at (i, j), as a column
+            return (P[:, i, j] + P[:, i + 1, j + 1])[:, None]
+
+        unmeasured_r = (trace(0, 0) + 2 * lead * trace(0, 2) + lead ** 2 * trace(2, 2)
+                        + 2 * self.q[:, None] * lead ** 3 / 3)
         a, d = P[:, 0, 0][:, None] + rho, P[:, 1, 1][:, None] + rho
         b = (0.5 * (P[:, 0, 1] + P[:, 1, 0]))[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
