@@ -162,9 +162,9 @@ class BusTelescope:
                     log.debug("mount state poll during command %d: %s cmd %d (%s)", cmd_id, polled.state,
                              polled.cmd_id, polled.reason)
                     self._on_state_locked(polled)
-            if done() is None and self.stop_event.is_set():
-                raise TrackingStopped("stopped by command")
             if done() is None:
+                if self.stop_event.is_set():
+                    raise TrackingStopped("stopped by command")
                 raise _Outage(f"the mount left the bus during command {cmd_id}")
             st = done()
         if not st.arrived or st.cmd_id != cmd_id:

@@ -106,8 +106,6 @@ class ConscanPolicy(FitPolicy):
         self.radii = np.linspace(max(self.min_radius, 1e-3), max(self.max_scan_radius_deg, 1e-3), 24)
         self.lead_s = 5.0      # scan middle to aim middle, measured each step
         self.lead_radius = 0.0  # the scan radius of the step it was measured at
-        self.lead_growth = 0.0  # s per deg of radius the lead grows by (move_time.py; 0 in paper timing)
-        self.move_sums = fresh_sums(1)
         self.eph_t = 0.0       # the ephemeris model: its last sample, and its rate
         self.eph_xy = np.zeros(2)
         self.eph_v = np.zeros(2)
@@ -148,7 +146,7 @@ class ConscanPolicy(FitPolicy):
         self.skips = 0          # steps without a scan, in a row
         self.peak_ln = None     # ln SNR on the beam's peak, as the dwells on the estimate see it
         self.move_sums = fresh_sums(1)  # how long the dish takes to move: learned anew on each track
-        self.lead_growth = 0.0
+        self.lead_growth = 0.0          # s per deg of radius the lead grows by (move_time.py; 0 in paper timing)
 
     # --- the scan: its radius, or none --------------------------------------------------
     def _choose_scan(self, t_scan: float) -> tuple[int, float]:
