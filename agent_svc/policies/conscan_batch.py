@@ -149,10 +149,17 @@ class ConscanBatch:
         st = self.settings
         F_scan, Q_scan = kf_transition(np.maximum(t_scan - self.t, 0.0), self.q)
         P = _sandwich(F_scan, self.P) + Q_scan                                  # (n, 4, 4)
-        F_aim, Q_aim = kf_transition(self.lead_s, self.q)
+
+        def trace(i: int, j: int) -> np.ndarray:  # of the 2x2 block of P at (i, j), as a column
+            return (P[:, i, j] + P[:, i + 1, j + 1])[:, None]
+
+        def unmeasured_at(lead: np.ndarray) -> np.ndarray:
+            """The aim's position variance with no measurement, over leads (n, k): tr(G P G^T) + the
+            positions' tr(Q_aim), with G = [I, lead I] the aim's rows of F_aim."""
+            return trace(0, 0) + 2 * lead * trace(0, 2) + lead ** 2 * trace(2, 2) + 2 * self.q[:, None] * lead ** 3 / 3
+
         may_skip = st.may_skip & (self.eph_samples > 0) & (self.skips < st.max_skips)
-        P_skip = _sandwich(F_aim, P) + Q_aim
-        unmeasured = P_skip[:, 0, 0] + P_skip[:, 1, 1]
+        unmeasured = unmeasured_at(self.lead_s[:, None])[:, 0]
         skip_cost = st.skip_factor * st.aim_weight * unmeasured
         # The radius grid, as (n, radii, ...): fit_beam_centre's covariance for three dwells at r, at the
         # level the scan points will have (the peak as the dwells on the estimate see it, less k r^2).
@@ -169,12 +176,7 @@ class ConscanBatch:
         A, C = P[:, None, :2, :2], P[:, None, 2:, :2]
         B = A + lead[..., None, None] * C                                       # (n, radii, 2, 2)
         M = np.swapaxes(B, -1, -2) @ B
-        # tr(G P G^T) + the positions' tr(Q_aim): the aim's variance at each radius's lead, unmeasured.
-        def trace(i: int, j: int) -> np.ndarray:  # of the 2x2 block of P at (i, j), as a column
-            return (P[:, i, j] + P[:, i + 1, j + 1])[:, None]
-
-        unmeasured_r = (trace(0, 0) + 2 * lead * trace(0, 2) + lead ** 2 * trace(2, 2)
-                        + 2 * self.q[:, None] * lead ** 3 / 3)
+        unmeasured_r = unmeasured_at(lead)                                      # (n, radii)
         a, d = P[:, 0, 0][:, None] + rho, P[:, 1, 1][:, None] + rho
         b = (0.5 * (P[:, 0, 1] + P[:, 1, 0]))[:, None]
         with np.errstate(invalid="ignore", divide="ignore"):
