@@ -7,7 +7,7 @@ points at radius r, which locates the beam centre to a per-axis variance
 
     (sd_ln^2 + 2 / (N SNR(r))) / (4 k^2 1.5 r^2)  +  jitter^2 / 1.5          (k = 4 ln2 / BW^2)
 
-(fit_beam_centre's covariance, with the receiver estimator's variance at the scan points' SNR
+(the beam fit's covariance, with the receiver estimator's variance at the scan points' SNR
 for N samples a dwell when a peak SNR is given, and the controller's jitter on the scan points),
 then the aim, a lead after the scans' middle.  For this linear-Gaussian model the Kalman filter is the best
 estimator there is, so its steady-state error at the aim, with the jitter on the aim itself, is

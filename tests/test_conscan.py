@@ -26,7 +26,7 @@ def short_m33(tmp_path_factory):
 def test_it_is_registered_with_the_scenarios_radius_as_its_widest():
     assert "conscan" in CLASSICAL
     p = make_policy("conscan", 1.0, snr_acc=0.95, beamwidth_deg=2.0)
-    assert isinstance(p, ConscanPolicy) and p.max_scan_radius_deg == 1.0 and p.min_radius < 1.0
+    assert isinstance(p, ConscanPolicy) and p.max_scan_radius_deg == 1.0 and p.batch.settings.min_radius < 1.0
 
 
 def test_it_keeps_more_signal_than_fit_at_a_comparable_error(short_m33):
@@ -128,7 +128,7 @@ def test_at_a_low_snr_counting_the_receivers_noise_nearly_halves_the_error(tmp_p
     path = scenario_file(tmp_path, "pointing-error.toml", receiver={"peak_snr_db": 12.0},
                          scenario={"start": "2025-08-22T00:00:00+07:00", "end": "2025-08-22T01:30:00+07:00"})
     scenario = load_scenario(path)
-    assert policy_for("conscan", scenario).samples_per_dwell == scenario.config.receiver.samples_per_dwell
+    assert policy_for("conscan", scenario).batch.settings.samples_per_dwell == scenario.config.receiver.samples_per_dwell
     counted = run_inprocess(scenario, "conscan", 1)
     monkeypatch.setattr(inprocess, "policy_for", lambda name, sc: make_policy(name, sc.agent.scan_radius_deg,
                                                                               sc.config.sim.snr_acc))

@@ -44,11 +44,11 @@ class Allocating(FitPolicy):
         self.inputs.append(step)
         if len(step.scans) == 3:
             return super().aim(step)
-        return self.kf.position_at(step.t_aim)
+        return tuple(self.batch.position_at([step.t_aim])[0])
 
     def aim_at(self, t):
         self.aim_at_calls.append(t)
-        return self.kf.position_at(t)
+        return tuple(self.batch.position_at([t])[0])
 
 
 def _session(scenario, policy):
@@ -115,8 +115,9 @@ def test_conscan_skips_scans_once_it_is_sure_and_keeps_more_signal(tmp_path):
     assert all(s.scan_x_deg for s in steps[:50])  # not while it acquires
     late = steps[len(steps) // 2:]
     assert 0.1 < sum(not s.scan_x_deg for s in late) / len(late) < 0.9
-    scanning = make_policy("conscan", 1.0)
-    scanning.may_skip = False
+    from agent_svc.policies import ConscanPolicy
+
+    scanning = ConscanPolicy(scan_radius_deg=1.0, may_skip=False)  # make_policy's conscan, never skipping
     always = TrackingSession(sc, scanning, LocalTelescope(World(sc, speed=0.0), sc)).run()
     assert all(s.scan_x_deg for s in always.steps)
     eff_always = always.summary(sc, "conscan", 1, 0.0)["efficiency"]

@@ -11,7 +11,7 @@ import pytest
 
 from conftest import Scripted, recorded_dwells, scenario_file
 from agent_svc.policies import make_policy
-from agent_svc.policies.conscan_batch import ConscanBatch
+from agent_svc.policies.conscan import ConscanBatch, ConscanSettings
 from agent_svc.policies.rl import ModelError, ScheduledRLPolicy
 from agent_svc.policies.schedule import FEATURE_NAMES, SCHEDULED, ScheduleCodec
 from agent_svc.session import TrackingSession
@@ -58,6 +58,12 @@ def _record(result):
              s.error_deg) for s in result.steps]
 
 
+def _attr(obj, dotted: str):
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
 def _numbers(record):
     return np.array([v for r in record for part in (*r[:5], r[6]) for v in np.ravel(part)], dtype=float)
 
@@ -75,8 +81,8 @@ def test_an_action_of_zero_is_conscan_itself_on_the_dish(short_m33, tmp_path):
     assert sum(1 for s in theirs.steps if not s.scan_x_deg) > 0  # conscan skipped: the skip path is covered
     ours, theirs = _record(ours), _record(theirs)
     assert [r[5] for r in ours] == [r[5] for r in theirs]  # the same allocation, step by step
-    # ConscanBatch computes what ConscanPolicy does, to float rounding (tests/test_conscan_batch.py)
-    assert np.allclose(_numbers(ours), _numbers(theirs), rtol=0, atol=1e-7)
+    # Both run the one conscan tracker: a zero action is conscan's own choice, to the bit.
+    assert np.array_equal(_numbers(ours), _numbers(theirs))
 
 
 def test_the_action_moves_the_plan_as_it_says(short_m33, tmp_path):
@@ -150,7 +156,7 @@ def test_the_codec_refuses_bad_scales_and_bad_actions_change_nothing():
 
 
 def test_the_plan_scales_stay_in_the_grid_and_default_to_conscan():
-    batch = ConscanBatch(3, scan_radius_deg=1.0)
+    batch = ConscanBatch(3, ConscanSettings(scan_radius_deg=1.0))
     batch.reset(np.zeros((3, 2)), np.zeros(3))
     t = np.full(3, 7.0)
     _, _, plain, n_plain = batch.scan_plan(t)
@@ -212,8 +218,8 @@ def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path, servo_fracti
         aims = [aim_dwell] + (log[4:7] if n == 0 else [])
         pol.observe_aims(aims)
         prev_aims = aims
-        for name in ("s", "P", "q", "skips", "peak_ln", "eph_xy", "eph_v"):
-            np.testing.assert_allclose(getattr(pol.tracker, name), getattr(tr, name), rtol=1e-12, atol=1e-15)
+        for name in ("kf.s", "kf.P", "kf.q", "skips", "peak_ln", "eph_xy", "eph_v"):
+            np.testing.assert_allclose(_attr(pol.batch, name), _attr(tr, name), rtol=1e-12, atol=1e-15)
     assert kinds == {0, 3}
 
 

@@ -5,7 +5,7 @@ Built from the same pieces as the simulator and the live agent: shared.coords
 paper's noise profiles), shared.observation (the scan pattern and the signal
 normaliser), shared.codec (what an action means and how a step becomes the
 observation: the live agent decodes and encodes with the same codec), the fit
-tracker for the `assisted` mode (agent_svc.policies.fit_batch: the fit policy
+tracker for the `assisted` mode (agent_svc.policies.fit: the fit policy
 vectorised over environments, which the live `rl` policy runs with n = 1) and
 the SDR estimator's statistics (shared.snr.simulated_estimate), all batched
 over environments with numpy (no per-environment Python loop) so that training
@@ -179,10 +179,9 @@ class TrackBatch:
         self.codec = cfg.codec()
         self.assisted = isinstance(self.codec, AssistedCodec)
         if self.assisted:
-            from agent_svc.policies.fit import ln_noise_sd
-            from agent_svc.policies.fit_batch import FitBatch
+            from agent_svc.policies.fit import FitBatch, FitSettings, ln_noise_sd
 
-            self.tracker = FitBatch(n, ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc))
+            self.tracker = FitBatch(n, FitSettings(ln_noise_sd=ln_noise_sd(cfg.sim.snr_acc)))
         self.norm = self.codec.normaliser(n)
         z = np.zeros(n)
         self.aim = np.zeros((n, 2))      # commanded aim X/Y

@@ -30,7 +30,7 @@ import dataclasses
 import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS
-from agent_svc.policies.conscan_batch import ConscanBatch
+from agent_svc.policies.conscan import ConscanBatch
 from agent_svc.policies.schedule import conscan_settings
 from shared import beam, coords
 from shared.config import MountConfig
@@ -58,7 +58,7 @@ class ScheduleBatch(TrackBatch):
         self.deadband = MountConfig().deadband_deg
         self.at = np.zeros((n, 2))                           # where each dish was last commanded
         self.codec = cfg.codec()
-        self.tracker = ConscanBatch(n, **conscan_settings(dataclasses.asdict(cfg)))
+        self.tracker = ConscanBatch(n, conscan_settings(dataclasses.asdict(cfg)))
         self.bw = cfg.sim.beamwidth_deg
         self.lead_s = self.move_s + self.dwell_s / 2
         self.has_eph = np.zeros(n, dtype=bool)

@@ -15,6 +15,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol, Sequence
 
+import numpy as np
+
 from shared.observation import SCAN_ANGLES_DEG
 
 
@@ -73,3 +75,26 @@ class Policy(Protocol):
 
     def estimate(self) -> tuple[float, float]:
         """The current estimate of the target (for the record)."""
+
+
+def step_arrays(dwells: Sequence[Dwell]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One dish's dwells as a batch of one: X/Y (1, m, 2), linear SNR (1, m), mid-times (1, m)."""
+    return (np.array([(d.x_deg, d.y_deg) for d in dwells], dtype=float).reshape(1, -1, 2),
+            np.array([d.snr_linear for d in dwells], dtype=float).reshape(1, -1),
+            np.array([d.t for d in dwells], dtype=float).reshape(1, -1))
+
+
+class OneTracker:
+    """The live policy of a tracker that exists once, for n dishes: its n = 1 view.  The batch
+    takes arrays with the dish axis leading; this takes and gives a live step's floats."""
+
+    def __init__(self, batch):
+        self.batch = batch
+
+    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
+        self.batch.reset(np.array([[x_deg, y_deg]], dtype=float), np.array([t], dtype=float),
+                         np.array([velocity], dtype=float))
+
+    def aim(self, step: StepInput) -> tuple[float, float]:
+        x, y = self.batch.aim_step(step)[0]
+        return float(x), float(y)

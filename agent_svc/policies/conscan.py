@@ -5,13 +5,13 @@ Two things make it keep more signal than `fit` at a comparable error:
 * It tracks the *offset* of the target from the ephemeris (program track plus a closed-loop
   correction, as real antennas do), not the target itself.  A pointing-model error or the
   residual of a good ephemeris is nearly constant, so the Kalman filter on the offset
-  (fit's ConstantVelocityKF, with fit's NIS-driven process noise) can average over many
+  (kalman.py's constant-velocity filter, with a NIS-driven process noise) can average over many
   steps; a filter on the target itself has to follow the sky's curved motion and cannot.
   With only a start position ([agent] knowledge = "start") the ephemeris is a fixed point
   and this is fit's filter on the target.
 * It chooses the scan radius every step.  Each scan dwell at radius r loses about k r^2 of
   the beam's log gain (k = 4 ln2 / BW^2) but measures the centre with an error that falls
-  as 1/r (fit_beam_centre's covariance).  The radius that minimises
+  as 1/r (fit_beam_centres' covariance).  The radius that minimises
 
       3 r^2 + aim_weight * E|error at the aim|^2(r)
 
@@ -44,256 +44,426 @@ Two settings are for a target without an ephemeris (a random walk): its process 
 whose centre lies beyond the largest jump (the source nearly out of the beam: after a long
 acquisition slew, the walk has moved on) moves the estimate there and starts the filter over
 instead of being folded in with a huge variance, which left the estimate behind for good.
+
+The tracker exists once, for n dishes along a leading axis (ConscanBatch), with no per-dish
+Python loop in the step path: the training environment's `scheduled` mode runs n of them, and
+the live `conscan` (and `rl`, which schedules its scans) is the n = 1 view.  Where a dish skips
+(no scan this step, dwells with non-positive or non-finite SNR left out, fewer than three rows,
+an ill-conditioned or non-finite fit, no usable level) a mask leaves it as it was; a dish's
+ephemeris row that is not finite means "no ephemeris this step", so dishes with and without one
+share a batch.  Positions are mount X/Y (deg), times seconds.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
-from agent_svc.policies.base import SCAN_POINTS, ScanPlan, StepInput
-from agent_svc.policies.fit import LN_NOISE_SD, FitPolicy, cap_jump, fit_beam_centre
-from agent_svc.policies.kalman import ConstantVelocityKF
+from agent_svc.policies.base import SCAN_POINTS, OneTracker, ScanPlan, StepInput, step_arrays
+from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres
+from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared import beam
 from shared.snr import estimate_ln_variance
 
-
-def _ln_levels(dwells) -> list[float]:
-    """The ln SNR of the dwells that measured one (a positive, finite SNR)."""
-    return [math.log(d.snr_linear) for d in dwells if d.snr_linear > 0 and math.isfinite(d.snr_linear)]
+NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
+RADII = 24                    # the scan radius grid's size
 
 
-def _mean_ln(dwells) -> float | None:
-    """The mean ln SNR of the dwells that measured one (None: none did)."""
-    levels = _ln_levels(dwells)
-    return float(np.mean(levels)) if levels else None
+@dataclass(frozen=True)
+class ConscanSettings:
+    scan_radius_deg: float = 1.0              # the widest scan (acquisition)
+    min_radius_deg: float = 0.3
+    aim_weight: float = 1000.0                # the exchange rate of aim error (deg^2) for scan loss
+    jump_gate: float = 4.0                    # a Mahalanobis distance past this: the target jumped
+    beamwidth_deg: float = 2.0
+    ln_noise_sd: float = LN_NOISE_SD          # the measuring factor's
+    samples_per_dwell: int | None = None      # the receiver's: its estimator's noise (None: not counted)
+    accel_psd: float = 3e-7                   # a random walk's process noise, deg^2/s^3
+    accel_psd_range: tuple[float, float] = (1e-14, 1e-5)
+    initial_sd_deg: float = 0.5
+    initial_vel_sd: float = 0.02              # deg/s, a target without an ephemeris
+    known_motion_vel_sd: float = 0.002        # an offset from an ephemeris: at rest and smooth
+    known_motion_accel_psd: float = 1e-13
+    nis_memory: float = 0.03
+    q_step: float = 1.15
+    q_drift: float = 1.02
+    above_high: float = 0.6                   # how often the NIS may exceed its median before q rises
+    above_low: float = 0.4
+    known_motion_above_high: float = 0.65     # an offset from an ephemeris needs stronger evidence that it moves
+    max_jump_deg: float = 1.0
+    reacquire: bool = True
+    reacquire_vel_sd: float = 0.05            # deg/s: as fast as the targets move
+    may_skip: bool = True
+    skip_factor: float = 5.0
+    max_skips: int = 4
+    drop_gate: float = 4.0
+    level_memory: float = 0.05
+
+    @property
+    def min_radius(self) -> float:
+        return min(self.min_radius_deg, self.scan_radius_deg)
+
+    @property
+    def k(self) -> float:
+        return beam.log_gain_curvature(self.beamwidth_deg)
+
+    @cached_property
+    def radii(self) -> np.ndarray:
+        # (a zero radius measures nothing: the grid starts just above it)
+        return np.linspace(max(self.min_radius, 1e-3), max(self.scan_radius_deg, 1e-3), RADII)
+
+    def ln_variance(self, ln_level: np.ndarray) -> np.ndarray:
+        """The variance of a dwell's ln SNR at levels (ln of the linear SNR, any shape; NaN: not known
+        yet): the measuring factor's, and the estimator's at that level where the samples per dwell
+        are known."""
+        var = np.full(np.shape(ln_level), self.ln_noise_sd ** 2)
+        if not self.samples_per_dwell:
+            return var
+        known = np.isfinite(ln_level)
+        with np.errstate(over="ignore", invalid="ignore"):
+            extra = estimate_ln_variance(np.exp(np.where(known, ln_level, 0.0)), self.samples_per_dwell)
+        return var + np.where(known, extra, 0.0)
 
 
-class ConscanPolicy(FitPolicy):
+def _mean_ln(snr: np.ndarray, real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The mean ln SNR (n,) of each row's real dwells that measured one (a positive, finite SNR; NaN
+    where none did), and how many did (n,)."""
+    usable = real & (snr > 0) & np.isfinite(snr)
+    return _masked_mean(np.log(np.where(usable, snr, 1.0)), usable)
+
+
+def _masked_mean(values: np.ndarray, used: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean over the last axis of the used entries (NaN where none) and how many there were."""
+    count = used.sum(axis=-1)
+    total = np.where(used, values, 0.0).sum(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan), count
+
+
+class ConscanBatch:
+    """n conscan trackers stepping together."""
+
+    def __init__(self, n: int, settings: ConscanSettings = ConscanSettings()):
+        self.n = n
+        self.settings = settings
+        self.kf = ConstantVelocityFilters(n)  # on the offset from the ephemeris
+        self.lead_s = np.full(n, 5.0)   # scan middle to aim middle, measured each step (a reset keeps it)
+        self.lead_radius = np.zeros(n)  # the scan radius of the step it was measured at
+        self.reset(np.zeros((n, 2)), np.zeros(n))
+        # What the last calls did, per tracker (for tests and for features of a learned policy).
+        self.fitted = np.zeros(n, dtype=bool)
+        self.reacquired = np.zeros(n, dtype=bool)
+        self.jumped = np.zeros(n, dtype=bool)
+        self.alarmed = np.zeros(n, dtype=bool)
+
+    # --- the state ------------------------------------------------------------------------
+    def reset(self, xy: np.ndarray, t: np.ndarray, velocity: np.ndarray | None = None,
+              which: np.ndarray | None = None) -> None:
+        """Start trackers from X/Y (n, 2) at times t (n,), the ephemeris' rate velocity (n, 2) deg/s
+        (none: zero, a start without an ephemeris); only those in `which` (n,) bool, if given.  The
+        start is the ephemeris' rate until its first sample; the offset starts at zero.  Given the
+        target's rate, the offset from it starts at rest and smooth (a pointing-model error, an
+        ephemeris residual); given only a start, the offset is the target's whole motion."""
+        n, st = self.n, self.settings
+        sel = np.ones(n, dtype=bool) if which is None else np.asarray(which, dtype=bool).reshape(n)
+        xy = np.asarray(xy, dtype=float).reshape(n, 2)
+        t = np.asarray(t, dtype=float).reshape(n)
+        v = np.zeros((n, 2)) if velocity is None else np.asarray(velocity, dtype=float).reshape(n, 2)
+        known = (v != 0).any(axis=1)             # NaN counts as given
+        P0 = np.where(known[:, None, None], initial_covariance(st.initial_sd_deg, st.known_motion_vel_sd),
+                      initial_covariance(st.initial_sd_deg, st.initial_vel_sd))
+        self.kf.reset(np.zeros((n, 4)), P0, t, np.where(known, st.known_motion_accel_psd, st.accel_psd), sel)
+        fresh = {
+            "eph_t": t, "eph_xy": xy, "eph_v": v, "eph_samples": np.zeros(n, dtype=int),
+            "raise_above": np.where(known, st.known_motion_above_high, st.above_high),
+            "above": np.full(n, 0.5), "radius": np.full(n, st.scan_radius_deg), "skips": np.zeros(n, dtype=int),
+            "peak_ln": np.full(n, np.nan),       # ln SNR on the beam's peak as the dwells on the estimate see it (NaN: not yet)
+            "aim_ln": np.full(n, np.nan),
+            "known_rate": known,                 # started with the target's rate (an ephemeris that moves)
+            "move_sums": fresh_sums(n),          # how long the dish takes to move: learned anew on each track
+            "lead_growth": np.zeros(n),          # s per deg of radius the lead grows by (0 in paper timing)
+        }
+        for name, value in fresh.items():
+            if which is None:
+                setattr(self, name, np.array(value, copy=True))
+            else:
+                getattr(self, name)[sel] = value[sel]
+
+    # --- the ephemeris, and the target as ephemeris + offset ------------------------------
+    def _eph(self, t: np.ndarray) -> np.ndarray:
+        return self.eph_xy + self.eph_v * (t - self.eph_t)[:, None]
+
+    def _target(self, t: np.ndarray) -> np.ndarray:
+        return self._eph(t) + self.kf.position_at(t)
+
+    def _fold_ephemeris(self, t: np.ndarray, sample: np.ndarray, given: np.ndarray) -> None:
+        """A new ephemeris sample where given: the model runs on from it, at the rate since the last
+        one.  The first sample replaces the start the filter was reset to (which may include the
+        session's start offset): the offset takes up the difference, so the estimate stays where it
+        is.  Later ones move the estimate with the ephemeris: the target follows it, the offset does
+        not.  A sample at or before the last (a clock stepping back) keeps the rate."""
+        kf = self.kf
+        kf.predict_to(t, given)
+        first = given & (self.eph_samples == 0)
+        kf.s[:, :2] = np.where(first[:, None], kf.s[:, :2] - (sample - self._eph(t)), kf.s[:, :2])
+        later = given & ~first & (t > self.eph_t)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rate = (sample - self.eph_xy) / (t - self.eph_t)[:, None]
+        self.eph_v = np.where(later[:, None], rate, self.eph_v)
+        self.eph_t = np.where(given, t, self.eph_t)
+        self.eph_xy = np.where(given[:, None], sample, self.eph_xy)
+        self.eph_samples = self.eph_samples + given
+
+    # --- the scan: its radius, or none --------------------------------------------------
+    def scan_costs(self, t_scan: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The comparison of the scan options for every tracker, before it is made: the best radius
+        of the grid (n,), its cost (n,), the no-scan option's cost (n,; what it would be where
+        skipping is not allowed), whether skipping is allowed (n,), and the position variance at the
+        aim without a measurement (n,: the trace of its X/Y block, deg^2)."""
+        st, kf = self.settings, self.kf
+        F_scan, Q_scan = kf_transition(np.maximum(t_scan - kf.t, 0.0), kf.q)
+        P = sandwich(F_scan, kf.P) + Q_scan                                      # (n, 4, 4)
+
+        def trace(i: int, j: int) -> np.ndarray:  # of the 2x2 block of P at (i, j), as a column
+            return (P[:, i, j] + P[:, i + 1, j + 1])[:, None]
+
+        def unmeasured_at(lead: np.ndarray) -> np.ndarray:
+            """The aim's position variance with no measurement, over leads (n, k): tr(G P G^T) + the
+            positions' tr(Q_aim), with G = [I, lead I] the aim's rows of F_aim."""
+            return trace(0, 0) + 2 * lead * trace(0, 2) + lead ** 2 * trace(2, 2) + 2 * kf.q[:, None] * lead ** 3 / 3
+
+        # Without a scan nothing is measured: the estimate's error grows to the aim, every dwell of the
+        # step pays it, and so do the steps after, which start from a worse estimate.
+        may_skip = st.may_skip & (self.eph_samples > 0) & (self.skips < st.max_skips)
+        unmeasured = unmeasured_at(self.lead_s[:, None])[:, 0]
+        skip_cost = st.skip_factor * st.aim_weight * unmeasured
+        # The radius grid, as (n, radii, ...): the fit's covariance for three dwells at r, at the level
+        # the scan points will have (the peak as the dwells on the estimate see it, less k r^2).
+        r, k = st.radii, st.k
+        var = st.ln_variance(self.peak_ln[:, None] - k * r ** 2)               # (n, radii)
+        rho = var / (4 * k ** 2 * 1.5) / r ** 2                                 # R = rho I, (n, radii)
+        # The lead to the aim at each radius: the measured one, longer for a wider scan where the dish
+        # slews at its rates (lead_growth; 0 in paper timing).
+        lead = np.maximum(self.lead_s[:, None] + self.lead_growth[:, None] * (r - self.lead_radius[:, None]), 0.0)
+        # The update's trace at the aim in closed form, for every radius at once.  With G = [I, lead I]
+        # the aim's position rows of F_aim: tr(G P+ G^T) = tr(G P G^T) - tr(S^-1 B^T B), B = G P[:, :2]
+        # = A + lead C, S = A + rho I, A = P_xy, C = P_vx, the 2x2 inverse written out.
+        A, C = P[:, None, :2, :2], P[:, None, 2:, :2]
+        B = A + lead[..., None, None] * C                                       # (n, radii, 2, 2)
+        M = np.swapaxes(B, -1, -2) @ B
+        unmeasured_r = unmeasured_at(lead)                                      # (n, radii)
+        a, d = P[:, 0, 0][:, None] + rho, P[:, 1, 1][:, None] + rho
+        b = (0.5 * (P[:, 0, 1] + P[:, 1, 0]))[:, None]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            gained = (d * M[..., 0, 0] + a * M[..., 1, 1] - b * (M[..., 0, 1] + M[..., 1, 0])) / (a * d - b * b)
+        # Each scan dwell at radius r loses about k r^2 of the log gain: 3 r^2 in units of k.
+        cost = 3 * r ** 2 + st.aim_weight * (unmeasured_r - gained)
+        cost = np.where(np.isnan(cost), np.inf, cost)  # a cost that cannot be had is never the best
+        i = np.argmin(cost, axis=1)                    # the first (narrowest) of equal costs
+        return r[i], cost[np.arange(self.n), i], skip_cost, may_skip, unmeasured
+
+    def _choose_scan(self, t_scan: np.ndarray, radius_scale: np.ndarray | None = None,
+                     skip_scale: np.ndarray | None = None, costs: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Scan dwells (n,) and radius (n,) for every tracker.  A learned scheduler
+        (agent_svc/policies/schedule.py) may scale the no-scan option's cost (skip_scale, (n,)) and
+        the chosen radius (radius_scale, (n,), within the grid's range); without them this is
+        conscan's choice exactly.  costs: scan_costs(t_scan) as the caller already has it, from this
+        same state (the scheduler's features are made of them)."""
+        st = self.settings
+        r_best, scan_cost, skip_cost, may_skip, _ = self.scan_costs(t_scan) if costs is None else costs
+        if skip_scale is not None:
+            skip_cost = skip_cost * np.asarray(skip_scale, dtype=float).reshape(self.n)
+        best_cost = np.where(may_skip, skip_cost, np.inf)
+        scan = scan_cost < best_cost
+        n_scans = np.where(scan | ~may_skip, SCAN_POINTS, 0)
+        if radius_scale is not None:
+            scaled = r_best * np.asarray(radius_scale, dtype=float).reshape(self.n)
+            r_best = np.clip(scaled, st.radii[0], st.radii[-1])
+        radius = np.where(scan, r_best, np.where(may_skip, 0.0, st.scan_radius_deg))
+        return n_scans, radius
+
+    def scan_plan(self, t_scan: np.ndarray, radius_scale: np.ndarray | None = None,
+                  skip_scale: np.ndarray | None = None, costs: tuple | None = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The scans at t_scan (n,): centre X, Y (n,), radius (n,), scan dwells (n,); radius_scale,
+        skip_scale and costs as _choose_scan takes them."""
+        t_scan = np.asarray(t_scan, dtype=float).reshape(self.n)
+        n_scans, self.radius = self._choose_scan(t_scan, radius_scale, skip_scale, costs)
+        self.skips = np.where(n_scans > 0, 0, self.skips + 1)
+        xy = self._target(t_scan)
+        return xy[:, 0], xy[:, 1], self.radius.copy(), n_scans
+
+    # --- the step -------------------------------------------------------------------------
+    def aim(self, scan_xy: np.ndarray, scan_snr: np.ndarray, scan_t: np.ndarray, n_scans: np.ndarray,
+            t_aim: np.ndarray, beamwidth_deg: float, prev_xy: np.ndarray | None = None,
+            prev_snr: np.ndarray | None = None, prev_t: np.ndarray | None = None,
+            n_prev: np.ndarray | None = None, ephemeris_xy: np.ndarray | None = None) -> np.ndarray:
+        """The aim X/Y (n, 2) at t_aim (n,), from this step's scan dwells (X/Y (n, m, 2), linear SNR
+        (n, m), mid-times (n, m), of which the first n_scans (n,) were made: 0 or 3, the rest are
+        ignored), the last step's dwells on the estimate (X/Y (n, p, 2), SNR (n, p), times (n, p),
+        the first n_prev (n,) of them real: the fit's reference level, near the peak) and the
+        ephemeris at t_aim (n, 2; a non-finite row: none)."""
+        n, st, kf = self.n, self.settings, self.kf
+        xy = np.asarray(scan_xy, dtype=float).reshape(n, -1, 2)
+        snr = np.asarray(scan_snr, dtype=float).reshape(n, -1)
+        t = np.asarray(scan_t, dtype=float).reshape(n, -1)
+        t_aim = np.asarray(t_aim, dtype=float).reshape(n)
+        made = np.arange(xy.shape[1]) < np.asarray(n_scans).reshape(n, 1)    # (n, m)
+        scanned = made.any(axis=1)
+        t_ref, _ = _masked_mean(t, made)
+        t_ref = np.where(scanned, t_ref, kf.t)  # (a placeholder where there is no fit)
+        scan_ln, _ = _mean_ln(snr, made)        # the level the fit's noise is taken at
+        used = made
+        if prev_snr is not None:
+            pxy = np.asarray(prev_xy, dtype=float).reshape(n, -1, 2)
+            psnr = np.asarray(prev_snr, dtype=float).reshape(n, -1)
+            pt = np.asarray(prev_t, dtype=float).reshape(n, -1)
+            count = np.full(n, psnr.shape[1]) if n_prev is None else np.asarray(n_prev).reshape(n)
+            xy, snr, t = (np.concatenate([xy, pxy], axis=1), np.concatenate([snr, psnr], axis=1),
+                          np.concatenate([t, pt], axis=1))
+            used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
+        c0 = self._target(t_ref)
+        velocity = self.eph_v + kf.s[:, 2:]
+        z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
+                                    np.sqrt(st.ln_variance(scan_ln)))
+        ok &= scanned
+        z, R, jump = cap_jumps(z, R, c0, st.max_jump_deg)
+        # The beam's centre beyond the largest jump (the source out of the beam, or nearly): the fit's
+        # direction is sure, its distance is not.  Go there, as far as a step may, and start over from
+        # there: wide scans, the velocity free to be learned again.
+        far = ok & st.reacquire & (jump > st.max_jump_deg)
+        kf.predict_to(t_ref, ok)
+        s = kf.s.copy()
+        s[:, :2] = z - self._eph(t_ref)
+        P = kf.P.copy()
+        P[:, :2, :2] = np.eye(2) * st.max_jump_deg ** 2
+        P[:, :2, 2:] = P[:, 2:, :2] = 0.0      # (a position set anew: nothing known of it from before)
+        P[:, 2:, 2:] += np.eye(2) * st.reacquire_vel_sd ** 2
+        kf.s = np.where(far[:, None], s, kf.s)
+        kf.P = np.where(far[:, None, None], P, kf.P)
+        kf.q = np.where(far, np.maximum(kf.q, st.accel_psd), kf.q)
+        # The fit folded in, the process noise adapted, and a jump (far outside what the filter
+        # expected: the target jumped or manoeuvred) owned up to in the covariance, so the next scans
+        # widen until the filter is sure again.
+        fold = ok & ~far
+        innovation = z - self._target(t_ref)
+        d = kf.update(z - self._eph(t_ref), R, fold)
+        self._adapt(d * d, fold)
+        jumped = fold & (d > st.jump_gate)
+        grow = (np.einsum("ni,nj->nij", innovation, innovation)
+                + np.eye(2) * np.einsum("ni,ni->n", innovation, innovation)[:, None, None])
+        kf.P[:, :2, :2] = np.where(jumped[:, None, None], kf.P[:, :2, :2] + grow, kf.P[:, :2, :2])
+        self.lead_s = np.where(scanned, np.maximum(t_aim - t_ref, 0.0), self.lead_s)
+        self._learn_move_time(scan_xy, scan_t, n_scans, scanned)
+        self.fitted, self.reacquired, self.jumped = ok, far, jumped
+        if ephemeris_xy is not None:
+            sample = np.asarray(ephemeris_xy, dtype=float).reshape(n, 2)
+            given = np.isfinite(sample).all(axis=1)
+            self._fold_ephemeris(t_aim, np.where(given[:, None], sample, 0.0), given)
+        return self._target(t_aim)
+
+    def _learn_move_time(self, scan_xy, scan_t, n_scans, scanned) -> None:
+        """Where a scan was made: the moves between its scan points folded into the move-time fit,
+        and what it says of the lead per degree of radius."""
+        n = self.n
+        xy = np.asarray(scan_xy, dtype=float).reshape(n, -1, 2)
+        t = np.asarray(scan_t, dtype=float).reshape(n, -1)
+        counts = np.asarray(n_scans).reshape(n)
+        made = (np.arange(xy.shape[1]) < counts[:, None]) & scanned[:, None]
+        self.move_sums = fold_moves(self.move_sums, xy, t, made)
+        full = scanned & (counts == SCAN_POINTS)
+        if full.any():
+            growth = lead_per_radius(self.move_sums, xy[:, :SCAN_POINTS], self.radius)
+            self.lead_growth = np.where(full, growth, self.lead_growth)
+            self.lead_radius = np.where(full, self.radius, self.lead_radius)
+
+    def aim_at(self, t: np.ndarray) -> np.ndarray:
+        """The estimates X/Y (n, 2) at t (n,): the step's dwells that were not scans follow them."""
+        return self._target(np.asarray(t, dtype=float).reshape(self.n))
+
+    def estimate(self) -> np.ndarray:
+        """The current estimates X/Y (n, 2)."""
+        return self._target(self.kf.t)
+
+    def observe_aims(self, snr: np.ndarray, n_aims: np.ndarray | None = None) -> None:
+        """The step's dwells on the estimate, their linear SNR (n, p), the first n_aims (n,) of each
+        row real.  They measure the beam's peak less k e^2 for an error e: a level well below the
+        peak's (a source that wandered off while the scans were skipped) is an error the filter did
+        not expect, so its covariance takes it up and the next step scans, wide."""
+        st = self.settings
+        snr = np.asarray(snr, dtype=float).reshape(self.n, -1)
+        real = np.ones(snr.shape, dtype=bool) if n_aims is None else \
+            np.arange(snr.shape[1]) < np.asarray(n_aims).reshape(self.n, 1)
+        level, count = _mean_ln(snr, real)
+        seen = count > 0
+        first = seen & np.isnan(self.peak_ln)
+        later = seen & ~first
+        drop = self.peak_ln - level
+        with np.errstate(invalid="ignore", divide="ignore"):
+            alarm = later & (drop > st.drop_gate * np.sqrt(st.ln_variance(level) / count))
+        grow = np.eye(2) * np.where(alarm, drop / st.k, 0.0)[:, None, None]
+        P = self.kf.P
+        P[:, :2, :2] = np.where(alarm[:, None, None], P[:, :2, :2] + grow, P[:, :2, :2])
+        self.skips = np.where(alarm, st.max_skips, self.skips)  # and no skipping until a scan has measured it
+        # Otherwise a slow mean of the levels, which an alarm does not move: the level on the estimate
+        # drifts with the sky (gain, flux) and rises as the filter converges; the noise averages out.
+        calm = later & ~alarm
+        self.peak_ln = np.where(first, level, np.where(calm, self.peak_ln + st.level_memory * (level - self.peak_ln),
+                                                       self.peak_ln))
+        self.alarmed = alarm
+        self.aim_ln = np.where(seen, level, np.nan)  # the mean ln SNR of these dwells (a learned scheduler's input)
+
+    # --- one tracker on a live step (n = 1) -------------------------------------------------
+    def aim_step(self, step: StepInput) -> np.ndarray:
+        """aim of one tracker on a live step: the aim X/Y as (1, 2)."""
+        prev = list(step.previous_aims) or ([step.previous_aim] if step.previous_aim else [])
+        eph = np.full((1, 2), np.nan) if step.ephemeris_xy is None else np.array([step.ephemeris_xy], dtype=float)
+        return self.aim(*step_arrays(step.scans), np.array([len(step.scans)]), np.array([step.t_aim]),
+                        step.beamwidth_deg, *step_arrays(prev), np.array([len(prev)]), eph)
+
+    def _adapt(self, nis, mask):
+        """fit's process-noise adaptation made robust, where a fit was folded in: it follows how often
+        the NIS exceeds its median (half the time, for a consistent filter), not its mean, over a long
+        memory.  The measured NIS has heavier tails than chi-squared (a few percent of steps far out);
+        averaged, they keep raising the process noise of a filter that should average over hundreds
+        of steps.  Real manoeuvres show as a majority of steps above the median, and jumps trip the
+        gate.  The NIS hardly tells a smooth offset from a smoother one, so without evidence of motion
+        the process noise drifts down: the filter averages as long as the data allow."""
+        st, kf = self.settings, self.kf
+        above = (1 - st.nis_memory) * self.above + st.nis_memory * (nis > NIS_MEDIAN)
+        lo, hi = st.accel_psd_range
+        step = np.where(above < st.above_low, st.q_step, st.q_drift)
+        q = np.where(above > self.raise_above, np.minimum(kf.q * st.q_step, hi), np.maximum(kf.q / step, lo))
+        self.above = np.where(mask, above, self.above)
+        kf.q = np.where(mask, q, kf.q)
+
+
+class ConscanPolicy(OneTracker):
+    """The live `conscan` policy: ConscanBatch with n = 1."""
+
     name = "conscan"
     needs_ephemeris = True
 
-    def __init__(self, scan_radius_deg: float = 1.0, min_radius_deg: float = 0.3, aim_weight: float = 1000.0,
-                 jump_gate: float = 4.0, beamwidth_deg: float = 2.0, ln_noise_sd: float = LN_NOISE_SD,
-                 accel_psd_range: tuple[float, float] = (1e-14, 1e-5), nis_memory: float = 0.03, q_drift: float = 1.02,
-                 accel_psd: float = 3e-7, known_motion_vel_sd: float = 0.002, known_motion_accel_psd: float = 1e-13,
-                 may_skip: bool = True, skip_factor: float = 5.0, max_skips: int = 4, drop_gate: float = 4.0,
-                 reacquire: bool = True, samples_per_dwell: int | None = None):
-        super().__init__(scan_radius_deg=scan_radius_deg, accel_psd=accel_psd, accel_psd_range=accel_psd_range,
-                         ln_noise_sd=ln_noise_sd)
-        self.known_motion = (known_motion_vel_sd, known_motion_accel_psd)
-        # The receiver's samples per dwell: a dwell's ln SNR is noisier than the measuring factor alone by
-        # the estimator's own error, 2 / (N SNR) (shared/snr.py), which matters at a low SNR (None: not
-        # counted, the measuring factor alone).
-        self.samples_per_dwell = samples_per_dwell
-        self.min_radius = min(min_radius_deg, scan_radius_deg)
-        self.aim_weight = aim_weight
-        self.may_skip = may_skip
-        self.skip_factor = skip_factor
-        self.max_skips = max_skips
-        self.drop_gate = drop_gate
-        self.level_memory = 0.05
-        self.reacquire = reacquire
-        self.reacquire_vel_sd = 0.05  # deg/s: as fast as the targets move
-        self.jump_gate = jump_gate
-        self.nis_memory = nis_memory
-        self.raise_above = self.above_high
-        self.q_drift = q_drift
-        self.k = beam.log_gain_curvature(beamwidth_deg)
-        # (a zero radius measures nothing: the grid starts just above it)
-        self.radii = np.linspace(max(self.min_radius, 1e-3), max(self.max_scan_radius_deg, 1e-3), 24)
-        self.lead_s = 5.0      # scan middle to aim middle, measured each step
-        self.lead_radius = 0.0  # the scan radius of the step it was measured at
-        self.eph_t = 0.0       # the ephemeris model: its last sample, and its rate
-        self.eph_xy = np.zeros(2)
-        self.eph_v = np.zeros(2)
-        self.eph_samples = 0
-
-    # --- the ephemeris, and the target as ephemeris + offset ------------------------------
-    def _eph(self, t: float) -> np.ndarray:
-        return self.eph_xy + self.eph_v * (t - self.eph_t)
-
-    def _fold_ephemeris(self, t: float, xy: tuple[float, float]) -> None:
-        """A new ephemeris sample: the model runs on from it, at the rate since the last one.  The
-        first sample replaces the start the filter was reset to (which may include the session's
-        start offset): the offset takes up the difference, so the estimate stays where it is.  Later
-        ones move the estimate with the ephemeris: the target follows it, the offset does not."""
-        sample = np.asarray(xy, dtype=float)
-        self.kf.predict_to(t)
-        if self.eph_samples == 0:
-            self.kf.s[:2] -= sample - self._eph(t)
-        elif t > self.eph_t:
-            self.eph_v = (sample - self.eph_xy) / (t - self.eph_t)
-        self.eph_t, self.eph_xy = t, sample
-        self.eph_samples += 1
-
-    def _target(self, t: float) -> np.ndarray:
-        return self._eph(t) + np.asarray(self.kf.position_at(t))
-
-    def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
-        # The start is the ephemeris' rate from here until the first sample; the offset starts at zero.
-        self.eph_t, self.eph_xy, self.eph_v = t, np.array([x_deg, y_deg], dtype=float), np.asarray(velocity, dtype=float)
-        self.eph_samples = 0
-        # Given the target's rate (an ephemeris), the offset from it starts at rest and smooth (a pointing-model
-        # error, an ephemeris residual); given only a start, the offset is the target's whole motion.
-        vel_sd, q = self.known_motion if any(velocity) else (0.02, self.accel_psd)
-        self.raise_above = self.known_motion_above_high if any(velocity) else self.above_high
-        self.kf = ConstantVelocityKF(0.0, 0.0, t, self.initial_sd, vel_sd, q)
-        self.above = 0.5
-        self.radius = self.max_scan_radius_deg
-        self.skips = 0          # steps without a scan, in a row
-        self.peak_ln = None     # ln SNR on the beam's peak, as the dwells on the estimate see it
-        self.move_sums = fresh_sums(1)  # how long the dish takes to move: learned anew on each track
-        self.lead_growth = 0.0          # s per deg of radius the lead grows by (move_time.py; 0 in paper timing)
-
-    # --- the scan: its radius, or none --------------------------------------------------
-    def _choose_scan(self, t_scan: float) -> tuple[int, float]:
-        """(scan dwells, radius) minimising the expected log-gain loss of this step's scans and
-        dwells on the estimate; no scan (SCAN_POINTS more dwells on the estimate) is one option."""
-        kf = self.kf
-        F_scan, Q_scan = kf._transition(max(t_scan - kf.t, 0.0))
-        P = F_scan @ kf.P @ F_scan.T + Q_scan
-        F_aim, Q_aim = kf._transition(self.lead_s)
-        H = np.zeros((2, 4))
-        H[0, 0] = H[1, 1] = 1.0
-        best, best_cost = (SCAN_POINTS, self.max_scan_radius_deg), math.inf
-        if self.may_skip and self.eph_samples > 0 and self.skips < self.max_skips:
-            # Without a scan nothing is measured: the estimate's error grows to the aim, every dwell
-            # of the step pays it, and so do the steps after, which start from a worse estimate.
-            P_aim = F_aim @ P @ F_aim.T + Q_aim
-            best_cost = self.skip_factor * self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
-            best = (0, 0.0)
-        # fit_beam_centre's covariance for three dwells on a circle of radius r, per axis, at the level
-        # the scan points will have: the beam's peak (as the dwells on the estimate see it) less k r^2.
-        for r in self.radii:
-            if self.lead_growth:
-                # A dish that slews at its rates: a wider scan also lengthens the lead to the aim.
-                F_aim, Q_aim = kf._transition(max(self.lead_s + self.lead_growth * (r - self.lead_radius), 0.0))
-            level = None if self.peak_ln is None else self.peak_ln - self.k * r * r
-            R = np.eye(2) * self.ln_variance(level) / (4 * self.k**2 * 1.5) / r**2
-            S = H @ P @ H.T + R
-            K = P @ H.T @ np.linalg.inv(S)
-            P_aim = F_aim @ ((np.eye(4) - K @ H) @ P) @ F_aim.T + Q_aim
-            cost = 3 * r**2 + self.aim_weight * (P_aim[0, 0] + P_aim[1, 1])
-            if cost < best_cost:
-                best, best_cost = (SCAN_POINTS, float(r)), cost
-        return best
+    def __init__(self, **settings):
+        super().__init__(ConscanBatch(1, ConscanSettings(**settings)))
+        self.max_scan_radius_deg = self.batch.settings.scan_radius_deg
 
     def scan_plan(self, t_scan):
-        n, self.radius = self._choose_scan(t_scan)
-        self.skips = 0 if n else self.skips + 1
-        x, y = self._target(t_scan)
-        return ScanPlan(float(x), float(y), self.radius, n_scans=n)
-
-    # --- the step -------------------------------------------------------------------------
-    def aim(self, step: StepInput):
-        kf = self.kf
-        if step.scans:
-            # The last step's dwells on the estimate are the fit's reference level (near the peak).
-            previous = list(step.previous_aims) or ([step.previous_aim] if step.previous_aim else [])
-            dwells = list(step.scans) + previous
-            t_ref = float(np.mean([d.t for d in step.scans]))
-            x0, y0 = self._target(t_ref)
-            velocity = tuple(self.eph_v + kf.s[2:])
-            fit = fit_beam_centre(dwells, x0, y0, t_ref, velocity, step.beamwidth_deg,
-                                  math.sqrt(self.ln_variance(_mean_ln(step.scans))))
-            if fit is not None and self._far(fit[0], x0, y0):
-                # The beam's centre lies beyond the scan (the source is out of the beam, or nearly):
-                # the fit's direction is sure, its distance is not.  Go there, as far as a step may,
-                # and start over from there: wide scans, the velocity free to be learned again.
-                z, _ = cap_jump(*fit, x0, y0, self.max_jump)
-                kf.predict_to(t_ref)
-                kf.s[:2] = z - self._eph(t_ref)
-                kf.P[:2, :2] = np.eye(2) * self.max_jump**2
-                kf.P[:2, 2:] = kf.P[2:, :2] = 0.0  # (a position set anew: nothing known of it from before)
-                kf.P[2:, 2:] += np.eye(2) * self.reacquire_vel_sd**2
-                kf.q = max(kf.q, self.accel_psd)
-            elif fit is not None:
-                z, R = cap_jump(*fit, x0, y0, self.max_jump)
-                kf.predict_to(t_ref)
-                innovation = z - self._target(t_ref)
-                d = kf.update(z - self._eph(t_ref), R, t_ref)
-                self._adapt(d * d)
-                if d > self.jump_gate:
-                    # Far outside what the filter expected: the target jumped or manoeuvred.  Own up to it
-                    # in the covariance, so the next scans widen until the filter is sure again.
-                    kf.P[:2, :2] += np.outer(innovation, innovation) + np.eye(2) * float(innovation @ innovation)
-            self.lead_s = max(step.t_aim - t_ref, 0.0)
-            self._learn_move_time(step)
-        if step.ephemeris_xy is not None:
-            self._fold_ephemeris(step.t_aim, step.ephemeris_xy)
-        x, y = self._target(step.t_aim)
-        return float(x), float(y)
-
-    def _learn_move_time(self, step: StepInput) -> None:
-        """This scan step's moves between its scan points folded into the move-time fit, and what it
-        says of the lead per degree of radius."""
-        xy = np.array([[(d.x_deg, d.y_deg) for d in step.scans]], dtype=float)
-        t = np.array([[d.t for d in step.scans]], dtype=float)
-        self.move_sums = fold_moves(self.move_sums, xy, t, np.ones(t.shape, dtype=bool))
-        if len(step.scans) == SCAN_POINTS:
-            self.lead_growth = float(lead_per_radius(self.move_sums, xy, np.array([self.radius]))[0])
-            self.lead_radius = self.radius
-
-    def observe_aims(self, aims) -> None:
-        """The step's dwells on the estimate measure the beam's peak less k e^2 for an error e: a level
-        well below the peak's (a source that wandered off while the scans were skipped) is an error the
-        filter did not expect, so its covariance takes it up and the next step scans, wide."""
-        levels = _ln_levels(aims)
-        if not levels:
-            return
-        level = float(np.mean(levels))
-        if self.peak_ln is None:
-            self.peak_ln = level
-            return
-        drop = self.peak_ln - level
-        if drop > self.drop_gate * math.sqrt(self.ln_variance(level) / len(levels)):
-            self.kf.P[:2, :2] += np.eye(2) * (drop / self.k)
-            self.skips = self.max_skips  # and no skipping until a scan has measured it
-        else:
-            # A slow mean of the levels, which an alarm does not move: the level on the estimate drifts
-            # with the sky (gain, flux) and rises as the filter converges; the noise averages out.
-            self.peak_ln += self.level_memory * (level - self.peak_ln)
-
-    def ln_variance(self, ln_level: float | None) -> float:
-        """The variance of a dwell's ln SNR at a level (ln of the linear SNR; None: not known yet): the
-        measuring factor's, and the estimator's at that level where the samples per dwell are known."""
-        var = self.ln_noise_sd**2
-        if self.samples_per_dwell and ln_level is not None and math.isfinite(ln_level):
-            var += float(estimate_ln_variance(math.exp(ln_level), self.samples_per_dwell))
-        return var
-
-    def _far(self, z: np.ndarray, x0: float, y0: float) -> bool:
-        return self.reacquire and math.hypot(*(z - (x0, y0))) > self.max_jump
+        x, y, r, n = self.batch.scan_plan(np.array([t_scan], dtype=float))
+        return ScanPlan(float(x[0]), float(y[0]), float(r[0]), n_scans=int(n[0]))
 
     def aim_at(self, t: float) -> tuple[float, float]:
         """The estimate at t: the step's dwells that were not scans follow it."""
-        x, y = self._target(t)
+        x, y = self.batch.aim_at(np.array([t], dtype=float))[0]
         return float(x), float(y)
 
-    NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
-    above_high, above_low = 0.6, 0.4
-    known_motion_above_high = 0.65  # an offset from an ephemeris needs stronger evidence that it moves
-
-    def _adapt(self, nis: float) -> None:
-        """fit's process-noise adaptation made robust: it follows how often the NIS exceeds its
-        median (half the time, for a consistent filter), not its mean, over a long memory.  The
-        measured NIS has heavier tails than chi-squared (a few percent of steps far out); averaged,
-        they keep raising the process noise of a filter that should average over hundreds of steps.
-        Real manoeuvres show as a majority of steps above the median, and jumps trip the gate."""
-        self.above = (1 - self.nis_memory) * self.above + self.nis_memory * float(nis > self.NIS_MEDIAN)
-        if self.above > self.raise_above:
-            self.kf.q = min(self.kf.q * self.q_step, self.q_range[1])
-        else:
-            # The NIS hardly tells a smooth offset from a smoother one, so without evidence of motion
-            # the process noise drifts down: the filter averages as long as the data allow.
-            step = self.q_step if self.above < self.above_low else self.q_drift
-            self.kf.q = max(self.kf.q / step, self.q_range[0])
+    def observe_aims(self, aims) -> None:
+        self.batch.observe_aims(step_arrays(aims)[1])
 
     def estimate(self):
-        if self.kf is None:
-            return (0.0, 0.0)
-        x, y = self._target(self.kf.t)
+        x, y = self.batch.estimate()[0]
         return float(x), float(y)

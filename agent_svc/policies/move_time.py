@@ -5,7 +5,7 @@ dish (and the simulator's servo timing) slews at its axes' rates: a move takes i
 travel over that axis' rate, plus settling.  A tracker that widens its scan then also lengthens
 its step, and the lead from the scans to the aim over which its estimate goes stale: at 0.1
 deg/s a scan of radius 0.5 deg adds about 14 s to that lead.  conscan prices it when it chooses
-the radius (conscan.py, conscan_batch.py), from what this module learns.
+the radius (conscan.py), from what this module learns.
 
 The time between two dwells is the dwell's length and settling (the same for every move) plus
 the travel over the rate, so a line through (travel, time between) over consecutive dwells has

@@ -3,7 +3,7 @@
 The live agent and the training environment decode the action and encode the
 observation with the same codec: the scan circle is centred on the previous aim,
 the action moves the aim (`rl-paper`) or corrects the fit tracker's prediction
-(`rl`, whose fit tracker is the environment's batched one, agent_svc.policies.fit_batch,
+(`rl`, whose fit tracker is the environment's batched one, agent_svc.policies.fit,
 with n = 1) and sets the next scan radius.  A model's codec comes from the env section
 of the card.json beside its policy file (its defaults where there is none), so a
 model trained at another scale runs at the scale it learned.
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from agent_svc.policies.base import ScanPlan, StepInput
+from agent_svc.policies.conscan import ConscanPolicy
 from shared.codec import CODECS, Codec, from_card
 from shared.observation import ObservationBuilder
 
@@ -175,11 +176,10 @@ class AssistedRLPolicy(RLPolicy):
 
     def __init__(self, model_path: str | Path, name: str = "rl", snr_acc: float = 0.95,
                  beamwidth_deg: float | None = None):
-        from agent_svc.policies.fit import ln_noise_sd
-        from agent_svc.policies.fit_batch import FitBatch
+        from agent_svc.policies.fit import FitBatch, FitSettings, ln_noise_sd
 
         # The training environment's tracker with n = 1, so the dish computes what training saw.
-        self.fit = FitBatch(1, ln_noise_sd=ln_noise_sd(snr_acc))
+        self.fit = FitBatch(1, FitSettings(ln_noise_sd=ln_noise_sd(snr_acc)))
         super().__init__(model_path, name=name, beamwidth_deg=beamwidth_deg)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
@@ -228,62 +228,41 @@ def model_mode(path: str | Path) -> str:
     return declared_mode(path) or "assisted"
 
 
-class ScheduledRLPolicy:
+class ScheduledRLPolicy(ConscanPolicy):
     """`rl`: the conscan tracker estimates and the network schedules its scans (the radius, and
     whether to scan at all): agent_svc/policies/schedule.py.  The tracker is the training
     environment's ConscanBatch with n = 1, set up for this dish as `conscan` is (the scenario's
     widest scan, its beam and measuring accuracy), so the dish computes what training saw."""
 
-    needs_ephemeris = True
     mode = "scheduled"
 
     def __init__(self, model_path: str | Path, name: str = "rl", scan_radius_deg: float = 1.0,
                  snr_acc: float = 0.95, beamwidth_deg: float | None = None, samples_per_dwell: int | None = None):
-        from agent_svc.policies.conscan_batch import ConscanBatch
         from agent_svc.policies.fit import ln_noise_sd
 
         self.name = name
         self.beamwidth_deg = beamwidth_deg or TRAINED_BEAMWIDTH_DEG
         self.net, self.codec = load_scheduled(model_path)
         # The receiver's noise counted only where the model's tracker counted it in training.
-        self.tracker = ConscanBatch(1, scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
-                                    beamwidth_deg=self.beamwidth_deg,
-                                    samples_per_dwell=samples_per_dwell if self.codec.receiver_noise else None)
+        super().__init__(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
+                         beamwidth_deg=self.beamwidth_deg,
+                         samples_per_dwell=samples_per_dwell if self.codec.receiver_noise else None)
         self.steps = 0
-
-    @property
-    def max_scan_radius_deg(self) -> float:
-        return self.tracker.settings.max_scan_radius_deg
 
     def swap_model(self, model_path: str | Path) -> None:
         """Use another scheduled model from the next step on; a bad file or card leaves this one."""
         self.net, self.codec = load_scheduled(model_path)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
-        self.tracker.reset(np.array([[x_deg, y_deg]]), np.array([t]), np.array([velocity], dtype=float))
+        super().reset(x_deg, y_deg, t, velocity)
         self.steps = 0
 
     def scan_plan(self, t_scan):
         t = np.array([t_scan], dtype=float)
-        costs = self.tracker.scan_costs(t)
-        obs = self.codec.features(self.tracker, costs, np.array([self.steps]), self.beamwidth_deg)
+        costs = self.batch.scan_costs(t)
+        obs = self.codec.features(self.batch, costs, np.array([self.steps]), self.beamwidth_deg)
         action, _ = self.net.predict(obs, deterministic=True)
         radius_scale, skip_scale = self.codec.decode(action)
-        x, y, radius, n_scans = self.tracker.scan_plan(t, radius_scale, skip_scale, costs)
+        x, y, radius, n_scans = self.batch.scan_plan(t, radius_scale, skip_scale, costs)
         self.steps += 1
         return ScanPlan(float(x[0]), float(y[0]), float(radius[0]), n_scans=int(n_scans[0]))
-
-    def aim(self, step: StepInput):
-        x, y = self.tracker.aim_step(step)[0]
-        return float(x), float(y)
-
-    def aim_at(self, t: float) -> tuple[float, float]:
-        x, y = self.tracker.aim_at(np.array([t]))[0]
-        return float(x), float(y)
-
-    def observe_aims(self, aims) -> None:
-        self.tracker.observe_aims_step(aims)
-
-    def estimate(self):
-        x, y = self.tracker.estimate()[0]
-        return float(x), float(y)

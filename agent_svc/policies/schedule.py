@@ -1,6 +1,6 @@
 """What `rl` sees and decides on top of the conscan tracker: the env mode "scheduled".
 
-The conscan tracker (agent_svc/policies/conscan_batch.py) estimates; the network schedules its
+The conscan tracker (agent_svc/policies/conscan.py) estimates; the network schedules its
 measurements.  Each step, before the scan, it sees the tracker's state and the comparison conscan
 is about to make (the best scan radius against not scanning at all, with their costs), and its
 action scales the two sides of it:
@@ -64,7 +64,7 @@ class ScheduleCodec:
     action_size: ClassVar[int] = 2
     radius_scale_max: float = 2.0
     skip_scale_max: float = 10.0
-    # The tracker counts the receiver estimator's noise (ConscanPolicy.samples_per_dwell): a card
+    # The tracker counts the receiver estimator's noise (ConscanSettings.samples_per_dwell): a card
     # written before it did has not (False, LEGACY_RECEIVER_NOISE), and its tracker runs as it learned.
     receiver_noise: bool = True
 
@@ -98,17 +98,17 @@ class ScheduleCodec:
         with np.errstate(invalid="ignore", divide="ignore"):
             sd = np.sqrt(np.maximum(unmeasured, 1e-30)) / beamwidth_deg
             ratio = np.log10(np.maximum(skip_cost, 1e-30) / np.maximum(scan_cost, 1e-30))
-            drop = (batch.aim_ln - batch.peak_ln) / np.sqrt(batch.ln_variance(batch.aim_ln))
-        speed = np.hypot(*(batch.eph_v + batch.s[:, 2:]).T) / (0.025 * beamwidth_deg)
+            drop = (batch.aim_ln - batch.peak_ln) / np.sqrt(st.ln_variance(batch.aim_ln))
+        speed = np.hypot(*(batch.eph_v + batch.kf.s[:, 2:]).T) / (0.025 * beamwidth_deg)
         f = np.stack([
             batch.known_rate,
             may_skip,
             batch.skips / max(st.max_skips, 1),
             (np.log10(sd) + 3.0) / 1.5,
             ratio / 3.0,
-            r_best / st.max_scan_radius_deg,
+            r_best / st.scan_radius_deg,
             2.0 * (batch.above - 0.5),
-            (np.log10(np.maximum(batch.q, 1e-30)) + 10.0) / 4.0,
+            (np.log10(np.maximum(batch.kf.q, 1e-30)) + 10.0) / 4.0,
             batch.alarmed, batch.jumped, batch.reacquired, batch.fitted,
             drop / 4.0,
             batch.peak_ln / 8.0,        # ln SNR of 8 is 35 dB
@@ -134,16 +134,17 @@ def schedule_codec_from_env(env: Mapping[str, Any]) -> ScheduleCodec:
     return ScheduleCodec(**fields)
 
 
-def conscan_settings(env: Mapping[str, Any]) -> dict:
-    """The conscan tracker's keyword arguments for an env config: its widest scan and its beam, and
-    the noise its model assumes, the measuring accuracy and, where the codec counts it, the receiver's
-    samples per dwell (as make_policy sets up `conscan` for a scenario)."""
+def conscan_settings(env: Mapping[str, Any]):
+    """The conscan tracker's settings for an env config: its widest scan and its beam, and the noise
+    its model assumes, the measuring accuracy and, where the codec counts it, the receiver's samples
+    per dwell (as make_policy sets up `conscan` for a scenario)."""
+    from agent_svc.policies.conscan import ConscanSettings
     from agent_svc.policies.fit import ln_noise_sd
 
     sim = env.get("sim", {}) or {}
     receiver = env.get("receiver", {}) or {}
     counted = schedule_codec_from_env(env).receiver_noise
-    return {"scan_radius_deg": float(env.get("max_radius_deg", 1.0)),
-            "beamwidth_deg": float(sim.get("beamwidth_deg", 2.0)),
-            "ln_noise_sd": ln_noise_sd(float(sim.get("snr_acc", 0.95))),
-            "samples_per_dwell": int(receiver.get("samples_per_dwell", 2048)) if counted else None}
+    return ConscanSettings(scan_radius_deg=float(env.get("max_radius_deg", 1.0)),
+                           beamwidth_deg=float(sim.get("beamwidth_deg", 2.0)),
+                           ln_noise_sd=ln_noise_sd(float(sim.get("snr_acc", 0.95))),
+                           samples_per_dwell=int(receiver.get("samples_per_dwell", 2048)) if counted else None)
