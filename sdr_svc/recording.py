@@ -50,18 +50,25 @@ def recording_paths(directory: str, session_id: str) -> tuple[Path, Path]:
                              "'-' (not starting with '.')")
     if not directory:
         raise RecordingError("no directory given for the IQ recording")
-    d = Path(directory).expanduser().absolute()
-    existing = d
-    while not existing.exists():
-        existing = existing.parent
-    if not existing.is_dir():
-        raise RecordingError(f"cannot record IQ in {d}: {existing} is not a directory")
-    if not os.access(existing, os.W_OK | os.X_OK):
-        raise RecordingError(f"cannot record IQ in {d}: {existing} is not writable")
-    meta, data = d / (session_id + META_SUFFIX), d / (session_id + DATA_SUFFIX)
-    for p in (meta, data):
-        if p.exists():
-            raise RecordingError(f"cannot record IQ: {p} already exists (a recording is never overwritten)")
+    if "\0" in directory:  # no file name has one (Path.exists() says False, then mkdir raises ValueError)
+        raise RecordingError(f"cannot record IQ in {directory[:80]!r}: the directory's name has a NUL character")
+    try:
+        d = Path(directory).expanduser().absolute()
+        existing = d
+        while not existing.exists():
+            existing = existing.parent
+        if not existing.is_dir():
+            raise RecordingError(f"cannot record IQ in {d}: {existing} is not a directory")
+        if not os.access(existing, os.W_OK | os.X_OK):
+            raise RecordingError(f"cannot record IQ in {d}: {existing} is not writable")
+        meta, data = d / (session_id + META_SUFFIX), d / (session_id + DATA_SUFFIX)
+        for p in (meta, data):
+            if p.exists():
+                raise RecordingError(f"cannot record IQ: {p} already exists (a recording is never overwritten)")
+    except RuntimeError as exc:  # expanduser: `~user` of no user on this host
+        raise RecordingError(f"cannot record IQ in {directory[:80]!r}: {exc}") from None
+    except OSError as exc:  # a name or a path over the system's limits (ENAMETOOLONG), a loop of links, ...
+        raise RecordingError(f"cannot record IQ in {directory[:80]!r}: {exc.strerror or exc}") from None
     return meta, data
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from conftest import ROOT, SITE, scenario_file, wait_until
 from agent_svc.recorder import read_session
-from services.launcher import free_port, port_open
+from services.launcher import STACK, free_port, port_open
 
 pytestmark = pytest.mark.e2e
 
@@ -110,9 +110,9 @@ def _children(pid: int) -> list[int]:
 
 def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     proc, endpoint, env, tmp_path = up
-    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= 7 and r, 40,
-                      "seven live services")
-    assert {r["service"] for r in rows} >= {"sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer"}
+    rows = wait_until(lambda: (r := _status(endpoint, env)) and len({x["service"] for x in r}) >= len(STACK) and r, 40,
+                      f"{len(STACK)} live services")
+    assert {r["service"] for r in rows} >= set(STACK)
     assert all(r["pid"] != "?" and r["host"] for r in rows)
     assert beamlock("status", "--connect", endpoint, "--site", SITE, "--service", "mount", env=env).returncode == 0
     missing = beamlock("status", "--connect", endpoint, "--site", "elsewhere", "--service", "mount", env=env,

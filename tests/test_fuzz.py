@@ -23,8 +23,9 @@ the schema refuses are sent together, the others one at a time with their checks
 Three bases are drawn per example and every bad value is tried in each (the drawing costs more
 than the sending).
 `CASES` counts the requests each handler saw; `test_every_handler_saw_enough_cases` (the last
-test) requires MIN_CASES of each (the state queryable, one handler every service serves, counts
-once).  The services start once per module, in five stacks on five hubs, so that what one handler
+test) requires MIN_CASES of each: every request of the subject registry (shared/subjects.py) and
+each wildcard queryable's unknown verbs (the state queryable, one handler every service serves,
+counts once).  The services start once per module, in five stacks on five hubs, so that what one handler
 legitimately changes (a load resets the sim, a goto moves it) does not reach another's checks.
 
 The bugs the fuzzing found have a test each at the end, on its exact payload.
@@ -33,7 +34,9 @@ The bugs the fuzzing found have a test each at the end, on its exact payload.
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -48,6 +51,7 @@ from hypothesis import strategies as st
 from conftest import ROOT, SITE, Collector, MemoryStack, scenario_file
 from ephemeris_svc.service import Ephemeris
 from mount_svc.safety import Rejected, check_position, resolve_target
+from sdr_svc.recording import SESSION_NAME, RecordingError, recording_paths
 from shared.mount_geometry import geometry_of
 from shared import messages as M
 from shared import schema
@@ -56,7 +60,7 @@ from shared.keys import Keys
 from shared.policies import CLASSICAL, NAMES
 from shared.scenario import AgentConfig, ScenarioMeta, from_dict, load_scenario
 from shared.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode
-from shared.subjects import subject_for
+from shared.subjects import SUBJECTS, subject_for
 from trainer_svc.registry import ModelRegistry
 
 KEYS = Keys(SITE)
@@ -667,6 +671,119 @@ def sdr(sdr_stack):
         "*": Handler("sdr/cmd/<unknown>", "", sdr_stack, None, refuse_all=True, service="sdr")}
 
 
+# A recording is written where the request says, on the SDR's host: here this process, as root may be.  The
+# fuzzing runs with its working directory in a temporary one (a relative directory lands there), and a
+# directory that would leave it (absolute, `~`, `..`) is moved under it before it is sent.
+
+def inside(directory: str, root: Path) -> str:
+    """`directory` kept under `root` (the working directory while fuzzing): absolute, `~` and `..` re-rooted
+    (a `~user` of no user stays: it names no directory)."""
+    rel = "/".join("_" if part == ".." else part for part in directory.split("/")).lstrip("/")
+    if rel.startswith("~"):
+        try:
+            Path(rel.split("/")[0]).expanduser()
+            rel = "_" + rel[1:]
+        except RuntimeError:
+            pass
+    if rel == directory:
+        return directory
+    return str(root / rel) if rel else str(root)
+
+
+def contained(batch: list, root: Path) -> list:
+    """The batch with every sdr.record body's directory kept under `root` (the rest of each payload as drawn)."""
+    out = []
+    for p, why in batch:
+        try:
+            obj = msgpack.unpackb(p, raw=False, strict_map_key=False) if p is not None else None
+        except Exception:  # not msgpack, or not decodable as text: no directory the SDR would use
+            out.append((p, why))
+            continue
+        body = obj.get("body") if isinstance(obj, dict) else None
+        if isinstance(body, dict) and isinstance(body.get("directory"), str):
+            moved = inside(body["directory"], root)
+            if moved != body["directory"]:
+                p = pack({**obj, "body": {**body, "directory": moved}})
+        out.append((p, why))
+    return out
+
+
+def files_under(root: Path) -> frozenset:
+    return frozenset(str(q.relative_to(root)) for q in root.rglob("*"))
+
+
+def sdr_record_on_valid(root: Path):
+    def judge(h: Handler, msg, reply, before) -> None:
+        where = f"sdr/cmd/record <- {msg!r:.300}"
+        files = before[0]
+        assert isinstance(reply, M.Reply), f"{where}: {reply!r:.300}"
+        if not reply.accepted:  # nothing written, and for the reason the recorder's checks give
+            assert_rejected(reply, where)
+            assert h.observe() == before, f"{where}: a refused recording changed {root} or the recorder"
+            try:
+                recording_paths(msg.directory, msg.session_id)
+            except RecordingError as exc:
+                assert str(exc) in reply.reason, f"{where}: {reply.reason!r:.300}, expected {exc}"
+            return
+        assert SESSION_NAME.fullmatch(msg.session_id) and msg.directory, f"{where}: accepted: {reply!r:.300}"
+        meta, data = Path(reply.data["meta"]), Path(reply.data["data"])
+        assert meta.parent == data.parent and meta.parent.is_relative_to(root), where
+        assert str(meta.relative_to(root)) not in files and str(data.relative_to(root)) not in files, where
+        if msg.check_only:
+            assert h.observe() == before, f"{where}: a check opened something"
+            return
+        assert meta.is_file() and data.is_file() and json.loads(meta.read_text())["global"], where
+        stop = answer(h.t, KEYS.cmd("sdr", "record_stop"), pack(env("command", {"commander": SRC})))
+        assert isinstance(stop, M.Reply) and stop.accepted and f"IQ recording {msg.session_id} ended" in stop.reason
+        assert h.observe()[1] is None, f"{where}: still recording after record_stop"
+    return judge
+
+
+def sdr_record_stop_on_valid(h: Handler, msg, reply, before) -> None:
+    assert isinstance(reply, M.Reply) and reply.accepted and reply.reason == "no IQ recording running", reply
+
+
+@pytest.fixture(scope="module")
+def record_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("fuzz-iq")
+    (root / "a-file").write_text("not a directory")
+    return root
+
+
+@pytest.fixture(scope="module")
+def recorder(sdr_stack, record_root):
+    def observe():
+        return files_under(record_root), state_of(sdr_stack.t, "sdr")["recording"]["current"]
+    return {"record": Handler("sdr/cmd/record", KEYS.cmd("sdr", "record"), sdr_stack, sdr_record_on_valid(record_root),
+                              observe, service="sdr"),
+            "record_stop": Handler("sdr/cmd/record_stop", KEYS.cmd("sdr", "record_stop"), sdr_stack,
+                                   sdr_record_stop_on_valid, observe, service="sdr")}
+
+
+# Directories and session ids at the recorder's edges: none, here, deeper, a file, up and out, home, no one's
+# home, a NUL, one component or the whole path over the system's limits; session ids mostly new and valid
+# (the recorder looks at the directory only then), some that no file can be named.
+RECORD_DIRS = st.sampled_from(["", ".", "iq", "iq/deeper/still", "a-file", "a-file/below", "../out", "/", "~",
+                               "~nobody-here/iq", "iq/a\0b", "d" * 256, "/".join(["d" * 200] * 20 + ["d" * 75]),
+                               "é" * 200]) | st.text(max_size=16)
+SESSION_IDS = st.one_of(st.from_regex(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,11}", fullmatch=True),
+                        st.from_regex(r"[a-z]{1,12}", fullmatch=True), st.just("x" * 128),
+                        st.sampled_from([".hidden", "", "a/b", "..", "x" * 127 + "/"]) | st.text(max_size=12))
+
+
+@fuzz(52)
+@given(batch=requests(M.IqRecord, overrides={"directory": RECORD_DIRS, "session_id": SESSION_IDS}))
+def test_sdr_record(recorder, record_root, batch):
+    with contextlib.chdir(record_root):
+        recorder["record"].run(contained(batch, record_root))
+
+
+@fuzz(47)
+@given(batch=requests(M.Command, optional=True))
+def test_sdr_record_stop(recorder, batch):
+    recorder["record_stop"].run(batch)
+
+
 @fuzz(43)
 @given(batch=requests(M.DwellRequest))
 def test_sdr_dwell(sdr, batch):
@@ -1159,7 +1276,7 @@ BOARD_KEYS = {"submit": KEYS.cmd("trainer", "submit"), "cancel": KEYS.cmd("train
 
 @pytest.fixture(scope="module")
 def board(agent_stack):
-    return {v: Handler(f"trainer/{v}", key, agent_stack, board_on_valid(v), service="trainer")
+    return {v: Handler(subject_for(key).key, key, agent_stack, board_on_valid(v), service="trainer")
             for v, key in BOARD_KEYS.items()}
 
 
@@ -1193,12 +1310,15 @@ def test_trainer_jobs(board, batch):
     board["jobs"].run(batch)
 
 
+WORKER_INSTANCE = "fuzzed"
+
+
 @pytest.fixture(scope="module")
 def worker_stack(tmp_path_factory):
     from trainer_svc.worker.__main__ import SERVICE as WORKER
 
     m = MemoryStack()
-    m.running["worker"] = WORKER.start(["--site", SITE, "--instance", "fuzzed", "--runs",
+    m.running["worker"] = WORKER.start(["--site", SITE, "--instance", WORKER_INSTANCE, "--runs",
                                         str(tmp_path_factory.mktemp("fuzz-runs"))], m.hub.transport())
     yield Stack("worker", m)
     m.close()
@@ -1209,18 +1329,18 @@ def worker_on_valid(verb: str):
     def judge(h: Handler, msg, reply, before) -> None:
         where = f"worker/{verb} <- {msg!r:.300}"
         if verb == "state":
-            assert isinstance(reply, M.WorkerState) and reply.worker == "fuzzed" and not reply.busy, where
+            assert isinstance(reply, M.WorkerState) and reply.worker == WORKER_INSTANCE and not reply.busy, where
         else:
             assert_rejected(reply, where, "jobs come from the trainer's job board" if verb == "run" else
                             "is not running here")
-        assert not answer(h.t, KEYS.at("worker", "fuzzed", "state"), None).busy, where
+        assert not answer(h.t, KEYS.at("worker", WORKER_INSTANCE, "state"), None).busy, where
     return judge
 
 
 @pytest.fixture(scope="module")
 def worker(worker_stack):
-    return {v: Handler(f"worker/at/<instance>/{v}", KEYS.at("worker", "fuzzed", v), worker_stack, worker_on_valid(v),
-                       service="worker") for v in ("run", "cancel", "state")}
+    return {v: Handler(f"worker/at/<instance>/{v}", KEYS.at("worker", WORKER_INSTANCE, v), worker_stack,
+                       worker_on_valid(v), service="worker") for v in ("run", "cancel", "state")}
 
 
 @fuzz(40)
@@ -1247,15 +1367,17 @@ def state_on_valid(h: Handler, msg, reply, before) -> None:
     assert isinstance(reply, M.ServiceState) and reply.service == h.service, f"{h.key}: {reply!r:.300}"
 
 
-STATE_OF = {"mount": "mount_stack", "sim": "sim_stack", "sdr": "sdr_stack", "ephemeris": "eph_stack",
+# The stack each fuzzed service runs in (the study server and the viewer are not fuzzed: their only request is
+# their state).
+STACK_OF = {"mount": "mount_stack", "sim": "sim_stack", "sdr": "sdr_stack", "ephemeris": "eph_stack",
             "agent": "agent_stack", "trainer": "agent_stack", "worker": "worker_stack"}
 
 
-@pytest.mark.parametrize("service", sorted(STATE_OF))
+@pytest.mark.parametrize("service", sorted(STACK_OF))
 @fuzz(7)
 @given(batch=requests(None, optional=True))
 def test_state_queryables(request, service, batch):
-    stack = request.getfixturevalue(STATE_OF[service])
+    stack = request.getfixturevalue(STACK_OF[service])
     # One handler (ServiceRuntime._serve_state) that every service serves: counted once, and per service.
     Handler("<service>/state", KEYS.state(service), stack, state_on_valid, service=service).run(batch)
     CASES[f"{service}/state"] += len(batch)
@@ -1284,20 +1406,26 @@ def test_decode_refuses_with_schema_errors_only(cls, data):
         assert type(again) is type(msg) and pack(again.to_body()) == pack(msg.to_body())
 
 
-def test_a_payload_over_the_size_limit_is_refused_by_every_handler(mount_stack, sim_stack, sdr_stack, eph_stack,
-                                                                     agent_stack):
+def fuzzed_keys() -> list[tuple[str, str]]:
+    """(service, concrete key) of every request of shared/subjects.py that a fuzzed service serves."""
+    out = []
+    for s in SUBJECTS:
+        if s.is_request:
+            for service in (STACK_OF if s.service == "<service>" else (s.service,)):
+                if service in STACK_OF:
+                    key = s.key.replace("<service>", service).replace("<instance>", WORKER_INSTANCE)
+                    out.append((service, f"{KEYS.prefix}/{key}"))
+    return out
+
+
+def test_a_payload_over_the_size_limit_is_refused_by_every_handler(request, mount_stack):
     payload = pack(env("sim.hw_iq", {"t_start": 0.0, "t_end": 1.0, "sample_rate_hz": 1e6, "carrier_bin": 1,
                                      "iq": b"\0" * schema.MAX_PAYLOAD_BYTES}))
-    keys = [(mount_stack, KEYS.cmd("mount", v)) for v in ("goto", "stop", "stow", "home", "heartbeat")]
-    keys += [(sim_stack, k) for k in (KEYS.cmd("sim", "load"), KEYS.query("sim", "truth"), KEYS.hw("mount", "goto"),
-                                      KEYS.hw("mount", "stop"), KEYS.hw("mount", "read"), KEYS.hw("mount", "home"),
-                                      KEYS.hw("sdr", "iq"))]
-    keys += [(sdr_stack, KEYS.cmd("sdr", v)) for v in ("dwell", "reset")]
-    keys += [(agent_stack, KEYS.cmd("agent", v)) for v in ("start", "stop", "model")]
-    keys += [(eph_stack, KEYS.query("ephemeris", "position")), (agent_stack, KEYS.query("trainer", "model")),
-             (agent_stack, KEYS.query("trainer", "models"))]
+    keys = fuzzed_keys()
+    assert {subject_for(k) for _, k in keys} == {s for s in SUBJECTS if s.is_request}, "a request no stack serves"
     moves = state_of(mount_stack.t, "sim")["moves"]
-    for stack, key in keys:
+    for service, key in keys:
+        stack = request.getfixturevalue(STACK_OF[service])
         assert_rejected(answer(stack.t, key, payload), key, f"the limit is {schema.MAX_PAYLOAD_BYTES} bytes")
     assert state_of(mount_stack.t, "sim")["moves"] == moves
 
@@ -1399,6 +1527,22 @@ def test_a_sky_query_over_a_huge_time_span_is_refused(eph_stack, sim_stack, via)
     assert not isinstance(reply, M.Reply) or not reply.reason.startswith("internal error"), reply.reason
 
 
+@pytest.mark.parametrize("directory, check_only", [("d" * 256, True), ("é" * 200, False), ("~nobody-here/iq", False),
+                                                    ("iq/a\0b", True), ("iq/a\0b", False)])
+def test_a_recording_directory_the_system_cannot_name_is_refused(recorder, record_root, directory, check_only):
+    """Was: recording_paths() (sdr_svc/recording.py:52-57) let Path.exists() raise OSError(ENAMETOOLONG) for a
+    directory with a component over 255 bytes, and Path.expanduser() RuntimeError for `~user` of no user on the
+    host: 'internal error: OSError: [Errno 36] File name too long', 'internal error: RuntimeError: Could not
+    determine home directory.'.  A directory with a NUL passed the check (`check_only` accepted: Path.exists()
+    says False for it) and the start then failed in mkdir with 'embedded null byte'."""
+    before = recorder["record"].observe()
+    with contextlib.chdir(record_root):
+        reply = answer(recorder["record"].t, KEYS.cmd("sdr", "record"),
+                       pack(env("sdr.record", {"directory": directory, "session_id": "s1", "check_only": check_only})))
+    assert_rejected(reply, f"sdr/cmd/record {directory[:20]!r}", "cannot record IQ in ")
+    assert recorder["record"].observe() == before
+
+
 def _answer_within(stack: Stack, key: str, body: dict, mtype: str, seconds: float):
     """The answer, or an AssertionError if none came within `seconds`."""
     items = list(stack.t.get(key, pack(env(mtype, body)), seconds))
@@ -1413,6 +1557,12 @@ def test_no_service_died(mount_stack, sim_stack, sdr_stack, eph_stack, agent_sta
 
 # =============================================================== the counts
 
+# Every request of the subject registry, and each wildcard queryable's unknown verbs ("mount/cmd/*": an
+# unknown verb gets a clear reply): the handlers that must each get MIN_CASES requests.
+HANDLERS = [s.key for s in SUBJECTS if s.is_request] + sorted(
+    {s.declared_on.replace("*", "<unknown>") for s in SUBJECTS if s.declared_on})
+
+
 def test_every_handler_saw_enough_cases(request):
     """The last test: each handler above got MIN_CASES requests, and no rejected mount command
     moved the dish (the counts are those of this run)."""
@@ -1421,17 +1571,11 @@ def test_every_handler_saw_enough_cases(request):
                      and n not in ran)
     if missing:
         pytest.skip(f"counts only over the whole module; not selected: {', '.join(missing)}")
-    handlers = ["mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
-                "mount/cmd/<unknown>", "sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/<unknown>",
-                "ephemeris/query/position", "sim/cmd/load", "sim/query/truth", "sim/hw/mount/goto",
-                "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/mount/home", "sim/hw/sdr/iq", "agent/cmd/start", "agent/cmd/stop",
-                "agent/cmd/model", "agent/cmd/<unknown>", "trainer/query/models", "trainer/query/model",
-                "trainer/submit", "trainer/cancel", "trainer/checkpoint", "trainer/job_end", "trainer/jobs",
-                "worker/at/<instance>/run", "worker/at/<instance>/cancel", "worker/at/<instance>/state",
-                "<service>/state"]
+    handlers = HANDLERS
     short = {h: CASES[h] for h in handlers if CASES[h] < MIN_CASES}
     assert not short, f"handlers with fewer than {MIN_CASES} cases: {short}"
-    few = {s: CASES[f"{s}/state"] for s in STATE_OF if CASES[f"{s}/state"] < MIN_CASES // 8}
+    assert not set(CASES) - set(handlers) - {f"{s}/state" for s in STACK_OF} - {"shared.schema.decode"}, CASES
+    few = {s: CASES[f"{s}/state"] for s in STACK_OF if CASES[f"{s}/state"] < MIN_CASES // 8}
     assert not few, f"state queryables with fewer than {MIN_CASES // 8} cases: {few}"
     assert REJECTED_MOUNT[0] >= MIN_CASES
     assert MOVED_ON_REJECTION[0] == 0, f"{MOVED_ON_REJECTION[0]} rejected mount commands moved the dish"

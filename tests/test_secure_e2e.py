@@ -29,9 +29,10 @@ from beamlock.certs import main as certs_main, make_certs
 from services.bus import Bus, BusError
 from services.launcher import free_port, port_open
 from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
-from shared.keys import Keys
+from shared.keys import SERVICES, Keys
 from shared.messages import Command, MountGoto, MountState, Reply
 from shared.schema import decode
+from shared.subjects import EXAMPLE_CHUNK, SERVICE_PROCESSES, SUBJECTS
 
 pytestmark = pytest.mark.e2e
 
@@ -313,41 +314,38 @@ def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_sta
 # --------------------------------------------------------------------------
 # Every role, message by message, with raw sessions on a router of its own (nothing else on it)
 
-TM = ("mount/tm/state", "sdr/tm/snr", "agent/tm/status", "agent/tm/step", "trainer/tm/progress")
-REQUESTS = ("mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
-            "sdr/cmd/dwell", "sdr/cmd/reset", "agent/cmd/start", "agent/cmd/stop", "agent/cmd/model",
-            "sim/cmd/load", "sim/query/truth", "ephemeris/query/position", "trainer/query/models",
-            "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
-            "trainer/cmd/submit", "trainer/cmd/cancel", "trainer/query/jobs", "trainer/cmd/checkpoint",
-            "trainer/cmd/job_end", "worker/at/w1/run", "worker/at/w1/cancel",
-            "mount/state", "sdr/state", "ephemeris/state", "sim/state", "trainer/state", "viewer/state",
-            "worker/state", "study/state", "worker/at/w1/state", "agent/state")
+# Every telemetry and request key of shared/subjects.py (after beamlock/<site>/; a worker is w1, each service
+# process's state); who may do what with them is written out below, not derived.
+TM = tuple(s.key for s in SUBJECTS if s.direction == "telemetry")
+REQUESTS = tuple(dict.fromkeys(k.split("/", 2)[2].replace(EXAMPLE_CHUNK, "w1")
+                               for s in SUBJECTS if s.is_request for k in s.examples()))
 STATES = tuple(k for k in REQUESTS if k.endswith("/state"))
 SERVICES_SERVE = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
-                  "sdr/cmd/dwell", "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
-                  "trainer/query/models", "trainer/query/model", "sim/hw/mount/goto", "sim/hw/mount/stop",
-                  "sim/hw/mount/read", "sim/hw/sdr/iq", *(s for s in STATES if s != "agent/state"),
+                  "sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop", "sim/cmd/load",
+                  "sim/query/truth", "ephemeris/query/position", "trainer/query/models", "trainer/query/model",
+                  "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read", "sim/hw/sdr/iq",
+                  *(s for s in STATES if s != "agent/state"),
                   # the trainer's job board, and a worker's own requests
                   "trainer/cmd/submit", "trainer/cmd/cancel", "trainer/query/jobs", "trainer/cmd/checkpoint",
                   "trainer/cmd/job_end", "worker/at/w1/run", "worker/at/w1/cancel"}
 AGENT_ASKS = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/heartbeat", "sdr/cmd/dwell",
-              "sdr/cmd/reset", "sim/cmd/load", "sim/query/truth", "ephemeris/query/position",
-              "trainer/query/models", "trainer/query/model", "trainer/query/jobs", *STATES}
-TOKEN_SERVICES = ("mount", "sdr", "ephemeris", "sim", "trainer", "worker", "study", "viewer", "agent", "cli")
+              "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop", "sim/cmd/load", "sim/query/truth",
+              "ephemeris/query/position", "trainer/query/models", "trainer/query/model", "trainer/query/jobs", *STATES}
+TOKEN_SERVICES = SERVICES  # the CLI's too: no role but the operator's may declare it
 
 EXPECTED = {
     "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"},
                 "services": {"mount/tm/state", "sdr/tm/snr", "trainer/tm/progress"}, "observer": set()},
     "ask": {"operator": set(REQUESTS) | {"*/state"}, "agent": AGENT_ASKS | {"*/state"},
-            "services": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/read", "sim/hw/sdr/iq",
+            "services": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read",
+                         "sim/hw/sdr/iq",
                          "ephemeris/query/position", *STATES, "*/state",
                          # the board to its workers, a worker's reports to the board: not submit or cancel
                          "worker/at/w1/run", "worker/at/w1/cancel", "trainer/cmd/checkpoint", "trainer/cmd/job_end"},
             "observer": {*STATES, "*/state"}},
     "serve": {"agent": {"agent/cmd/start", "agent/cmd/stop", "agent/cmd/model", "agent/state"},
               "services": SERVICES_SERVE, "observer": set()},
-    "token": {"agent": {"agent"}, "services": {"mount", "sdr", "ephemeris", "sim", "trainer", "worker", "study", "viewer"},
-              "observer": set()},
+    "token": {"agent": {"agent"}, "services": set(SERVICE_PROCESSES) - {"agent"}, "observer": set()},
 }
 
 

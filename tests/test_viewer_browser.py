@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from conftest import SITE, Bench, Collector, scenario_file, wait_until
 
+from services.launcher import STACK
 from shared.keys import Keys
 from trainer_svc.registry import MODELS
 from viewer_svc.geometry import ColourScale
@@ -147,7 +148,7 @@ def test_start_renders_the_scene_and_the_snr_map_and_the_readouts_run(stack, pag
 
 
 def test_every_service_is_listed_alive(page):
-    for svc in ("sim", "mount", "sdr", "ephemeris", "agent", "trainer", "viewer"):
+    for svc in STACK:  # the services the page lists (viewer_svc/panel.py)
         page.locator("li", has_text=re.compile(rf"^{svc}: alive \(")).first.wait_for(timeout=5_000)
 
 
