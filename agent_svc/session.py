@@ -13,12 +13,14 @@ import threading
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
+import numpy as np
+
 from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.base import SCAN_POINTS
+from agent_svc.step import StepLayout, first_lead_s, reaims
 from shared import beam, coords
 from shared.messages import AgentStep
 from shared.metrics import error_stats, loss_db, mean_db, on_source_efficiency
-from shared.observation import scan_offsets_uv
 from shared.scenario import Scenario
 
 RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
@@ -120,8 +122,9 @@ class TrackingSession:
         sim = scenario.config.sim
         self.dwell_s = sim.dwell_s
         self.beamwidth = sim.beamwidth_deg
+        self.layout = StepLayout.of(scenario.config.mount, scenario.agent.max_step_deg)
         # First guess of the time from the last scan to the aim dwell's middle; then measured.
-        self.aim_lead_s = sim.moving_period_s / sim.moves_per_step + self.dwell_s / 2
+        self.aim_lead_s = first_lead_s(sim)
         self.phase = "IDLE"
         self.t = scenario.t_start
         self.result = SessionResult()
@@ -152,10 +155,8 @@ class TrackingSession:
         return arr
 
     def _clamp(self, x: float, y: float) -> tuple[float, float]:
-        m = self.cfg.mount
-        x = min(max(x, m.x_min_deg), m.x_max_deg)
-        y = min(max(y, m.y_min_deg), m.y_max_deg)
-        return x, y
+        x, y = self.layout.clamp(np.array([x, y], dtype=float))
+        return float(x), float(y)
 
     def _scan_points(self, plan: ScanPlan) -> list[tuple[float, float]]:
         """The first n_scans points of the scan circle, rotated by the plan's rotation."""
@@ -165,12 +166,10 @@ class TrackingSession:
         if not (math.isfinite(plan.radius_deg) and math.isfinite(plan.rotation_deg)):
             raise PolicyFault(f"policy {self.policy.name!r} asked for a scan of radius {plan.radius_deg!r} "
                               f"rotated {plan.rotation_deg!r} deg")
-        uv = scan_offsets_uv(plan.radius_deg)[:n]
-        a = math.radians(plan.rotation_deg)
-        u = uv[:, 0] * math.cos(a) - uv[:, 1] * math.sin(a)
-        v = uv[:, 0] * math.sin(a) + uv[:, 1] * math.cos(a)
-        xs, ys = coords.from_local_offsets(plan.x_deg, plan.y_deg, u, v)
-        return [self._clamp(float(x), float(y)) for x, y in zip(xs, ys)]
+        points = self.layout.scan_points(np.array([[plan.x_deg, plan.y_deg]], dtype=float),
+                                         np.array([plan.radius_deg], dtype=float),
+                                         np.array([plan.rotation_deg], dtype=float))[0, :n]
+        return [(float(x), float(y)) for x, y in points]
 
     def _ready_to_track(self, eph: Ephemeris) -> bool:
         # The whole scan circle must clear the elevation limit, or the mount refuses the low point.
@@ -271,7 +270,7 @@ class TrackingSession:
         self.aim_lead_s = aims[0].t - t_scan_end
         # The dwells the plan did not scan go on the estimate, re-aimed for each (the target moves).
         aim_at = getattr(self.policy, "aim_at", None)
-        for _ in range(SCAN_POINTS - len(scans)):
+        for _ in range(reaims(len(scans))):
             self._check_stop()
             x, y = aim_at(self.t + self.aim_lead_s) if aim_at else (ax, ay)
             x, y = self._clamp(*self._limit_step(aims[0], x, y))
@@ -301,6 +300,5 @@ class TrackingSession:
 
     def _limit_step(self, origin: Dwell, x: float, y: float) -> tuple[float, float]:
         """The largest displacement per step (paper section 2.3), per axis from `origin`."""
-        lim = self.agent.max_step_deg
-        return (origin.x_deg + min(max(x - origin.x_deg, -lim), lim),
-                origin.y_deg + min(max(y - origin.y_deg, -lim), lim))
+        x, y = self.layout.limit(np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float))[0]
+        return float(x), float(y)

@@ -48,14 +48,29 @@ class TimingModel:
     def servo_rates(self) -> AxisRates:
         return AxisRates(*self.cfg.servo_rates)
 
+    def move_durations(self, start_xy: np.ndarray, end_xy: np.ndarray, rates_deg_s, servo: np.ndarray | None = None,
+                       deadband_deg: float = 0.0) -> np.ndarray:
+        """Move times (n,) of n dishes from start_xy to end_xy (n, 2) at axis rates (2,) deg/s.
+        servo (n,) bool: the dishes in servo timing (default: all or none, as the configuration's
+        timing says); deadband_deg: a servo-timed move within it on both axes is none (the mount
+        does not drive)."""
+        d = np.abs(np.asarray(end_xy, dtype=float) - np.asarray(start_xy, dtype=float))
+        need = np.max(d / np.asarray(rates_deg_s, dtype=float), axis=-1)
+        servo_s = need + np.where(need > 0, self.cfg.settle_s, 0.0)
+        if deadband_deg > 0:
+            servo_s = np.where(np.all(d < deadband_deg, axis=-1), 0.0, servo_s)
+        # The paper's step: its moves share the moving period.  A long slew (acquisition, stow) is not
+        # part of a step and takes what the axes need.
+        far = np.max(d, axis=-1) > self.cfg.paper_slew_deg
+        paper_s = np.where(far, need, self.cfg.moving_period_s / self.cfg.moves_per_step)
+        if servo is None:
+            servo = np.full(need.shape, self.cfg.timing == "servo")
+        return np.where(servo, servo_s, paper_s)
+
     def move_duration(self, start_xy, end_xy, rates: AxisRates) -> float:
-        need = slew_time(start_xy, end_xy, rates)
-        if self.cfg.timing == "paper":
-            # The paper's step: its moves share the moving period.  A long slew (acquisition,
-            # stow) is not part of a step and takes what the axes need.
-            far = np.max(np.abs(np.asarray(end_xy, float) - np.asarray(start_xy, float))) > self.cfg.paper_slew_deg
-            return need if far else self.cfg.moving_period_s / self.cfg.moves_per_step
-        return need + (self.cfg.settle_s if need > 0 else 0.0)
+        """One dish's move time (s)."""
+        return float(self.move_durations(np.asarray(start_xy, dtype=float)[None], np.asarray(end_xy, dtype=float)[None],
+                                         (rates.x_deg_s, rates.y_deg_s))[0])
 
     def dwell_duration(self, requested_s: float) -> float:
         return float(requested_s)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import coords
+from shared import coords, random_walk
 from shared.config import SiteConfig
 
 TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "body", "random_walk")
@@ -40,7 +40,7 @@ GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at s
 # One request may ask for a span of times this long at most: the grid costs ~44 us a point, and a
 # hostile or mistaken query over years would tie up the service (and its memory) for minutes.
 MAX_REQUEST_SPAN_S = 7 * 86400.0
-MAX_WALK_S = 3 * 86400.0  # a random walk is integrated on a 1 s grid (~1 us a step): at most three days of it
+MAX_WALK_S = 3 * 86400.0  # a random walk is integrated on a 1 s grid (~3 us a step): at most three days of it
 
 
 class TargetSpecError(ValueError):
@@ -205,27 +205,15 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     dt = 1.0
     n = int(math.ceil(duration / dt)) + 3600  # an hour past the end: sessions overrun by a step
     rng = np.random.default_rng(seed)
-    # Exact OU discretisation: v' = a v + sqrt(1 - a^2) sigma N(0, 1), stationary sd sigma.
-    a = math.exp(-dt / tau)
-    a_home = math.exp(-dt / min(tau, 60.0))  # heading home takes about a minute at most
-    kicks = rng.standard_normal((n, 2)) * sigma * math.sqrt(1 - a * a)
+    a, a_home, kick_sd = (float(c) for c in random_walk.coefficients(dt, tau))
+    kicks = rng.standard_normal((n, 2)) * sigma * kick_sd
     v0 = rng.standard_normal(2) * sigma
-    # Each axis on its own, in plain floats (the same operations, in the same order, as on arrays,
-    # but about ten times faster: the walk is a sequence, so it cannot be vectorised).
     axes = []
-    for k in range(2):
-        p, v, home_speed = float((x0, y0)[k]), float(v0[k]), 0.5 * vmax
+    for k in range(2):  # a sequence over time, so an axis at a time in plain floats
+        p, v = float((x0, y0)[k]), float(v0[k])
         path = [p]
         for kick in kicks[1:, k].tolist():
-            # Beyond the box the velocity relaxes towards heading back in (no instant reversal: a
-            # reflection would be an unphysical kink), so the walk stays where the mount can reach.
-            if abs(p) > bound:
-                home = -math.copysign(1.0, p) * home_speed
-                v = a_home * v + (1 - a_home) * home + kick
-            else:
-                v = a * v + kick
-            v = min(max(v, -vmax), vmax)
-            p = p + v * dt
+            p, v = random_walk.step(p, v, kick, a, a_home, dt, vmax, bound)
             path.append(p)
         axes.append(np.asarray(path))
     times = t0 + dt * np.arange(n)

@@ -69,27 +69,33 @@ def test_same_seed_same_episode_and_targets_move():
     assert (moved[a.kind != 3] > 0.01).all()
 
 
-def test_walks_and_drifts_turn_back_at_the_edge_of_the_sky():
+def test_walks_head_home_and_drifts_turn_back_at_the_edge_of_the_sky():
     # A folded path is where a point bouncing between the limits is, and its direction there.
     x = np.array([0.0, 50.0, 80.0, 160.0, -90.0, 310.0])
     where, way = fold_into(x, 75.0)
     np.testing.assert_allclose(where, [0.0, 50.0, 70.0, -10.0, -60.0, 10.0])
     np.testing.assert_array_equal(way, [1, 1, -1, -1, -1, 1])
-    # Fast walks and drifts over long episodes never leave the mount's range, and stay on their path
-    # inside it (a step's motion is what it was before the edge).
+    # Fast walks and drifts over long episodes stay inside the mount's range: a drift turns back at
+    # the edge, a walk (the simulator's physics) heads home beyond it within a degree or two, and
+    # neither jumps.
     cfg = EnvConfig(kind_weights=(0.0, 0.5, 0.5, 0.0), sigma_v_range=(0.02, 0.025), drift_max_deg_s=0.05,
                     episode_steps=400)
     b = TrackBatch(32, cfg, seed=9)
     b.reset()
-    t, prev, reached = b.t.copy(), b.target_xy(b.t.copy()), 0.0
+    walks, drifts = b.rows_of_kind[1], b.rows_of_kind[2]
+    assert walks.size and drifts.size
+    t, prev, beyond, came_back = b.t.copy(), b.target_xy(b.t.copy()), np.zeros(32, bool), np.zeros(32, bool)
     for _ in range(400):
         t = t + 14.0
         xy = b.target_xy(t)
-        assert np.abs(xy).max() <= SKY_LIMIT_DEG + 1e-9
+        assert np.abs(xy[drifts]).max() <= SKY_LIMIT_DEG + 1e-9
+        assert np.abs(xy[walks]).max() <= SKY_LIMIT_DEG + 3.0 <= 80.0
         assert np.abs(xy - prev).max() <= 0.05 * 14.0 + 1e-9   # no jump, only a turn
-        reached = max(reached, float(np.abs(xy).max()))
+        out = (np.abs(xy) > SKY_LIMIT_DEG).any(axis=1)
+        came_back |= beyond & ~out
+        beyond |= out
         prev = xy
-    assert reached > SKY_LIMIT_DEG - 1.0   # some got to the edge and turned back
+    assert came_back[walks].any()   # some walks got beyond the edge and headed home
 
 
 def test_reward_is_eq4_inside_the_beam_and_zero_outside():

@@ -228,14 +228,13 @@ def test_servo_moves_take_what_the_sims_timing_model_gives():
     from shared.config import MountConfig, SimConfig
     from shared.servo import AxisRates, TimingModel
 
-    b = ScheduleBatch(64, dataclasses.replace(CFG, servo_fraction=1.0), seed=2)
+    sim = dataclasses.replace(CFG.sim, settle_s=0.7)
+    b = ScheduleBatch(64, dataclasses.replace(CFG, servo_fraction=1.0, sim=sim), seed=2)
     b.reset()
     rng = np.random.default_rng(9)
     b.at = rng.uniform(-30, 30, size=(64, 2))
     target = b.at + rng.uniform(-2, 2, size=(64, 2)) * rng.choice([1e-5, 1.0], size=(64, 1))
-    sim = dataclasses.replace(CFG.sim, timing="servo", settle_s=0.7)
-    b.cfg = dataclasses.replace(b.cfg, sim=sim)
-    timing = TimingModel(sim)
+    timing = TimingModel(dataclasses.replace(sim, timing="servo"))
     rates = AxisRates(*MountConfig().axis_rates).limit(timing.servo_rates)
     got = b.move_s_to(target)
     for i in range(64):

@@ -24,7 +24,8 @@ function stays bounded).
 
 Targets are drawn per episode: sidereal sources at random declinations and
 hour angles (exact spherical geometry of the sky's rotation), random walks of
-varied sigma_v, constant drifts (both turning back at SKY_LIMIT_DEG, inside the
+varied sigma_v (the simulator's walk, shared/random_walk.py, heading home beyond
+SKY_LIMIT_DEG), constant drifts (turning back at SKY_LIMIT_DEG, inside the
 dish's range), fixed sources; with pointing_terms_deg, each dish's own
 pointing model between its axes and its beam; the first aim is off the
 source by up to `start_offset_deg` per axis, as after a pointing-model error.
@@ -40,9 +41,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent_svc.policies.schedule import SCHEDULED
-from shared import beam, coords
+from agent_svc.step import StepLayout, paper_move_s, paper_step_s
+from shared import beam, coords, random_walk
 from shared.codec import ASSISTED, PAPER, AssistedCodec, Codec, codec_from_env
-from shared.config import ReceiverConfig, SimConfig, SiteConfig
+from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
 from shared.observation import scan_offsets_uv
 from shared.pointing_model import offsets_per_mount, terms_of
@@ -54,8 +56,8 @@ KINDS = ("sidereal", "random_walk", "drift", "fixed")
 POINTING_GEOMETRY = "xy"
 POINTING_TERMS = terms_of(POINTING_GEOMETRY)
 MAX_POINTING_TERM_DEG = 5.0  # [sim.pointing]'s own bound on a term
-# The dishes reach +-80 deg per axis (_clamp); a random walk or a drift turns back at this, so that its
-# dish can always scan around it and an episode never scores a target that has left the mount's range.
+# A random walk heads home beyond this and a drift turns back at it, inside the mount's reach (_clamp),
+# so that its dish can always scan around it and an episode never scores a target that has left it.
 SKY_LIMIT_DEG = 75.0
 SERVO_STEP_FACTOR = 2.0  # a servo-timed step lasts up to about twice the paper's 14 s (20-30 s at 0.1 deg/s)
 
@@ -129,6 +131,7 @@ class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     site: SiteConfig = field(default_factory=SiteConfig)
+    mount: MountConfig = field(default_factory=MountConfig)  # its limits bound every dwell, as on the dish
 
     def codec(self):
         """The codec of this mode at this scale (a model's card rebuilds it from the same fields)."""
@@ -211,9 +214,9 @@ class TrackBatch:
         self.n, self.cfg = n, cfg
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)
-        s = cfg.sim
-        self.move_s = s.moving_period_s / s.moves_per_step
-        self.dwell_s = s.dwell_s
+        self.layout = StepLayout.of(cfg.mount, cfg.max_step_deg)
+        self.move_s = paper_move_s(cfg.sim)
+        self.dwell_s = cfg.sim.dwell_s
         z = np.zeros(n)
         self.kind = np.zeros(n, dtype=int)
         self._index_kinds()
@@ -271,7 +274,7 @@ class TrackBatch:
         self.rows_of_kind = tuple(np.flatnonzero(self.kind == k) for k in range(len(KINDS)))
 
     def move_step_s(self) -> float:
-        return 4 * (self.move_s + self.dwell_s)
+        return paper_step_s(self.cfg.sim)
 
     def _sidereal_xy(self, t: np.ndarray, out: np.ndarray) -> None:
         """X/Y of the sidereal targets at times t (n,), written into their rows of out (n, 2)."""
@@ -286,15 +289,15 @@ class TrackBatch:
         self._sidereal_xy(t, out)
         _, walk, drift, fixed = self.rows_of_kind
         if walk.size:
+            # The simulator's walk (shared/random_walk.py), over each dish's time since its last dwell.
             t_walk = t[walk]
-            dt = np.maximum(t_walk - self.walk_t[walk], 0.0)
-            a = np.exp(-dt / self.cfg.tau_s)[:, None]
-            kick = self.rng.standard_normal((walk.size, 2)) * self.sigma_v[walk][:, None] * np.sqrt(1 - a * a)
-            v_was = self.v[walk]
-            v = np.clip(a * v_was + kick, -self.cfg.max_speed_deg_s, self.cfg.max_speed_deg_s)
-            p, turned = fold_into(self.p0[walk] + 0.5 * (v_was + v) * dt[:, None], SKY_LIMIT_DEG)
+            dt = np.maximum(t_walk - self.walk_t[walk], 0.0)[:, None]
+            a, a_home, kick_sd = random_walk.coefficients(dt, self.cfg.tau_s)
+            kick = self.rng.standard_normal((walk.size, 2)) * self.sigma_v[walk][:, None] * kick_sd
+            p, v = random_walk.step(self.p0[walk], self.v[walk], kick, a, a_home, dt, self.cfg.max_speed_deg_s,
+                                    SKY_LIMIT_DEG)
             self.p0[walk] = out[walk] = p
-            self.v[walk] = v * turned
+            self.v[walk] = v
             self.walk_t[walk] = t_walk
         if drift.size:
             out[drift] = fold_into(self.p0[drift] + self.v[drift] * t[drift][:, None], SKY_LIMIT_DEG)[0]
@@ -304,7 +307,7 @@ class TrackBatch:
 
     # --- hardware ------------------------------------------------------------------------
     def _clamp(self, xy: np.ndarray) -> np.ndarray:
-        return np.clip(xy, -80.0, 80.0)
+        return self.layout.clamp(xy)
 
     def beam_xy(self, axes_xy: np.ndarray) -> np.ndarray:
         """Where each dish's beam points with its axes at axes_xy (n, 2): the axes plus its pointing

@@ -32,9 +32,9 @@ import numpy as np
 from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.policies.conscan import ConscanBatch
 from agent_svc.policies.schedule import conscan_settings
-from shared import beam, coords
-from shared.config import MountConfig
-from shared.observation import scan_offsets_uv
+from agent_svc.step import first_lead_s, reaims
+from shared import beam
+from shared.servo import TimingModel
 from trainer_svc.env import EnvConfig, TrackBatch, reward_of
 
 RATE_BASELINE_S = 10.0  # the ephemeris' rate at the start, over this (as the session measures it)
@@ -54,13 +54,13 @@ class ScheduleBatch(TrackBatch):
             raise ValueError(f"servo_fraction must be in [0, 1], got {cfg.servo_fraction!r}")
         self._init_world(n, cfg, seed)
         self.servo = np.zeros(n, dtype=bool)                 # this episode in servo timing
-        self.rates = np.array(cfg.sim.servo_rates, dtype=float)  # deg/s per axis (MountConfig's are the same)
-        self.deadband = MountConfig().deadband_deg
+        self.timing = TimingModel(cfg.sim)
+        self.rates = np.minimum(cfg.sim.servo_rates, cfg.mount.axis_rates)  # deg/s per axis, as the mount drives
         self.at = np.zeros((n, 2))                           # where each dish was last commanded
         self.codec = cfg.codec()
         self.tracker = ConscanBatch(n, conscan_settings(dataclasses.asdict(cfg)))
         self.bw = cfg.sim.beamwidth_deg
-        self.lead_s = self.move_s + self.dwell_s / 2
+        self.lead_s = first_lead_s(cfg.sim)
         self.has_eph = np.zeros(n, dtype=bool)
         self.eph_offset = np.zeros((n, 2))
         self.eph_drift = np.zeros((n, 2))
@@ -91,11 +91,7 @@ class ScheduleBatch(TrackBatch):
     # --- dwells ------------------------------------------------------------------------------
     def move_s_to(self, target: np.ndarray) -> np.ndarray:
         """Each dish's move time (n,) from where it was commanded to target (n, 2): its timing's."""
-        d = np.abs(target - self.at)
-        need = np.max(d / self.rates, axis=1)
-        servo = np.where(np.all(d < self.deadband, axis=1), 0.0,
-                         need + np.where(need > 0, self.cfg.sim.settle_s, 0.0))
-        return np.where(self.servo, servo, self.move_s)
+        return self.timing.move_durations(self.at, target, self.rates, self.servo, self.cfg.mount.deadband_deg)
 
     def _dwell_where(self, xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Move to xy (n, 2) and dwell, where mask (n,); elsewhere the clock stands.  Returns the
@@ -107,11 +103,6 @@ class ScheduleBatch(TrackBatch):
         enc, snr, err = self._dwell(target, t_mid)
         self.t = self.t + np.where(mask, self.dwell_s / 2, 0.0)
         return enc, snr, err, t_mid
-
-    def _limit(self, origin: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """The largest displacement per step, per axis from origin (the session's _limit_step)."""
-        lim = self.cfg.max_step_deg
-        return origin + np.clip(xy - origin, -lim, lim)
 
     def observe(self) -> np.ndarray:
         """The observation before the next plan; its costs are kept for that plan (nothing changes the
@@ -137,7 +128,7 @@ class ScheduleBatch(TrackBatch):
         velocity = np.where(self.has_eph[:, None], (ahead - eph0) / RATE_BASELINE_S, 0.0)
         self.servo = rng.random(n) < c.servo_fraction if c.servo_fraction > 0 else np.zeros(n, dtype=bool)
         self.at = start.copy()
-        self.lead_s = self.move_s + self.dwell_s / 2
+        self.lead_s = first_lead_s(c.sim)
         self.tracker.reset(start, self.t, velocity)
         # The first dwell, at the start: the first step's previous aim.
         self.t = self.t + self.dwell_s / 2
@@ -157,10 +148,9 @@ class ScheduleBatch(TrackBatch):
         cx, cy, radius, n_scans = tr.scan_plan(self.t + self.lead_s / 2, radius_scale, skip_scale, self.costs)
         self.n_scans, self.radius_deg = n_scans, radius
         scanning = n_scans > 0
-        uv = scan_offsets_uv(radius)                                   # (n, 3, 2)
         scan_xy, scan_snr, scan_t = np.zeros((n, SCAN_POINTS, 2)), np.ones((n, SCAN_POINTS)), np.zeros((n, SCAN_POINTS))
         gains = np.zeros((n, SCAN_POINTS + 1))
-        points = np.stack(coords.from_local_offsets(cx[:, None], cy[:, None], uv[..., 0], uv[..., 1]), -1)  # (n, 3, 2)
+        points = self.layout.scan_points(np.column_stack([cx, cy]), radius)  # (n, 3, 2)
         for k in range(SCAN_POINTS):
             enc, snr, err, t_mid = self._dwell_where(points[:, k], scanning)
             scan_xy[:, k], scan_snr[:, k], scan_t[:, k] = enc, snr, t_mid
@@ -170,7 +160,7 @@ class ScheduleBatch(TrackBatch):
         prev_xy, prev_snr, prev_t, n_prev = self.prev
         aim = tr.aim(scan_xy, scan_snr, scan_t, n_scans, t_aim, self.bw, prev_xy, prev_snr, prev_t, n_prev,
                      self.ephemeris(t_aim))
-        aim = self._clamp(self._limit(self.last_aim_enc, aim))
+        aim = self.layout.on_estimate(self.last_aim_enc, aim)
         everyone = np.ones(n, dtype=bool)
         enc0, snr0, err0, t0 = self._dwell_where(aim, everyone)
         gains[:, 0] = beam.gain(err0, self.bw)
@@ -182,14 +172,14 @@ class ScheduleBatch(TrackBatch):
         aims_xy, aims_snr, aims_t = [enc0], [snr0], [t0]
         errors, count = err0.copy(), np.ones(n)
         on_estimate = ~scanning
-        for k in range(SCAN_POINTS):
-            xy = self._clamp(self._limit(enc0, tr.aim_at(self.t + self.lead_s)))
+        for k in range(SCAN_POINTS):  # as many as reaims(n_scans): all of them where it did not scan
+            xy = self.layout.on_estimate(enc0, tr.aim_at(self.t + self.lead_s))
             enc, snr, err, t_mid = self._dwell_where(xy, on_estimate)
             aims_xy.append(enc), aims_snr.append(snr), aims_t.append(t_mid)
             gains[:, k + 1] = np.where(on_estimate, beam.gain(err, self.bw), gains[:, k + 1])
             errors += np.where(on_estimate, err, 0.0)
             count += on_estimate
-        n_aims = np.where(on_estimate, SCAN_POINTS + 1, 1)
+        n_aims = 1 + reaims(n_scans)  # the aim dwell and the re-aims
         aims_snr = np.stack(aims_snr, axis=1)
         tr.observe_aims(aims_snr, n_aims)
         # The last dwell on the estimate is the next step's origin (session: prev_aims[-1]).
