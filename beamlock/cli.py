@@ -16,9 +16,9 @@ from pathlib import Path
 
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
-from shared.config import DEFAULT_SITE, TIMING_MODELS, ConfigError
+from shared.config import DEFAULT_SITE, NOISE_PROFILES, TIMING_MODELS, ConfigError
 from shared.paths import DEFAULT_SCENARIO, logs_dir
-from shared.policies import TRAINABLE
+from shared.policies import NAMES as POLICIES, TRAINABLE
 from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
 
 DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", ZENOH_DEFAULT_ENDPOINT)
@@ -392,6 +392,11 @@ def cmd_bench(args) -> int:
         return 0
     scenarios = tuple(args.scenarios.split(",")) if args.scenarios else bench.PUBLIC_SCENARIOS
     policies = tuple(args.policies.split(",")) if args.policies else bench.POLICIES
+    unknown = [p for p in policies if p not in POLICIES]
+    if unknown:  # refused before any session runs
+        print(f"beamlock bench: unknown polic{'y' if len(unknown) == 1 else 'ies'} {', '.join(unknown)}; "
+              f"known: {', '.join(POLICIES)}", file=sys.stderr)
+        return 2
     result = bench.bench(scenarios, policies, args.seeds, stack=args.stack, progress=not args.quiet,
                          endpoint=args.connect, plots=args.plots, noise_profile=args.noise_profile,
                          peak_snr_db=args.peak_snr_db, timing=args.timing)
@@ -455,7 +460,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--config", default=None,
                     help="configuration TOML for every service (default: the scenario file's sections)")
     up.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
-    up.add_argument("--policy", default="fit")
+    up.add_argument("--policy", default="fit", choices=POLICIES)
     up.add_argument("--seed", type=int, default=None)
     up.add_argument("--speed", type=float, default=None, help="pace the sim clock at N x real time")
     up.add_argument("--no-track", action="store_true", help="start the services only")
@@ -477,7 +482,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
                     help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     tr.add_argument("--scenario", required=True)
-    tr.add_argument("--policy", required=True)
+    tr.add_argument("--policy", required=True, choices=POLICIES)
     tr.add_argument("--seed", type=int, default=None)
     tr.add_argument("--json", action="store_true", help="print one JSON object with the figures on stdout")
     tr.add_argument("--model", default="", help="learned policies: a model file/dir or registry:NAME "
@@ -542,7 +547,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")
     bn.add_argument("--scenarios", default=None, help="comma-separated names or files (default: the public set)")
-    bn.add_argument("--policies", default=None, help="comma-separated (default: fit,conscan,rl,rl-paper,program,steptrack)")
+    bn.add_argument("--policies", default=None, help=f"comma-separated (default: {','.join(POLICIES)})")
     bn.add_argument("--seeds", type=int, default=1, help="seeds 1..N for every row")
     mode = bn.add_mutually_exclusive_group()
     mode.add_argument("--inprocess", action="store_true", help="run each session in this process (default)")
@@ -550,7 +555,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="with --stack: a running stack")
     bn.add_argument("--json", default=None, metavar="FILE", help="write every figure as JSON")
     bn.add_argument("--plots", default=None, metavar="DIR", help="write the PNG plots here")
-    bn.add_argument("--noise-profile", default=None, choices=("paper-additive", "paper-multiplicative"),
+    bn.add_argument("--noise-profile", default=None, choices=NOISE_PROFILES,
                     help="run every scenario in this noise profile (default: each scenario's own)")
     bn.add_argument("--peak-snr-db", type=_peak_snr_db, default=None, metavar="DB",
                     help="run every scenario at this on-axis peak SNR (default: each scenario's [receiver] peak_snr_db)")

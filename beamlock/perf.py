@@ -62,7 +62,7 @@ def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> lis
 
     rows = []
     for n in n_envs:
-        cfg = EnvConfig(mode=mode, reward="signal") if mode == "scheduled" else EnvConfig(mode=mode)
+        cfg = EnvConfig(mode=mode)
         b = make_batch(n, cfg, seed=0)
         b.reset()
         a = np.zeros((n, action_space(b).shape[0]))

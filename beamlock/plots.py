@@ -6,9 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-CLOSED_LOOP = ("fit", "rl", "rl-paper")
-COLOURS = {"fit": "tab:blue", "conscan": "tab:red", "rl": "tab:green", "rl-paper": "tab:purple",
-           "program": "tab:orange", "steptrack": "tab:gray"}
+from shared.policies import NAMES
+
+COLOURS = dict(zip(NAMES, ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:gray", "tab:brown",
+                           "tab:pink", "tab:olive", "tab:cyan")))
 
 
 def _plt():
@@ -25,12 +26,12 @@ def _hours(steps, t0: float) -> np.ndarray:
 
 
 def trajectory(runs, scenario: str, path: Path) -> Path:
-    """X-Y of the true target and of the aims of each closed-loop policy (paper Fig. 13/15)."""
+    """X-Y of the true target and of the aims of each policy (paper Fig. 13/15)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.4, 5.6))
     truth_drawn = False
     for r in runs:
-        if r.scenario != scenario or r.policy not in CLOSED_LOOP + ("program",):
+        if r.scenario != scenario:
             continue
         if not truth_drawn:
             ax.plot([s.true_x_deg for s in r.steps], [s.true_y_deg for s in r.steps], "k-", lw=2.5, alpha=0.35,

@@ -10,8 +10,13 @@ the env config it was trained with; its codec fields rebuild the codec (from_car
     paper (`rl-paper`, the paper's section 2.3): the action's (u, v) moves the aim from the
         previous aim, in sky offsets, by up to max_step_deg per axis; (a + 1) / 2 of its third
         value is the next radius factor, in [min_radius_factor, 1], of max_radius_deg.
-    assisted (`rl`): the fit tracker's prediction for the coming aim is the base and (u, v)
-        corrects it by up to residual_deg; the radius factor places the radius in radius_range_deg.
+    assisted (`rl` on fit, models/rl-fit): the fit tracker's prediction for the coming aim is the
+        base and (u, v) corrects it by up to residual_deg; the radius factor places the radius in
+        radius_range_deg.
+    scheduled (`rl`, the shipped model): the conscan tracker estimates and the action (n, 2) scales
+        its own plan (ScheduleCodec).
+
+Every mode's codec is in CODECS; a card of any mode rebuilds its codec there (codec_from_env).
 
 The action scale's defaults are declared here, once (EnvConfig's fields take theirs from here).
 """
@@ -54,15 +59,43 @@ class Decoded(NamedTuple):
     radius_deg: np.ndarray     # (n,) of the next scan
 
 
+REWARDS = ("eq4", "linear", "signal")  # what a training env may reward (trainer_svc/env.py reward_of)
+
+
 @dataclass(frozen=True)
 class Codec(ABC):
-    """What both protocols share: the radius factor's floor, decoding, and the scan's part of the observation."""
+    """What every mode's codec declares: its name, its action's size, the rewards its env trains with
+    (the first its default), the observation's builder, its scale, and what a card written before a
+    field existed had (LEGACY: the field's value for a card that names none)."""
 
     mode: ClassVar[str]
+    action_size: ClassVar[int]
+    rewards: ClassVar[tuple[str, ...]] = REWARDS
+    LEGACY: ClassVar[dict[str, Any]] = {}
+
+    @property
+    @abstractmethod
+    def builder(self):
+        """The observation builder at this codec's scale (its size, low and high)."""
+
+    @abstractmethod
+    def scaled(self, k: float) -> "Codec":
+        """The same codec for a beam k times as wide as the one the model was trained on: every angle
+        of the action and of the observation in units k times as large, so the network sees the
+        dimensionless scan it learned (a Gaussian beam looks the same in units of its width)."""
+
+
+@dataclass(frozen=True)
+class AimCodec(Codec):
+    """What the two protocols whose action moves the aim share: the radius factor's floor, decoding,
+    and the scan's part of the observation."""
+
+    action_size: ClassVar[int] = 3
     initial_radius_factor: ClassVar[float]  # the first scan's, before any action
+    LEGACY: ClassVar[dict[str, Any]] = {"signal_floor": "seen"}  # every card without a signal_floor had it
     min_radius_factor: float = 0.05
     # What a normalised level of 0 is (shared/observation.py SignalNormaliser): the noise level, or,
-    # for a card written before this was a setting, the weakest level seen (LEGACY_SIGNAL_FLOOR).
+    # for a card written before this was a setting, the weakest level seen (LEGACY).
     signal_floor: str = "noise"
 
     def __post_init__(self) -> None:
@@ -79,23 +112,12 @@ class Codec(ABC):
 
     @property
     @abstractmethod
-    def builder(self) -> ObservationBuilder:
-        """The observation builder at this codec's scale."""
-
-    @property
-    @abstractmethod
     def largest_radius_deg(self) -> float:
         """The widest scan it may ask for (radius factor 1)."""
 
     @abstractmethod
     def radius_deg(self, factor):
         """The scan radius (deg) of radius factors (a float or an array)."""
-
-    @abstractmethod
-    def scaled(self, k: float) -> "Codec":
-        """The same codec for a beam k times as wide as the one the model was trained on: every angle
-        of the action and of the observation in units k times as large, so the network sees the
-        dimensionless scan it learned (a Gaussian beam looks the same in units of its width)."""
 
     @abstractmethod
     def _base(self, prev_aim: np.ndarray, pred: np.ndarray | None) -> tuple[np.ndarray, float]:
@@ -141,7 +163,7 @@ class Codec(ABC):
 
 
 @dataclass(frozen=True)
-class PaperCodec(Codec):
+class PaperCodec(AimCodec):
     """`rl-paper`: the paper's protocol; its observation is in units of the largest radius and step."""
 
     mode: ClassVar[str] = "paper"
@@ -177,7 +199,7 @@ class PaperCodec(Codec):
 
 
 @dataclass(frozen=True)
-class AssistedCodec(Codec):
+class AssistedCodec(AimCodec):
     """`rl`: the fit tracker runs alongside; the action corrects its prediction and picks the radius."""
 
     mode: ClassVar[str] = "assisted"
@@ -235,15 +257,121 @@ class AssistedCodec(Codec):
         return self.builder.build_assisted(*inputs, np.stack([pu, pv], axis=-1), vel_uv)
 
 
-LEGACY_SIGNAL_FLOOR = "seen"  # what every model card without a signal_floor was trained with
-CODECS: dict[str, type[Codec]] = {PaperCodec.mode: PaperCodec, AssistedCodec.mode: AssistedCodec}
-PAPER, ASSISTED = PaperCodec(), AssistedCodec()  # the defaults
+FEATURE_NAMES = (
+    "known_rate", "may_skip", "skips", "unmeasured_sd", "skip_vs_scan", "best_radius", "nis_above",
+    "process_noise", "alarmed", "jumped", "reacquired", "fitted", "level_drop", "peak_level", "speed", "steps",
+)
+ACQUIRE_STEPS = 32  # the steps feature saturates here: acquisition is over by then
+
+
+@dataclass(frozen=True)
+class FeatureSpace:
+    """The observation's size and bounds (what gymnasium's Box and load_policy's shape check need)."""
+
+    size: int
+
+    @property
+    def low(self) -> np.ndarray:
+        return np.full(self.size, -2.0, dtype=np.float32)
+
+    @property
+    def high(self) -> np.ndarray:
+        return np.full(self.size, 2.0, dtype=np.float32)
+
+
+@dataclass(frozen=True)
+class ScheduleCodec(Codec):
+    """`rl` on top of the conscan tracker (agent_svc/policies/conscan.py), which estimates; the
+    network schedules its measurements.  Each step, before the scan, it sees the tracker's state
+    and the comparison conscan is about to make (the best scan radius against not scanning at all,
+    with their costs): FEATURE_NAMES.  Its action scales the two sides of it:
+
+        a[0] in [-1, 1]: the scan radius is conscan's times radius_scale_max ** a[0] (within its grid);
+        a[1] in [-1, 1]: the no-scan option's cost is conscan's divided by skip_scale_max ** a[1], so a
+                         positive a[1] skips more readily (never more than conscan's max_skips in a
+                         row, and only where there is an ephemeris to skip on).
+
+    An action of zero is conscan itself, so training starts from the classical tracker and can only
+    learn where the signal says its fixed exchange rate (aim_weight, skip_factor) is wrong: at another
+    SNR, while acquiring, after an alarm, on a walk.  The training environment
+    (trainer_svc/schedule_env.py) and the live policy (agent_svc/policies/rl.py, ScheduledRLPolicy) run
+    the same ConscanBatch and call the same `features` and `decode`.  Every feature is in units of the
+    beam or of the tracker's own settings, so a model trained on a 2 deg beam reads a narrow beam's
+    state the same way (`scaled` is the codec itself)."""
+
+    mode: ClassVar[str] = "scheduled"
+    action_size: ClassVar[int] = 2
+    rewards: ClassVar[tuple[str, ...]] = ("signal",)
+    # Every scheduled card without receiver_noise was trained with a tracker that did not count it.
+    LEGACY: ClassVar[dict[str, Any]] = {"receiver_noise": False}
+    radius_scale_max: float = 2.0
+    skip_scale_max: float = 10.0
+    # The tracker counts the receiver estimator's noise (ConscanSettings.samples_per_dwell): a card
+    # written before it did has not (LEGACY), and its tracker runs as it learned.
+    receiver_noise: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("radius_scale_max", "skip_scale_max"):
+            if not _number(name, getattr(self, name)) > 1.0:
+                raise ValueError(f"{name} must be a finite number above 1, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if not isinstance(self.receiver_noise, bool):
+            raise ValueError(f"receiver_noise must be true or false, got {self.receiver_noise!r}")
+
+    @property
+    def builder(self) -> FeatureSpace:
+        return FeatureSpace(len(FEATURE_NAMES))
+
+    def scaled(self, k: float) -> "ScheduleCodec":
+        """The same codec for a beam k times as wide: every feature is in the beam's units already."""
+        _positive("beam scale", k)
+        return self
+
+    def decode(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Actions (n, 2) in [-1, 1] (clipped to it): (radius_scale, skip_scale) for ConscanBatch.scan_plan."""
+        a = np.clip(np.asarray(action, dtype=float).reshape(-1, self.action_size), -1.0, 1.0)
+        a = np.where(np.isfinite(a), a, 0.0)
+        return self.radius_scale_max ** a[:, 0], self.skip_scale_max ** -a[:, 1]
+
+    def features(self, batch, costs: tuple, steps: np.ndarray, beamwidth_deg: float) -> np.ndarray:
+        """The observation (n, size) float32 of trackers about to plan their scans, from the comparison
+        they are about to make (costs: batch.scan_costs(t_scan), which scan_plan then takes as it is),
+        after `steps` (n,) steps of their sessions."""
+        st = batch.settings
+        r_best, scan_cost, skip_cost, may_skip, unmeasured = costs
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sd = np.sqrt(np.maximum(unmeasured, 1e-30)) / beamwidth_deg
+            ratio = np.log10(np.maximum(skip_cost, 1e-30) / np.maximum(scan_cost, 1e-30))
+            drop = (batch.aim_ln - batch.peak_ln) / np.sqrt(st.ln_variance(batch.aim_ln))
+        speed = np.hypot(*(batch.eph_v + batch.kf.s[:, 2:]).T) / (0.025 * beamwidth_deg)
+        f = np.stack([
+            batch.known_rate,
+            may_skip,
+            batch.skips / max(st.max_skips, 1),
+            (np.log10(sd) + 3.0) / 1.5,
+            ratio / 3.0,
+            r_best / st.scan_radius_deg,
+            2.0 * (batch.above - 0.5),
+            (np.log10(np.maximum(batch.kf.q, 1e-30)) + 10.0) / 4.0,
+            batch.alarmed, batch.jumped, batch.reacquired, batch.fitted,
+            drop / 4.0,
+            batch.peak_ln / 8.0,        # ln SNR of 8 is 35 dB
+            speed,
+            np.minimum(np.asarray(steps, dtype=float), ACQUIRE_STEPS) / ACQUIRE_STEPS,
+        ], axis=-1).astype(float)
+        f = np.where(np.isfinite(f), f, 0.0)  # a level not seen yet, a cost that cannot be had
+        return np.clip(f, -2.0, 2.0).astype(np.float32)
+
+
+CODECS: dict[str, type[Codec]] = {c.mode: c for c in (PaperCodec, AssistedCodec, ScheduleCodec)}
+PAPER, ASSISTED, SCHEDULED = PaperCodec(), AssistedCodec(), ScheduleCodec()  # the defaults
 
 
 def codec_from_env(env: Mapping[str, Any], mode: str | None = None) -> Codec:
     """The codec of an env config given as a mapping (EnvConfig's fields, a card's "env"): its "mode"
-    picks the codec, whose own fields are read; other keys are ignored.  mode, where given, is the one
-    the caller needs: the default for an env that names none, an error for one that names another."""
+    picks the codec, whose own fields are read (a field it lacks is what cards before the field had:
+    the codec's LEGACY); other keys are ignored.  mode, where given, is the one the caller needs: the
+    default for an env that names none, an error for one that names another."""
     if not isinstance(env, Mapping):
         raise ValueError(f"an env config is a mapping of its fields, got {type(env).__name__}")
     got = env.get("mode", mode or PaperCodec.mode)
@@ -253,8 +381,7 @@ def codec_from_env(env: Mapping[str, Any], mode: str | None = None) -> Codec:
         raise ValueError(f"env mode {got!r} where {mode!r} is needed")
     cls = CODECS[got]
     fields = {f.name: env[f.name] for f in dataclasses.fields(cls) if f.name in env}
-    fields.setdefault("signal_floor", LEGACY_SIGNAL_FLOOR)  # an env config has it; an older card does not
-    return cls(**fields)
+    return cls(**{**cls.LEGACY, **fields})
 
 
 def from_card(card: Mapping[str, Any], mode: str | None = None) -> Codec:

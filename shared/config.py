@@ -21,6 +21,9 @@ T = TypeVar("T")
 
 NOISE_PROFILES = ("paper-additive", "paper-multiplicative")
 TIMING_MODELS = ("paper", "servo")
+# The hardware behind each service, by the name a configuration gives: each has its factory in its
+# service (mount_svc/drivers, sdr_svc/sources), which checks at import that it has one for every name.
+MOUNT_DRIVERS = ("sim", "rotctld")
 RECEIVER_SOURCES = ("sim", "iio", "rtlsdr", "sigmf")
 DEFAULT_SITE = "kmitl"  # the paper's dish at KMITL, Bangkok: the site every key is scoped by unless told
 
@@ -59,7 +62,7 @@ class RotctldConfig:
 
 @dataclass(frozen=True)
 class MountConfig:
-    driver: str = spec(choices=("sim", "rotctld"), default="sim")
+    driver: str = spec(choices=MOUNT_DRIVERS, default="sim")
     geometry: str = spec(choices=("xy", "azel"), default="xy",
                          doc="xy: the paper's X-over-Y mount; azel: an Az/El mount (every Hamlib rotator)")
     x_min_deg: float = spec(-90.0, 90.0, default=-85.0)

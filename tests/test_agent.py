@@ -80,7 +80,7 @@ def test_same_seed_same_session(tmp_path):
 
 
 def test_unknown_policy_is_a_clear_error():
-    with pytest.raises(UnknownPolicyError, match="known: fit, conscan, program, steptrack, rl, rl-paper"):
+    with pytest.raises(UnknownPolicyError, match="known: fit, conscan, rl, rl-paper, program, steptrack"):
         make_policy("psychic", 1.0)
 
 

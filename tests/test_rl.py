@@ -22,7 +22,7 @@ from agent_svc.policies.rl import ModelError, RLPolicy  # noqa: E402
 from conftest import Scripted, recorded_dwells, scenario_file  # noqa: E402
 from sdr_svc.estimator import estimate_snr  # noqa: E402
 from shared import coords  # noqa: E402
-from shared.codec import (ASSISTED, CODECS, LEGACY_SIGNAL_FLOOR, PAPER, AssistedCodec, codec_from_env,  # noqa: E402
+from shared.codec import (ASSISTED, CODECS, PAPER, AimCodec, AssistedCodec, codec_from_env,  # noqa: E402
                           from_card)
 from shared.observation import SignalNormaliser  # noqa: E402
 from shared.paths import MODELS  # noqa: E402
@@ -192,7 +192,7 @@ def test_codecs_come_from_env_configs_and_refuse_wrong_values():
 
 
 def legacy(codec):
-    return dataclasses.replace(codec, signal_floor=LEGACY_SIGNAL_FLOOR)
+    return dataclasses.replace(codec, signal_floor=AimCodec.LEGACY["signal_floor"])
 
 
 def test_the_signal_floor_is_the_noise_level_or_the_weakest_level_seen():
@@ -235,8 +235,8 @@ def test_a_models_card_sets_its_codec_and_the_defaults_stand_in_without_one(tmp_
 
 
 def test_a_card_of_another_mode_or_with_wrong_values_is_a_clear_error(tmp_path):
-    cases = [("rl", "rl-fit", {"env": {"mode": "paper"}}, "env mode 'paper' where 'assisted' is needed"),
-             ("rl-paper", "rl-paper", {"env": {"mode": "assisted"}}, "env mode 'assisted' where 'paper' is needed"),
+    cases = [("rl", "rl-fit", {"env": {"mode": "paper"}}, "trained in the env's 'paper' mode; 'rl' runs assisted, scheduled"),
+             ("rl-paper", "rl-paper", {"env": {"mode": "assisted"}}, "trained in the env's 'assisted' mode; 'rl-paper' runs paper"),
              ("rl", "rl-fit", {"env": {"residual_deg": -0.1}}, "residual_deg must be positive")]
     for i, (name, weights, card, why) in enumerate(cases):
         with pytest.raises(ModelError, match=why):

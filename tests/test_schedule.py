@@ -1,4 +1,4 @@
-"""`rl` as the scheduler of the conscan tracker (env mode "scheduled"): agent_svc/policies/schedule.py,
+"""`rl` as the scheduler of the conscan tracker (env mode "scheduled"): shared/codec.py ScheduleCodec,
 trainer_svc/schedule_env.py, agent_svc/policies/rl.py's ScheduledRLPolicy."""
 
 from __future__ import annotations
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from conftest import Scripted, recorded_dwells, scenario_file
-from agent_svc.policies import make_policy
+from agent_svc.policies import PolicySetup, make_policy
 from agent_svc.policies.conscan import ConscanBatch, ConscanSettings
 from agent_svc.policies.rl import ModelError, ScheduledRLPolicy
-from agent_svc.policies.schedule import FEATURE_NAMES, SCHEDULED, ScheduleCodec
+from shared.codec import FEATURE_NAMES, SCHEDULED, ScheduleCodec
 from agent_svc.session import TrackingSession
 from beamlock.inprocess import LocalTelescope
 from shared.paths import MODELS
@@ -132,7 +132,8 @@ def test_the_env_tracks_with_conscan_at_zero_action():
 
 
 def test_the_env_refuses_a_bad_config():
-    for change, why in [({"reward": "eq4"}, "reward is 'signal'"), ({"eph_offset_deg": -1.0}, "eph_offset_deg"),
+    for change, why in [({"reward": "eq4"}, "unknown reward 'eq4' for the 'scheduled' mode; known: signal"),
+                        ({"eph_offset_deg": -1.0}, "eph_offset_deg"),
                         ({"error_cap_deg": 0.0}, "error_cap_deg must be positive"),
                         ({"peak_snr_db_range": (30.0, 6.0)}, "lo <= hi"),
                         ({"radius_scale_max": 0.9}, "radius_scale_max must be a finite number above 1")]:
@@ -192,8 +193,8 @@ def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path, servo_fracti
     log = recorded_dwells(batch)
     actions = np.random.default_rng(4).uniform(-1.0, 1.0, size=(120, 2))
     actions[::3, 1] = 1.0  # skipping often, so both kinds of step are replayed
-    pol = ScheduledRLPolicy(_zero_action_model(tmp_path / "zero"), scan_radius_deg=CFG.max_radius_deg,
-                            samples_per_dwell=CFG.receiver.samples_per_dwell)
+    pol = ScheduledRLPolicy(_zero_action_model(tmp_path / "zero"),
+                            setup=PolicySetup(CFG.max_radius_deg, samples_per_dwell=CFG.receiver.samples_per_dwell))
     pol.net = Scripted(actions)
     obs = batch.reset()
     tr = batch.tracker

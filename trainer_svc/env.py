@@ -40,10 +40,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agent_svc.policies.schedule import SCHEDULED
 from agent_svc.step import StepLayout, paper_move_s, paper_step_s
 from shared import beam, coords, random_walk
-from shared.codec import ASSISTED, PAPER, AssistedCodec, Codec, codec_from_env
+from shared.codec import ASSISTED, CODECS, PAPER, SCHEDULED, AssistedCodec, Codec, codec_from_env
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
 from shared.noise import NoiseModel
 from shared.observation import scan_offsets_uv
@@ -96,7 +95,8 @@ class EnvConfig:
     radius_range_deg: tuple[float, float] = ASSISTED.radius_range_deg
     # "eq4"; "linear": -100 D (deg), which keeps falling outside the beam; "signal": 100 x the mean true
     # beam gain of the step's four dwells (the aim and the scans its action chose) - error_penalty x D.
-    reward: str = "eq4"
+    # None: the mode's own default (its codec's rewards[0]; the scheduled mode trains with "signal" only).
+    reward: str | None = None
     error_penalty: float = 1000.0  # per deg of the aim's error, in the "signal" reward
     # The error the "signal" penalty counts at most (none: no cap): a lost target costs a bounded
     # amount a step, so one lost episode does not drown a batch's advantages.
@@ -133,12 +133,17 @@ class EnvConfig:
     site: SiteConfig = field(default_factory=SiteConfig)
     mount: MountConfig = field(default_factory=MountConfig)  # its limits bound every dwell, as on the dish
 
+    def __post_init__(self) -> None:
+        if self.mode not in CODECS:
+            raise ValueError(f"unknown env mode {self.mode!r}; known: {', '.join(CODECS)}")
+        rewards = CODECS[self.mode].rewards
+        if self.reward is None:
+            object.__setattr__(self, "reward", rewards[0])
+        if self.reward not in rewards:
+            raise ValueError(f"unknown reward {self.reward!r} for the {self.mode!r} mode; known: {', '.join(rewards)}")
+
     def codec(self):
         """The codec of this mode at this scale (a model's card rebuilds it from the same fields)."""
-        if self.mode == "scheduled":
-            from agent_svc.policies.schedule import schedule_codec_from_env
-
-            return schedule_codec_from_env(dataclasses.asdict(self))
         return codec_from_env(dataclasses.asdict(self))
 
 
@@ -146,14 +151,6 @@ def eq4_reward(error_deg: np.ndarray, beamwidth_deg: float) -> np.ndarray:
     """Paper Eq. 4 inside the beam, 0 outside it."""
     d = np.asarray(error_deg) / beamwidth_deg
     return np.where(d <= 1.0, 100.0 * (1.0 - d) ** 2, 0.0)
-
-
-REWARDS = ("eq4", "linear", "signal")
-
-
-def check_reward(name: str) -> None:
-    if name not in REWARDS:
-        raise ValueError(f"unknown reward {name!r}; known: {', '.join(REWARDS)}")
 
 
 def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | None = None,
@@ -170,7 +167,6 @@ def reward_of(error_deg: np.ndarray, cfg: "EnvConfig", step_gain: np.ndarray | N
     if cfg.reward == "signal":
         counted = np.asarray(error_deg) if cfg.error_cap_deg is None else np.minimum(error_deg, cfg.error_cap_deg)
         return 100.0 * np.asarray(step_gain) - (cfg.error_penalty if penalty is None else penalty) * counted
-    check_reward(cfg.reward)
     return eq4_reward(error_deg, cfg.sim.beamwidth_deg)
 
 
@@ -203,7 +199,6 @@ class TrackBatch:
 
     def _init_world(self, n: int, cfg: EnvConfig, seed: int | None) -> None:
         """The dishes and their targets, whatever the protocol that steps them."""
-        check_reward(cfg.reward)
         if cfg.error_cap_deg is not None and not cfg.error_cap_deg > 0:
             raise ValueError(f"error_cap_deg must be positive, got {cfg.error_cap_deg!r}")
         if cfg.peak_snr_db_range is not None and not cfg.peak_snr_db_range[0] <= cfg.peak_snr_db_range[1]:

@@ -1,6 +1,6 @@
 """The environment as gymnasium and Stable-Baselines3 see it: one dish (gymnasium.Env,
 registered as beamlock/Track-v0) or a batch of them (an SB3 VecEnv) over the same batch: a
-TrackBatch, or in the scheduled mode a ScheduleBatch (trainer_svc/schedule_env.py)."""
+TrackBatch, or in the scheduled mode a ScheduleBatch (trainer_svc/schedule_env.py): BATCHES."""
 
 from __future__ import annotations
 
@@ -11,25 +11,24 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
+from shared.codec import CODECS
 from trainer_svc.env import EnvConfig, TrackBatch
+from trainer_svc.schedule_env import ScheduleBatch
 
 ENV_ID = "beamlock/Track-v0"
+BATCHES = {"paper": TrackBatch, "assisted": TrackBatch, "scheduled": ScheduleBatch}  # what steps each mode
+assert set(BATCHES) == set(CODECS), "an env mode without a batch, or a batch without a codec"
 
 
 def make_batch(n: int, config: EnvConfig, seed: int | None = None) -> TrackBatch:
     """The batch that steps this config's protocol."""
-    if config.mode == "scheduled":
-        from trainer_svc.schedule_env import ScheduleBatch
-
-        return ScheduleBatch(n, config, seed=seed)
-    return TrackBatch(n, config, seed=seed)
+    return BATCHES[config.mode](n, config, seed=seed)
 
 
 def action_space(batch: TrackBatch) -> spaces.Box:
-    """Symmetric, as SB3 wants: three values (the paper's radius factor a2 in [0, 1] is (a + 1) / 2 of the
-    third), or the codec's action_size (the scheduled mode's two)."""
-    size = getattr(batch.codec, "action_size", 3)
-    return spaces.Box(low=-1.0, high=1.0, shape=(size,), dtype=np.float32)
+    """Symmetric, as SB3 wants: the codec's action_size values (the paper's radius factor a2 in [0, 1]
+    is (a + 1) / 2 of the third)."""
+    return spaces.Box(low=-1.0, high=1.0, shape=(batch.codec.action_size,), dtype=np.float32)
 
 
 def observation_space(batch: TrackBatch) -> spaces.Box:

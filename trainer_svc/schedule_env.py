@@ -1,7 +1,7 @@
 """The training environment of the scheduled mode: `rl` planning the conscan tracker's scans.
 
 One step is the live session's step (agent_svc/session.py), for n dishes at once: the policy plans
-the scan (conscan's comparison, scaled by the action: agent_svc/policies/schedule.py), the dish
+the scan (conscan's comparison, scaled by the action: shared/codec.py ScheduleCodec), the dish
 scans the plan's points (three, or none), the tracker aims (its fit folded into its filter, the
 ephemeris folded in), the dish goes there within the largest step and dwells, then spends the
 dwells it did not scan on the estimate, re-aimed for each; the tracker watches their level.  Paper
@@ -30,8 +30,7 @@ import dataclasses
 import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS
-from agent_svc.policies.conscan import ConscanBatch
-from agent_svc.policies.schedule import conscan_settings
+from agent_svc.policies.conscan import ConscanBatch, conscan_settings
 from agent_svc.step import first_lead_s, reaims
 from shared import beam
 from shared.servo import TimingModel
@@ -44,9 +43,7 @@ HAS_EPHEMERIS = (0, 3)  # sidereal and fixed targets (KINDS' indices)
 class ScheduleBatch(TrackBatch):
     """n dishes, each with a conscan tracker whose scans the action schedules."""
 
-    def __init__(self, n: int, cfg: EnvConfig = EnvConfig(mode="scheduled", reward="signal"), seed: int | None = None):
-        if cfg.reward != "signal":
-            raise ValueError(f"the scheduled mode's reward is 'signal', got {cfg.reward!r}")
+    def __init__(self, n: int, cfg: EnvConfig = EnvConfig(mode="scheduled"), seed: int | None = None):
         for name in ("eph_offset_deg", "eph_drift_deg_s"):
             if not np.isfinite(getattr(cfg, name)) or getattr(cfg, name) < 0:
                 raise ValueError(f"{name} must be a finite number >= 0, got {getattr(cfg, name)!r}")

@@ -59,11 +59,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any, Mapping
 
 import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS, OneTracker, ScanPlan, StepInput, step_arrays
-from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres
+from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_noise_sd
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared import beam
@@ -127,6 +128,21 @@ class ConscanSettings:
         with np.errstate(over="ignore", invalid="ignore"):
             extra = estimate_ln_variance(np.exp(np.where(known, ln_level, 0.0)), self.samples_per_dwell)
         return var + np.where(known, extra, 0.0)
+
+
+def conscan_settings(env: Mapping[str, Any]) -> ConscanSettings:
+    """The conscan tracker's settings for an env config: its widest scan and its beam, and the noise
+    its model assumes, the measuring accuracy and, where the codec counts it, the receiver's samples
+    per dwell (as make_policy sets up `conscan` for a scenario)."""
+    from shared.codec import ScheduleCodec, codec_from_env
+
+    sim = env.get("sim", {}) or {}
+    receiver = env.get("receiver", {}) or {}
+    counted = codec_from_env(env, ScheduleCodec.mode).receiver_noise
+    return ConscanSettings(scan_radius_deg=float(env.get("max_radius_deg", 1.0)),
+                           beamwidth_deg=float(sim.get("beamwidth_deg", 2.0)),
+                           ln_noise_sd=ln_noise_sd(float(sim.get("snr_acc", 0.95))),
+                           samples_per_dwell=int(receiver.get("samples_per_dwell", 2048)) if counted else None)
 
 
 def _mean_ln(snr: np.ndarray, real: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -269,7 +285,7 @@ class ConscanBatch:
     def _choose_scan(self, t_scan: np.ndarray, radius_scale: np.ndarray | None = None,
                      skip_scale: np.ndarray | None = None, costs: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Scan dwells (n,) and radius (n,) for every tracker.  A learned scheduler
-        (agent_svc/policies/schedule.py) may scale the no-scan option's cost (skip_scale, (n,)) and
+        (shared/codec.py ScheduleCodec) may scale the no-scan option's cost (skip_scale, (n,)) and
         the chosen radius (radius_scale, (n,), within the grid's range); without them this is
         conscan's choice exactly.  costs: scan_costs(t_scan) as the caller already has it, from this
         same state (the scheduler's features are made of them)."""

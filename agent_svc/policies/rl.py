@@ -116,9 +116,9 @@ class RLPolicy:
     needs_ephemeris = False
     mode = "paper"
 
-    def __init__(self, model_path: str | Path, name: str = "rl-paper", beamwidth_deg: float | None = None):
+    def __init__(self, model_path: str | Path, name: str = "rl-paper", setup=None):
         self.name = name
-        self.beamwidth_deg = beamwidth_deg
+        self.beamwidth_deg = beamwidth_deg = setup.beamwidth_deg if setup else None
         self.net, self.codec = load_model(model_path, self.mode, beamwidth_deg)
         self.pred: np.ndarray | None = None  # the fit tracker's, where one runs inside
         self.reset(0.0, 0.0, 0.0)
@@ -174,13 +174,12 @@ class AssistedRLPolicy(RLPolicy):
 
     mode = "assisted"
 
-    def __init__(self, model_path: str | Path, name: str = "rl", snr_acc: float = 0.95,
-                 beamwidth_deg: float | None = None):
+    def __init__(self, model_path: str | Path, name: str = "rl", setup=None):
         from agent_svc.policies.fit import FitBatch, FitSettings, ln_noise_sd
 
         # The training environment's tracker with n = 1, so the dish computes what training saw.
-        self.fit = FitBatch(1, FitSettings(ln_noise_sd=ln_noise_sd(snr_acc)))
-        super().__init__(model_path, name=name, beamwidth_deg=beamwidth_deg)
+        self.fit = FitBatch(1, FitSettings(ln_noise_sd=ln_noise_sd(setup.snr_acc if setup else 0.95)))
+        super().__init__(model_path, name=name, setup=setup)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         super().reset(x_deg, y_deg, t, velocity)
@@ -189,28 +188,6 @@ class AssistedRLPolicy(RLPolicy):
     def _fit_inputs(self, step: StepInput) -> dict:
         self.pred = self.fit.aim_step(step)
         return {"pred": self.pred, "velocity": self.fit.velocity}
-
-
-def scheduled_codec(path: str | Path):
-    """The ScheduleCodec of a scheduled model's card (card.json beside its policy file); a card of
-    another mode or with wrong values is a ModelError.  Its features are in the beam's units, so the
-    codec is the same at any beam."""
-    from agent_svc.policies.schedule import schedule_codec_from_env
-
-    card_path, card = read_card(path)
-    try:
-        if not isinstance(card, dict):
-            raise ValueError(f"a model card is a JSON object, got {type(card).__name__}")
-        return schedule_codec_from_env(card.get("env", {"mode": "scheduled"}))
-    except (ValueError, TypeError) as exc:
-        raise ModelError(f"{card_path}: {exc}") from None
-
-
-def load_scheduled(path: str | Path):
-    """(network, codec) of a scheduled model: the weights are checked first, then the card."""
-    from agent_svc.policies.schedule import SCHEDULED
-
-    return load_policy(path, SCHEDULED.builder), scheduled_codec(path)
 
 
 def declared_mode(path: str | Path) -> str | None:
@@ -222,36 +199,42 @@ def declared_mode(path: str | Path) -> str | None:
     return mode if isinstance(mode, str) else None
 
 
-def model_mode(path: str | Path) -> str:
-    """The env mode a model was trained in, from its card ("assisted" for a card that names none, as
-    the models before the scheduled mode were); a missing model or unreadable card is a ModelError."""
-    return declared_mode(path) or "assisted"
+def learned_policy(path: str | Path, name: str, modes: tuple[str, ...], setup) -> "RLPolicy | ScheduledRLPolicy":
+    """The live policy `name` of a model: the class of the env mode its card names (modes[0] for a
+    card that names none, as the models before modes were), which must be one of `modes`; set up
+    as `setup` (agent_svc.policies.PolicySetup) says.  A missing model, an unreadable card or a
+    mode the name does not run is a ModelError."""
+    mode = declared_mode(path) or modes[0]
+    if mode not in modes:
+        raise ModelError(f"{path} was trained in the env's {mode!r} mode; {name!r} runs {', '.join(modes)} models")
+    return LIVE[mode](path, name, setup)
 
 
 class ScheduledRLPolicy(ConscanPolicy):
     """`rl`: the conscan tracker estimates and the network schedules its scans (the radius, and
-    whether to scan at all): agent_svc/policies/schedule.py.  The tracker is the training
+    whether to scan at all): shared/codec.py ScheduleCodec.  The tracker is the training
     environment's ConscanBatch with n = 1, set up for this dish as `conscan` is (the scenario's
     widest scan, its beam and measuring accuracy), so the dish computes what training saw."""
 
     mode = "scheduled"
 
-    def __init__(self, model_path: str | Path, name: str = "rl", scan_radius_deg: float = 1.0,
-                 snr_acc: float = 0.95, beamwidth_deg: float | None = None, samples_per_dwell: int | None = None):
+    def __init__(self, model_path: str | Path, name: str = "rl", setup=None):
+        from agent_svc.policies import PolicySetup
         from agent_svc.policies.fit import ln_noise_sd
 
+        setup = setup or PolicySetup(scan_radius_deg=1.0)
         self.name = name
-        self.beamwidth_deg = beamwidth_deg or TRAINED_BEAMWIDTH_DEG
-        self.net, self.codec = load_scheduled(model_path)
+        self.beamwidth_deg = setup.beamwidth_deg or TRAINED_BEAMWIDTH_DEG
+        self.net, self.codec = load_model(model_path, self.mode)
         # The receiver's noise counted only where the model's tracker counted it in training.
-        super().__init__(scan_radius_deg=scan_radius_deg, ln_noise_sd=ln_noise_sd(snr_acc),
+        super().__init__(scan_radius_deg=setup.scan_radius_deg, ln_noise_sd=ln_noise_sd(setup.snr_acc),
                          beamwidth_deg=self.beamwidth_deg,
-                         samples_per_dwell=samples_per_dwell if self.codec.receiver_noise else None)
+                         samples_per_dwell=setup.samples_per_dwell if self.codec.receiver_noise else None)
         self.steps = 0
 
     def swap_model(self, model_path: str | Path) -> None:
         """Use another scheduled model from the next step on; a bad file or card leaves this one."""
-        self.net, self.codec = load_scheduled(model_path)
+        self.net, self.codec = load_model(model_path, self.mode)
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         super().reset(x_deg, y_deg, t, velocity)
@@ -266,3 +249,6 @@ class ScheduledRLPolicy(ConscanPolicy):
         x, y, radius, n_scans = self.batch.scan_plan(t, radius_scale, skip_scale, costs)
         self.steps += 1
         return ScanPlan(float(x[0]), float(y[0]), float(radius[0]), n_scans=int(n_scans[0]))
+
+
+LIVE = {RLPolicy.mode: RLPolicy, AssistedRLPolicy.mode: AssistedRLPolicy, ScheduledRLPolicy.mode: ScheduledRLPolicy}
