@@ -22,7 +22,7 @@ from agent_svc.telescope import OUTAGE_BUDGET_S, BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
-from shared.messages import (AgentModel, AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
+from shared.messages import (AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
                              ModelQuery, Reply)
 from shared.paths import sessions_dir
 from shared.scenario import from_dict
@@ -46,21 +46,9 @@ class AgentService:
         self.model = ""  # the running session's model, as asked for at its start or last switch
         self.status = AgentStatus(session_id="", phase="IDLE", policy="", t=0.0, step=0, error_deg=None,
                                   snr_db=None)
-        rt.bus.serve(rt.keys.cmd_all("agent"), self.on_command, rt.worker)
-
-    # --- commands ------------------------------------------------------------------------
-    def on_command(self, parts, env, msg):
-        if parts.name == "start":
-            if not isinstance(msg, AgentStart):
-                return Reply(accepted=False, reason="start needs an agent.start message")
-            return self.start(msg)
-        if parts.name == "stop":
-            return self.stop("stop from " + (env.src if env else "?"))
-        if parts.name == "model":
-            if not isinstance(msg, AgentModel):
-                return Reply(accepted=False, reason="model needs an agent.model message")
-            return self.switch_model(msg.model)
-        return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: start, stop, model")
+        rt.bus.serve_verbs("agent", {"start": lambda env, msg: self.start(msg),
+                                     "stop": lambda env, msg: self.stop("stop from " + (env.src if env else "?")),
+                                     "model": lambda env, msg: self.switch_model(msg.model)}, rt.worker)
 
     def resolve_model(self, spec: str) -> str:
         """A model path, fetching registry:NAME from the model registry (the trainer service) into the

@@ -17,6 +17,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, replace
+from enum import StrEnum
 from typing import Callable
 
 from mount_svc.drivers.base import DriverError, DriverPose, LinkDown, MountDriver
@@ -32,10 +33,20 @@ VERBS = ("goto", "stop", "stow", "home", "heartbeat")
 NO_DRIVER = "driver not answering"
 
 
+class Fault(StrEnum):
+    """Why the mount is in FAULT: what the watchdog does about it."""
+
+    NONE = ""              # not in FAULT
+    LINK = "link"          # the driver's link is down: asked again each second, cleared when it answers
+    HARDWARE = "hardware"  # the rotator refused or faulted: waits for a stop or home from a person
+    HALT = "halt"          # a stop that did not get through: sent again each second until it does
+
+
 @dataclass
 class Snapshot:
     state: str = "IDLE"
     reason: str = "started"
+    fault: Fault = Fault.NONE
     commanded: tuple[float, float] = (0.0, 0.0)  # sky frame (X/Y)
     measured: tuple[float, float] = (0.0, 0.0)
     axes: tuple[float, float] | None = None       # the last encoder reading, in the mount's own axes
@@ -75,7 +86,7 @@ class MountCore:
             self.snap = Snapshot(commanded=self._sky(pose), measured=self._sky(pose), axes=self._axes(pose),
                                  hw_t=pose.t)
         except DriverError as exc:
-            self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}")
+            self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}", fault=Fault.LINK)
 
     def _sky(self, pose: DriverPose) -> tuple[float, float]:
         x, y = self.geometry.to_sky(pose.axis1_deg, pose.axis2_deg)
@@ -109,6 +120,8 @@ class MountCore:
 
     def _set(self, **changes) -> None:
         with self._lock:
+            if changes.get("state", self.snap.state) != "FAULT":
+                changes["fault"] = Fault.NONE
             self.snap = replace(self.snap, **changes)
             msg = self.message()
         self.publish(msg)
@@ -182,8 +195,9 @@ class MountCore:
                 self._commanded_axes = None
             # A link that went down is asked again each second (and the mount leaves FAULT when it
             # answers); a rotator that refused or faulted waits for a stop or home from a person.
-            reason = f"{NO_DRIVER}: {exc}" if isinstance(exc, LinkDown) else str(exc)
-            self._set(state="FAULT", reason=reason, arrived=False)
+            link = isinstance(exc, LinkDown)
+            self._set(state="FAULT", reason=f"{NO_DRIVER}: {exc}" if link else str(exc), arrived=False,
+                      fault=Fault.LINK if link else Fault.HARDWARE)
             return
         with self._lock:
             self._in_motion = False
@@ -212,7 +226,7 @@ class MountCore:
             # The stop did not get through (the driver's link is down or congested): the watchdog
             # sends it again each second until it does, and only then leaves FAULT.
             self._halt_unfinished, self._last_try = reason, self.clock()
-            self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="")
+            self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="", fault=Fault.HALT)
             return
         self._halt_unfinished = None
         # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
@@ -251,7 +265,7 @@ class MountCore:
     # --- watchdog ------------------------------------------------------------------------
     def watchdog_check(self) -> None:
         if self.snap.state == "FAULT" and self._retry_due():
-            if self.snap.reason.startswith(NO_DRIVER):
+            if self.snap.fault is Fault.LINK:
                 self._reconnect()
             elif self._halt_unfinished is not None:
                 self.halt(self._halt_unfinished)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import threading
 
-from mount_svc.core import MountCore
+from mount_svc.core import VERBS, MountCore
 from mount_svc.drivers import make_driver
 from services.runtime import ServiceRuntime
 from shared.config import to_dict
-from shared.schema import SchemaError
 
 
 class MountService:
@@ -18,7 +17,7 @@ class MountService:
         self.driver = make_driver(config.mount, rt)
         self.core = MountCore(self.driver, config, lambda m: rt.bus.publish(k.tm("mount", "state"), m,
                                                                               t=m.hw_t or None))
-        rt.bus.serve(k.cmd_all("mount"), self._on_command, rt.worker)
+        rt.bus.serve_verbs("mount", {verb: self._verb(verb) for verb in VERBS}, rt.worker)
         # A killed commander's token disappears within milliseconds: stop at once.
         rt.bus.watch_liveliness(k.alive_all(), self._on_liveliness, rt.worker, history=False)
         self._stop = threading.Event()
@@ -26,11 +25,9 @@ class MountService:
         self._ticker.start()
         self.core._set()  # publish the initial state
 
-    def _on_command(self, parts, env, msg):
-        # The verb comes from the key; decoding already rejected malformed payloads.
-        if msg is None:
-            raise SchemaError(f"mount {parts.name}: a payload is required")
-        return self.core.handle(parts.name, msg, env.src)
+    def _verb(self, verb: str):
+        # The bus has checked the payload against the verb's subject (every mount command needs one).
+        return lambda env, msg: self.core.handle(verb, msg, env.src)
 
     def _on_liveliness(self, parts, alive: bool) -> None:
         if not alive:

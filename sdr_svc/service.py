@@ -22,26 +22,23 @@ class SdrService:
         self.line = LineMode(config) if r.mode == "hi" else None  # the hydrogen line's SNR, not a carrier's
         self.dwells = 0
         self.last: dict = {}
-        rt.bus.serve(rt.keys.cmd_all("sdr"), self.on_command, rt.worker)
+        rt.bus.serve_verbs("sdr", {"dwell": lambda env, msg: self.on_dwell(msg), "reset": lambda env, msg: self.reset(),
+                                   "record": lambda env, msg: self.record(msg),
+                                   "record_stop": lambda env, msg: Reply(accepted=True, reason=self.recorder.stop())},
+                           rt.worker)
 
-    def on_command(self, parts, env, msg):
-        if parts.name == "dwell" and isinstance(msg, DwellRequest):
-            return self.on_dwell(msg)
-        if parts.name == "reset":
-            # A new session: forget the averaged noise floor of the last one, end the last one's
-            # recording, and play a recording (source sigmf) from its start.
-            self.estimator.reset()
-            getattr(self.line, "reset", lambda: None)()
-            self.recorder.stop()
-            getattr(self.source, "reset", lambda: None)()
-            return Reply(accepted=True, reason="noise floor reset")
-        if parts.name == "record" and isinstance(msg, IqRecord):
-            ok, reason, data = self.recorder.start(msg.directory, msg.session_id, msg.check_only)
-            return Reply(accepted=ok, reason=reason, data=data)
-        if parts.name == "record_stop":
-            return Reply(accepted=True, reason=self.recorder.stop())
-        return Reply(accepted=False, reason=f"unknown verb {parts.name!r} or wrong message; known: dwell "
-                                            "(sdr.dwell), reset (command), record (sdr.record), record_stop (command)")
+    def reset(self) -> Reply:
+        """A new session: forget the averaged noise floor of the last one, end the last one's
+        recording, and play a recording (source sigmf) from its start."""
+        self.estimator.reset()
+        getattr(self.line, "reset", lambda: None)()
+        self.recorder.stop()
+        getattr(self.source, "reset", lambda: None)()
+        return Reply(accepted=True, reason="noise floor reset")
+
+    def record(self, msg: IqRecord) -> Reply:
+        ok, reason, data = self.recorder.start(msg.directory, msg.session_id, msg.check_only)
+        return Reply(accepted=ok, reason=reason, data=data)
 
     def config(self) -> dict:
         return {"receiver": to_dict(self.receiver)}

@@ -82,6 +82,9 @@ class InlineWorker:
 
 
 Handler = Callable[[keymod.KeyParts, Envelope | None, Message | None], Message]
+# A command's handler: the request's envelope and its message, of the type the subject registry
+# gives that verb (the bus has checked it), to the reply.
+VerbHandler = Callable[[Envelope | None, Message | None], Message]
 
 
 class Bus:
@@ -164,6 +167,20 @@ class Bus:
         qable = self.transport.serve(key, lambda q: worker.submit(lambda: run(q)))
         self._handles.append(qable)
         return qable
+
+    def serve_verbs(self, service: str, verbs: dict[str, VerbHandler], worker: Worker):
+        """A service's commands, <service>/cmd/<verb>, from a table of verb -> handler (keelson's
+        serve_rpc): each handler gets a request the registry has already checked for its verb; a
+        verb not in the table is refused, naming those that are."""
+        known = ", ".join(verbs)
+
+        def dispatch(parts: keymod.KeyParts, env: Envelope | None, msg: Message | None) -> Message:
+            handler = verbs.get(parts.name)
+            if handler is None:
+                return Reply(accepted=False, reason=f"unknown verb {parts.name!r}; known: {known}")
+            return handler(env, msg)
+
+        return self.serve(self.keys.cmd_all(service), dispatch, worker)
 
     def request(self, key: str, msg: Message | None = None, *, timeout: float = 10.0,
                 replier: str | None = None) -> Message:

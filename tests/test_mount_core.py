@@ -268,3 +268,28 @@ def test_a_stop_the_driver_did_not_take_is_sent_again_until_it_does(core):
     core.watchdog_check()
     assert len(stops) == 3 and core.snap.state == "IDLE" and "left the bus" in core.snap.reason
     assert gotos(core) == [("goto", 5.0, 20.0, core.mount.rate_x_deg_s, core.mount.rate_y_deg_s)]  # nothing moved
+
+
+def test_the_kind_of_fault_not_its_text_decides_what_the_watchdog_does(core):
+    """A lost link is asked again each second and cleared when it answers; a rotator that refused
+    waits for a person, even when its own error's text reads like a lost link."""
+    from mount_svc.core import Fault
+    from mount_svc.drivers.base import LinkDown
+
+    for x, error, kind in ((5.0, LinkDown("no answer"), Fault.LINK),
+                           (-5.0, DriverError("driver not answering: limit"), Fault.HARDWARE)):
+        core.handle("stop", Command(commander="operator/o"), "operator/o")
+        core.drv.goto = lambda *a, error=error: (_ for _ in ()).throw(error)
+        assert core.handle("goto", MountGoto(commander="agent/a", x_deg=x, y_deg=20.0), "agent/a").accepted
+        wait_motion(core)
+        assert core.snap.state == "FAULT" and core.snap.fault is kind
+        reads = []
+        core.drv.read = lambda: reads.append(1) or DriverPose(0.0, 5.0, 20.0)
+        core.test_clock.t += 1.5
+        core.watchdog_check()
+        if kind is Fault.LINK:
+            assert reads and core.snap.state == "IDLE" and core.snap.fault is Fault.NONE
+        else:
+            assert not reads and core.snap.state == "FAULT" and core.snap.fault is Fault.HARDWARE
+            core.handle("stop", Command(commander="operator/o"), "operator/o")  # a person clears it
+            assert core.snap.state == "IDLE" and core.snap.fault is Fault.NONE
