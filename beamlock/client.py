@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from services.bus import Bus, BusError, Worker
 from services.control import AGENT_SILENCE_S, ClientError, follow_session, start_track
 from services.runtime import new_id
-from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
+from services.zenoh_conf import open_session, zenoh_settings
 from services.transport import as_transport
 from shared import keys as keymod
 from shared.messages import AGENT_ENDED, AgentStatus, Command, ServiceState
@@ -27,12 +27,10 @@ def connect(endpoint: str):
         settings = zenoh_settings(mode="client", connect=[endpoint], wait_for_router=False)
     except ValueError as exc:
         raise ClientError(str(exc)) from None
-    import zenoh
-
     try:
-        return zenoh.open(make_config(settings))
-    except Exception as exc:
-        why = open_error_reason(settings, exc)
+        return open_session(settings)
+    except ConnectionError as exc:
+        why = str(exc)
         raise ClientError(why + ("; start one with `beamlock up`" if why.startswith("no zenoh router") else "")) from None
 
 

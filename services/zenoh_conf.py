@@ -197,6 +197,17 @@ def make_config(settings: dict):
     return conf
 
 
+def open_session(settings: dict):
+    """A zenoh session from zenoh_settings(); a failure is a ConnectionError whose text says why
+    (open_error_reason): the one place outside the runtime that opens one, for the tools on top."""
+    import zenoh
+
+    try:
+        return zenoh.open(make_config(settings))
+    except Exception as exc:
+        raise ConnectionError(open_error_reason(settings, exc)) from None
+
+
 def _flatten(d: dict, prefix: str = ""):
     for k, v in d.items():
         key = f"{prefix}/{k}" if prefix else k
