@@ -266,15 +266,11 @@ def write_json(result: dict, path: str) -> None:
 
 
 def perf_stack(hours=(1, 2, 4, 8), rounds: int = 300) -> list[dict]:
-    """The stack's speed figures, on a stack started here: mount command round trip over the bus,
-    the four-hour session's wall time (target 60 s), and wall time against session length."""
-    import statistics
-
+    """The stack's speed figures, on a stack started here: mount command round trip over the bus
+    beside a raw Zenoh query round trip through the same router (services/raw_echo.py), the
+    four-hour session's wall time (target 60 s), and wall time against session length."""
     from beamlock import client
-    from services.bus import Bus
     from services.launcher import TRACKING, Supervisor, free_port
-    from shared.keys import Keys
-    from shared.messages import Command
 
     m33 = load_scenario(_scenario_path("paper-m33"))
     walk = load_scenario(_scenario_path("random-walk"))
@@ -286,16 +282,8 @@ def perf_stack(hours=(1, 2, 4, 8), rounds: int = 300) -> list[dict]:
     session = client.connect(endpoint)
     try:
         client.live_services(session, m33.config.site.name, wait_s=30.0, need=TRACKING)
-        bus = Bus(session, Keys(m33.config.site.name), "cli", "perf")
-        key = bus.keys.cmd("mount", "heartbeat")
-        samples = []
-        for _ in range(rounds):
-            t0 = time.perf_counter()
-            bus.request(key, Command(commander=bus.src))
-            samples.append((time.perf_counter() - t0) * 1e3)
-        ms = statistics.median(samples)
-        rows.append({"what": "mount command round trip (heartbeat, via the router)", "median_ms": ms,
-                     "p99_ms": float(np.percentile(samples, 99)), "target_ms": 1.0, "ratio_to_target": ms / 1.0})
+        rows += round_trip_rows(*measure_round_trips(session, endpoint, m33.config.site.name, rounds,
+                                                     log_dir=sup.log_dir))
         four = run_on_stack(session, m33, "fit", 1).summary
         rows.append({"what": "four-hour paper-m33 session on the stack (fit)", "wall_s": four["wall_s"],
                      "sim_s": four["sim_s"], "real_time_factor": four["sim_s"] / four["wall_s"],
@@ -316,6 +304,111 @@ def perf_stack(hours=(1, 2, 4, 8), rounds: int = 300) -> list[dict]:
     return rows
 
 
+RAW_WHAT = "raw Zenoh query round trip (via the router)"
+MOUNT_WHAT = "mount command round trip (heartbeat, via the router)"
+MOUNT_TARGET_MS = 1.0
+TARGET_RATIO_TO_RAW = 1.5  # issue 22: the mount's round trip at most 1.5x Zenoh's own
+ROUND_TRIP_TIMEOUT_S = 2.0  # each get's limit: a missing reply is a failure, counted, not waited on
+WARMUP_ROUNDS = 10  # of each, not counted: the first queries set up the router's routes
+
+
+def measure_round_trips(session, endpoint: str, site: str, rounds: int, log_dir: Path | None = None,
+                        timeout: float = ROUND_TRIP_TIMEOUT_S) -> tuple[dict, dict]:
+    """`rounds` mount heartbeats (Bus.request) and as many raw gets to an echo (services/raw_echo.py,
+    its own process on its own session, replying with as many bytes as the mount's heartbeat reply),
+    both from `session` through the router at endpoint, alternating one of each (who goes first
+    alternating too) so both see the same load.  Returns the samples of each as
+    {"ms": [...], "failures": n, "rounds": n, ...}; a round that got no answer within timeout
+    is a failure."""
+    import os
+    import subprocess
+
+    from services import raw_echo
+    from services.bus import Bus, BusError
+    from services.transport import ZenohTransport
+    from shared.keys import Keys
+    from shared.messages import Command
+
+    bus = Bus(session, Keys(site), "cli", "perf")
+    key = bus.keys.cmd("mount", "heartbeat")
+    request_bytes = len(bus.encode(Command(commander=bus.src)))
+    # The mount's reply as it comes off the wire, to size the echo's (and to check the mount answers).
+    first = next(iter(ZenohTransport(session).get(key, bus.encode(Command(commander=bus.src)), timeout)), None)
+    if first is None or first.payload is None:
+        raise RuntimeError(f"the mount did not answer {key} within {timeout:g} s"
+                           + (f": {first.error}" if first is not None else ""))
+    reply_bytes = len(first.payload)
+    echo_key = raw_echo.echo_key(bus.keys)
+    log_path = (log_dir or Path(".")) / "raw-echo.log"
+    log = log_path.open("a")
+    echo = subprocess.Popen([sys.executable, "-m", "services.raw_echo", "--connect", endpoint, "--site", site,
+                             "--reply-bytes", str(reply_bytes)], stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    log.close()
+    raw = {"ms": [], "failures": 0, "rounds": rounds, "request_bytes": request_bytes, "reply_bytes": reply_bytes}
+    mount = {"ms": [], "failures": 0, "rounds": rounds, "request_bytes": request_bytes, "reply_bytes": reply_bytes,
+             "errors": []}
+    payload = b"\x00" * request_bytes
+
+    def raw_round(keep: bool) -> None:
+        ms = raw_echo.round_trip_ms(session, echo_key, payload, timeout)
+        if keep:
+            if ms is None:
+                raw["failures"] += 1
+            else:
+                raw["ms"].append(ms)
+
+    def mount_round(keep: bool) -> None:
+        t0 = time.perf_counter()
+        try:
+            bus.request(key, Command(commander=bus.src), timeout=timeout)
+        except BusError as exc:
+            if keep:
+                mount["failures"] += 1
+                if len(mount["errors"]) < 3:
+                    mount["errors"].append(str(exc))
+            return
+        if keep:
+            mount["ms"].append((time.perf_counter() - t0) * 1e3)
+
+    try:
+        if not raw_echo.wait_ready(session, echo_key, timeout_s=20.0):
+            raise RuntimeError(f"the raw echo did not answer on {echo_key} within 20 s: see {log_path}")
+        for i in range(WARMUP_ROUNDS + rounds):
+            keep = i >= WARMUP_ROUNDS
+            for fn in ((raw_round, mount_round) if i % 2 == 0 else (mount_round, raw_round)):
+                fn(keep)
+    finally:
+        echo.terminate()
+        try:
+            echo.wait(5.0)
+        except subprocess.TimeoutExpired:
+            echo.kill()
+            echo.wait()
+        bus.close()
+    return raw, mount
+
+
+def round_trip_rows(raw: dict, mount: dict) -> list[dict]:
+    """The raw Zenoh row and the mount's row from measure_round_trips' samples; the mount's carries
+    its median over the raw median (ratio_to_raw, target TARGET_RATIO_TO_RAW)."""
+    def stats(what: str, s: dict) -> dict:
+        row = {"what": what, "rounds": s["rounds"], "failures": s["failures"],
+               "request_bytes": s.get("request_bytes"), "reply_bytes": s.get("reply_bytes")}
+        if not s["ms"]:
+            return {**row, "error": f"no answer in {s['rounds']} rounds"
+                    + (f" ({s['errors'][0]})" if s.get("errors") else "")}
+        return {**row, "median_ms": float(np.median(s["ms"])), "p99_ms": float(np.percentile(s["ms"], 99))}
+
+    raw_row, mount_row = stats(RAW_WHAT, raw), stats(MOUNT_WHAT, mount)
+    if "median_ms" in mount_row:
+        mount_row.update(target_ms=MOUNT_TARGET_MS, ratio_to_target=mount_row["median_ms"] / MOUNT_TARGET_MS,
+                         target_ratio_to_raw=TARGET_RATIO_TO_RAW)
+        if "median_ms" in raw_row:
+            mount_row["ratio_to_raw"] = mount_row["median_ms"] / raw_row["median_ms"]
+    return [raw_row, mount_row]
+
+
 def _iso_plus(t: float, seconds: float) -> str:
     import datetime as dt
 
@@ -325,11 +418,18 @@ def _iso_plus(t: float, seconds: float) -> str:
 def format_perf(rows: list[dict]) -> str:
     lines = []
     for r in rows:
+        failed = f"   {r['failures']}/{r['rounds']} failed" if r.get("failures") else ""
         if "error" in r:
             lines.append(f"{r['what']:<58} {r['error']}")
+        elif "median_ms" in r and "target_ms" not in r:  # the raw Zenoh yardstick: no target of its own
+            lines.append(f"{r['what']:<58} {r['median_ms']:8.3f} ms median   p99 {r['p99_ms']:.3f} ms{failed}")
         elif "median_ms" in r:
             lines.append(f"{r['what']:<58} {r['median_ms']:8.3f} ms median   target {r['target_ms']} ms   "
-                         f"ratio {r['ratio_to_target']:.2f}")
+                         f"ratio {r['ratio_to_target']:.2f}" + (f"   p99 {r['p99_ms']:.3f} ms" if "p99_ms" in r else "")
+                         + failed)
+            if "ratio_to_raw" in r:
+                lines.append(f"{'  over the raw Zenoh round trip':<58} {r['ratio_to_raw']:8.2f} x        "
+                             f"target <= {r['target_ratio_to_raw']:g} x")
         elif "steps_per_s" in r:
             lines.append(f"{r['what']:<58} {r['steps_per_s']:8.0f} /s         target {r['target_steps_per_s']} /s  "
                          f"ratio {r['ratio_to_target']:.2f}")
