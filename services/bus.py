@@ -171,7 +171,11 @@ class Bus:
     def serve_verbs(self, service: str, verbs: dict[str, VerbHandler], worker: Worker):
         """A service's commands, <service>/cmd/<verb>, from a table of verb -> handler (keelson's
         serve_rpc): each handler gets a request the registry has already checked for its verb; a
-        verb not in the table is refused, naming those that are."""
+        verb not in the table is refused, naming those that are.  Every verb must be a subject of the
+        registry (shared/subjects.py), or the service does not start."""
+        undeclared = [v for v in verbs if subjects.subject_for(self.keys.cmd(service, v)) is None]
+        if undeclared:
+            raise ValueError(f"{service}: verbs the subject registry does not declare: {', '.join(undeclared)}")
         known = ", ".join(verbs)
 
         def dispatch(parts: keymod.KeyParts, env: Envelope | None, msg: Message | None) -> Message:

@@ -254,8 +254,8 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="on demand"),
     Subject("mount/cmd/heartbeat", payload=(Command,), replies=(Reply,), **_MOUNT_CMD,
             answer_note=" (`reason` = `tracking` or `not tracking`)",
-            used_by="agent (`BusTelescope` thread); `beamlock bench --perf` (300 in a row, as `cli/perf`, "
-                    "to time the round trip)",
+            used_by="agent (`BusTelescope` thread); `beamlock bench --perf` (300, as `cli/perf`, alternating "
+                    "with raw Zenoh gets through the same router, to time the round trip against them)",
             rate="1 Hz wall clock, during a session"),
     Subject("mount/tm/state", "telemetry", qos=TELEMETRY, payload=(MountState,), owner="mount",
             used_by="agent (waits on arrivals by `cmd_id`); viewer (the dish pose and readouts); sim with "

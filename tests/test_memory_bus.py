@@ -169,3 +169,20 @@ def test_callbacks_run_off_the_callers_thread_for_bus_handlers(hub):
     out = bus(hub, "c").request(KEYS.state("mount"), timeout=2.0)
     assert out.state == {"inner": "sim"} and threads == ["a"]
     wa.close(), wb.close()
+
+
+def test_a_verb_table_serves_only_declared_verbs_and_names_them_for_an_unknown_one():
+    from services.bus import Bus, InlineWorker
+    from services.memory import MemoryHub
+    from shared.keys import Keys
+    from shared.messages import Command, Reply
+
+    hub = MemoryHub()
+    server, client = (Bus(hub.transport(), Keys("testsite"), svc, "x") for svc in ("sdr", "cli"))
+    worker = InlineWorker()
+    with pytest.raises(ValueError, match="sdr: verbs the subject registry does not declare: nope"):
+        server.serve_verbs("sdr", {"reset": lambda env, msg: Reply(accepted=True), "nope": lambda env, msg: None}, worker)
+    server.serve_verbs("sdr", {"reset": lambda env, msg: Reply(accepted=True, reason=f"from {env.src}")}, worker)
+    assert client.request(client.keys.cmd("sdr", "reset"), Command(commander=client.src)).reason == f"from {client.src}"
+    r = client.request(client.keys.cmd("sdr", "record_stop"), Command(commander=client.src))
+    assert not r.accepted and r.reason == "unknown verb 'record_stop'; known: reset"

@@ -116,7 +116,7 @@ _LITERAL = r"""\s*["']([A-Za-z0-9_.-]+)["']\s*"""
 _TWO = re.compile(r"\.(cmd|query|tm|hw)\(" + _LITERAL + "," + _LITERAL + r"\)")
 _STATE = re.compile(r"\.state\(" + _LITERAL + r"\)")
 _ALIVE = re.compile(r"\.alive\(" + _LITERAL + ",")
-_CMD_ALL = re.compile(r"\.cmd_all\(" + _LITERAL + r"\)")
+_CMD_ALL = re.compile(r"\.(?:cmd_all|serve_verbs)\(" + _LITERAL)
 # file (relative to the repository) -> (pattern, how a match becomes a key)
 _HELPERS = {
     "agent_svc/telescope.py": (re.compile(r"self\._command\(" + _LITERAL + ","), lambda k, m: k.cmd("mount", m[0])),
