@@ -17,17 +17,17 @@ from shared import beam
 from beamlock import seeds as seed_stats
 from shared.metrics import error_floor, error_stats, loss_db, mean_db
 from shared.paths import SCENARIOS
+from shared.policies import NAMES, OPEN_LOOP
 from shared.scenario import Scenario, load_scenario
 
 PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
-POLICIES = ("fit", "conscan", "rl", "rl-paper", "program", "steptrack")
+POLICIES = NAMES  # every policy, in shared/policies.py's order
 # The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
          ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}
 # The paper's live Thaicom-4 comparison (section 3.3): mean SNR (dB) of its programmed (TLE) track,
 # open loop, and of its RL track; here beside `program` and beside every closed-loop policy.
 PAPER_SNR = {"thaicom4": {"open": (24.26, "programmed (TLE) tracking"), "closed": (28.84, "RL tracking")}}
-OPEN_LOOP = ("program",)
 # A dwell whose beam loss is more than this is mostly receiver noise: its SNR cannot be corrected
 # back to the peak, so no perfect-pointing figure is given for a row that has one.
 MAX_CORRECTABLE_LOSS_DB = 30.0
