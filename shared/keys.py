@@ -17,6 +17,8 @@ rate.
 
 from __future__ import annotations
 
+import functools
+
 import re
 from dataclasses import dataclass
 
@@ -130,7 +132,12 @@ def alive_everywhere() -> str:
 
 def parse(key: str) -> KeyParts:
     """Split a concrete key into its parts; raises KeyError_ naming what is wrong."""
-    parts = str(key).split("/")
+    return _parse(str(key))
+
+
+@functools.lru_cache(maxsize=1024)  # every request parses its key, and a service sees few: bounded, errors not kept
+def _parse(key: str) -> KeyParts:
+    parts = key.split("/")
     if len(parts) < 4 or parts[0] != ROOT:
         raise KeyError_(f"not a beamlock key: {key!r}")
     site = _check_chunk("site", parts[1])
