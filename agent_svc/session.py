@@ -22,6 +22,7 @@ from shared import beam, coords
 from shared.messages import AgentStep
 from shared.metrics import error_stats, loss_db, mean_db, on_source_efficiency
 from shared.scenario import Scenario
+from shared.states import SESSION_TRANSITIONS, SessionPhase, check_transition
 
 RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
 CLOCK_SLACK_S = 1.0     # a dwell starting this much before the session's time: the clock went back (hosts
@@ -125,12 +126,15 @@ class TrackingSession:
         self.layout = StepLayout.of(scenario.config.mount, scenario.agent.max_step_deg)
         # First guess of the time from the last scan to the aim dwell's middle; then measured.
         self.aim_lead_s = first_lead_s(sim)
-        self.phase = "IDLE"
+        self.phase = SessionPhase.IDLE
         self.t = scenario.t_start
         self.result = SessionResult()
         self._last_truth: tuple[float, float, float] | None = None  # of the last scan or aim dwell
 
     # --- helpers ---------------------------------------------------------------------
+    def _enter(self, phase: SessionPhase) -> None:
+        self.phase = check_transition(SESSION_TRANSITIONS, self.phase, phase)
+
     def _check_stop(self) -> None:
         if self.stop_event.is_set():
             raise TrackingStopped("stopped by command")
@@ -197,7 +201,7 @@ class TrackingSession:
                         if self.phase in ("ACQUIRE", "TRACK"):
                             self.result.message = "target set below the elevation limit"
                         if self.phase != "PARKED":
-                            self.phase = "PARKED"
+                            self._enter(SessionPhase.PARKED)
                             self.tel.stow()
                         # Keep measuring while parked: it passes the time and the record stays continuous.
                         self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
@@ -208,12 +212,13 @@ class TrackingSession:
                         if agent.knowledge == "start" and known_start is None:
                             known_start = eph
                         self.result.rise_t = self.result.rise_t or self.t
-                        self.phase, tracked, prev_aims = "ACQUIRE", 0, [first]
+                        self._enter(SessionPhase.ACQUIRE)
+                        tracked, prev_aims = 0, [first]
                     _, prev_aims = self._step(step_no, eph, prev_aims)
                     step_no += 1
                     tracked += 1
                     if self.phase == "ACQUIRE" and tracked >= agent.acquire_steps:
-                        self.phase = "TRACK"
+                        self._enter(SessionPhase.TRACK)
                         self.result.acquire_steps = tracked
                 except StepInterrupted:
                     # A service was away mid-step (its outage is in tel.outages): the step's dwells are

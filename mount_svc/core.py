@@ -26,6 +26,7 @@ from services.bus import InlineWorker, Worker
 from shared import coords
 from shared.config import Config
 from shared.messages import MountGoto, Command, MountState, Reply
+from shared.states import MOUNT_TRANSITIONS, MountStatus, check_transition
 from shared.mount_geometry import geometry_of
 
 log = logging.getLogger(__name__)
@@ -120,7 +121,9 @@ class MountCore:
 
     def _set(self, **changes) -> None:
         with self._lock:
-            if changes.get("state", self.snap.state) != "FAULT":
+            state = check_transition(MOUNT_TRANSITIONS, self.snap.state, changes.get("state", self.snap.state))
+            changes["state"] = state
+            if state != MountStatus.FAULT:
                 changes["fault"] = Fault.NONE
             self.snap = replace(self.snap, **changes)
             msg = self.message()
@@ -179,10 +182,10 @@ class MountCore:
 
     def _run_motion(self, gen: int, cmd_id: int, axes: tuple[float, float], final: str, why: str) -> None:
         with self._lock:
-            if gen != self._generation:
-                return  # voided by a stop while queued
+            if gen != self._generation or self.snap.state == MountStatus.FAULT:
+                return  # voided by a stop while queued, or by a fault since (a stop or home clears it)
             self._in_motion = True
-        self._set(state="SLEWING", reason=why, arrived=False, cmd_id=cmd_id)
+            self._set(state="SLEWING", reason=why, arrived=False, cmd_id=cmd_id)
         try:
             if why == "home":
                 pose = self.driver.home() or self.driver.goto(*axes, *self.mount.axis_rates)

@@ -10,12 +10,14 @@ from __future__ import annotations
 from typing import Any
 
 from shared.policies import TRAINABLE
+from shared.states import ENDED, JobState, MountStatus, SessionPhase
 from shared.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
 
 ANGLE = 360.0
-MOUNT_STATES = ("IDLE", "SLEWING", "TRACKING", "STOWED", "FAULT")
-AGENT_PHASES = ("IDLE", "PARKED", "ACQUIRE", "TRACK", "DONE", "STOPPED", "ERROR")
-AGENT_ENDED = ("DONE", "STOPPED", "ERROR")  # a session in one of these phases is over
+# As plain strings: what travels, and what an error lists.
+MOUNT_STATES = tuple(s.value for s in MountStatus)
+AGENT_PHASES = tuple(p.value for p in SessionPhase)
+AGENT_ENDED = tuple(p.value for p in SessionPhase if p in ENDED)  # a session in one of these phases is over
 
 # Limits other than the schema's defaults (256 characters a string, 16 KiB a map, 1024 items a list;
 # shared/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 16 KiB
@@ -302,8 +304,8 @@ class TrainingProgress(Message):
 
 # --- training workers and their jobs ----------------------------------------------------
 
-JOB_STATES = ("running", "lost", "done", "failed", "cancelled")
-JOB_ENDS = ("done", "failed", "cancelled")  # what a worker reports when a job ends on it
+JOB_STATES = tuple(j.value for j in JobState)
+JOB_ENDS = tuple(j.value for j in (JobState.DONE, JobState.FAILED, JobState.CANCELLED))  # what a worker reports when a job ends on it
 JOB_KINDS = ("train", "tune")
 MAX_TIMESTEPS = 1_000_000_000
 

@@ -22,6 +22,7 @@ import time
 from dataclasses import dataclass, field
 
 from shared.messages import JOB_ENDS, TrainJob
+from shared.states import JOB_TRANSITIONS, JobState, check_transition
 
 MAX_ATTEMPTS = 5  # a job lost this many times is failed for good: something about it kills workers
 KEPT_ENDED = 64   # ended jobs the board still lists
@@ -46,7 +47,7 @@ class Job:
     spec: dict                    # the TrainJob's fields
     worker: str
     attempt: int = 1
-    state: str = "running"
+    state: str = JobState.RUNNING
     submitted_t: float = 0.0
     started_t: float = 0.0
     ended_t: float | None = None
@@ -89,7 +90,8 @@ class JobBoard:
                 if job.attempt >= MAX_ATTEMPTS:
                     self._end(job, "failed", f"worker {name} lost, attempt {job.attempt} of {MAX_ATTEMPTS}: given up")
                 else:
-                    job.state, job.reason = "lost", (
+                    job.state = check_transition(JOB_TRANSITIONS, job.state, JobState.LOST)
+                    job.reason = (
                         f"attempt {job.attempt} failed: worker {name} lost at {job.timesteps} steps; resumes from "
                         f"{job.checkpoint_timesteps if job.checkpoint else 0} when a worker is free")
                     job.events.append({"t": now, "event": "lost", "reason": job.reason})
@@ -137,7 +139,8 @@ class JobBoard:
 
     def resumed(self, job_id: str, worker: str) -> Job:
         j = self.jobs[job_id]
-        j.state, j.worker, j.attempt, j.reason = "running", worker, j.attempt + 1, ""
+        j.state = check_transition(JOB_TRANSITIONS, j.state, JobState.RUNNING)
+        j.worker, j.attempt, j.reason = worker, j.attempt + 1, ""
         j.resumed_from.append(j.checkpoint_timesteps if j.checkpoint else 0)
         j.started_t = self.clock()
         j.events.append({"t": j.started_t, "event": "resumed", "worker": worker, "from": j.resumed_from[-1]})
@@ -191,7 +194,8 @@ class JobBoard:
         return [j.summary() for j in sorted(self.jobs.values(), key=lambda j: j.submitted_t)]
 
     def _end(self, job: Job, state: str, reason: str) -> None:
-        job.state, job.reason, job.ended_t = state, reason, self.clock()
+        job.state = check_transition(JOB_TRANSITIONS, job.state, state)
+        job.reason, job.ended_t = reason, self.clock()
         job.checkpoint = b""  # nothing resumes an ended job
         job.events.append({"t": job.ended_t, "event": state, "reason": reason})
 
