@@ -18,8 +18,13 @@ run: $(VENV)/.installed
 test: $(VENV)/.installed $(CHROMIUM) $(DEBIAN_STAMP)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
-test-fast: $(VENV)/.installed $(DEBIAN_STAMP)
-	$(BIN)/python -m pytest -q -p no:cacheprovider -m "not e2e"
+# The tests that need only Python: no Debian package, no network (`unshare -n make test-fast`
+# passes), no process, and none of the slow ones (pyproject.toml's markers; tests/conftest.py
+# fails a test that goes beyond Python without its marker).
+FAST := not (e2e or hamlib or sdr_libs or net or process or slow)
+
+test-fast: $(VENV)/.installed
+	$(BIN)/python -m pytest -q -p no:cacheprovider -m "$(FAST)"
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)

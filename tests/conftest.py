@@ -1,6 +1,10 @@
 """Shared fixtures: services in this process on an in-memory bus (the fast suite), and a real
 Zenoh router with real service processes on free loopback ports (the `e2e` tests).
 
+A test that needs more than Python carries one of the OUTSIDE markers, which `make test-fast`
+leaves out; the guard below fails any other test, naming the marker, if it opens a network socket
+or a Zenoh session, starts a process, or loads libiio, librtlsdr or Hamlib.
+
 Nothing here sleeps for a fixed time to let things settle: helpers wait for a
 port to accept connections or for a liveliness token to appear.  Everything a
 run writes (session records, training runs, stack logs) goes under pytest's
@@ -11,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import os
+import platform
 import signal
 import subprocess
 import sys
@@ -26,6 +31,135 @@ sys.path.insert(0, str(ROOT))
 from services.launcher import free_port, port_open  # noqa: E402
 
 SITE = "testsite"
+
+# The markers of tests that need more than Python (pyproject.toml declares them with `slow`, and
+# `make test-fast` leaves out all six).  A `slow` test is guarded like an unmarked one.
+OUTSIDE = ("e2e", "hamlib", "sdr_libs", "net", "process")
+# Debian's C libraries the hardware code loads with ctypes, and the marker a test that loads one needs.
+NATIVE = {"iio": "sdr_libs", "rtlsdr": "sdr_libs", "hamlib": "hamlib"}
+
+
+# platform.processor() (a training run's model card) runs `uname -p` once a process and keeps the
+# answer: ask it here, so that no test is taken for starting a process for it.
+platform.processor()
+
+GUARD_FRAMES = {"note", "guarded", "popen", "cdll", "find"}  # the guard's own wrappers, left out of "at ..."
+
+
+class _Guard:
+    """While an unmarked test's setup, call or teardown runs: each network socket connected, bound
+    or sent from, each Zenoh session opened, each process started and each of NATIVE loaded (in any
+    thread) is noted, then done as asked; the phase fails afterwards, naming what and where."""
+
+    def __init__(self):
+        self.seen: list[str] = []
+        self.mp = pytest.MonkeyPatch()
+
+    def note(self, what: str, marker: str) -> None:
+        import traceback
+
+        ours = [f"{Path(f.filename).relative_to(ROOT)}:{f.lineno}" for f in traceback.extract_stack()
+                if f.filename.startswith(str(ROOT) + os.sep) and not f.filename.startswith(str(ROOT / ".venv"))
+                and not (f.filename == __file__ and f.name in GUARD_FRAMES)]
+        tests = [f for f in ours if f.startswith("tests/test_")]
+        where = " at " + " via ".join(dict.fromkeys(tests[-1:] + ours[-1:])) if ours else ""
+        line = f"{what}{where} (mark the test @pytest.mark.{marker})"
+        if line not in self.seen:
+            self.seen.append(line)
+
+    def install(self) -> None:
+        import ctypes
+        import ctypes.util
+        import multiprocessing.util
+        import socket
+
+        def sock(name):
+            orig = getattr(socket.socket, name)
+
+            def guarded(s, *args, **kw):
+                if s.family != socket.AF_UNIX:
+                    self.note(f"socket.{name}({args[0] if args else ''!r})", "net")
+                return orig(s, *args, **kw)
+            self.mp.setattr(socket.socket, name, guarded)
+
+        for name in ("bind", "connect", "connect_ex", "sendto"):
+            sock(name)
+
+        def wrap(owner, name, what, marker="process"):
+            orig = getattr(owner, name)
+
+            def guarded(*args, **kw):
+                self.note(what(*args, **kw), marker)
+                return orig(*args, **kw)
+            self.mp.setattr(owner, name, guarded)
+
+        popen_init = subprocess.Popen.__init__
+
+        def popen(p, *args, **kw):
+            self.note(f"subprocess.Popen({(args[0] if args else kw.get('args'))!r:.120})", "process")
+            popen_init(p, *args, **kw)
+        self.mp.setattr(subprocess.Popen, "__init__", popen)
+        for name in ("fork", "forkpty", "system", "posix_spawn", "posix_spawnp"):
+            if hasattr(os, name):
+                wrap(os, name, lambda *a, _n=name, **k: f"os.{_n}({a[0] if a else ''!r:.120})")
+        wrap(multiprocessing.util, "spawnv_passfds", lambda path, *a, **k: f"a multiprocessing child ({path})")
+
+        def native(what):
+            return next((m for lib, m in NATIVE.items() if what and lib in str(what).lower()), None)
+
+        cdll_init = ctypes.CDLL.__init__
+
+        def cdll(lib, name, *args, **kw):
+            if native(name):
+                self.note(f"ctypes.CDLL({name!r})", native(name))
+            cdll_init(lib, name, *args, **kw)
+        self.mp.setattr(ctypes.CDLL, "__init__", cdll)
+        find_library = ctypes.util.find_library
+
+        def find(name):
+            if native(name):
+                self.note(f"ctypes.util.find_library({name!r})", native(name))
+            return find_library(name)
+        self.mp.setattr(ctypes.util, "find_library", find)
+        try:
+            import zenoh
+        except ImportError:
+            return
+        wrap(zenoh, "open", lambda *a, **k: "zenoh.open(...): a real Zenoh session", "e2e")
+
+    def check(self, phase: str) -> None:
+        self.mp.undo()
+        if self.seen:
+            pytest.fail(f"this test's {phase} went beyond Python, but it carries none of the markers "
+                        f"{', '.join(OUTSIDE)} (`make test-fast` runs it without network, processes or "
+                        "Debian packages):\n  " + "\n  ".join(self.seen), pytrace=False)
+
+
+def _guarded(item, phase: str):
+    if any(item.get_closest_marker(m) for m in OUTSIDE):
+        return (yield)
+    guard = _Guard()
+    guard.install()
+    try:
+        result = yield
+    finally:
+        guard.check(phase)  # a finding replaces the phase's own failure: it says why it failed
+    return result
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_setup(item):
+    return (yield from _guarded(item, "setup"))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_call(item):
+    return (yield from _guarded(item, "call"))
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    return (yield from _guarded(item, "teardown"))
 
 
 @pytest.fixture(scope="session", autouse=True)

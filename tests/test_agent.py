@@ -24,6 +24,7 @@ def run(path, policy="fit", seed=None):
     return sc, session.run()
 
 
+@pytest.mark.slow
 def test_parks_until_the_target_clears_the_elevation_limit_then_tracks(tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T20:00:00+07:00", "end": "2025-08-21T22:45:00+07:00"})
     sc, result = run(path)
@@ -40,6 +41,7 @@ def test_parks_until_the_target_clears_the_elevation_limit_then_tracks(tmp_path)
     assert max(errors) < 0.06 and sum(errors) / len(errors) < 0.015
 
 
+@pytest.mark.slow
 def test_acquires_from_an_offset_start(tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"},
                          agent={"start_offset_x_deg": 0.4, "start_offset_y_deg": -0.3})
@@ -51,6 +53,7 @@ def test_acquires_from_an_offset_start(tmp_path):
     assert max(s.error_deg for s in late) < 0.04
 
 
+@pytest.mark.slow
 def test_a_random_walk_is_tracked_without_an_ephemeris(tmp_path):
     path = scenario_file(tmp_path, base="random-walk.toml",
                          scenario={"start": "2025-08-21T20:00:00+07:00", "end": "2025-08-21T21:30:00+07:00"})
@@ -71,6 +74,7 @@ def test_program_follows_the_ephemeris_and_inherits_the_pointing_model_error(tmp
     assert run_inprocess(load_scenario(path), "fit")["mae_deg"] < 0.03
 
 
+@pytest.mark.slow
 def test_same_seed_same_session(tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:20:00+07:00"})
     a = [s.error_deg for s in run(path, seed=5)[1].steps]

@@ -57,6 +57,7 @@ def short(tmp_path):
                                                            "end": "2025-08-21T23:40:00+07:00"}))
 
 
+@pytest.mark.slow
 def test_same_seeds_same_rows(short):
     a = bench.aggregate([bench.run_inprocess(short, "fit", s) for s in (1, 2)])
     b = bench.aggregate([bench.run_inprocess(short, "fit", s) for s in (1, 2)])
@@ -91,6 +92,7 @@ def bench_stack(module_bench):
     return module_bench
 
 
+@pytest.mark.slow
 def test_plots_are_written_as_png(short, tmp_path):
     from beamlock import plots
 
@@ -104,6 +106,7 @@ def test_plots_are_written_as_png(short, tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
 
+@pytest.mark.process
 def test_bench_runs_a_scenario_at_another_peak_snr(short, tmp_path):
     """--peak-snr-db: the same scenario, seed and policy at 12 dB measure lower SNRs, and the result
     says so; a value outside the receiver's range is refused before anything runs."""
@@ -119,6 +122,7 @@ def test_bench_runs_a_scenario_at_another_peak_snr(short, tmp_path):
     assert out.returncode == 2 and "95 is outside [-30, 80] dB" in out.stderr
 
 
+@pytest.mark.process
 def test_bench_runs_a_scenario_in_servo_timing(short):
     """--timing servo: each move at the axes' rates, so the session's steps last longer (fewer of
     them in the same hours) and the result says which timing it ran; an unknown one is refused."""

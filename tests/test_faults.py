@@ -44,6 +44,7 @@ def session_in_thread(memory, scenario, **kw):
 
 
 @pytest.mark.parametrize("service", ["sdr", "ephemeris", "mount"])
+@pytest.mark.slow
 def test_a_service_that_dies_and_comes_back_costs_a_step_not_the_session(memory, scenario, service):
     start_stack(memory)
     alone = run_track(memory.transport(), scenario, "fit", 3, show_status=False)
@@ -66,6 +67,7 @@ def test_a_service_that_dies_and_comes_back_costs_a_step_not_the_session(memory,
     steps.close()
 
 
+@pytest.mark.slow
 def test_a_service_that_stays_away_ends_the_session_in_error_within_the_budget(memory, scenario):
     start_stack(memory, "--outage-budget", "1.0")
     steps = Collector(memory.transport(), KEYS.tm("agent", "step"))

@@ -63,6 +63,8 @@ from shared.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode
 from shared.subjects import SUBJECTS, subject_for
 from trainer_svc.registry import ModelRegistry
 
+pytestmark = pytest.mark.slow  # the fuzzer: a minute and more of hypothesis cases through the services
+
 KEYS = Keys(SITE)
 SRC = "cli/fuzz"
 TIMEOUT = 10.0
@@ -1471,6 +1473,7 @@ def test_a_scenario_whose_target_is_not_a_map_is_refused(agent_stack, sim_stack,
     assert_rejected(reply, verb)
 
 
+@pytest.mark.process
 def test_a_month_long_random_walk_is_answered_in_good_time():
     """Was: make_track integrated a random walk of up to 30 days (duration_s <= 2592000,
     shared/targets.py:123) on a 1 s grid in a Python loop (shared/targets.py:136): ~26 s of the

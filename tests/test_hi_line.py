@@ -217,6 +217,7 @@ def test_a_simulated_hi_dwell_costs_a_few_milliseconds(tmp_path):
     assert statistics.median(costs) < 0.01  # ~1 ms for 16384 samples; an astropy call a dwell would be ~50
 
 
+@pytest.mark.slow
 def test_a_session_on_the_line_tracks_m33(memory, tmp_path):
     """The whole stack in memory, the SDR service in the line's mode (the scenario as its config)."""
     spectra = tmp_path / "spectra"

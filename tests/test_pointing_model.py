@@ -270,6 +270,7 @@ def test_the_fit_recovers_the_coefficients_within_their_standard_errors(geometry
         assert fit.tau < 1.5
 
 
+@pytest.mark.slow
 def test_the_errors_are_honest_over_many_draws():
     # z = (fit - truth) / se over 40 independent draws of correlated samples: about unit variance.
     z = []
@@ -363,6 +364,7 @@ LEARN = [("Sgr A*", "2025-08-21T19:30:00+07:00"), ("Cyg A", "2025-08-21T18:00:00
 UNSEEN = ("M33", "2025-08-22T00:30:00+07:00")  # X +42, Y +30: between the tracks, never tracked itself
 
 
+@pytest.mark.slow
 def test_closed_loop_sessions_learn_the_model_and_program_then_points(tmp_path):
     """The acceptance test of the pointing model: ten short `fit` sessions accumulate in one file;
     the fit recovers the simulated terms within their standard errors; `program` on a source no
@@ -390,6 +392,7 @@ def test_closed_loop_sessions_learn_the_model_and_program_then_points(tmp_path):
     assert len(load(folder / "pm.json", "xy").samples) == len(pf.samples)
 
 
+@pytest.mark.slow
 def test_an_azel_mount_learns_its_own_terms(tmp_path):
     folder = tmp_path / "sessions"
     for i, (target, start) in enumerate(LEARN[:4]):
@@ -417,6 +420,7 @@ def test_a_missing_file_is_a_fresh_model_and_a_damaged_one_one_clear_line(tmp_pa
     assert (tmp_path / "pm.json").read_text().startswith('{"format"')  # refused, and left as it was
 
 
+@pytest.mark.slow
 def test_the_agent_aims_through_the_file_and_refuses_a_damaged_one(memory, tmp_path):
     """On the bus: the agent service reads [agent] pointing_model from its sessions folder, its
     program track is corrected by it, a fit session adds to it; a damaged file refuses the start."""

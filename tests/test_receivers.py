@@ -116,12 +116,14 @@ def test_decimation_keeps_the_channel_and_rejects_what_would_alias():
 
 # --- missing devices, for real --------------------------------------------------------------
 
+@pytest.mark.sdr_libs
 def test_no_ad9361_is_one_line_naming_the_uri():
     with pytest.raises(SourceError) as info:
         open_iio(rx(source="iio", uri="ip:127.0.0.1"))
     assert str(info.value) == "receiver iio: no AD9361 answers at ip:127.0.0.1 (No device found)"
 
 
+@pytest.mark.sdr_libs
 def test_no_rtlsdr_is_one_line_naming_the_device():
     with pytest.raises(SourceError) as info:
         open_rtlsdr(rx(source="rtlsdr", device_index=3))
@@ -183,6 +185,7 @@ def iio_config(tmp_path):
     return p
 
 
+@pytest.mark.sdr_libs
 def test_the_sdr_service_starts_without_its_receiver_and_refuses_each_dwell_naming_it(memory, iio_config):
     memory.service("sdr", "--config", str(iio_config))
     bus = memory.bus("rx-test")
@@ -195,6 +198,7 @@ def test_the_sdr_service_starts_without_its_receiver_and_refuses_each_dwell_nami
     bus.close()
 
 
+@pytest.mark.sdr_libs
 def test_the_agent_refuses_a_session_whose_receiver_is_missing_and_changes_nothing(memory, tmp_path):
     path = scenario_file(tmp_path, receiver={"source": "rtlsdr", "device_index": 7})
     memory.service("sim", "--speed", "0")

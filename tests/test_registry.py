@@ -47,6 +47,7 @@ def test_models_are_listed_and_fetched_over_the_bus(stack):
     bus.close()
 
 
+@pytest.mark.slow
 def test_a_model_from_the_registry_tracks_like_the_same_model_from_its_file(stack, tmp_path):
     path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
     sc = load_scenario(path)

@@ -271,6 +271,7 @@ def test_cosine_schedule_runs_from_the_initial_to_the_final_rate():
     assert lr(0.75) > lr(0.5) > lr(0.25)
 
 
+@pytest.mark.slow
 def test_a_smoke_training_learns_to_close_on_the_source():
     cfg = EnvConfig(episode_steps=32, kind_weights=(0, 0, 0, 1), start_offset_deg=0.6)
     model = PPO("MlpPolicy", TrackVecEnv(16, cfg, seed=1), n_steps=64, batch_size=256, learning_rate=1e-3,

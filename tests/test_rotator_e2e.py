@@ -19,7 +19,7 @@ import pytest
 from conftest import SITE, Bench, scenario_file
 from test_e2e import beamlock
 
-pytestmark = pytest.mark.e2e
+pytestmark = [pytest.mark.e2e, pytest.mark.hamlib]
 
 
 def _live_scenario(tmp_path, rotctld_port: int, seconds: float):

@@ -20,6 +20,7 @@ def _driver(port: int, **kw) -> RotctldDriver:
     return RotctldDriver(RotctldConfig(port=port, poll_s=0.05, timeout_s=2.0, **kw))
 
 
+@pytest.mark.hamlib
 def test_reads_moves_and_arrives(rotctld):
     drv = _driver(rotctld.port)
     assert (drv.read().axis1_deg, drv.read().axis2_deg) == (0.0, 0.0)
@@ -32,6 +33,7 @@ def test_reads_moves_and_arrives(rotctld):
     drv.close()
 
 
+@pytest.mark.hamlib
 def test_a_rotator_error_is_a_driver_error_named_after_hamlib(rotctld):
     drv = _driver(rotctld.port)
     with pytest.raises(DriverError, match=r"'P' failed: RPRT -1 \(invalid parameter\)") as info:
@@ -40,6 +42,7 @@ def test_a_rotator_error_is_a_driver_error_named_after_hamlib(rotctld):
     assert drv.read().axis2_deg == 0.0  # and nothing moved
 
 
+@pytest.mark.hamlib
 def test_stop_cuts_a_move_short(rotctld):
     drv = _driver(rotctld.port)
     out = {}
@@ -52,6 +55,7 @@ def test_stop_cuts_a_move_short(rotctld):
     assert out["pose"].stopped and 0.5 < out["pose"].axis1_deg < 30.0
 
 
+@pytest.mark.net
 def test_unreachable_rotctld_is_a_link_down_naming_the_address():
     port = free_port()
     drv = _driver(port)
@@ -61,6 +65,7 @@ def test_unreachable_rotctld_is_a_link_down_naming_the_address():
     assert time.monotonic() - t0 < 3.0
 
 
+@pytest.mark.hamlib
 def test_a_dying_rotctld_is_a_link_down_and_a_restarted_one_is_picked_up(rotctld):
     drv = _driver(rotctld.port)
     drv.read()
@@ -71,6 +76,7 @@ def test_a_dying_rotctld_is_a_link_down_and_a_restarted_one_is_picked_up(rotctld
     assert drv.read().axis1_deg == 0.0
 
 
+@pytest.mark.hamlib
 def test_the_mount_core_on_rotctld_faults_then_recovers_when_it_returns(rotctld):
     cfg = Config(mount=load_config(data={"mount": {"driver": "rotctld", "geometry": "azel",
                                                    "rotctld": {"port": rotctld.port, "poll_s": 0.05}}}).mount)

@@ -106,6 +106,7 @@ def _mount_state(memory):
     return bus.request(bus.keys.state("mount"), timeout=5.0).state
 
 
+@pytest.mark.hamlib
 def test_rotctl_reads_and_sets_the_mount_through_the_server(served_mount):
     start, memory = served_mount
     port = start(True)
@@ -127,6 +128,7 @@ def test_rotctl_reads_and_sets_the_mount_through_the_server(served_mount):
     assert _mount_state(memory)["measured_el_deg"] == pytest.approx(40.0, abs=0.05)
 
 
+@pytest.mark.hamlib
 def test_a_read_only_server_lets_rotctl_read_but_not_move(served_mount):
     start, memory = served_mount
     port = start(False)
@@ -137,6 +139,7 @@ def test_a_read_only_server_lets_rotctl_read_but_not_move(served_mount):
     assert after["cmd_id"] == before["cmd_id"] and after["measured_az_deg"] == before["measured_az_deg"]
 
 
+@pytest.mark.process
 def test_the_cli_without_a_router_says_so_in_one_line():
     import sys
 

@@ -61,6 +61,7 @@ def test_over_seeds_orders_by_seed_and_keeps_each_value():
     assert o["mae_deg"]["mean"] == pytest.approx(0.03)
 
 
+@pytest.mark.slow
 def test_bench_pairs_every_policy_with_fit_on_the_same_seeds(tmp_path):
     from beamlock import bench
     from conftest import scenario_file

@@ -39,6 +39,7 @@ def alone(stack, scenario) -> dict:
     return run_track(stack.transport(), scenario, "fit", 3, show_status=False)
 
 
+@pytest.mark.slow
 def test_a_second_client_is_refused_and_the_first_session_is_unchanged(stack, scenario, tmp_path):
     reference = alone(stack, scenario)
     steps = Collector(stack.transport(), KEYS.tm("agent", "step"))
@@ -72,6 +73,7 @@ def test_a_preempting_start_ends_the_first_session_then_runs(stack, scenario):
     steps.close()
 
 
+@pytest.mark.slow
 def test_a_forged_status_and_an_impostors_state_cannot_end_a_session(stack, scenario):
     reference = alone(stack, scenario)
     forger = Bus(stack.transport(), KEYS, "agent", "forger")

@@ -62,11 +62,13 @@ def test_other_scenarios_track_their_own_target():
             assert sc.agent.ephemeris == {} and sc.ephemeris_target == sc.target, path.name
 
 
+@pytest.mark.slow
 def test_every_session_ends(rows):
     assert set(rows) == {"program", *CLOSED_LOOP}
     assert all(r["phases"] == ["DONE"] and r["steps"] > 100 for r in rows.values())
 
 
+@pytest.mark.slow
 def test_the_figures_are_near_the_papers(rows):
     # Calibrated so (the scenario's comment): perfect pointing gives the paper's RL mean, and
     # the program track loses what the paper's did.
@@ -77,6 +79,7 @@ def test_the_figures_are_near_the_papers(rows):
     assert rows["program"]["mae_deg"] == pytest.approx(0.11, abs=0.01)
 
 
+@pytest.mark.slow
 def test_closed_loop_is_within_a_third_of_a_db_of_perfect_pointing_and_beats_program_by_its_loss(rows):
     program = rows["program"]
     program_loss = program["perfect_snr_db"] - program["mean_snr_db"]
@@ -89,6 +92,7 @@ def test_closed_loop_is_within_a_third_of_a_db_of_perfect_pointing_and_beats_pro
         assert r["mae_deg"] < 0.03, policy
 
 
+@pytest.mark.slow
 def test_bench_prints_the_comparison_with_the_paper(result):
     text = bench.format_table(result["rows"], result["floor"])
     block = text[text.index("thaicom4: mean SNR"):].splitlines()
@@ -98,6 +102,7 @@ def test_bench_prints_the_comparison_with_the_paper(result):
     assert "28.84" in fit and "RL tracking" in fit
 
 
+@pytest.mark.slow
 def test_the_agent_service_sends_the_trackers_ephemeris_not_the_truth(memory, tmp_path, scenario, caplog):
     """Through the services: the agent asks the ephemeris service for [agent] ephemeris (so program
     is off by the stale elements), and the session is the in-process one, step for step."""

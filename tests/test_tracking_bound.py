@@ -60,6 +60,7 @@ def test_frontier_trades_signal_for_error():
     assert beam.gain(1.0, 2.0) == pytest.approx(0.5)
 
 
+@pytest.mark.slow
 def test_random_walk_target_lies_beyond_the_frontier():
     """BENCHMARKS.md's reading of the random-walk target (>= 0.88 signal at <= 0.03 deg): no point
     of the frontier, at any radius or scan interval, has both."""
@@ -85,6 +86,7 @@ def test_the_receiver_estimator_adds_its_variance_at_the_scan_points_snr():
     assert 1.05 < lo / plain < 1.15
 
 
+@pytest.mark.slow
 def test_at_12_db_matching_the_half_power_scans_error_costs_their_signal():
     """BENCHMARKS.md's reading of the 12 dB target on random-walk (an MAE no worse than fit's):
     on the frontier, an error as low as the half-power scan's keeps no more signal than it does."""

@@ -204,6 +204,7 @@ def viser_server():
     server.stop()
 
 
+@pytest.mark.net
 def test_scene_and_panel_draw_a_model_on_a_real_viser_server(viser_server):
     """What a frame assigns, read back from viser's handles (the browser test sees it drawn)."""
     import types

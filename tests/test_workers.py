@@ -129,6 +129,7 @@ def board(memory, tmp_path):
     return memory, bus, models
 
 
+@pytest.mark.slow
 def test_a_job_runs_on_one_worker_and_its_model_is_registered(board):
     memory, bus, models = board
     job_id, worker = training.submit(bus, job(timesteps=2048, eval_every=1024, name="tiny"))
@@ -170,6 +171,7 @@ def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
     forged_worker.close()
 
 
+@pytest.mark.slow
 def test_a_worker_shutting_down_leaves_its_job_to_be_resumed_not_cancelled(board):
     memory, bus, _ = board
     job_id, worker = training.submit(bus, job(timesteps=8 * 8192, eval_every=8192))
