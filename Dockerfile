@@ -9,7 +9,7 @@
 #
 # Nothing here needs the network at run time: the dependencies are installed
 # at build time and astropy uses the IERS tables bundled with astropy-iers-data
-# (shared/astro.py turns downloads off).
+# (shared/physics/astro.py turns downloads off).
 #
 # There is deliberately no ENTRYPOINT: compose.yaml's commands start with
 # "python", which an ENTRYPOINT would prefix.

@@ -13,7 +13,7 @@ folder.  A session with it on:
   (:meth:`PointingLearner.on_step`).  The raw ephemeris, not the corrected one: each sample is the
   whole offset, whatever model was in use when it was taken;
 - refits at the end (:meth:`PointingLearner.finish`): all the file's samples, least squares
-  (shared/pointing_fit.py), the terms the samples determine so far; the file is then replaced
+  (shared/physics/pointing_fit.py), the terms the samples determine so far; the file is then replaced
   whole (written beside it, then renamed), so the model accumulates over sessions and a crash
   never leaves half a file.
 
@@ -38,10 +38,10 @@ from pathlib import Path
 from agent_svc.session import Arrival, Ephemeris, Measurement, StepInterrupted, Telescope, TrackingStopped
 from shared.atomic import replace_atomically
 from shared.config import ConfigError
-from shared.messages import AgentStep
-from shared.mount_geometry import geometry_of
-from shared.pointing_fit import (PointingDataError, PointingFit, PointingSamples, fit_determined)
-from shared.pointing_model import (PointingModel, PointingModelError, axis_difference, check_terms,
+from shared.protocol.messages import AgentStep
+from shared.physics.mount_geometry import geometry_of
+from shared.physics.pointing_fit import (PointingDataError, PointingFit, PointingSamples, fit_determined)
+from shared.physics.pointing_model import (PointingModel, PointingModelError, axis_difference, check_terms,
                                    sky_to_axes)
 from shared.scenario import Scenario
 

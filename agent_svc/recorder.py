@@ -13,7 +13,7 @@ import json
 import os
 from pathlib import Path
 
-from shared.messages import AgentStep
+from shared.protocol.messages import AgentStep
 
 
 class SessionRecorder:

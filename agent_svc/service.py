@@ -22,7 +22,7 @@ from agent_svc.telescope import OUTAGE_BUDGET_S, BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
-from shared.messages import (AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
+from shared.protocol.messages import (AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
                              ModelQuery, Reply)
 from shared.paths import sessions_dir
 from shared.scenario import from_dict

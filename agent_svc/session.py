@@ -18,11 +18,11 @@ import numpy as np
 from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.step import StepLayout, first_lead_s, reaims
-from shared import beam, coords
-from shared.messages import AgentStep
-from shared.metrics import error_stats, loss_db, mean_db, on_source_efficiency
+from shared.physics import beam, coords
+from shared.protocol.messages import AgentStep
+from shared.physics.metrics import error_stats, loss_db, mean_db, on_source_efficiency
 from shared.scenario import Scenario
-from shared.states import SESSION_TRANSITIONS, SessionPhase, check_transition
+from shared.protocol.states import SESSION_TRANSITIONS, SessionPhase, check_transition
 
 RATE_BASELINE_S = 60.0  # the ephemeris' rate of motion is taken over this span
 CLOCK_SLACK_S = 1.0     # a dwell starting this much before the session's time: the clock went back (hosts

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from services.bus import Bus, BusError
 from shared.config import to_dict
-from shared.messages import Command, Reply, ServiceState, SimLoad
+from shared.protocol.messages import Command, Reply, ServiceState, SimLoad
 from shared.scenario import Scenario
 
 STATE_TIMEOUT_S = 10.0

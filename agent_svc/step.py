@@ -19,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS
-from shared import coords
+from shared.physics import coords
 from shared.config import MountConfig, SimConfig
-from shared.observation import scan_offsets_uv
+from shared.physics.observation import scan_offsets_uv
 
 STEP_DWELLS = SCAN_POINTS + 1  # the scans and the aim: the paper's step
 

@@ -11,7 +11,7 @@ import time
 
 from agent_svc.session import Arrival, Ephemeris, Measurement, ServiceLost, StepInterrupted, TrackingStopped
 from services.bus import Bus, BusError, Worker
-from shared.messages import (DwellRequest, MountGoto, Command, MountState, Position, PositionQuery,
+from shared.protocol.messages import (DwellRequest, MountGoto, Command, MountState, Position, PositionQuery,
                              Reply, SnrMeasurement, Truth, TruthQuery)
 
 log = logging.getLogger(__name__)

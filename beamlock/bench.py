@@ -13,15 +13,15 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import beam
+from shared.physics import beam
 from beamlock import seeds as seed_stats
-from shared.metrics import error_floor, error_stats, loss_db, mean_db
+from shared.physics.metrics import error_floor, error_stats, loss_db, mean_db
 from shared.paths import SCENARIOS
-from shared.policies import NAMES, OPEN_LOOP
+from shared.protocol.policies import NAMES, OPEN_LOOP
 from shared.scenario import Scenario, load_scenario
 
 PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
-POLICIES = NAMES  # every policy, in shared/policies.py's order
+POLICIES = NAMES  # every policy, in shared/protocol/policies.py's order
 # The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
          ("random-fast", "rl-paper"): {"mae_deg": 0.11, "max_deg": 0.3}}
@@ -53,7 +53,7 @@ def run_inprocess(scenario: Scenario, policy: str, seed: int) -> Run:
 def run_on_stack(session, scenario: Scenario, policy: str, seed: int) -> Run:
     from agent_svc.recorder import read_session
     from beamlock.client import run_track
-    from shared.messages import AgentStep
+    from shared.protocol.messages import AgentStep
 
     summary = run_track(session, scenario.with_seed(seed), policy, seed, show_status=False)
     _, steps, _ = read_session(summary["record"])
@@ -326,8 +326,8 @@ def measure_round_trips(session, endpoint: str, site: str, rounds: int, log_dir:
     from services import raw_echo
     from services.bus import Bus, BusError
     from services.transport import ZenohTransport
-    from shared.keys import Keys
-    from shared.messages import Command
+    from shared.protocol.keys import Keys
+    from shared.protocol.messages import Command
 
     bus = Bus(session, Keys(site), "cli", "perf")
     key = bus.keys.cmd("mount", "heartbeat")

@@ -18,7 +18,7 @@ from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, 
 from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
 from shared.config import DEFAULT_SITE, NOISE_PROFILES, TIMING_MODELS, ConfigError
 from shared.paths import DEFAULT_SCENARIO, logs_dir
-from shared.policies import NAMES as POLICIES, TRAINABLE
+from shared.protocol.policies import NAMES as POLICIES, TRAINABLE
 from viewer_svc.options import DEFAULT_HOST, DEFAULT_PORT, add_page_args, page_argv
 
 DEFAULT_ENDPOINT = os.environ.get("BEAMLOCK_CONNECT", ZENOH_DEFAULT_ENDPOINT)
@@ -190,7 +190,7 @@ def cmd_rotctld(args) -> int:
     from beamlock.rotctld import BusMountLink, RotctlProtocol, serve
     from services.bus import Bus
     from services.runtime import new_id
-    from shared.keys import Keys
+    from shared.protocol.keys import Keys
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s rotctld %(levelname)s %(message)s")
     endpoint = args.connect or DEFAULT_ENDPOINT
@@ -292,7 +292,7 @@ class _ProgressPublisher:
         if getattr(args, "connect", None):
             from services.bus import Bus
             from services.runtime import new_id
-            from shared.keys import Keys
+            from shared.protocol.keys import Keys
 
             self.session = _client().connect(args.connect)
             self.bus = Bus(self.session, Keys(args.site), "trainer", f"cli-{new_id()[:6]}")
@@ -300,7 +300,7 @@ class _ProgressPublisher:
     def __call__(self, run: str, steps: int, total: int, result: dict | None, done: bool = False) -> None:
         if self.bus is None:
             return
-        from shared.messages import TrainingProgress
+        from shared.protocol.messages import TrainingProgress
 
         r = result or {}
         self.bus.publish(self.bus.keys.tm("trainer", "progress"),

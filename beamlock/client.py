@@ -13,10 +13,10 @@ from services.control import AGENT_SILENCE_S, ClientError, follow_session, start
 from services.runtime import new_id
 from services.zenoh_conf import open_session, zenoh_settings
 from services.transport import as_transport
-from shared import keys as keymod
-from shared.messages import AGENT_ENDED, AgentStatus, Command, ServiceState
+from shared.protocol import keys as keymod
+from shared.protocol.messages import AGENT_ENDED, AgentStatus, Command, ServiceState
 from shared.scenario import Scenario
-from shared.schema import SchemaError, decode, decode_raw, to_jsonable
+from shared.protocol.schema import SchemaError, decode, decode_raw, to_jsonable
 
 
 def connect(endpoint: str):

@@ -56,8 +56,8 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
     from services import training
     from services.bus import Bus, InlineWorker
     from services.control import ClientError
-    from shared.keys import Keys
-    from shared.messages import ModelBlob, ModelQuery, TrainingProgress, TrainJob
+    from shared.protocol.keys import Keys
+    from shared.protocol.messages import ModelBlob, ModelQuery, TrainingProgress, TrainJob
 
     directory = Path(tempfile.mkdtemp(prefix="beamlock-farm-"))
     farm = _start_farm(directory, workers)

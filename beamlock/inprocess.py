@@ -21,10 +21,10 @@ from mount_svc.drivers.base import DriverPose
 from sdr_svc.estimator import SnrEstimator
 from sdr_svc.spectrum import LineReceiver
 from services.bus import InlineWorker
-from shared.messages import Command, DwellRequest, MountGoto, MountState, Reply
+from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply
 from shared.paths import sessions_dir
 from shared.scenario import Scenario
-from shared.targets import make_track
+from shared.physics.targets import make_track
 from sim_svc.world import World
 
 COMMANDER = "agent/inprocess"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared.policies import NAMES
+from shared.protocol.policies import NAMES
 
 COLOURS = dict(zip(NAMES, ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange", "tab:gray", "tab:brown",
                            "tab:pink", "tab:olive", "tab:cyan")))
@@ -117,8 +117,8 @@ MARKERS = "osD^vPX*"
 def efficiency_against_mae(rows, path: Path, scenarios_by_name: dict | None = None) -> Path:
     """The signal kept against the pointing error: every policy a point per scenario (the row's
     figures over its seeds).  Up and to the left is better.  A random-walk scenario also gets the
-    Kalman frontier of what scan-and-aim trackers can trade there (shared/tracking_bound.py)."""
-    from shared.tracking_bound import scenario_frontier
+    Kalman frontier of what scan-and-aim trackers can trade there (shared/physics/tracking_bound.py)."""
+    from shared.physics.tracking_bound import scenario_frontier
 
     plt = _plt()
     scenarios = list(dict.fromkeys(r["scenario"] for r in rows))

@@ -9,8 +9,8 @@ import numpy as np
 
 from agent_svc.pointing import PointingFile, describe, load
 from shared.paths import sessions_dir
-from shared.pointing_fit import weighted_system
-from shared.pointing_model import DESCRIPTIONS, offsets, terms_of
+from shared.physics.pointing_fit import weighted_system
+from shared.physics.pointing_model import DESCRIPTIONS, offsets, terms_of
 
 
 def find(name: str) -> Path:

@@ -173,7 +173,7 @@ class BusMountLink:
     def _fetch_state(self) -> None:
         """The mount publishes on change only: ask it once for where it is now, and its limits."""
         from services.bus import BusError
-        from shared.messages import MountState, ServiceState
+        from shared.protocol.messages import MountState, ServiceState
 
         try:
             st = self.bus.request(self.bus.keys.state("mount"), timeout=self.STATE_TIMEOUT_S)
@@ -212,7 +212,7 @@ class BusMountLink:
 
     def _command(self, verb: str, msg) -> str | None:
         from services.bus import BusError
-        from shared.messages import Reply
+        from shared.protocol.messages import Reply
 
         try:
             reply = self.bus.request(self.bus.keys.cmd("mount", verb), msg, timeout=self.COMMAND_TIMEOUT_S)
@@ -223,8 +223,8 @@ class BusMountLink:
         return None
 
     def goto(self, az_deg: float, el_deg: float) -> str | None:
-        from shared.messages import MountGoto
-        from shared.schema import SchemaError
+        from shared.protocol.messages import MountGoto
+        from shared.protocol.schema import SchemaError
 
         try:
             msg = MountGoto(commander=self.bus.src, az_deg=az_deg, el_deg=el_deg, track=False)
@@ -233,12 +233,12 @@ class BusMountLink:
         return self._command("goto", msg)
 
     def stop(self) -> str | None:
-        from shared.messages import Command
+        from shared.protocol.messages import Command
 
         return self._command("stop", Command(commander=self.bus.src, reason="rotctld client"))
 
     def park(self) -> str | None:
-        from shared.messages import Command
+        from shared.protocol.messages import Command
 
         return self._command("stow", Command(commander=self.bus.src, reason="rotctld client"))
 

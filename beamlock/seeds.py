@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from shared.metrics import error_stats
+from shared.physics.metrics import error_stats
 
 # name -> (what it is, whether a larger value is better)
 METRICS = {"mae_deg": ("MAE", False), "max_deg": ("max", False), "efficiency": ("eff", True)}

@@ -16,7 +16,7 @@ def _bus(args):
     from beamlock.client import connect
     from services.bus import Bus
     from services.runtime import new_id
-    from shared.keys import Keys
+    from shared.protocol.keys import Keys
 
     session = connect(args.connect or DEFAULT_ENDPOINT)
     bus = Bus(session, Keys(args.site), "cli", f"cli-{new_id()[:6]}")
@@ -80,7 +80,7 @@ def cmd_jobs(args) -> int:
 def cmd_train_remote(args) -> int:
     """Submit the job; follow it (unless --detach) to its end; exit 0 only when its model is registered."""
     from services import training
-    from shared.messages import TrainJob
+    from shared.protocol.messages import TrainJob
 
     command = "beamlock " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[0].endswith("beamlock") else ""
     job = TrainJob(policy=args.policy, timesteps=args.timesteps, seed=args.seed, eval_every=args.eval_every,
@@ -164,7 +164,7 @@ def cmd_tune_remote(args) -> int:
     --storage names one); then, with --train-best, its best trial trained on a worker and registered."""
     from services import training
     from services.control import ClientError
-    from shared.messages import TrainJob
+    from shared.protocol.messages import TrainJob
     from shared.paths import runs_dir
 
     storage = args.storage
@@ -226,7 +226,7 @@ def _submit_all(bus, args, storage: str, workers: list[str]) -> list[str]:
     """One tune job per worker, or none: a refused one cancels those already started."""
     from services import training
     from services.control import ClientError
-    from shared.messages import TrainJob
+    from shared.protocol.messages import TrainJob
 
     started: list[str] = []
     try:

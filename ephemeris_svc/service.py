@@ -9,10 +9,10 @@ from collections import OrderedDict
 import numpy as np
 
 from services.runtime import ServiceRuntime
-from shared import coords
+from shared.physics import coords
 from shared.config import ConfigError, SiteConfig, build
-from shared.messages import Position, PositionQuery, Reply
-from shared.targets import TargetSpecError, TargetTrack, make_track
+from shared.protocol.messages import Position, PositionQuery, Reply
+from shared.physics.targets import TargetSpecError, TargetTrack, make_track
 
 log = logging.getLogger(__name__)
 

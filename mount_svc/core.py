@@ -23,11 +23,11 @@ from typing import Callable
 from mount_svc.drivers.base import DriverError, DriverPose, LinkDown, MountDriver
 from mount_svc.safety import Rejected, check_axes, check_position, resolve_target, within_deadband
 from services.bus import InlineWorker, Worker
-from shared import coords
+from shared.physics import coords
 from shared.config import Config
-from shared.messages import MountGoto, Command, MountState, Reply
-from shared.states import MOUNT_TRANSITIONS, MountStatus, check_transition
-from shared.mount_geometry import geometry_of
+from shared.protocol.messages import MountGoto, Command, MountState, Reply
+from shared.protocol.states import MOUNT_TRANSITIONS, MountStatus, check_transition
+from shared.physics.mount_geometry import geometry_of
 
 log = logging.getLogger(__name__)
 VERBS = ("goto", "stop", "stow", "home", "heartbeat")

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import math
 
-from shared import coords
+from shared.physics import coords
 from shared.config import SiteConfig
-from shared.messages import MountGoto
-from shared.mount_geometry import AxisPair, Geometry, OutOfReach
+from shared.protocol.messages import MountGoto
+from shared.physics.mount_geometry import AxisPair, Geometry, OutOfReach
 
 
 class Rejected(ValueError):

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.snr import SNR_FLOOR
+from shared.physics.snr import SNR_FLOOR
 
 
 

@@ -25,7 +25,7 @@ import numpy as np
 
 from sdr_svc.spectrum import LineSpectrum
 from shared.atomic import replace_atomically
-from shared.hi_line import C_KMS
+from shared.physics.hi_line import C_KMS
 
 
 def file_name(spec: LineSpectrum, dwell_id: int) -> str:

@@ -8,7 +8,7 @@ from sdr_svc.recording import IqRecorder, RecordingError
 from sdr_svc.sources import SourceError, describe, make_source
 from services.runtime import ServiceRuntime
 from shared.config import to_dict
-from shared.messages import DwellRequest, IqRecord, Reply, SnrMeasurement
+from shared.protocol.messages import DwellRequest, IqRecord, Reply, SnrMeasurement
 
 
 class SdrService:

@@ -21,7 +21,7 @@ over the radiometer noise of the same L channels of the window:
 It is proportional to the line's power, so to the beam gain, as a carrier's SNR
 is: the tracker peaks on it unchanged.  The window is fixed in LSRK velocity;
 the channels' topocentric frequencies are moved to LSRK with the correction
-towards where the dish points (shared/lsrk.py), the same code the simulator
+towards where the dish points (shared/physics/lsrk.py), the same code the simulator
 puts the line in with.  A dwell with no pointing keeps the topocentric axis
 (SPECSYS TOPOCENT).
 """
@@ -33,9 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import coords, hi_line
-from shared.lsrk import LsrkFrame
-from shared.snr import SNR_FLOOR
+from shared.physics import coords, hi_line
+from shared.physics.lsrk import LsrkFrame
+from shared.physics.snr import SNR_FLOOR
 
 EDGE_FRACTION = 1.0 / 16.0  # channels at each end of the band left out of the baseline
 

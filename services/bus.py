@@ -1,6 +1,6 @@
 """A service's typed view of the bus (Zenoh between processes, memory in unit tests).
 
-Which message a key carries is the subject registry's word (shared/subjects.py):
+Which message a key carries is the subject registry's word (shared/protocol/subjects.py):
 publish, subscribe, serve and request take each key's types from it, so a call site
 cannot disagree with the table that docs/PROTOCOL.md is generated from.
 
@@ -20,11 +20,11 @@ import threading
 import time
 from typing import Callable
 
-from shared import keys as keymod
-from shared import subjects
-from shared.messages import Reply
+from shared.protocol import keys as keymod
+from shared.protocol import subjects
+from shared.protocol.messages import Reply
 from services.transport import IncomingQuery, Transport, ZenohTransport, as_transport
-from shared.schema import Envelope, Message, SchemaError, decode, encode
+from shared.protocol.schema import Envelope, Message, SchemaError, decode, encode
 
 log = logging.getLogger(__name__)
 
@@ -64,7 +64,7 @@ class Worker:
 def _subject(key: str, direction: str) -> subjects.Subject:
     subject = subjects.subject_for(key)
     if subject is None or subject.direction != direction:
-        raise ValueError(f"{key} is not a {direction} subject in shared/subjects.py")
+        raise ValueError(f"{key} is not a {direction} subject in shared/protocol/subjects.py")
     return subject
 
 
@@ -172,7 +172,7 @@ class Bus:
         """A service's commands, <service>/cmd/<verb>, from a table of verb -> handler (keelson's
         serve_rpc): each handler gets a request the registry has already checked for its verb; a
         verb not in the table is refused, naming those that are.  Every verb must be a subject of the
-        registry (shared/subjects.py), or the service does not start."""
+        registry (shared/protocol/subjects.py), or the service does not start."""
         undeclared = [v for v in verbs if subjects.subject_for(self.keys.cmd(service, v)) is None]
         if undeclared:
             raise ValueError(f"{service}: verbs the subject registry does not declare: {', '.join(undeclared)}")

@@ -14,7 +14,7 @@ import threading
 import time
 
 from services.bus import Bus, BusError
-from shared.messages import AGENT_ENDED, AgentStart, Reply, ServiceState
+from shared.protocol.messages import AGENT_ENDED, AgentStart, Reply, ServiceState
 from shared.scenario import Scenario
 
 START_TIMEOUT_S = 60.0    # the agent checks the stack, may end a preempted session (30 s), then prepares it

@@ -1,7 +1,7 @@
 """The bus in memory: a hub that routes puts, gets and liveliness between the transports of
 several services in one process, the way a Zenoh router does between processes.
 
-What it keeps of Zenoh: key expressions with `*` and `**` (shared.keys.intersects),
+What it keeps of Zenoh: key expressions with `*` and `**` (shared.protocol.keys.intersects),
 a get that collects one answer per matching queryable and ends when each has
 dropped its query or the timeout passes, a query answered on the queryable's own
 worker, liveliness tokens whose watchers see them come and go (with history), and
@@ -20,8 +20,8 @@ from dataclasses import dataclass, field
 from typing import Callable
 
 from services.transport import ReplyItem, Transport
-from shared.keys import intersects
-from shared.subjects import QoS
+from shared.protocol.keys import intersects
+from shared.protocol.subjects import QoS
 
 
 @dataclass

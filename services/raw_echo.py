@@ -24,7 +24,7 @@ import threading
 import time
 
 from services.zenoh_conf import add_zenoh_args, make_config, zenoh_settings
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 
 
 ECHO_ROOT = "zenoh-raw"
@@ -32,7 +32,7 @@ ECHO_ROOT = "zenoh-raw"
 
 def echo_key(keys: Keys) -> str:
     """The echo's key, about as long as the mount's command keys.  It is outside the beamlock/
-    tree on purpose: it carries no envelope and is no subject of shared/subjects.py, so nothing
+    tree on purpose: it carries no envelope and is no subject of shared/protocol/subjects.py, so nothing
     that listens on beamlock/** (a wildcard subscriber, `beamlock echo`) sees it."""
     return f"{ECHO_ROOT}/{keys.site}/echo/heartbeat"
 

@@ -27,8 +27,8 @@ from services.bus import Bus, Worker
 from services.transport import Transport, ZenohTransport
 from services.zenoh_conf import add_zenoh_args, make_config, zenoh_settings
 from shared.config import Config, ConfigError, load_config
-from shared.keys import Keys
-from shared.messages import ServiceState
+from shared.protocol.keys import Keys
+from shared.protocol.messages import ServiceState
 
 log = logging.getLogger("beamlock")
 

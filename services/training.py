@@ -13,7 +13,7 @@ from typing import Callable
 
 from services.bus import Bus, BusError
 from services.control import ClientError
-from shared.messages import AgentModel, JobList, JobRef, ModelList, Reply, TrainJob, WorkerState
+from shared.protocol.messages import AgentModel, JobList, JobRef, ModelList, Reply, TrainJob, WorkerState
 
 ASK_TIMEOUT_S = 10.0   # the board's or the workers' answer to a listing
 SUBMIT_TIMEOUT_S = 30.0  # the board hands the job to a worker (10 s each) before it answers

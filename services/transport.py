@@ -13,7 +13,7 @@ from __future__ import annotations
 import threading
 from typing import Callable, Iterator, NamedTuple, Protocol
 
-from shared.subjects import QoS
+from shared.protocol.subjects import QoS
 
 
 class Handle(Protocol):
@@ -47,7 +47,7 @@ class Transport:
     """Base of the two transports; Bus accepts one of these (or a bare zenoh session)."""
 
     def put(self, key: str, payload: bytes, qos: QoS = QoS()) -> None:
-        """Publish; qos is the subject's (shared/subjects.py): congestion control, priority, express."""
+        """Publish; qos is the subject's (shared/protocol/subjects.py): congestion control, priority, express."""
         raise NotImplementedError
 
     def subscribe(self, key: str, on_sample: Callable[[str, bytes], None]) -> Handle:

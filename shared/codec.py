@@ -1,7 +1,7 @@
 """What a learned policy's action and observation mean: one codec per protocol, for training and the dish.
 
 A codec decodes the network's action (n, 3) in [-1, 1] into the next aim and scan radius, and
-encodes a step's measurements into the observation the network sees (shared/observation.py's
+encodes a step's measurements into the observation the network sees (shared/physics/observation.py's
 builders, at the codec's own scale).  Arrays carry a leading environment axis: the training
 environment (trainer_svc/env.py) steps n dishes, the live agent (agent_svc/policies/rl.py) one.
 Both go through the codec, so a model acts on the dish as it learned to.  A model's card keeps
@@ -34,8 +34,8 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
-from shared import coords
-from shared.observation import SIGNAL_FLOORS, AssistedObservationBuilder, ObservationBuilder, SignalNormaliser
+from shared.physics import coords
+from shared.physics.observation import SIGNAL_FLOORS, AssistedObservationBuilder, ObservationBuilder, SignalNormaliser
 
 
 def _number(name: str, value: Any) -> float:
@@ -94,7 +94,7 @@ class AimCodec(Codec):
     initial_radius_factor: ClassVar[float]  # the first scan's, before any action
     LEGACY: ClassVar[dict[str, Any]] = {"signal_floor": "seen"}  # every card without a signal_floor had it
     min_radius_factor: float = 0.05
-    # What a normalised level of 0 is (shared/observation.py SignalNormaliser): the noise level, or,
+    # What a normalised level of 0 is (shared/physics/observation.py SignalNormaliser): the noise level, or,
     # for a card written before this was a setting, the weakest level seen (LEGACY).
     signal_floor: str = "noise"
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
-from shared.schema import SchemaError, _check_value, spec
+from shared.fields import SchemaError, _check_value, spec
 
 T = TypeVar("T")
 
@@ -152,7 +152,7 @@ class ReceiverConfig:
 @dataclass(frozen=True)
 class SimPointingConfig:
     """[sim.pointing]: the simulated mount's pointing model beyond its index offsets ([sim]
-    pointing_model_x_deg / _y_deg): one coefficient per term of shared/pointing_model.py, in
+    pointing_model_x_deg / _y_deg): one coefficient per term of shared/physics/pointing_model.py, in
     degrees, for either geometry (xy: C, NP, TN, TU, TF; azel: CA, NPAE, AN, AE, TF)."""
 
     collimation_deg: float = spec(-5.0, 5.0, default=0.0,
@@ -181,7 +181,7 @@ class SimConfig:
                                  doc="paper timing: a move longer than this on an axis is a slew at the axis rates")
     beamwidth_deg: float = spec(1e-3, 90.0, default=2.0)
     snr_acc: float = spec(0.0, 1.0, default=0.95)
-    # The hydrogen line ([receiver] mode = "hi"): the target's profile (shared/hi_line.py) and its strength.
+    # The hydrogen line ([receiver] mode = "hi"): the target's profile (shared/physics/hi_line.py) and its strength.
     hi_profile: str = spec(choices=("M33",), default="M33", doc="the HI profile the target is given (hi_line.PROFILES)")
     hi_line_to_noise: float = spec(0.0, 1e4, default=10.0,
                                    doc="the profile's peak over the receiver noise (T_peak / T_sys), on axis")

@@ -3,7 +3,7 @@
     [scenario]  name, description, start, end (TOML datetimes with offset, or ISO strings),
                 seed, score_from = "rise" | "track"
     [site] [mount] [receiver] [sim]   as in shared/config.py
-    [target]    a target spec (shared/targets.py); a random walk gets t0, duration and
+    [target]    a target spec (shared/physics/targets.py); a random walk gets t0, duration and
                 seed from the scenario unless it sets them
     [agent]     what the tracker knows and how it starts (AgentConfig); its `ephemeris`, a target
                 spec, is what the tracker's ephemeris says when it differs from the truth [target]
@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from shared.config import Config, ConfigError, SimConfig, build, load_config, read_toml, to_dict
-from shared.schema import spec
-from shared.targets import TargetSpecError, make_track, tle_from_sets
+from shared.fields import spec
+from shared.physics.targets import TargetSpecError, make_track, tle_from_sets
 
 
 POINTING_MODEL_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
@@ -206,7 +206,7 @@ def resolve_target_files(spec: Any, base_dir: str | Path, where: str = "[target]
     file left out; any other spec unchanged.  ConfigError (one line) for a missing or bad file."""
     if not isinstance(spec, dict) or spec.get("kind") != "tle" or "file" not in spec:
         return spec
-    from shared.astro import parse_tle_text
+    from shared.physics.astro import parse_tle_text
 
     name = spec["file"]
     if not isinstance(name, str) or not name:

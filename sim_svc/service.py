@@ -10,7 +10,7 @@ import numpy as np
 from services.bus import Worker
 from services.runtime import ServiceRuntime
 from shared.config import ConfigError
-from shared.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad, TruthQuery
+from shared.protocol.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad, TruthQuery
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import Pose, World
 

@@ -16,14 +16,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import beam, coords
-from shared.messages import Truth
-from shared.mount_geometry import geometry_of
-from shared.noise import NoiseModel
-from shared.pointing_model import PointingModel
+from shared.physics import beam, coords
+from shared.protocol.messages import Truth
+from shared.physics.mount_geometry import geometry_of
+from shared.physics.noise import NoiseModel
+from shared.physics.pointing_model import PointingModel
 from shared.scenario import Scenario
-from shared.servo import AxisRates, TimingModel, position_at
-from shared.targets import make_track
+from shared.physics.servo import AxisRates, TimingModel, position_at
+from shared.physics.targets import make_track
 from sim_svc.homing import SIM_AXES, home_axis
 
 
@@ -86,7 +86,7 @@ class World:
             self.enc_offset = np.full(2, self.cfg.power_up_offset_deg)
             self.enc_axes = self.noise.encoder_reading(self.true_axes) + self.enc_offset
             self.segments: deque[Segment] = deque(maxlen=256)
-            # Where the beam is off the axes: [sim] index offsets and [sim.pointing] (shared/pointing_model.py).
+            # Where the beam is off the axes: [sim] index offsets and [sim.pointing] (shared/physics/pointing_model.py).
             self.pointing = PointingModel.from_sim(self.cfg, self.geometry.name)
             self.dwells = 0
             self.moves = 0
@@ -222,12 +222,12 @@ class World:
 
             1 + (T_peak / T_sys) U(SNR_acc, 1) g B(v_j)
 
-        with B the profile (shared/hi_line.py) at the LSRK velocity that the bin's topocentric
-        frequency receives towards the target (shared/lsrk.py: the SDR service undoes the same
+        with B the profile (shared/physics/hi_line.py) at the LSRK velocity that the bin's topocentric
+        frequency receives towards the target (shared/physics/lsrk.py: the SDR service undoes the same
         correction).  Complex Gaussian bins of that power, transformed, are the samples."""
         # Imported here, not at the top of this shared file: only the line's mode needs them.
-        from shared import hi_line
-        from shared.lsrk import LsrkFrame
+        from shared.physics import hi_line
+        from shared.physics.lsrk import LsrkFrame
 
         r, n, site = self.receiver, self.receiver.samples_per_dwell, self.scenario.config.site
         frame = getattr(self, "_hi_frame", None)

@@ -323,7 +323,7 @@ class MemoryStack:
 
     def bus(self, name: str = "test"):
         from services.bus import Bus
-        from shared.keys import Keys
+        from shared.protocol.keys import Keys
 
         return Bus(self.transport(), Keys(SITE), "cli", name)
 
@@ -457,7 +457,7 @@ class Collector:
     def __init__(self, link, key: str):
         """link: a zenoh session or a Transport (the memory bus)."""
         from services.transport import as_transport
-        from shared.schema import decode
+        from shared.protocol.schema import decode
 
         self.items = []
         self._cond = threading.Condition()

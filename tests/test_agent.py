@@ -8,11 +8,11 @@ import pytest
 from conftest import SITE, scenario_file
 from agent_svc.policies import UnknownPolicyError, make_policy, policy_for
 from agent_svc.session import TrackingSession
-from shared import coords
-from shared.keys import Keys
-from shared.messages import AgentStart, Command, Reply
+from shared.physics import coords
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentStart, Command, Reply
 from shared.scenario import load_scenario
-from shared.targets import make_track
+from shared.physics.targets import make_track
 from beamlock.inprocess import LocalTelescope, run_inprocess
 from sim_svc.world import World
 

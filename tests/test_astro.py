@@ -1,4 +1,4 @@
-"""Tests of shared.astro: offline catalogue, RA/Dec and TLE to Az/El, rise time."""
+"""Tests of shared.physics.astro: offline catalogue, RA/Dec and TLE to Az/El, rise time."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ from astropy.time import Time
 # The repository has no conftest/pyproject putting its root on sys.path yet.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from shared import astro  # noqa: E402
-from shared.coords import azel_to_xy  # noqa: E402
+from shared.physics import astro  # noqa: E402
+from shared.physics.coords import azel_to_xy  # noqa: E402
 
 KMITL = (13.730872, 100.787426, 0.0)  # lat, lon (deg), height (m)
 M33_RISE = Time("2025-08-21T14:18:00", scale="utc").unix

@@ -9,8 +9,8 @@ import pytest
 
 from conftest import scenario_file
 from beamlock import bench
-from shared import beam
-from shared.metrics import error_floor, error_stats, loss_db, on_source_efficiency
+from shared.physics import beam
+from shared.physics.metrics import error_floor, error_stats, loss_db, on_source_efficiency
 from shared.scenario import load_scenario
 
 

@@ -26,14 +26,14 @@ import yaml
 from conftest import ROOT, SITE, wait_until
 from services import router_acl
 from services.launcher import free_port, port_open
-from shared.subjects import SERVICE_PROCESSES
+from shared.protocol.subjects import SERVICE_PROCESSES
 
 COMPOSE = ROOT / "compose.yaml"
 DOCKERFILE = ROOT / "Dockerfile"
 ROUTER_CONF = ROOT / "deploy" / "router.json5"
 
 ZENOH_VERSION = "1.10.2"
-# DESIGN.md section 7: the host roles and what runs on each (every service process of shared/subjects.py).
+# DESIGN.md section 7: the host roles and what runs on each (every service process of shared/protocol/subjects.py).
 ROLES = {"sim": "sim", "mount": "dish", "sdr": "receiver", "ephemeris": "control", "agent": "control",
          "trainer": "control", "study": "control", "worker": "trainer", "viewer": "control"}
 SERVICES = SERVICE_PROCESSES
@@ -321,7 +321,7 @@ def acl() -> dict:
 
 
 def test_secured_router_configs_are_generated_from_the_subject_registry():
-    """The three files are services/router_acl.py's output for shared/subjects.py, to the byte; zenoh reads
+    """The three files are services/router_acl.py's output for shared/protocol/subjects.py, to the byte; zenoh reads
     back the access control it built (so the JSON5 it writes says what it means)."""
     assert set(SECURE_CONFS) == {"router-secure", "router-tls", "router-mtls"}
     for f in router_acl.FILES:
@@ -345,8 +345,8 @@ def _without_nulls(value):
 def test_the_generator_refuses_a_registry_it_cannot_cover(monkeypatch):
     """A telemetry key outside the readers' pattern, or a request in ASKS the registry does not declare, stops
     the generator with a message naming it (and --check says so with exit status 2)."""
-    from shared.messages import MountState
-    from shared.subjects import SUBJECTS, Subject
+    from shared.protocol.messages import MountState
+    from shared.protocol.subjects import SUBJECTS, Subject
 
     odd = Subject("sim/hw/mount/leak", "telemetry", payload=(MountState,), owner="sim", used_by="x", rate="x")
     with pytest.raises(router_acl.AclError, match="sim/hw/mount/leak: .* is not under beamlock/\\*/\\*/tm/\\*"):
@@ -401,7 +401,7 @@ def test_example_credentials(acl):
 def _allowed(acl: dict, role: str, message: str, flow: str, key: str) -> bool:
     """Whether the ACL lets `role` send (flow ingress) or receive (egress) `message` on the concrete `key`
     (for a concrete key, being included in a rule's key expression is intersecting it)."""
-    from shared.keys import intersects
+    from shared.protocol.keys import intersects
 
     rules = {r["id"]: r for r in acl["rules"]}
     for policy in acl["policies"]:
@@ -415,9 +415,9 @@ def _allowed(acl: dict, role: str, message: str, flow: str, key: str) -> bool:
 
 
 def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
-    """Each key of shared/subjects.py: its owner's role may publish, serve or declare it, the operator may use
+    """Each key of shared/protocol/subjects.py: its owner's role may publish, serve or declare it, the operator may use
     it, and an observer may read telemetry, state and liveliness.  A new key without rules fails here."""
-    from shared.subjects import SUBJECTS
+    from shared.protocol.subjects import SUBJECTS
 
     def owner_roles(service: str, key: str) -> tuple[str, ...]:
         if key.endswith("/trainer/tm/progress"):

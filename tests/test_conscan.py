@@ -10,9 +10,9 @@ import pytest
 from conftest import scenario_file
 from agent_svc.policies import ConscanPolicy, Dwell, StepInput, make_policy
 from beamlock.inprocess import run_inprocess
-from shared import beam, coords
-from shared.observation import scan_offsets_uv
-from shared.policies import CLASSICAL
+from shared.physics import beam, coords
+from shared.physics.observation import scan_offsets_uv
+from shared.protocol.policies import CLASSICAL
 from shared.scenario import load_scenario
 
 SHORT_M33 = {"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"}

@@ -13,8 +13,8 @@ import pytest
 from agent_svc.policies.base import Dwell, StepInput
 from agent_svc.policies.conscan import ConscanBatch, ConscanPolicy, ConscanSettings
 from agent_svc.policies.move_time import seconds_per_degree
-from shared import beam, coords
-from shared.observation import scan_offsets_uv
+from shared.physics import beam, coords
+from shared.physics.observation import scan_offsets_uv
 
 BW = 2.0
 MOVE_S, DWELL_S = 2.5, 1.0     # a step: four moves and four dwells, 14 s

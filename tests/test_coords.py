@@ -1,11 +1,11 @@
-"""Unit tests of shared.coords: the X-over-Y mount convention and angles on the sky."""
+"""Unit tests of shared.physics.coords: the X-over-Y mount convention and angles on the sky."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from shared import coords
+from shared.physics import coords
 
 
 def wrap180(a):

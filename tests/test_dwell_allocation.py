@@ -132,8 +132,8 @@ def _allocated_steps(policy, target, ephemeris, n, rng, before_step=lambda i, pl
     import numpy as np
 
     from agent_svc.policies import Dwell, StepInput
-    from shared import beam, coords
-    from shared.observation import scan_offsets_uv
+    from shared.physics import beam, coords
+    from shared.physics.observation import scan_offsets_uv
 
     bw, move_s, dwell_s = 2.0, 2.5, 1.0
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sdr_svc.estimator import SnrEstimate, SnrEstimator, estimate_snr
-from shared.snr import SNR_FLOOR
+from shared.physics.snr import SNR_FLOOR
 
 N = 2048
 BIN = 256

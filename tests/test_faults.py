@@ -14,7 +14,7 @@ from agent_svc.recorder import read_session
 from beamlock.client import run_track
 from conftest import SITE, Collector, in_thread, scenario_file
 from services.control import ClientError
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 from shared.scenario import load_scenario
 
 KEYS = Keys(SITE)
@@ -99,7 +99,7 @@ def test_a_lost_agent_is_reported_by_the_client_within_its_bound(memory, scenari
 def test_a_stop_during_a_long_slew_ends_the_session_at_once_and_halts_the_dish(memory, scenario):
     """The acquiring slew takes minutes at the sim's real-time pace: a stop must not wait it out
     (the agent once waited for the arrival before it looked at the stop)."""
-    from shared.messages import Command
+    from shared.protocol.messages import Command
 
     memory.service("sim", "--speed", "1")
     for name in ("mount", "sdr", "ephemeris"):
@@ -129,7 +129,7 @@ def test_a_halt_whose_report_was_lost_after_the_slew_began_ends_the_wait(memory)
     with a newer command id, and only a state poll tells the agent.  The wait must end there (it
     once waited on the SLEWING report for ever: tests/test_netns_e2e.py under load)."""
     from agent_svc.telescope import BusTelescope, _Outage
-    from shared.messages import MountState
+    from shared.protocol.messages import MountState
 
     def state(name, cmd_id, reason):
         return MountState(state=name, reason=reason, commanded_x_deg=0.0, commanded_y_deg=0.0, measured_x_deg=0.0,

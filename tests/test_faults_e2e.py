@@ -16,7 +16,7 @@ from beamlock.client import connect, live_services, run_track
 from conftest import SITE, Collector, in_thread, scenario_file
 from services.control import ClientError
 from services.launcher import TRACKING, Supervisor, free_port
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 from shared.scenario import load_scenario
 
 pytestmark = pytest.mark.e2e

@@ -11,7 +11,7 @@ import pytest
 
 from agent_svc.policies.base import Dwell, StepInput
 from agent_svc.policies.fit import FitBatch, FitPolicy, FitSettings, ln_noise_sd
-from shared import beam, coords
+from shared.physics import beam, coords
 
 BW = 2.0
 STEP_S = 14.0

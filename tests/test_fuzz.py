@@ -1,6 +1,6 @@
 """Fuzzing every request handler of the real services on the in-memory bus (no network).
 
-Hypothesis builds requests from the message dataclasses and their specs (shared/messages.py):
+Hypothesis builds requests from the message dataclasses and their specs (shared/protocol/messages.py):
 valid values, the boundaries lo/hi, just outside them, NaN and infinities, empty, longest and
 too-long strings, wrong types, nil, nested junk in maps; then unknown, missing and non-map
 bodies, every kind of broken envelope (version, type, src, seq, t, missing and extra fields),
@@ -9,7 +9,7 @@ services as a client would send them (services/memory.py), and these properties 
 
 - every request gets exactly one answer: a typed answer for a valid request, else a rejected
   `reply` with a reason (never an `internal error`);
-- a payload the schema refuses (shared.schema.decode, the subject's types) is refused with
+- a payload the schema refuses (shared.protocol.schema.decode, the subject's types) is refused with
   the schema's reason (naming the field, or the envelope), before any handler runs;
 - valid requests get the answer their service's own code computes (an oracle per handler:
   the mount's limits, the scenario loader, the ephemeris core, the registry);
@@ -23,7 +23,7 @@ the schema refuses are sent together, the others one at a time with their checks
 Three bases are drawn per example and every bad value is tried in each (the drawing costs more
 than the sending).
 `CASES` counts the requests each handler saw; `test_every_handler_saw_enough_cases` (the last
-test) requires MIN_CASES of each: every request of the subject registry (shared/subjects.py) and
+test) requires MIN_CASES of each: every request of the subject registry (shared/protocol/subjects.py) and
 each wildcard queryable's unknown verbs (the state queryable, one handler every service serves,
 counts once).  The services start once per module, in five stacks on five hubs, so that what one handler
 legitimately changes (a load resets the sim, a goto moves it) does not reach another's checks.
@@ -52,15 +52,16 @@ from conftest import ROOT, SITE, Collector, MemoryStack, scenario_file
 from ephemeris_svc.service import Ephemeris
 from mount_svc.safety import Rejected, check_position, resolve_target
 from sdr_svc.recording import SESSION_NAME, RecordingError, recording_paths
-from shared.mount_geometry import geometry_of
-from shared import messages as M
-from shared import schema
+from shared.physics.mount_geometry import geometry_of
+from shared.protocol import messages as M
+from shared import fields
+from shared.protocol import schema
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
-from shared.keys import Keys
-from shared.policies import CLASSICAL, NAMES
+from shared.protocol.keys import Keys
+from shared.protocol.policies import CLASSICAL, NAMES
 from shared.scenario import AgentConfig, ScenarioMeta, from_dict, load_scenario
-from shared.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode
-from shared.subjects import SUBJECTS, subject_for
+from shared.protocol.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode
+from shared.protocol.subjects import SUBJECTS, subject_for
 from trainer_svc.registry import ModelRegistry
 
 pytestmark = pytest.mark.slow  # the fuzzer: a minute and more of hypothesis cases through the services
@@ -98,12 +99,12 @@ class Field:
     def limit(self) -> int:
         m = self.meta
         if typing.get_origin(self.tp) is list:
-            return m.get("max_items") or schema.MAX_ITEMS
+            return m.get("max_items") or fields.MAX_ITEMS
         if self.tp is dict:
-            return m.get("max_bytes") or schema.MAX_MAP_BYTES
+            return m.get("max_bytes") or fields.MAX_MAP_BYTES
         if self.tp is bytes:
-            return m.get("max_len") or schema.MAX_BYTES_LEN
-        return m.get("max_len") or schema.MAX_STR_LEN
+            return m.get("max_len") or fields.MAX_BYTES_LEN
+        return m.get("max_len") or fields.MAX_STR_LEN
 
 
 def fields_of(cls) -> list[Field]:
@@ -121,7 +122,7 @@ def fields_of(cls) -> list[Field]:
 
 FIELDS = {cls: fields_of(cls) for cls in MESSAGES.values()}
 ALL_TYPES = sorted(MESSAGES.values(), key=lambda c: c.TYPE)
-INT_MIN, INT_MAX = schema.INT_MIN, schema.INT_MAX  # what msgpack carries
+INT_MIN, INT_MAX = fields.INT_MIN, fields.INT_MAX  # what msgpack carries
 
 leaf = (st.none() | st.booleans() | st.integers(INT_MIN, INT_MAX) | st.floats() | st.text(max_size=12)
         | st.binary(max_size=12))
@@ -194,7 +195,7 @@ def invalid_values(f: Field) -> list:
             out.append([False if item is bool else 0] * (limit + 1))
     elif tp is dict:
         deep: Any = 1
-        for _ in range(schema.MAX_MAP_DEPTH + 2):
+        for _ in range(fields.MAX_MAP_DEPTH + 2):
             deep = {"a": deep}
         out += [[], "map", 0, True, b"", [["a", 1]], {b"key": 1}, {"a": {b"key": 1}}, deep,
                 {"k": "x" * limit}, {"k": ["x" * 60] * (limit // 60)}]
@@ -814,7 +815,7 @@ TLE = {"kind": "tle", "name": "GEO 119.5E",
 SKY = [{"kind": "catalog", "name": "M33"}, {"kind": "radec", "ra_deg": 202.784534, "dec_deg": 30.509155}, TLE]
 WALK = {"kind": "random_walk", "x0_deg": 10.0, "y0_deg": 20.0, "sigma_v_deg_s": 0.01, "tau_s": 600.0,
         "max_speed_deg_s": 0.05, "seed": 1, "t0": T_BASE, "duration_s": 120.0}
-# Each kind's numbers and their ranges (shared/targets.py).
+# Each kind's numbers and their ranges (shared/physics/targets.py).
 TARGET_NUMBERS = {
     "fixed": {"az_deg": (-360, 360), "el_deg": (-90, 90), "x_deg": (-90, 90), "y_deg": (-90, 90)},
     "radec": {"ra_deg": (0, 360), "dec_deg": (-90, 90)},
@@ -1393,7 +1394,7 @@ def test_decode_refuses_with_schema_errors_only(cls, data):
     """Any payload decodes to a message that encodes back to itself, or raises SchemaError: never
     another exception, whatever the bytes."""
     batch = data.draw(requests(cls, huge_every=8))
-    CASES["shared.schema.decode"] += len(batch)
+    CASES["shared.protocol.schema.decode"] += len(batch)
     for p, why in batch:
         if p is None:
             continue
@@ -1409,7 +1410,7 @@ def test_decode_refuses_with_schema_errors_only(cls, data):
 
 
 def fuzzed_keys() -> list[tuple[str, str]]:
-    """(service, concrete key) of every request of shared/subjects.py that a fuzzed service serves."""
+    """(service, concrete key) of every request of shared/protocol/subjects.py that a fuzzed service serves."""
     out = []
     for s in SUBJECTS:
         if s.is_request:
@@ -1447,7 +1448,7 @@ def test_a_megabyte_commander_is_refused_and_never_reaches_the_state(mount_stack
 
 # =============================================================== bugs the fuzzing found
 # Each on its exact payload.  They were pinned as xfail(strict=True) while the fix was outside this
-# test's files; the fixes have since landed in the working tree (shared/scenario.py, shared/targets.py,
+# test's files; the fixes have since landed in the working tree (shared/scenario.py, shared/physics/targets.py,
 # agent_svc/service.py), so these are regression tests now.
 
 def test_a_too_long_model_path_is_refused(agent_stack):
@@ -1476,7 +1477,7 @@ def test_a_scenario_whose_target_is_not_a_map_is_refused(agent_stack, sim_stack,
 @pytest.mark.process
 def test_a_month_long_random_walk_is_answered_in_good_time():
     """Was: make_track integrated a random walk of up to 30 days (duration_s <= 2592000,
-    shared/targets.py:123) on a 1 s grid in a Python loop (shared/targets.py:136): ~26 s of the
+    shared/physics/targets.py:123) on a 1 s grid in a Python loop (shared/physics/targets.py:136): ~26 s of the
     ephemeris worker, answering nothing else meanwhile, for one query, and again for each new seed
     (agent.start and sim.load built the same walk twice each: from_dict, then with_seed)."""
     # The exact query, to an ephemeris service in a child process that gives up after `wait` s and
@@ -1492,7 +1493,7 @@ def test_a_month_long_random_walk_is_answered_in_good_time():
         logging.disable(logging.CRITICAL)
         import msgpack
         from conftest import SITE, MemoryStack
-        from shared.keys import Keys
+        from shared.protocol.keys import Keys
         m = MemoryStack()
         m.service("ephemeris")
         payload = msgpack.packb({env("ephemeris.position_query", body)!r})
@@ -1506,7 +1507,7 @@ def test_a_month_long_random_walk_is_answered_in_good_time():
 
 @pytest.mark.parametrize("via", ["ephemeris/query/position", "sim/query/truth"])
 def test_a_sky_query_over_a_huge_time_span_is_refused(eph_stack, sim_stack, via):
-    """Was: TargetTrack._ensure_grid (shared/targets.py:93-94) extended a sky target's 30 s grid from its
+    """Was: TargetTrack._ensure_grid (shared/physics/targets.py:93-94) extended a sky target's 30 s grid from its
     old start to every time asked: an ephemeris query with times [0.0, 1.5e11] for a TLE (found by the
     fuzzing, before the TLE's lines are even parsed) asked numpy for 38 GiB, [T, T + 1e15] for M33 for
     2.4e14 floats, both 'internal error: MemoryError'; times a year apart took the worker 63 s and
@@ -1577,7 +1578,7 @@ def test_every_handler_saw_enough_cases(request):
     handlers = HANDLERS
     short = {h: CASES[h] for h in handlers if CASES[h] < MIN_CASES}
     assert not short, f"handlers with fewer than {MIN_CASES} cases: {short}"
-    assert not set(CASES) - set(handlers) - {f"{s}/state" for s in STACK_OF} - {"shared.schema.decode"}, CASES
+    assert not set(CASES) - set(handlers) - {f"{s}/state" for s in STACK_OF} - {"shared.protocol.schema.decode"}, CASES
     few = {s: CASES[f"{s}/state"] for s in STACK_OF if CASES[f"{s}/state"] < MIN_CASES // 8}
     assert not few, f"state queryables with fewer than {MIN_CASES // 8} cases: {few}"
     assert REJECTED_MOUNT[0] >= MIN_CASES

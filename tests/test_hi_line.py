@@ -16,11 +16,11 @@ from beamlock.client import run_track
 from conftest import scenario_file
 from sdr_svc.line_mode import LineMode
 from sdr_svc.spectrum import average_spectrum
-from shared import coords, hi_line
-from shared.astro import lookup_source
-from shared.hi_line import C_KMS, M33
-from shared.lsrk import LsrkFrame
-from shared.messages import DwellRequest
+from shared.physics import coords, hi_line
+from shared.physics.astro import lookup_source
+from shared.physics.hi_line import C_KMS, M33
+from shared.physics.lsrk import LsrkFrame
+from shared.protocol.messages import DwellRequest
 from shared.scenario import load_scenario
 from sim_svc.world import World
 

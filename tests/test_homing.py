@@ -53,7 +53,7 @@ def test_a_world_reads_its_power_up_offset_until_it_homes():
 
 
 def test_the_mount_homes_the_simulated_dish_over_the_bus(memory, tmp_path):
-    from shared.messages import Command
+    from shared.protocol.messages import Command
 
     path = scenario_file(tmp_path, sim={"power_up_offset_deg": 0.25, "encoder_error": 0.0, "pointing_error": 0.0})
     memory.service("sim", "--scenario", str(path), "--config", str(path))

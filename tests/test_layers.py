@@ -26,7 +26,8 @@ def test_the_import_contracts_hold(monkeypatch, capsys):
             lg.disabled = was
     out = capsys.readouterr().out
     assert code == 0, out
-    assert re.search(r"Contracts: (\d+) kept, 0 broken", out).group(1) == "3", out
+    declared = (ROOT / "pyproject.toml").read_text().count("[[tool.importlinter.contracts]]")
+    assert int(re.search(r"Contracts: (\d+) kept, 0 broken", out).group(1)) == declared >= 4, out
 
 
 def test_no_service_imports_another_but_the_trainer_the_agent():
@@ -40,4 +41,18 @@ def test_no_service_imports_another_but_the_trainer_the_agent():
                 if m and m.group(1) in services + ("beamlock",) and m.group(1) != svc:
                     if not (svc == "trainer_svc" and m.group(1) == "agent_svc"):
                         found.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()}")
+    assert not found, "\n".join(found)
+
+
+def test_only_the_runtime_imports_zenoh():
+    """Read straight off the sources: a zenoh import anywhere but services/ (the tools open their
+    sessions through services.zenoh_conf.open_session)."""
+    found = []
+    for path in ROOT.rglob("*.py"):
+        rel = path.relative_to(ROOT)
+        if rel.parts[0] in ("services", "tests", ".venv") or rel.parts[0].startswith("."):
+            continue
+        for n, line in enumerate(path.read_text().splitlines(), 1):
+            if re.match(r"\s*(?:from|import)\s+zenoh\b", line):
+                found.append(f"{rel}:{n}: {line.strip()}")
     assert not found, "\n".join(found)

@@ -13,9 +13,9 @@ from conftest import SITE, wait_until
 from services.bus import Bus, BusError, Worker
 from services.memory import MemoryHub
 from services.runtime import ServiceRuntime
-from shared.keys import Keys, intersects
-from shared.messages import Command, DwellRequest, MountGoto, MountState, Reply, ServiceState
-from shared.schema import SchemaError, decode
+from shared.protocol.keys import Keys, intersects
+from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply, ServiceState
+from shared.protocol.schema import SchemaError, decode
 
 KEYS = Keys(SITE)
 
@@ -174,8 +174,8 @@ def test_callbacks_run_off_the_callers_thread_for_bus_handlers(hub):
 def test_a_verb_table_serves_only_declared_verbs_and_names_them_for_an_unknown_one():
     from services.bus import Bus, InlineWorker
     from services.memory import MemoryHub
-    from shared.keys import Keys
-    from shared.messages import Command, Reply
+    from shared.protocol.keys import Keys
+    from shared.protocol.messages import Command, Reply
 
     hub = MemoryHub()
     server, client = (Bus(hub.transport(), Keys("testsite"), svc, "x") for svc in ("sdr", "cli"))

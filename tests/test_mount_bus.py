@@ -11,10 +11,10 @@ import msgpack
 import pytest
 
 from conftest import SITE, Collector, scenario_file, wait_until
-from shared.keys import Keys
-from shared.messages import Command, MountGoto, Reply, ServiceState
+from shared.protocol.keys import Keys
+from shared.protocol.messages import Command, MountGoto, Reply, ServiceState
 from shared.scenario import load_scenario
-from shared.schema import decode
+from shared.protocol.schema import decode
 
 KEYS = Keys(SITE)
 

@@ -13,8 +13,8 @@ import pytest
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverError, DriverPose
 from shared.config import Config
-from shared.messages import Command, MountGoto
-from shared.schema import SchemaError, decode, encode
+from shared.protocol.messages import Command, MountGoto
+from shared.protocol.schema import SchemaError, decode, encode
 
 
 class RecordingDriver:

@@ -8,10 +8,10 @@ import pytest
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverPose
 from mount_svc.safety import Rejected, check_position
-from shared import coords
+from shared.physics import coords
 from shared.config import ConfigError, Config, SiteConfig, load_config
-from shared.messages import Command, MountGoto
-from shared.mount_geometry import AzElGeometry, OutOfReach, XYGeometry, geometry_of
+from shared.protocol.messages import Command, MountGoto
+from shared.physics.mount_geometry import AzElGeometry, OutOfReach, XYGeometry, geometry_of
 
 SITE = SiteConfig()
 

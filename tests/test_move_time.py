@@ -9,8 +9,8 @@ import pytest
 
 from agent_svc.policies.move_time import (LEAD_CHORDS, fold_moves, fresh_sums, lead_per_radius,
                                           seconds_per_degree, travel_deg)
-from shared import coords
-from shared.observation import scan_offsets_uv
+from shared.physics import coords
+from shared.physics.observation import scan_offsets_uv
 
 DWELL_S, SETTLE_S = 3.5, 0.5
 

@@ -32,7 +32,7 @@ import json, sys, time
 from services.bus import Bus
 from services.transport import ZenohTransport
 from services.runtime import open_session
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 keys = Keys(sys.argv[2])
 bus = Bus(ZenohTransport(open_session(mode="client", connect=[sys.argv[1]])), keys, "cli", "netns-observer")
 while True:

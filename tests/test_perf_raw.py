@@ -11,7 +11,7 @@ import pytest
 
 from beamlock import bench as bench_cmd
 from services import raw_echo
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 from tests.conftest import SITE
 
 

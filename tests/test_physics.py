@@ -1,5 +1,5 @@
-"""Unit tests of the shared physics: the beam (shared.beam), the paper's noise
-profiles (shared.noise) and the servo and timing models (shared.servo)."""
+"""Unit tests of the shared physics: the beam (shared.physics.beam), the paper's noise
+profiles (shared.physics.noise) and the servo and timing models (shared.physics.servo)."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from shared import beam
+from shared.physics import beam
 from shared.config import SimConfig
-from shared.noise import NoiseModel
-from shared.servo import AxisRates, TimingModel, position_at, slew_time
+from shared.physics.noise import NoiseModel
+from shared.physics.servo import AxisRates, TimingModel, position_at, slew_time
 
 N = 20000
 

@@ -1,4 +1,4 @@
-"""The pointing model (shared/pointing_model.py), its fit (shared/pointing_fit.py) and learning it
+"""The pointing model (shared/physics/pointing_model.py), its fit (shared/physics/pointing_fit.py) and learning it
 while tracking (agent_svc/pointing.py): the terms are the physical imperfections they name, the fit
 recovers a model from noisy samples with honest errors and says when it cannot, and closed-loop
 sessions on a mount with a position-dependent model teach `program` to point."""
@@ -15,13 +15,13 @@ import pytest
 from agent_svc.pointing import PointingFileError, PointingLearner, load
 from beamlock.inprocess import run_inprocess
 from conftest import SITE, scenario_file
-from shared import coords
+from shared.physics import coords
 from shared.config import ConfigError
-from shared.keys import Keys
-from shared.messages import AgentStart, Reply
-from shared.pointing_fit import (PointingDataError, PointingFit, PointingSamples, UndeterminedTerms,
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentStart, Reply
+from shared.physics.pointing_fit import (PointingDataError, PointingFit, PointingSamples, UndeterminedTerms,
                                  fit_determined, fit_samples)
-from shared.pointing_model import (TERMS, PointingModel, PointingModelError, axes_to_sky, design_matrix,
+from shared.physics.pointing_model import (TERMS, PointingModel, PointingModelError, axes_to_sky, design_matrix,
                                    offsets, offsets_per_mount)
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import World
@@ -107,7 +107,7 @@ def _rotate(v, w):
 
 
 E, N, U = np.eye(3)
-FRAMES = {"xy": (U, N, E), "azel": (N, E, U)}  # (A, B, P): P along the first axis (shared/pointing_model.py)
+FRAMES = {"xy": (U, N, E), "azel": (N, E, U)}  # (A, B, P): P along the first axis (shared/physics/pointing_model.py)
 
 
 def exact_beam(geometry: str, p: float, s: float, role: str, c: float) -> np.ndarray:

@@ -17,8 +17,8 @@ from sdr_svc.sources.device import DeviceSource
 from sdr_svc.sources.iio import iio_settings, open_iio
 from sdr_svc.sources.rtl import open_rtlsdr, read_size, rtlsdr_settings
 from shared.config import ConfigError, ReceiverConfig, load_config
-from shared.keys import Keys
-from shared.messages import AgentStart, DwellRequest, Reply, ServiceState
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentStart, DwellRequest, Reply, ServiceState
 from shared.scenario import load_scenario
 
 KEYS = Keys(SITE)

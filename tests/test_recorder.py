@@ -6,7 +6,7 @@ from __future__ import annotations
 import os
 
 from agent_svc.recorder import SessionRecorder, read_session
-from shared.messages import AgentStep
+from shared.protocol.messages import AgentStep
 
 
 def step(n: int) -> AgentStep:

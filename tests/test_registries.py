@@ -8,7 +8,7 @@ import argparse
 
 import pytest
 
-from shared import policies
+from shared.protocol import policies
 from shared.codec import CODECS, codec_from_env
 from shared.config import MOUNT_DRIVERS, RECEIVER_SOURCES, ConfigError, MountConfig, ReceiverConfig
 

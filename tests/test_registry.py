@@ -7,8 +7,8 @@ import pytest
 from conftest import SITE, Collector, scenario_file, wait_until
 from beamlock.client import run_track
 from services.control import start_track
-from shared.keys import Keys
-from shared.messages import AgentModel, Command, ModelBlob, ModelList, ModelQuery, Reply
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentModel, Command, ModelBlob, ModelList, ModelQuery, Reply
 from shared.scenario import load_scenario
 from trainer_svc.registry import MODELS, ModelRegistry, RegistryError
 

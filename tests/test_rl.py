@@ -21,14 +21,14 @@ from agent_svc.policies.base import Dwell, StepInput  # noqa: E402
 from agent_svc.policies.rl import ModelError, RLPolicy  # noqa: E402
 from conftest import Scripted, recorded_dwells, scenario_file  # noqa: E402
 from sdr_svc.estimator import estimate_snr  # noqa: E402
-from shared import coords  # noqa: E402
+from shared.physics import coords  # noqa: E402
 from shared.codec import (ASSISTED, CODECS, PAPER, AimCodec, AssistedCodec, codec_from_env,  # noqa: E402
                           from_card)
-from shared.observation import SignalNormaliser  # noqa: E402
+from shared.physics.observation import SignalNormaliser  # noqa: E402
 from shared.paths import MODELS  # noqa: E402
 
 RL_FIT = MODELS / "rl-fit"  # the fit tracker's corrector, an `rl` model of the assisted mode
-from shared.snr import simulated_estimate  # noqa: E402
+from shared.physics.snr import simulated_estimate  # noqa: E402
 from shared.scenario import load_scenario  # noqa: E402
 from trainer_svc.env import SKY_LIMIT_DEG, EnvConfig, TrackBatch, eq4_reward, fold_into  # noqa: E402
 from trainer_svc.gym_env import ENV_ID, TrackEnv, TrackVecEnv  # noqa: E402
@@ -424,8 +424,8 @@ def test_a_model_scales_to_the_beam_it_observes():
     levels = rng.uniform(10.0, 1000.0, (1, 3))
     obs = []
     for codec, scale in ((wide.codec, 1.0), (narrow.codec, k)):
-        from shared import coords
-        from shared.observation import SignalNormaliser
+        from shared.physics import coords
+        from shared.physics.observation import SignalNormaliser
 
         xy = np.stack(coords.from_local_offsets(centre[:, None, 0], centre[:, None, 1], offsets[..., 0] * scale,
                                                 offsets[..., 1] * scale), -1)

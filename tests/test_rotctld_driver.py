@@ -13,7 +13,7 @@ from mount_svc.drivers.rotctld import RotctldDriver
 from services.bus import InlineWorker
 from services.launcher import free_port
 from shared.config import Config, RotctldConfig, load_config
-from shared.messages import Command, MountGoto
+from shared.protocol.messages import Command, MountGoto
 
 
 def _driver(port: int, **kw) -> RotctldDriver:

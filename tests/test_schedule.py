@@ -225,9 +225,9 @@ def test_the_live_rl_and_the_env_see_plan_and_track_alike(tmp_path, servo_fracti
 
 
 def test_servo_moves_take_what_the_sims_timing_model_gives():
-    """The env's servo move times are the simulator's (shared/servo.py TimingModel), deadband aside."""
+    """The env's servo move times are the simulator's (shared/physics/servo.py TimingModel), deadband aside."""
     from shared.config import MountConfig, SimConfig
-    from shared.servo import AxisRates, TimingModel
+    from shared.physics.servo import AxisRates, TimingModel
 
     sim = dataclasses.replace(CFG.sim, settle_s=0.7)
     b = ScheduleBatch(64, dataclasses.replace(CFG, servo_fraction=1.0, sim=sim), seed=2)

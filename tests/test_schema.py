@@ -1,5 +1,5 @@
-"""Unit tests of the bus contract: key expressions (shared.keys), the envelope and
-field validation (shared.schema) and the message declarations (shared.messages)."""
+"""Unit tests of the bus contract: key expressions (shared.protocol.keys), the envelope and
+field validation (shared.protocol.schema) and the message declarations (shared.protocol.messages)."""
 
 from __future__ import annotations
 
@@ -8,12 +8,12 @@ import math
 import msgpack
 import pytest
 
-from shared import keys as K
-from shared.keys import KeyError_, KeyParts, Keys, parse
-from shared.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
+from shared.protocol import keys as K
+from shared.protocol.keys import KeyError_, KeyParts, Keys, parse
+from shared.protocol.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
                              AgentStep, Command, DwellRequest, HwIq, ModelBlob, MountGoto, MountState, Position,
                              PositionQuery, Reply, SnrMeasurement)
-from shared.schema import (MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_STR_LEN,
+from shared.protocol.schema import (MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_STR_LEN,
                            MAX_UNPACK_ARRAY_LEN, MAX_UNPACK_MAP_LEN, MESSAGES, SCHEMA_VERSION, SchemaError, decode,
                            decode_raw, encode)
 
@@ -478,7 +478,7 @@ def test_huge_maps_and_lists_are_refused_while_unpacking():
 
 
 def test_a_message_read_from_a_service_state_keeps_its_own_fields_and_is_checked():
-    from shared.messages import MountState
+    from shared.protocol.messages import MountState
 
     st = MountState(state="IDLE", reason="r", commanded_x_deg=1.0, commanded_y_deg=2.0, measured_x_deg=1.0,
                     measured_y_deg=2.0, measured_az_deg=0.0, measured_el_deg=90.0, arrived=True, cmd_id=7,

@@ -29,10 +29,10 @@ from beamlock.certs import main as certs_main, make_certs
 from services.bus import Bus, BusError
 from services.launcher import free_port, port_open
 from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
-from shared.keys import SERVICES, Keys
-from shared.messages import Command, MountGoto, MountState, Reply
-from shared.schema import decode
-from shared.subjects import EXAMPLE_CHUNK, SERVICE_PROCESSES, SUBJECTS
+from shared.protocol.keys import SERVICES, Keys
+from shared.protocol.messages import Command, MountGoto, MountState, Reply
+from shared.protocol.schema import decode
+from shared.protocol.subjects import EXAMPLE_CHUNK, SERVICE_PROCESSES, SUBJECTS
 
 pytestmark = pytest.mark.e2e
 
@@ -314,7 +314,7 @@ def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_sta
 # --------------------------------------------------------------------------
 # Every role, message by message, with raw sessions on a router of its own (nothing else on it)
 
-# Every telemetry and request key of shared/subjects.py (after beamlock/<site>/; a worker is w1, each service
+# Every telemetry and request key of shared/protocol/subjects.py (after beamlock/<site>/; a worker is w1, each service
 # process's state); who may do what with them is written out below, not derived.
 TM = tuple(s.key for s in SUBJECTS if s.direction == "telemetry")
 REQUESTS = tuple(dict.fromkeys(k.split("/", 2)[2].replace(EXAMPLE_CHUNK, "w1")

@@ -13,8 +13,8 @@ from beamlock.client import run_track
 from conftest import SITE, Collector, in_thread, scenario_file
 from services.bus import Bus, Worker
 from services.control import ClientError, start_track
-from shared.keys import Keys
-from shared.messages import AgentStatus, Reply, ServiceState
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentStatus, Reply, ServiceState
 from shared.scenario import load_scenario
 
 KEYS = Keys(SITE)
@@ -121,7 +121,7 @@ def test_two_services_answering_the_start_are_both_distrusted(stack, scenario):
 
 
 def test_a_session_whose_world_is_reloaded_ends_in_error(stack, scenario):
-    from shared.messages import SimLoad
+    from shared.protocol.messages import SimLoad
 
     steps = Collector(stack.transport(), KEYS.tm("agent", "step"))
     run, out = in_thread(lambda: run_track(stack.transport(), scenario, "fit", 3, show_status=False))
@@ -136,7 +136,7 @@ def test_a_session_whose_world_is_reloaded_ends_in_error(stack, scenario):
 @pytest.mark.parametrize("field,value", [("session_id", "../escape"), ("session_id", ".hidden"),
                                          ("record_path", "/tmp/elsewhere.jsonl"), ("record_path", "a/b.jsonl")])
 def test_a_session_id_or_record_path_that_is_not_a_plain_file_name_is_refused(stack, scenario, tmp_path, field, value):
-    from shared.messages import AgentStart
+    from shared.protocol.messages import AgentStart
 
     bus = stack.bus("path-test")
     body = {"scenario": scenario.to_dict(), "policy": "fit", "session_id": "ok", field: value}

@@ -20,8 +20,8 @@ from sdr_svc.sources import SourceError
 from sdr_svc.sources.base import IqCapture
 from sdr_svc.sources.sigmf_file import SigmfSource
 from shared.config import ReceiverConfig
-from shared.keys import Keys
-from shared.messages import AgentStart, Command, DwellRequest, Reply, ServiceState, SnrMeasurement
+from shared.protocol.keys import Keys
+from shared.protocol.messages import AgentStart, Command, DwellRequest, Reply, ServiceState, SnrMeasurement
 from shared.scenario import load_scenario
 
 KEYS = Keys(SITE)

@@ -1,5 +1,5 @@
 """The mount's, a session's and a job's states, each with its one transition table
-(shared/states.py), and what keeps to them."""
+(shared/protocol/states.py), and what keeps to them."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from shared.states import (JOB_TRANSITIONS, MOUNT_TRANSITIONS, SESSION_TRANSITIONS, IllegalTransition, JobState,
+from shared.protocol.states import (JOB_TRANSITIONS, MOUNT_TRANSITIONS, SESSION_TRANSITIONS, IllegalTransition, JobState,
                            MountStatus, SessionPhase, check_transition)
 
 
@@ -35,7 +35,7 @@ def test_a_move_queued_before_a_fault_does_not_move_the_dish_after_it():
     from mount_svc.core import Fault, MountCore
     from mount_svc.drivers.base import DriverPose, LinkDown
     from shared.config import Config
-    from shared.messages import MountGoto
+    from shared.protocol.messages import MountGoto
 
     release, calls = threading.Event(), []
 

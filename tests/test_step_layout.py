@@ -1,6 +1,6 @@
 """One step protocol and one physics for the session and the training environment: the step's
-layout (agent_svc/step.py), the move times (shared/servo.py TimingModel.move_durations) and the
-random walk (shared/random_walk.py)."""
+layout (agent_svc/step.py), the move times (shared/physics/servo.py TimingModel.move_durations) and the
+random walk (shared/physics/random_walk.py)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from agent_svc.step import STEP_DWELLS, StepLayout, first_lead_s, paper_step_s, reaims
-from shared import coords, random_walk
+from shared.physics import coords, random_walk
 from shared.config import MountConfig, SimConfig
-from shared.observation import scan_offsets_uv
-from shared.servo import AxisRates, TimingModel
+from shared.physics.observation import scan_offsets_uv
+from shared.physics.servo import AxisRates, TimingModel
 
 MOUNT = MountConfig(x_min_deg=-30.0, x_max_deg=40.0, y_min_deg=-20.0, y_max_deg=10.0)
 

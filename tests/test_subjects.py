@@ -1,5 +1,5 @@
-"""The subject registry (shared.subjects): every key the code builds is in it, each of its keys is a
-shared.keys key, its import-time checks refuse a bad table, and docs/PROTOCOL.md section 4 is
+"""The subject registry (shared.protocol.subjects): every key the code builds is in it, each of its keys is a
+shared.protocol.keys key, its import-time checks refuse a bad table, and docs/PROTOCOL.md section 4 is
 generated from it.  No network; files are written only under tmp_path."""
 
 from __future__ import annotations
@@ -12,18 +12,18 @@ from pathlib import Path
 
 import pytest
 
-from shared import keys as K
-from shared import subjects as S
-from shared.keys import Keys
-from shared.messages import (AgentStep, Command, DwellRequest, HwEmpty, MountGoto, MountState, Reply, ServiceState,
+from shared.protocol import keys as K
+from shared.protocol import subjects as S
+from shared.protocol.keys import Keys
+from shared.protocol.messages import (AgentStep, Command, DwellRequest, HwEmpty, MountGoto, MountState, Reply, ServiceState,
                              SnrMeasurement)
-from shared.schema import MESSAGES, Message, SchemaError
-from shared.subjects import QoS, Subject, SubjectError, subject_for
+from shared.protocol.schema import MESSAGES, Message, SchemaError
+from shared.protocol.subjects import QoS, Subject, SubjectError, subject_for
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "PROTOCOL.md"
 SITE = "kmitl-1"
-REGENERATE = "run `python -m shared.subjects --write docs/PROTOCOL.md`"
+REGENERATE = "run `python -m shared.protocol.subjects --write docs/PROTOCOL.md`"
 
 
 # =============================================================== the doc
@@ -31,7 +31,7 @@ REGENERATE = "run `python -m shared.subjects --write docs/PROTOCOL.md`"
 def test_protocol_tables_are_the_generated_ones():
     text = DOC.read_text(encoding="utf-8")
     assert S.update_doc(text) == text, (
-        f"docs/PROTOCOL.md section 4 differs from shared/subjects.py; {REGENERATE}")
+        f"docs/PROTOCOL.md section 4 differs from shared/protocol/subjects.py; {REGENERATE}")
 
 
 def test_every_subject_is_in_the_tables_once():
@@ -132,7 +132,7 @@ def _code_files():
         rel = path.relative_to(ROOT)
         if any(part.startswith(".") or part in _SKIP_DIRS or part.endswith(".egg-info") for part in rel.parts[:-1]):
             continue
-        if rel.as_posix() in ("shared/keys.py", "shared/subjects.py"):
+        if rel.as_posix() in ("shared/protocol/keys.py", "shared/protocol/subjects.py"):
             continue
         yield rel, path.read_text(encoding="utf-8", errors="replace")
 
@@ -168,7 +168,7 @@ def test_every_key_the_code_builds_has_a_subject():
     built, _ = _keys_the_code_builds()
     assert len(built) >= 15, f"the scan found only {sorted(built)}: has the key builder's API changed?"
     missing = {key: where for key, where in built.items() if subject_for(key) is None}
-    assert not missing, ("keys built in the code that shared/subjects.py does not declare (add a Subject, then "
+    assert not missing, ("keys built in the code that shared/protocol/subjects.py does not declare (add a Subject, then "
                          f"{REGENERATE}): {missing}")
 
 
@@ -281,7 +281,7 @@ def test_check_rejects_an_unregistered_message_type():
     class NotRegistered(Message):  # a Message, but never declared with @message
         x: float = 0.0
 
-    with pytest.raises(SubjectError, match="'NotRegistered' is not registered in shared.schema.MESSAGES"):
+    with pytest.raises(SubjectError, match="'NotRegistered' is not registered in shared.protocol.schema.MESSAGES"):
         S._check((replace(GOOD, payload=(NotRegistered,)),))
     with pytest.raises(SubjectError, match="not registered"):
         S._check((replace(GOOD, replies=(dict,)),))
@@ -290,8 +290,8 @@ def test_check_rejects_an_unregistered_message_type():
 @pytest.mark.parametrize("change,why", [
     (dict(direction="publish"), "direction 'publish' is not one of"),
     (dict(direction="telemetry"), "a cmd key cannot be telemetry"),
-    (dict(key="mount/cmd/goto/far"), "not a shared.keys key"),
-    (dict(key="moon/cmd/goto"), "not a shared.keys key"),
+    (dict(key="mount/cmd/goto/far"), "not a shared.protocol.keys key"),
+    (dict(key="moon/cmd/goto"), "not a shared.protocol.keys key"),
     (dict(key="<planet>/state"), "unknown placeholder"),
     (dict(replies=()), "needs its typed answer"),
     (dict(payload=()), "payload_optional=True"),
@@ -321,13 +321,13 @@ def test_check_rejects_bad_telemetry_and_liveliness():
 # =============================================================== layering
 
 def test_the_registry_imports_only_the_vocabulary_and_the_stdlib():
-    tree = ast.parse((ROOT / "shared" / "subjects.py").read_text(encoding="utf-8"))
+    tree = ast.parse((ROOT / "shared" / "protocol" / "subjects.py").read_text(encoding="utf-8"))
     imported = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             imported |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             imported.add(node.module or "")
-    allowed = {"shared", "shared.keys", "shared.messages", "shared.schema", "__future__"}
+    allowed = {"shared.protocol", "shared.protocol.keys", "shared.protocol.messages", "shared.protocol.schema", "__future__"}
     outside = sorted(m for m in imported if m not in allowed and m.split(".")[0] not in sys.stdlib_module_names)
     assert not outside, outside

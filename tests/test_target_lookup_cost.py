@@ -6,7 +6,7 @@ import tracemalloc
 import numpy as np
 
 from shared.config import SiteConfig
-from shared.targets import make_track
+from shared.physics.targets import make_track
 
 WALK = {"kind": "random_walk", "x0_deg": 10.0, "y0_deg": 20.0, "sigma_v_deg_s": 0.01, "tau_s": 600.0,
         "max_speed_deg_s": 0.05, "seed": 1, "t0": 0.0}

@@ -1,4 +1,4 @@
-"""Unit tests of shared.targets: target specs, the seeded random walk, fixed and catalogue targets."""
+"""Unit tests of shared.physics.targets: target specs, the seeded random walk, fixed and catalogue targets."""
 
 from __future__ import annotations
 
@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from shared import coords
+from shared.physics import coords
 from shared.config import SiteConfig
-from shared.targets import TargetSpecError, make_track, random_walk_xy
+from shared.physics.targets import TargetSpecError, make_track, random_walk_xy
 
 KMITL = SiteConfig()
 T0 = dt.datetime(2025, 8, 21, 13, 0, tzinfo=dt.timezone.utc).timestamp()
@@ -197,7 +197,7 @@ def test_m33_interpolation_is_smooth(m33):
 def test_the_moon_interpolated_on_the_grid_matches_astropy_directly():
     """The Moon moves fastest of the bodies (sidereal plus ~0.5 deg/h, and its parallax changes with
     the hour angle): the 30 s grid still gives its position to well under a millidegree."""
-    from shared import astro
+    from shared.physics import astro
 
     moon = make_track({"kind": "body", "name": "Moon"}, KMITL)
     assert moon.name == "Moon" and moon.kind == "body"

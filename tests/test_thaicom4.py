@@ -13,9 +13,9 @@ import pytest
 from beamlock import bench
 from beamlock.inprocess import run_inprocess
 from conftest import ROOT, SITE
-from shared import coords
+from shared.physics import coords
 from shared.scenario import from_dict, load_scenario
-from shared.targets import make_track
+from shared.physics.targets import make_track
 
 PATH = ROOT / "scenarios" / "thaicom4.toml"
 CLOSED_LOOP = ("fit", "steptrack", "rl", "rl-paper")  # the learned ones at its 0.18 deg beam (Codec.scaled)

@@ -10,10 +10,10 @@ from pathlib import Path
 import pytest
 
 from conftest import ROOT
-from shared import astro
+from shared.physics import astro
 from shared.config import ConfigError, SiteConfig
 from shared.scenario import from_dict, load_scenario, resolve_target_files
-from shared.targets import TargetSpecError, make_track
+from shared.physics.targets import TargetSpecError, make_track
 
 TRUTH = (ROOT / "targets" / "thaicom4-20250901.tle").read_text().splitlines()[-3:]
 STALE = (ROOT / "targets" / "thaicom4-20250802.tle").read_text().splitlines()[-3:]
@@ -167,7 +167,7 @@ def test_the_age_limit_is_a_key_of_the_spec_and_nothing_fails_when_old():
 def test_the_ephemeris_service_logs_an_old_set_once(caplog):
     from ephemeris_svc.service import Ephemeris
 
-    from shared.messages import PositionQuery
+    from shared.protocol.messages import PositionQuery
 
     core = Ephemeris(SiteConfig())
     spec = {"kind": "tle", "name": "THAICOM 4", "line1": STALE[1], "line2": STALE[2]}

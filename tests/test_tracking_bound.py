@@ -1,12 +1,12 @@
-"""The Kalman frontier for a target with no ephemeris (shared/tracking_bound.py)."""
+"""The Kalman frontier for a target with no ephemeris (shared/physics/tracking_bound.py)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from shared import beam
-from shared.tracking_bound import (bound, frontier, random_walk_accel_psd, scan_variance)
+from shared.physics import beam
+from shared.physics.tracking_bound import (bound, frontier, random_walk_accel_psd, scan_variance)
 
 Q = random_walk_accel_psd(0.01, 600.0)
 

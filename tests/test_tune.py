@@ -36,8 +36,8 @@ def test_two_workers_share_one_study_and_prune_on_mae(tmp_path):
 
 def test_training_progress_is_published_on_the_bus(bench, tmp_path):
     from conftest import SITE, Collector
-    from shared.keys import Keys
-    from shared.messages import TrainingProgress
+    from shared.protocol.keys import Keys
+    from shared.protocol.messages import TrainingProgress
 
     endpoint = bench.router()
     progress = Collector(bench.client(), Keys(SITE).tm("trainer", "progress"))

@@ -15,7 +15,7 @@ import pytest
 
 from conftest import ROOT, SITE, Collector, wait_until
 from services.bus import Bus
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 
 pytestmark = pytest.mark.e2e
 KEYS = Keys(SITE)

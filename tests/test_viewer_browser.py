@@ -21,7 +21,7 @@ import pytest
 from conftest import SITE, Bench, Collector, scenario_file, wait_until
 
 from services.launcher import STACK
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 from trainer_svc.registry import MODELS
 from viewer_svc.geometry import ColourScale
 
@@ -269,7 +269,7 @@ def _coloured(img: np.ndarray) -> int:
 def test_the_snr_map_image_a_learning_curve_and_a_model_put_on_the_session(stack, page):
     from services import training
     from services.bus import Bus
-    from shared.messages import TrainJob
+    from shared.protocol.messages import TrainJob
 
     b, session, url = stack
     bus = Bus(session, Keys(SITE), "cli", "page-training-test")

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from conftest import ROOT
-from shared import coords
-from shared.messages import AgentStatus, AgentStep, MountState, Position
+from shared.physics import coords
+from shared.protocol.messages import AgentStatus, AgentStep, MountState, Position
 from shared.scenario import load_scenario
 from viewer_svc import geometry as g
 from viewer_svc.control import POLICIES, initial_target, target_options, with_target

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.messages import TrainingProgress, WorkerState
+from shared.protocol.messages import TrainingProgress, WorkerState
 from viewer_svc import snr_map
 from viewer_svc.training import MAX_CURVES, TrainingView
 

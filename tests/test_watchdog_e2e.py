@@ -10,9 +10,9 @@ import pytest
 
 from conftest import SITE, Collector, scenario_file, wait_until
 from services.bus import Bus
-from shared.keys import Keys
+from shared.protocol.keys import Keys
 from shared.scenario import load_scenario
-from shared.schema import decode
+from shared.protocol.schema import decode
 
 pytestmark = pytest.mark.e2e
 KEYS = Keys(SITE)

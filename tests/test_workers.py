@@ -10,8 +10,8 @@ from conftest import SITE, wait_until
 from services import training
 from services.bus import Bus
 from services.control import ClientError
-from shared.keys import Keys
-from shared.messages import JobCheckpoint, JobEnd, Reply, TrainJob, WorkerRun
+from shared.protocol.keys import Keys
+from shared.protocol.messages import JobCheckpoint, JobEnd, Reply, TrainJob, WorkerRun
 from trainer_svc import jobs as J
 from trainer_svc.registry import MODELS
 

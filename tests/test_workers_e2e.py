@@ -17,8 +17,8 @@ from conftest import ROOT, SITE, Collector, scenario_file, wait_until
 from services import training
 from services.bus import Bus
 from services.control import start_track
-from shared.keys import Keys
-from shared.messages import Command, TrainJob
+from shared.protocol.keys import Keys
+from shared.protocol.messages import Command, TrainJob
 from shared.scenario import load_scenario
 from trainer_svc.registry import MODELS
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sdr_svc.estimator import estimate_snr
-from shared import beam
+from shared.physics import beam
 from shared.scenario import load_scenario, replace_sim
 from sim_svc.world import World
 

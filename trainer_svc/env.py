@@ -1,13 +1,13 @@
 """The training environment: the paper's scan/track step on a batch of simulated dishes.
 
-Built from the same pieces as the simulator and the live agent: shared.coords
-(sky offsets, separations), shared.beam (the Gaussian beam), shared.noise (the
-paper's noise profiles), shared.observation (the scan pattern and the signal
+Built from the same pieces as the simulator and the live agent: shared.physics.coords
+(sky offsets, separations), shared.physics.beam (the Gaussian beam), shared.physics.noise (the
+paper's noise profiles), shared.physics.observation (the scan pattern and the signal
 normaliser), shared.codec (what an action means and how a step becomes the
 observation: the live agent decodes and encodes with the same codec), the fit
 tracker for the `assisted` mode (agent_svc.policies.fit: the fit policy
 vectorised over environments, which the live `rl` policy runs with n = 1) and
-the SDR estimator's statistics (shared.snr.simulated_estimate), all batched
+the SDR estimator's statistics (shared.physics.snr.simulated_estimate), all batched
 over environments with numpy (no per-environment Python loop) so that training
 sees tens of thousands of steps a second in either mode.
 
@@ -24,7 +24,7 @@ function stays bounded).
 
 Targets are drawn per episode: sidereal sources at random declinations and
 hour angles (exact spherical geometry of the sky's rotation), random walks of
-varied sigma_v (the simulator's walk, shared/random_walk.py, heading home beyond
+varied sigma_v (the simulator's walk, shared/physics/random_walk.py, heading home beyond
 SKY_LIMIT_DEG), constant drifts (turning back at SKY_LIMIT_DEG, inside the
 dish's range), fixed sources; with pointing_terms_deg, each dish's own
 pointing model between its axes and its beam; the first aim is off the
@@ -41,13 +41,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from agent_svc.step import StepLayout, paper_move_s, paper_step_s
-from shared import beam, coords, random_walk
+from shared.physics import beam, coords, random_walk
 from shared.codec import ASSISTED, CODECS, PAPER, SCHEDULED, AssistedCodec, Codec, codec_from_env
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
-from shared.noise import NoiseModel
-from shared.observation import scan_offsets_uv
-from shared.pointing_model import offsets_per_mount, terms_of
-from shared.snr import simulated_estimate
+from shared.physics.noise import NoiseModel
+from shared.physics.observation import scan_offsets_uv
+from shared.physics.pointing_model import offsets_per_mount, terms_of
+from shared.physics.snr import simulated_estimate
 
 SIDEREAL_DEG_S = 360.0 / 86164.0905
 KINDS = ("sidereal", "random_walk", "drift", "fixed")
@@ -78,7 +78,7 @@ class EnvConfig:
     max_radius_deg: float = PAPER.max_radius_deg
     min_radius_factor: float = PAPER.min_radius_factor
     max_step_deg: float = PAPER.max_step_deg
-    # What a normalised signal of 0 is in the observation (shared/observation.py SignalNormaliser).
+    # What a normalised signal of 0 is in the observation (shared/physics/observation.py SignalNormaliser).
     signal_floor: str = PAPER.signal_floor
     start_offset_deg: float = 0.5
     kind_weights: tuple[float, float, float, float] = (0.4, 0.4, 0.15, 0.05)
@@ -113,7 +113,7 @@ class EnvConfig:
     # the action scales conscan's radius by up to radius_scale_max and its no-scan cost by skip_scale_max.
     eph_offset_deg: float = 0.5
     eph_drift_deg_s: float = 2e-5
-    # Each episode's mount has a pointing model (shared/pointing_model.py, the X/Y mount's seven terms:
+    # Each episode's mount has a pointing model (shared/physics/pointing_model.py, the X/Y mount's seven terms:
     # index offsets, collimation, non-perpendicularity, tilts, droop), every coefficient drawn from
     # U(-a, a) deg with a = pointing_terms_deg, and applied as the simulator applies [sim.pointing]: the
     # beam points where the axes are plus the model's offsets there, so the error a tracker must remove
@@ -121,7 +121,7 @@ class EnvConfig:
     pointing_terms_deg: float = 0.0
     radius_scale_max: float = 2.0
     skip_scale_max: float = 10.0
-    # `scheduled`: the fraction of episodes in `servo` timing (shared/servo.py), the rest in the paper's.
+    # `scheduled`: the fraction of episodes in `servo` timing (shared/physics/servo.py), the rest in the paper's.
     # Under servo timing a move takes the slower axis' slew at the sim's servo rates (sim.servo's
     # preset) plus sim.settle_s, and none within the mount's default deadband; under the paper's, its
     # share of the moving period.  A dish keeps its timing for the episode.
@@ -284,7 +284,7 @@ class TrackBatch:
         self._sidereal_xy(t, out)
         _, walk, drift, fixed = self.rows_of_kind
         if walk.size:
-            # The simulator's walk (shared/random_walk.py), over each dish's time since its last dwell.
+            # The simulator's walk (shared/physics/random_walk.py), over each dish's time since its last dwell.
             t_walk = t[walk]
             dt = np.maximum(t_walk - self.walk_t[walk], 0.0)[:, None]
             a, a_home, kick_sd = random_walk.coefficients(dt, self.cfg.tau_s)

@@ -21,8 +21,8 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 
-from shared.messages import JOB_ENDS, TrainJob
-from shared.states import JOB_TRANSITIONS, JobState, check_transition
+from shared.protocol.messages import JOB_ENDS, TrainJob
+from shared.protocol.states import JOB_TRANSITIONS, JobState, check_transition
 
 MAX_ATTEMPTS = 5  # a job lost this many times is failed for good: something about it kills workers
 KEPT_ENDED = 64   # ended jobs the board still lists

@@ -7,7 +7,7 @@ ephemeris folded in), the dish goes there within the largest step and dwells, th
 dwells it did not scan on the estimate, re-aimed for each; the tracker watches their level.  Paper
 timing: every move takes moving_period_s / moves_per_step and every dwell dwell_s, so a step is
 four moves and four dwells whatever the allocation.  Servo timing (a `servo_fraction` of the
-episodes): a move takes what the axes need (shared/servo.py's TimingModel: the slower axis' slew
+episodes): a move takes what the axes need (shared/physics/servo.py's TimingModel: the slower axis' slew
 at the sim's servo rates, plus settling; nothing within the mount's deadband), so a step's length
 follows its scan radius and the target's motion, and the scan-to-aim lead is each dish's own.
 
@@ -32,8 +32,8 @@ import numpy as np
 from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.policies.conscan import ConscanBatch, conscan_settings
 from agent_svc.step import first_lead_s, reaims
-from shared import beam
-from shared.servo import TimingModel
+from shared.physics import beam
+from shared.physics.servo import TimingModel
 from trainer_svc.env import EnvConfig, TrackBatch, reward_of
 
 RATE_BASELINE_S = 10.0  # the ephemeris' rate at the start, over this (as the session measures it)

@@ -14,7 +14,7 @@ import threading
 
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime, new_id
-from shared.messages import (JobCheckpoint, JobEnd, JobList, JobRef, ModelBlob, ModelList, ModelQuery, Reply,
+from shared.protocol.messages import (JobCheckpoint, JobEnd, JobList, JobRef, ModelBlob, ModelList, ModelQuery, Reply,
                              TrainingProgress, TrainJob, WorkerRun, WorkerState)
 from trainer_svc import jobs as jobmod
 from trainer_svc.registry import ModelRegistry, RegistryError

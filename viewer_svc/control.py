@@ -15,12 +15,12 @@ from typing import Callable
 from services.bus import Bus, BusError, Worker
 from services.control import ClientError, start_track
 from services.runtime import new_id
-from shared.astro import CATALOGUE
+from shared.physics.astro import CATALOGUE
 from shared.config import ConfigError, read_toml
-from shared.messages import AGENT_ENDED, Command, Reply, ServiceState
-from shared.policies import NAMES as POLICIES
+from shared.protocol.messages import AGENT_ENDED, Command, Reply, ServiceState
+from shared.protocol.policies import NAMES as POLICIES
 from shared.scenario import Scenario, from_dict, resolve_target_files
-from shared.targets import TargetSpecError, make_track
+from shared.physics.targets import TargetSpecError, make_track
 from viewer_svc.model import target_label
 
 log = logging.getLogger(__name__)

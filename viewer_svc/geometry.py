@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from shared import coords
+from shared.physics import coords
 
 SKY_RADIUS = 10.0
 AXIS_HEIGHT = 1.6
@@ -35,7 +35,7 @@ def mount_rotations(x_deg: float, y_deg: float) -> tuple[tuple, tuple]:
     the zenith towards the north, a rotation of -Y about east.  The upper (X) axis
     rides on it, along the Y frame's north; turning it by X tips the beam east, a
     rotation of +X about that axis.  Their product sends the dish's +z to
-    (sin X, cos X sin Y, cos X cos Y), shared.coords' direction of X/Y.
+    (sin X, cos X sin Y, cos X cos Y), shared.physics.coords' direction of X/Y.
     """
     return quat_about("x", -y_deg), quat_about("y", x_deg)
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.messages import AgentStatus, AgentStep, MountState, Position
+from shared.protocol.messages import AgentStatus, AgentStep, MountState, Position
 
 MAX_DWELLS = 20_000  # a 24 h session at the paper's timing is ~25,000 dwells; the oldest go first
 MAX_PLOT_POINTS = 4_000

@@ -13,9 +13,9 @@ import numpy as np
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime
 from shared.config import to_dict
-from shared.messages import AgentStatus, Position, PositionQuery, ServiceState, TrainingProgress
+from shared.protocol.messages import AgentStatus, Position, PositionQuery, ServiceState, TrainingProgress
 from shared.scenario import load_scenario
-from shared.schema import SchemaError
+from shared.protocol.schema import SchemaError
 from viewer_svc.control import Controller, initial_target, load_targets
 from viewer_svc.geometry import ColourScale
 from viewer_svc.model import ViewerModel

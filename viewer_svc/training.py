@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.messages import TrainingProgress, WorkerState
+from shared.protocol.messages import TrainingProgress, WorkerState
 
 MAX_CURVES = 16   # jobs whose curves are kept (the latest)
 MAX_POINTS = 500  # evaluations per curve

@@ -1,4 +1,4 @@
-"""Tracking policies by name: one factory each (FACTORIES), for the names shared/policies.py declares."""
+"""Tracking policies by name: one factory each (FACTORIES), for the names shared/protocol/policies.py declares."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from agent_svc.policies.fit import FitPolicy, ln_noise_sd
 from agent_svc.policies.program import ProgramPolicy
 from agent_svc.policies.steptrack import StepTrackPolicy
 from shared.paths import MODELS
-from shared.policies import BY_NAME, LEARNED, NAMES
+from shared.protocol.policies import BY_NAME, LEARNED, NAMES
 
 
 class UnknownPolicyError(ValueError):
@@ -53,7 +53,7 @@ FACTORIES = {
     "program": lambda setup: ProgramPolicy(scan_radius_deg=setup.scan_radius_deg),
     "steptrack": lambda setup: StepTrackPolicy(scan_radius_deg=setup.scan_radius_deg),
 }
-assert tuple(FACTORIES) == NAMES, "a policy without a factory, or a factory without a name in shared/policies.py"
+assert tuple(FACTORIES) == NAMES, "a policy without a factory, or a factory without a name in shared/protocol/policies.py"
 
 
 def make_policy(name: str, scan_radius_deg: float, snr_acc: float = 0.95, model: str | None = None,

@@ -17,7 +17,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
-from shared.observation import SCAN_ANGLES_DEG
+from shared.physics.observation import SCAN_ANGLES_DEG
 
 
 @dataclass(frozen=True)

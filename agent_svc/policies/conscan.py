@@ -67,8 +67,8 @@ from agent_svc.policies.base import SCAN_POINTS, OneTracker, ScanPlan, StepInput
 from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_noise_sd
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
-from shared import beam
-from shared.snr import estimate_ln_variance
+from shared.physics import beam
+from shared.physics.snr import estimate_ln_variance
 
 NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
 RADII = 24                    # the scan radius grid's size

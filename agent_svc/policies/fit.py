@@ -8,7 +8,7 @@ which is linear in (A - k|c|^2, c):
 
 so the three scan dwells and the previous aim dwell give a 4 x 3 least-squares
 problem.  Positions are local sky offsets (u, v) around the predicted target
-(shared.coords.local_offsets) so the beam is circular in them, and each dwell
+(shared.physics.coords.local_offsets) so the beam is circular in them, and each dwell
 is moved back along the predicted velocity to one reference time, because the
 target moves between the dwells.  The noise of ln S is the paper's U(0.95, 1)
 factor, sd ~ 0.0148; the covariance of c follows from it.
@@ -28,8 +28,8 @@ import numpy as np
 
 from agent_svc.policies.base import OneTracker, ScanPlan, StepInput, step_arrays
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance
-from shared import beam, coords
-from shared.noise import measuring_ln_sd
+from shared.physics import beam, coords
+from shared.physics.noise import measuring_ln_sd
 
 MAX_CONDITION = 1e10  # the normal equations' largest condition number for a fit
 NIS_CAP = 50.0        # one step's normalised innovation squared counts at most this

@@ -21,7 +21,7 @@ import numpy as np
 from agent_svc.policies.base import ScanPlan, StepInput
 from agent_svc.policies.conscan import ConscanPolicy
 from shared.codec import CODECS, Codec, from_card
-from shared.observation import ObservationBuilder
+from shared.physics.observation import ObservationBuilder
 
 # Where classes that policy files name have moved since (SB3 pickles the extractor's import path).
 MOVED_MODULES = {"trainer_svc.networks": "agent_svc.policies.networks"}

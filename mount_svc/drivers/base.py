@@ -1,6 +1,6 @@
 """The interface every mount driver implements (the sim driver is one of them).
 
-Drivers speak the mount's own axes (shared/mount_geometry.py): X and Y on the paper's
+Drivers speak the mount's own axes (shared/physics/mount_geometry.py): X and Y on the paper's
 X-over-Y mount, azimuth and elevation on an Az/El mount; the mount core converts to and
 from the sky frame, so a driver knows nothing of scan circles or targets.
 """

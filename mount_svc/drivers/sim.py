@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from mount_svc.drivers.base import DriverError, DriverPose, LinkDown
 from services.bus import Bus, BusError
-from shared.messages import HwGoto, HwPose, Reply
+from shared.protocol.messages import HwGoto, HwPose, Reply
 
 
 # A stop or read waits longer than a Zenoh lease (2 s): when a commander's link is cut, the router

@@ -6,7 +6,7 @@ import numpy as np
 
 from sdr_svc.sources.base import IqCapture, SourceError
 from services.bus import Bus, BusError
-from shared.messages import HwIq, HwIqRequest, Reply
+from shared.protocol.messages import HwIq, HwIqRequest, Reply
 
 
 class SimIqSource:

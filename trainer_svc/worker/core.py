@@ -19,9 +19,9 @@ from pathlib import Path
 
 from services.bus import BusError
 from services.runtime import ServiceRuntime
-from shared.messages import JobCheckpoint, JobEnd, JobRef, Reply, TrainingProgress, TrainJob, WorkerRun, WorkerState
+from shared.protocol.messages import JobCheckpoint, JobEnd, JobRef, Reply, TrainingProgress, TrainJob, WorkerRun, WorkerState
 from shared.paths import runs_dir
-from shared.schema import SchemaError
+from shared.protocol.schema import SchemaError
 
 log = logging.getLogger(__name__)
 REPORT_TIMEOUT_S = 30.0  # the board's answer to a checkpoint or a job's end

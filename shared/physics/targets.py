@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import coords, random_walk
+from shared.physics import coords, random_walk
 from shared.config import SiteConfig
 
 TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "body", "random_walk")
@@ -166,7 +166,7 @@ def _day(t: float) -> str:
 def tle_from_sets(spec: dict, sets, source: str) -> dict:
     """A `tle` spec naming `file` made self-contained: the set whose name (case and spaces ignored) or
     NORAD number is spec["name"], as line1/line2, the newest if the file has several; `sets` are the
-    file's (shared.astro.parse_tle_text).  TargetSpecError lists some of the names the file has."""
+    file's (shared.physics.astro.parse_tle_text).  TargetSpecError lists some of the names the file has."""
     want = spec.get("name")
     if not isinstance(want, str) or not want.strip():
         raise TargetSpecError(f"target 'tle': 'file' needs a 'name' to pick the set from {source}")
@@ -176,7 +176,7 @@ def tle_from_sets(spec: dict, sets, source: str) -> dict:
         names = [s.name or s.norad_id for s in sets]
         some = ", ".join(repr(n) for n in names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
         raise TargetSpecError(f"target 'tle': no set named {want!r} in {source}; it has {some}")
-    from shared import astro
+    from shared.physics import astro
 
     best = max(found, key=lambda s: astro.tle_epoch_unix(s.line1))
     out = {k: v for k, v in spec.items() if k != "file"}
@@ -232,7 +232,7 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
         raise TargetSpecError(f"target {kind!r}: unknown key(s) {', '.join(sorted(extra))}")
     name = str(spec.get("name", kind))
     if kind in ("catalog", "radec"):
-        from shared import astro  # astropy is imported lazily there
+        from shared.physics import astro  # astropy is imported lazily there
 
         if kind == "catalog":
             try:
@@ -249,7 +249,7 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
 
         return TargetTrack(name, kind, site, ra_dec=(ra, dec), _grid_builder=_sky_grid_builder(site, azel))
     if kind == "tle":
-        from shared import astro
+        from shared.physics import astro
 
         if "file" in spec:
             raise TargetSpecError(f"target 'tle': 'file' = {str(spec['file'])[:80]!r} is read where the scenario "
@@ -272,7 +272,7 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
         return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel),
                            tle_epoch=astro.tle_epoch_unix(l1), max_age_days=max_age)
     if kind == "body":
-        from shared import astro
+        from shared.physics import astro
 
         try:
             body = astro.lookup_body(spec.get("name", ""))

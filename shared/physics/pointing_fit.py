@@ -1,4 +1,4 @@
-"""Learning a pointing model (shared/pointing_model.py) from measured offsets, by least squares.
+"""Learning a pointing model (shared/physics/pointing_model.py) from measured offsets, by least squares.
 
 A sample is an axis position (where the encoders were) and the offset (d1, d2) the model must
 give there: the axis angles of where the target really was minus those of where the mount
@@ -7,7 +7,7 @@ pointed to have it on the beam's peak.  Closed-loop tracking measures them at ev
 
     minimise  sum_i | W_i (D(a_i) c - d_i) |^2
 
-with D the design matrix and W_i weighing the first axis' offset by cos s (shared/pointing_model.py:
+with D the design matrix and W_i weighing the first axis' offset by cos s (shared/physics/pointing_model.py:
 a step of the first axis is worth cos s on the sky), so every sample counts by what it is on the sky
 and the noise is the same in both rows.
 
@@ -44,7 +44,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from shared.pointing_model import (PointingModel, PointingModelError, check_terms, design_matrix, first_and_second,
+from shared.physics.pointing_model import (PointingModel, PointingModelError, check_terms, design_matrix, first_and_second,
                                    terms_of)
 
 MAX_CONDITION = 1e3     # a scaled design matrix worse than this leaves some term undetermined

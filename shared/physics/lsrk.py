@@ -18,7 +18,7 @@ microseconds, not the ~50 ms of an astropy call.  Over 60 s the Earth turns
 
 Used by the simulator (where to put a source's line) and the SDR service (the
 LSRK axis of a spectrum): the same code on both sides.  No I/O; astropy is
-imported when a frame is first used (shared/astro.py keeps it offline).
+imported when a frame is first used (shared/physics/astro.py keeps it offline).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 
-from shared.astro import configure_offline
+from shared.physics.astro import configure_offline
 
 GRID_S = 60.0
 CHUNK_S = 3600.0

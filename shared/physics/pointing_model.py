@@ -7,11 +7,11 @@ offsets of the axis angles themselves: the beam points where a perfect mount at
 
 would point.  Each term k is a physical imperfection with a coefficient c_k (degrees) and a
 shape f_k; the model is linear in the coefficients (as TPOINT's are), so a least-squares fit of
-measured offsets finds them (shared/pointing_fit.py).  It is a first-order model: exact to the
+measured offsets finds them (shared/physics/pointing_fit.py).  It is a first-order model: exact to the
 square of the coefficients in radians (for 0.5 deg terms, about 0.002 deg), which is how small the
 imperfections of a working mount are.
 
-Both geometries (shared/mount_geometry.py) are the same kind of mount: a *first* axis fixed to
+Both geometries (shared/physics/mount_geometry.py) are the same kind of mount: a *first* axis fixed to
 the ground, turning the whole upper mount by an angle p, and a *second* axis it carries, turning
 the beam by an angle s away from the first axis' equator towards its pole.  In a frame (A, B, P)
 with P along the first axis,
@@ -79,7 +79,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from shared import coords
+from shared.physics import coords
 
 POLE_GUARD_DEG = 1.0  # the shapes' 1 / cos s is taken no nearer than this to the first axis' pole
 

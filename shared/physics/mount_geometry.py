@@ -1,7 +1,7 @@
 """The axes a mount turns, and how they map onto the sky.
 
 Everything above the mount (the agent's scan circles, the ephemeris, the
-messages) speaks the sky frame of the X-over-Y mount (shared/coords.py): X/Y
+messages) speaks the sky frame of the X-over-Y mount (shared/physics/coords.py): X/Y
 is a direction, whatever the dish's axes.  A geometry turns a direction into
 the two axis angles the hardware is driven to, and back, and says which axis
 angles the hardware may take:
@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from shared import coords
+from shared.physics import coords
 
 AxisPair = tuple[float, float]
 

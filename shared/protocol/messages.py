@@ -9,9 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from shared.policies import TRAINABLE
-from shared.states import ENDED, JobState, MountStatus, SessionPhase
-from shared.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
+from shared.protocol.policies import TRAINABLE
+from shared.protocol.states import ENDED, JobState, MountStatus, SessionPhase
+from shared.protocol.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
 
 ANGLE = 360.0
 # As plain strings: what travels, and what an error lists.
@@ -20,7 +20,7 @@ AGENT_PHASES = tuple(p.value for p in SessionPhase)
 AGENT_ENDED = tuple(p.value for p in SessionPhase if p in ENDED)  # a session in one of these phases is over
 
 # Limits other than the schema's defaults (256 characters a string, 16 KiB a map, 1024 items a list;
-# shared/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 16 KiB
+# shared/protocol/schema.py).  What a client sends in a map (a scenario, a target spec, a site) is held to 16 KiB
 # (a shipped scenario is 2 to 3 KB, with every [mount], [receiver] and [sim] key); a reason may quote
 # such input (a repr can be 4 times longer), so it holds 64 KiB; the texts that quote a reason hold one
 # more note; a state holds a service's last status.
@@ -154,7 +154,7 @@ class SnrMeasurement(Message):
 
 @message("ephemeris.position_query")
 class PositionQuery(Message):
-    """Where is `target` at `times`?  The target is a target spec map (see shared.targets)."""
+    """Where is `target` at `times`?  The target is a target spec map (see shared.physics.targets)."""
 
     target: dict = spec(max_bytes=INPUT_MAP_BYTES)
     times: list[float] = spec(max_items=TIMES_LEN)
@@ -185,7 +185,7 @@ class Position(Message):
 
 @message("sim.hw_goto")
 class HwGoto(Message):
-    """Drive the simulated mount's axes: X/Y, or Az/El on an Az/El mount (shared/mount_geometry.py)."""
+    """Drive the simulated mount's axes: X/Y, or Az/El on an Az/El mount (shared/physics/mount_geometry.py)."""
 
     axis1_deg: float = spec(-2 * ANGLE, 2 * ANGLE)
     axis2_deg: float = spec(-2 * ANGLE, 2 * ANGLE)
@@ -432,7 +432,7 @@ class AgentStatus(Message):
     message: str = spec(default="", max_len=QUOTING_LEN)
     summary: dict = spec(default={})
     scenario: str = spec(default="", doc="the session's scenario name")
-    target: dict = spec(default={}, doc="the session's target spec (shared.targets), for viewers")
+    target: dict = spec(default={}, doc="the session's target spec (shared.physics.targets), for viewers")
 
 
 def body_of(obj: Any) -> dict:

@@ -8,7 +8,7 @@ cannot disagree about a sign or a convention.
 Velocities are radio-convention (v = c (1 - f / f_rest), the convention of
 HI work and of FITS's VRAD), in km/s.  A velocity frame's correction `corr`
 (LSRK minus topocentric radial velocity towards a direction, from
-shared/lsrk.py) moves a frequency by the observer's Doppler factor:
+shared/physics/lsrk.py) moves a frequency by the observer's Doppler factor:
 
     f_topo = f_lsrk * (1 + corr / c)          f_lsrk = f_topo / (1 + corr / c)
 

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from shared import beam
-from shared.noise import measuring_ln_sd
+from shared.physics import beam
+from shared.physics.noise import measuring_ln_sd
 
 
 def error_stats(errors_deg) -> dict:

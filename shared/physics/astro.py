@@ -1,7 +1,7 @@
 """Where sky sources are, computed offline.
 
 Az is measured from north through east, El from the horizon, degrees, without
-refraction (the mount convention is in :mod:`shared.coords`).  Times are unix
+refraction (the mount convention is in :mod:`shared.physics.coords`).  Times are unix
 seconds (UTC).
 
 Importing this module is cheap: numpy, astropy and sgp4 are imported inside

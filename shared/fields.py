@@ -1,20 +1,9 @@
-"""The envelope every payload travels in, and field validation that names the bad field.
-
-A payload is a msgpack map:
-
-    {"v": SCHEMA_VERSION, "type": "mount.goto", "t": <unix s, UTC>, "src": "<sender>",
-     "seq": <int>, "body": {...named fields...}}
-
-Message bodies are dataclasses registered with :func:`message`; decoding checks
-the payload's size, the envelope, the version, the type, unknown and missing
-fields, each field's type, length or size, finiteness and range, then the
-message's own ``check()``.  Every failure is a :class:`SchemaError` whose text
-says which field is wrong and why (quoting at most a short piece of the value).
-
-Every string, bytes, list and map field is bounded (:func:`spec`'s ``max_len``,
-``max_items`` and ``max_bytes``, else the defaults below), so that a hostile
-payload cannot make a service hold, repeat or walk an unbounded value.
-"""
+"""A field's declaration and its check, for messages (shared/protocol/schema.py), the configuration
+(shared/config.py) and scenarios alike: spec() declares a dataclass field's range, allowed values,
+default and size limits, and _check_value checks a value against its declared type and spec,
+raising a SchemaError whose text names the field and the limit (quoting at most a short piece of
+the value).  Every string, bytes, list and map field is bounded, so that a hostile value cannot
+make a service hold, repeat or walk an unbounded one."""
 
 from __future__ import annotations
 
@@ -24,32 +13,17 @@ import heapq
 import math
 import types
 import typing
-from dataclasses import dataclass
-from typing import Any, ClassVar, TypeVar
+from typing import Any
 
 import msgpack
 
-SCHEMA_VERSION = 1
-_ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
-MESSAGES: dict[str, type["Message"]] = {}
-
-# Size limits (docs/PROTOCOL.md section 2).  The largest legitimate payloads are a model's weights
-# (trainer.model: 1.7 MB for models/rl-paper) and an IQ block (sim.hw_iq: samples_per_dwell complex64,
-# 16 KiB at the default 2048 samples, 8 MiB at the configuration's maximum of 2**20).
-MAX_PAYLOAD_BYTES = 16 * 1024 * 1024  # a whole payload, checked before it is unpacked
-MAX_SRC_LEN = 128                     # the envelope's `src`, "<service>/<instance>"
+# A field's size limits, where its spec() names none (docs/PROTOCOL.md section 2).
 MAX_STR_LEN = 256                     # a str field without its own max_len (characters)
 MAX_BYTES_LEN = 64 * 1024             # a bytes field without its own max_len (bytes)
 MAX_ITEMS = 1024                      # a list field without its own max_items
 MAX_MAP_BYTES = 16 * 1024             # a map field without its own max_bytes (about its msgpack size)
 MAX_MAP_DEPTH = 32                    # maps and lists nested inside a map field
 INT_MIN, INT_MAX = -(2 ** 63), 2 ** 64 - 1  # the integers msgpack carries
-# While unpacking (before any field is looked at): no map or list anywhere in a payload is longer.
-# A million-key map would take half a second to build only to be refused.
-MAX_UNPACK_MAP_LEN = 1 << 16
-MAX_UNPACK_ARRAY_LEN = 1 << 20
-
-M = TypeVar("M", bound="Message")
 
 
 class SchemaError(ValueError):
@@ -71,73 +45,6 @@ def spec(lo: float | None = None, hi: float | None = None, *, choices: tuple | N
         value = default
         return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
-
-
-class Message:
-    """Base of all message bodies; subclasses are dataclasses decorated with @message."""
-
-    TYPE: ClassVar[str] = ""
-
-    def check(self) -> None:
-        """Cross-field validation; raise SchemaError naming the fields."""
-
-    def to_body(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-
-    @classmethod
-    def from_body(cls: type[M], body: Any) -> M:
-        if not isinstance(body, dict):
-            raise SchemaError(f"{cls.TYPE}: body must be a map, got {type(body).__name__}")
-        fields = _fields_of(cls)
-        unknown = [k for k in body if k not in fields]
-        if unknown:
-            raise SchemaError(f"{cls.TYPE}: unknown field(s) {_names(unknown)}; known: {', '.join(fields)}")
-        values = {}
-        for name, (f, hint, required) in fields.items():
-            if name not in body:
-                if required:
-                    raise SchemaError(f"{cls.TYPE}: missing field {name!r}")
-                continue
-            values[name] = _check_value(cls.TYPE, name, body[name], hint, f.metadata)
-        obj = cls(**values)
-        obj.check()
-        return obj
-
-    @classmethod
-    def from_state(cls: type[M], state: Any) -> M:
-        """The message a service's state map carries beside other keys (the mount's state is a
-        `mount.state` plus its config): its own fields, checked as from_body checks them."""
-        if not isinstance(state, dict):
-            raise SchemaError(f"{cls.TYPE}: a state must be a map, got {type(state).__name__}")
-        fields = _fields_of(cls)
-        return cls.from_body({k: v for k, v in state.items() if k in fields})
-
-    def validate(self: M) -> M:
-        """Check a locally built message as a decoder would (raises SchemaError)."""
-        return type(self).from_body(self.to_body())
-
-
-def message(type_name: str):
-    """Class decorator: make a dataclass message and register its type name."""
-
-    def wrap(cls):
-        cls = dataclass(cls)
-        cls.TYPE = type_name
-        if type_name in MESSAGES:
-            raise RuntimeError(f"message type {type_name!r} declared twice")
-        MESSAGES[type_name] = cls
-        return cls
-
-    return wrap
-
-
-@functools.lru_cache(maxsize=None)
-def _fields_of(cls: type) -> dict[str, tuple[dataclasses.Field, Any, bool]]:
-    """name -> (field, its type hint, required) of a message class, worked out once per class
-    (typing.get_type_hints costs far more than the rest of a decode)."""
-    hints = typing.get_type_hints(cls)
-    return {f.name: (f, hints[f.name], f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
-            for f in dataclasses.fields(cls)}
 
 
 def _type_name(tp: Any) -> str:
@@ -277,72 +184,3 @@ def _check_value(mtype: str, name: str, value: Any, tp: Any, meta: Any) -> Any:
     if choices is not None and value not in choices:
         raise SchemaError(f"{mtype}: field {name!r} = {_show(value)} is not one of {', '.join(map(repr, choices))}")
     return value
-
-
-@dataclass(frozen=True)
-class Envelope:
-    type: str
-    t: float
-    src: str
-    seq: int
-    v: int = SCHEMA_VERSION
-
-
-def encode(msg: Message, *, src: str, seq: int, t: float) -> bytes:
-    """Pack a message body in its envelope (msgpack)."""
-    return msgpack.packb({"v": SCHEMA_VERSION, "type": msg.TYPE, "t": float(t), "src": src,
-                          "seq": int(seq), "body": msg.to_body()}, use_bin_type=True)
-
-
-def decode_raw(payload: bytes | bytearray | memoryview) -> tuple[Envelope, dict]:
-    """Unpack and check the envelope only; the body is returned as a plain map."""
-    data = bytes(payload)
-    if len(data) > MAX_PAYLOAD_BYTES:
-        raise SchemaError(f"payload is {len(data)} bytes long; the limit is {MAX_PAYLOAD_BYTES} bytes")
-    try:
-        obj = msgpack.unpackb(data, raw=False, strict_map_key=True, max_map_len=MAX_UNPACK_MAP_LEN,
-                              max_array_len=MAX_UNPACK_ARRAY_LEN)
-    except Exception as exc:  # msgpack raises several types
-        raise SchemaError(f"payload is not valid msgpack: {_clip(str(exc))}") from None
-    if not isinstance(obj, dict):
-        raise SchemaError(f"envelope must be a map, got {type(obj).__name__}")
-    missing = sorted(_ENVELOPE_FIELDS - obj.keys())
-    if missing:
-        raise SchemaError(f"envelope: missing field(s) {', '.join(map(repr, missing))}")
-    extra = [k for k in obj if k not in _ENVELOPE_FIELDS]
-    if extra:
-        raise SchemaError(f"envelope: unknown field(s) {_names(extra)}")
-    if type(obj["v"]) is not int or obj["v"] != SCHEMA_VERSION:
-        raise SchemaError(f"envelope: field 'v' is schema version {_show(obj['v'])}; this build speaks {SCHEMA_VERSION}")
-    for name, kinds in (("type", str), ("src", str), ("seq", int), ("t", (int, float))):
-        if isinstance(obj[name], bool) or not isinstance(obj[name], kinds):
-            raise SchemaError(f"envelope: field {name!r} has the wrong type {type(obj[name]).__name__}")
-    if len(obj["src"]) > MAX_SRC_LEN:
-        raise SchemaError(f"envelope: field 'src' is {len(obj['src'])} characters long; the limit is {MAX_SRC_LEN}")
-    if not math.isfinite(obj["t"]):
-        raise SchemaError("envelope: field 't' must be a finite time")
-    return Envelope(obj["type"], float(obj["t"]), obj["src"], obj["seq"], obj["v"]), obj["body"]
-
-
-def decode(payload: bytes | bytearray | memoryview, expect: type[M] | None = None) -> tuple[Envelope, Message]:
-    """Unpack, check the envelope and validate the body against its declared type."""
-    env, body = decode_raw(payload)
-    cls = MESSAGES.get(env.type)
-    if cls is None:
-        raise SchemaError(f"envelope: unknown message type {_show(env.type)}")
-    if expect is not None and cls is not expect:
-        raise SchemaError(f"expected a {expect.TYPE!r} message, got {env.type!r}")
-    return env, cls.from_body(body)
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Bytes and other msgpack-only values made printable (for `beamlock echo`)."""
-    if isinstance(obj, dict):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, (bytes, bytearray)):
-        return {"bytes": len(obj)}
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return str(obj)
-    return obj

@@ -19,7 +19,7 @@ fits use a fourth dwell.  Measured trackers land within a few percent of it: on 
 conscan at r = 0.49 scored 0.0335-0.0369 (seeds 1-3) against 0.0345, fit at r = 1 0.0234
 against 0.0241.
 
-`python -m shared.tracking_bound` prints it for the public random-walk scenario under the paper's
+`python -m shared.physics.tracking_bound` prints it for the public random-walk scenario under the paper's
 timing (14 s steps, the aim 7 s after the scans' middle), at its own peak SNR and at 12 dB.
 """
 
@@ -30,9 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared import beam
-from shared.noise import measuring_ln_sd
-from shared.snr import estimate_ln_variance
+from shared.physics import beam
+from shared.physics.noise import measuring_ln_sd
+from shared.physics.snr import estimate_ln_variance
 
 SCAN_POINTS = 3
 RAYLEIGH_MEAN = math.sqrt(math.pi / 2)  # E|e| / sd for an isotropic 2-D Gaussian e

@@ -1,4 +1,4 @@
-"""The random walk's physics, one step of it, for the simulator's targets (shared/targets.py, on a
+"""The random walk's physics, one step of it, for the simulator's targets (shared/physics/targets.py, on a
 1 s grid) and the training environment's (trainer_svc/env.py, at each dwell, for n dishes).
 
 The velocity is an Ornstein-Uhlenbeck process, exactly discretised: v' = a v + sqrt(1 - a^2)
