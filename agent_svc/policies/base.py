@@ -90,6 +90,7 @@ class OneTracker:
 
     def __init__(self, batch):
         self.batch = batch
+        self.max_scan_radius_deg = batch.settings.scan_radius_deg
 
     def reset(self, x_deg, y_deg, t, velocity=(0.0, 0.0)):
         self.batch.reset(np.array([[x_deg, y_deg]], dtype=float), np.array([t], dtype=float),
@@ -97,4 +98,8 @@ class OneTracker:
 
     def aim(self, step: StepInput) -> tuple[float, float]:
         x, y = self.batch.aim_step(step)[0]
+        return float(x), float(y)
+
+    def estimate(self) -> tuple[float, float]:
+        x, y = self.batch.estimate()[0]
         return float(x), float(y)

@@ -466,7 +466,6 @@ class ConscanPolicy(OneTracker):
 
     def __init__(self, **settings):
         super().__init__(ConscanBatch(1, ConscanSettings(**settings)))
-        self.max_scan_radius_deg = self.batch.settings.scan_radius_deg
 
     def scan_plan(self, t_scan):
         x, y, r, n = self.batch.scan_plan(np.array([t_scan], dtype=float))
@@ -479,7 +478,3 @@ class ConscanPolicy(OneTracker):
 
     def observe_aims(self, aims) -> None:
         self.batch.observe_aims(step_arrays(aims)[1])
-
-    def estimate(self):
-        x, y = self.batch.estimate()[0]
-        return float(x), float(y)

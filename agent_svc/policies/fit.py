@@ -137,6 +137,10 @@ class FitBatch:
         """The filters' X/Y rates (n, 2), deg/s."""
         return self.kf.s[:, 2:].copy()
 
+    def estimate(self) -> np.ndarray:
+        """The current estimates X/Y (n, 2)."""
+        return self.position_at(self.kf.t)
+
     def aim(self, scan_xy: np.ndarray, scan_snr: np.ndarray, scan_t: np.ndarray, t_aim: np.ndarray,
             beamwidth_deg: float, prev_xy: np.ndarray | None = None, prev_snr: np.ndarray | None = None,
             prev_t: np.ndarray | None = None) -> np.ndarray:
@@ -188,12 +192,7 @@ class FitPolicy(OneTracker):
 
     def __init__(self, **settings):
         super().__init__(FitBatch(1, FitSettings(**settings)))
-        self.max_scan_radius_deg = self.batch.settings.scan_radius_deg
 
     def scan_plan(self, t_scan):
         x, y = self.batch.position_at(np.array([t_scan]))[0]
         return ScanPlan(float(x), float(y), self.max_scan_radius_deg)
-
-    def estimate(self):
-        x, y = self.batch.position_at(self.batch.kf.t)[0]
-        return float(x), float(y)
