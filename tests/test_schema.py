@@ -13,9 +13,9 @@ from shared.protocol.keys import KeyError_, KeyParts, Keys, parse
 from shared.protocol.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
                              AgentStep, Command, DwellRequest, HwIq, ModelBlob, MountGoto, MountState, Position,
                              PositionQuery, Reply, SnrMeasurement)
-from shared.protocol.schema import (MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_STR_LEN,
-                           MAX_UNPACK_ARRAY_LEN, MAX_UNPACK_MAP_LEN, MESSAGES, SCHEMA_VERSION, SchemaError, decode,
-                           decode_raw, encode)
+from shared.fields import MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_STR_LEN
+from shared.protocol.schema import (MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_UNPACK_ARRAY_LEN, MAX_UNPACK_MAP_LEN, MESSAGES,
+                                    SCHEMA_VERSION, SchemaError, decode, decode_raw, encode)
 
 SITE = "kmitl-1"
 

@@ -42,7 +42,7 @@ import numpy as np
 
 from agent_svc.step import StepLayout, paper_move_s, paper_step_s
 from shared.physics import beam, coords, random_walk
-from shared.codec import ASSISTED, CODECS, PAPER, SCHEDULED, AssistedCodec, Codec, codec_from_env
+from shared.codec import ASSISTED, CODECS, PAPER, SCHEDULED, AssistedCodec, codec_from_env
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
 from shared.physics.noise import NoiseModel
 from shared.physics.observation import scan_offsets_uv

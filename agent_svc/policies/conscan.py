@@ -67,6 +67,7 @@ from agent_svc.policies.base import SCAN_POINTS, OneTracker, ScanPlan, StepInput
 from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_noise_sd
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
+from shared.codec import ScheduleCodec, codec_from_env
 from shared.physics import beam
 from shared.physics.snr import estimate_ln_variance
 
@@ -134,8 +135,6 @@ def conscan_settings(env: Mapping[str, Any]) -> ConscanSettings:
     """The conscan tracker's settings for an env config: its widest scan and its beam, and the noise
     its model assumes, the measuring accuracy and, where the codec counts it, the receiver's samples
     per dwell (as make_policy sets up `conscan` for a scenario)."""
-    from shared.codec import ScheduleCodec, codec_from_env
-
     sim = env.get("sim", {}) or {}
     receiver = env.get("receiver", {}) or {}
     counted = codec_from_env(env, ScheduleCodec.mode).receiver_noise

@@ -11,7 +11,8 @@ from typing import Any
 
 from shared.protocol.policies import TRAINABLE
 from shared.protocol.states import ENDED, JobState, MountStatus, SessionPhase
-from shared.protocol.schema import MAX_MAP_BYTES, MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, SchemaError, message, spec
+from shared.fields import MAX_MAP_BYTES, SchemaError, spec
+from shared.protocol.schema import MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, message
 
 ANGLE = 360.0
 # As plain strings: what travels, and what an error lists.

@@ -27,8 +27,7 @@ from typing import Any, ClassVar, TypeVar
 
 import msgpack
 
-from shared.fields import (MAX_BYTES_LEN, MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_STR_LEN,  # noqa: F401
-                           SchemaError, _check_value, _clip, _names, _show, spec)
+from shared.fields import SchemaError, _check_value, _clip, _names, _show
 
 SCHEMA_VERSION = 1
 _ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
