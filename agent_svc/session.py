@@ -265,9 +265,7 @@ class TrackingSession:
         prev_aim = prev_aims[-1] if prev_aims else None
         ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth,
                                            tuple(prev_aims)))
-        if prev_aim is not None:
-            ax, ay = self._limit_step(prev_aim, ax, ay)
-        ax, ay = self._clamp(ax, ay)
+        ax, ay = self._on_estimate(prev_aim, ax, ay) if prev_aim is not None else self._clamp(ax, ay)
         self._check_stop()
         arr = self._goto(ax, ay)
         aims = [self._dwell("aim", arr.x_deg, arr.y_deg)]
@@ -278,7 +276,7 @@ class TrackingSession:
         for _ in range(reaims(len(scans))):
             self._check_stop()
             x, y = aim_at(self.t + self.aim_lead_s) if aim_at else (ax, ay)
-            x, y = self._clamp(*self._limit_step(aims[0], x, y))
+            x, y = self._on_estimate(aims[0], x, y)
             arr = self._goto(x, y)
             aims.append(self._dwell("aim", arr.x_deg, arr.y_deg))
             truths.append(self._last_truth)
@@ -303,7 +301,8 @@ class TrackingSession:
         self.on_step(rec)
         return rec, aims
 
-    def _limit_step(self, origin: Dwell, x: float, y: float) -> tuple[float, float]:
-        """The largest displacement per step (paper section 2.3), per axis from `origin`."""
-        x, y = self.layout.limit(np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float))[0]
+    def _on_estimate(self, origin: Dwell, x: float, y: float) -> tuple[float, float]:
+        """A dwell on the estimate: no farther than the largest displacement per step (paper section
+        2.3) per axis from `origin`, and within the mount's limits."""
+        x, y = self.layout.on_estimate(np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float))[0]
         return float(x), float(y)
