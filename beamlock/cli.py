@@ -359,9 +359,10 @@ def _peak_snr_db(text: str) -> float:
     import math
 
     from shared.config import ReceiverConfig
+    from shared.fields import limits
 
-    meta = {f.name: f.metadata for f in dataclasses.fields(ReceiverConfig)}["peak_snr_db"]
-    lo, hi = meta["lo"], meta["hi"]
+    meta = limits(ReceiverConfig, "peak_snr_db")
+    lo, hi = meta["ge"], meta["le"]
     try:
         value = float(text)
     except ValueError:

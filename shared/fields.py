@@ -1,9 +1,14 @@
-"""A field's declaration and its check, for messages (shared/protocol/schema.py), the configuration
-(shared/config.py) and scenarios alike: spec() declares a dataclass field's range, allowed values,
-default and size limits, and _check_value checks a value against its declared type and spec,
-raising a SchemaError whose text names the field and the limit (quoting at most a short piece of
-the value).  Every string, bytes, list and map field is bounded, so that a hostile value cannot
-make a service hold, repeat or walk an unbounded one."""
+"""A field's type with its limits, and the text of a value that breaks them, for messages
+(shared/protocol/schema.py), the configuration (shared/config.py) and scenarios alike.
+
+Fields are msgspec Struct fields whose types carry their limits (`Annotated[float, Meta(ge=..,
+le=..)]`, built by the helpers below); msgspec checks them (`msgspec.convert` on what was decoded
+or read), and `error_text` turns its error into one that names the message or section, the field
+and the limit.  Every string, bytes, list and map field is bounded, so that a hostile value cannot
+make a service hold, repeat or walk an unbounded one; a float is finite unless declared otherwise.
+What msgspec cannot say in a type (a map's size encoded, its depth) is declared in the type's
+`Meta.extra` and checked by `check_maps`.
+"""
 
 from __future__ import annotations
 
@@ -11,79 +16,109 @@ import dataclasses
 import functools
 import heapq
 import math
+import re
+import sys
 import types
 import typing
-from typing import Any
+from typing import Annotated, Any, Literal
 
 import msgpack
+import msgspec
+from msgspec import Meta
 
-# A field's size limits, where its spec() names none (docs/PROTOCOL.md section 2).
-MAX_STR_LEN = 256                     # a str field without its own max_len (characters)
-MAX_BYTES_LEN = 64 * 1024             # a bytes field without its own max_len (bytes)
-MAX_ITEMS = 1024                      # a list field without its own max_items
-MAX_MAP_BYTES = 16 * 1024             # a map field without its own max_bytes (about its msgpack size)
+# A field's size limits, where it names none (docs/PROTOCOL.md section 2).
+MAX_STR_LEN = 256                     # a str field without its own limit (characters)
+MAX_BYTES_LEN = 64 * 1024             # a bytes field without its own limit (bytes)
+MAX_ITEMS = 1024                      # a list field without its own limit
+MAX_MAP_BYTES = 16 * 1024             # a map field without its own limit (about its msgpack size)
 MAX_MAP_DEPTH = 32                    # maps and lists nested inside a map field
-INT_MIN, INT_MAX = -(2 ** 63), 2 ** 64 - 1  # the integers msgpack carries
+INT_MIN, INT_MAX = -(2 ** 63), 2 ** 63 - 1  # signed 64-bit: what msgspec bounds (msgpack carries up to 2**64 - 1)
+_FLOAT_MAX = sys.float_info.max       # a bound of +-this refuses NaN and the infinities
 
 
 class SchemaError(ValueError):
-    """A payload that does not match its schema; the message names the field."""
+    """A payload or file that does not match its schema; the message names the field."""
 
 
-def spec(lo: float | None = None, hi: float | None = None, *, choices: tuple | None = None,
-         default: Any = dataclasses.MISSING, finite: bool = True, doc: str = "",
-         max_len: int | None = None, max_items: int | None = None, max_bytes: int | None = None) -> Any:
-    """Declare a field's range, allowed values, default and size limits.
-
-    max_len: the most characters of a str field (default MAX_STR_LEN), bytes of a bytes field
-    (MAX_BYTES_LEN), or of each str element of a list; max_items: the most entries of a list field
-    (MAX_ITEMS); max_bytes: the most bytes a map field takes encoded, about (MAX_MAP_BYTES).
-    """
-    meta = {"lo": lo, "hi": hi, "choices": choices, "finite": finite, "doc": doc,
-            "max_len": max_len, "max_items": max_items, "max_bytes": max_bytes}
-    if isinstance(default, (list, dict)):
-        value = default
-        return dataclasses.field(default_factory=lambda: type(value)(value), metadata=meta)
-    return dataclasses.field(default=default, metadata=meta)
+def real(lo: float | None = None, hi: float | None = None, *, finite: bool = True, doc: str = "") -> Any:
+    """A float in [lo, hi]; finite (no NaN, no infinity) unless finite=False."""
+    if not finite:
+        return Annotated[float, Meta(description=doc)] if doc else float
+    return Annotated[float, Meta(ge=_FLOAT_MAX * -1 if lo is None else lo, le=_FLOAT_MAX if hi is None else hi,
+                                 description=doc)]
 
 
-def _type_name(tp: Any) -> str:
-    return getattr(tp, "__name__", str(tp))
+def integer(lo: int | None = None, hi: int | None = None, *, doc: str = "") -> Any:
+    """An int in [lo, hi], and one msgpack can carry."""
+    return Annotated[int, Meta(ge=INT_MIN if lo is None else lo, le=INT_MAX if hi is None else hi, description=doc)]
 
 
-def _show(value: Any, limit: int = 60) -> str:
-    """A value for an error text: its repr, cut short, and only a summary of a container (a
-    rejected value may be a megabyte long or nested a thousand deep)."""
-    if isinstance(value, (str, bytes, bytearray)):
-        if len(value) <= limit:
-            return repr(value)
-        unit = "characters" if isinstance(value, str) else "bytes"
-        return f"{value[:limit]!r}... ({len(value)} {unit})"
-    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
-        return f"an integer of {value.bit_length()} bits"
-    if value is None or isinstance(value, (bool, int, float)):
-        return repr(value)
-    if isinstance(value, (list, tuple, dict)):
-        return f"a {type(value).__name__} of {len(value)} item{'' if len(value) == 1 else 's'}"
-    return f"a {type(value).__name__}"
+def text(max_len: int = MAX_STR_LEN, *, doc: str = "") -> Any:
+    return Annotated[str, Meta(max_length=max_len, description=doc)]
 
 
-def _clip(text: str, limit: int = 200) -> str:
-    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+def blob(max_len: int = MAX_BYTES_LEN, *, doc: str = "") -> Any:
+    return Annotated[bytes, Meta(max_length=max_len, description=doc)]
 
 
-def _names(keys: Any, most: int = 8) -> str:
-    """Unknown field names for an error text: at most `most` of them, each cut short."""
-    keys = list(keys)
-    first = heapq.nsmallest(most, keys, key=str)  # not a sort: a body may hold a million of them
-    shown = ", ".join(_show(k if isinstance(k, (str, bytes)) else str(k), 40) for k in first)
-    return shown + (f" and {len(keys) - most} more" if len(keys) > most else "")
+def listing(item: Any, max_items: int = MAX_ITEMS, *, doc: str = "") -> Any:
+    return Annotated[list[item], Meta(max_length=max_items, description=doc)]
+
+
+def mapping(max_bytes: int = MAX_MAP_BYTES, *, doc: str = "") -> Any:
+    """A map with string keys, at most `max_bytes` encoded and MAX_MAP_DEPTH deep (check_maps)."""
+    return Annotated[dict[str, Any], Meta(max_length=max_bytes, description=doc, extra={"max_bytes": max_bytes})]
+
+
+def one_of(*choices: str, doc: str = "") -> Any:
+    return Annotated[Literal[choices], Meta(description=doc)]
+
+
+Str = text()
+Finite = real()
+Int = integer()
+
+
+# --------------------------------------------------------------------------- the checks msgspec has not
+
+def _max_bytes(hint: Any) -> int | None:
+    """The max_bytes a type declares, looking through `| None` and list[...]."""
+    if typing.get_origin(hint) is Annotated:
+        for meta in hint.__metadata__:
+            if isinstance(meta, Meta) and meta.extra and "max_bytes" in meta.extra:
+                return meta.extra["max_bytes"]
+        hint = typing.get_args(hint)[0]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType, list):
+        return next((m for m in map(_max_bytes, typing.get_args(hint)) if m), None)
+    return None
+
+
+@functools.lru_cache(maxsize=None)
+def map_fields(cls: type) -> tuple[tuple[str, int], ...]:
+    """(name, max_bytes) of a Struct's or dataclass's map fields, worked out once per class."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return tuple((name, limit) for name in _field_names(cls) if (limit := _max_bytes(hints[name])))
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    if dataclasses.is_dataclass(cls):
+        return tuple(f.name for f in dataclasses.fields(cls))
+    return cls.__struct_fields__
+
+
+def check_maps(obj: Any, where: str) -> None:
+    """Check every map field of a Struct against its size and depth (SchemaError naming it)."""
+    for name, limit in map_fields(type(obj)):
+        value = getattr(obj, name)
+        for item in value if isinstance(value, list) else (value,):
+            if item is not None:
+                _map_size(f"{where}: field {name!r}", item, limit)
 
 
 def _map_size(where: str, value: dict, limit: int) -> None:
-    """Raise SchemaError if a map field takes more than `limit` bytes encoded (counted as msgpack
-    would, about), nests deeper than MAX_MAP_DEPTH, or has a key that is not a string.  Stops
-    counting as soon as it is over, so a huge map costs no more than a small one."""
+    """Raise SchemaError if a map takes more than `limit` bytes encoded (counted as msgpack would,
+    about), nests deeper than MAX_MAP_DEPTH, or has a key that is not a string.  Stops counting as
+    soon as it is over, so a huge map costs no more than a small one."""
     size = 0
     stack: list[tuple[Any, int]] = [(value, 0)]
     too_big = SchemaError(f"{where} is larger than its limit of {limit} bytes encoded")
@@ -118,69 +153,208 @@ def _map_size(where: str, value: dict, limit: int) -> None:
             raise too_big
 
 
-@functools.lru_cache(maxsize=None)
-def _shape(tp: Any) -> tuple[Any, Any, tuple, bool]:
-    """(type, origin, args, nil allowed) of a declared type; for `X | None`, those of X."""
-    origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if origin in (typing.Union, types.UnionType):
-        inner = [a for a in args if a is not type(None)][0]
-        return inner, typing.get_origin(inner), typing.get_args(inner), type(None) in args
-    return tp, origin, args, False
+# --------------------------------------------------------------------------- error texts
+
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+_BOUND = re.compile(r"^Expected `(float|int)` [<>]=? ")
+_LENGTH = re.compile(r"^Expected `(str|bytes|array|object)` of length <= (\d+)")
+_TYPE = re.compile(r"^Expected `([a-z |]+)`, got `")
+_MISSING = re.compile(r"^Object missing required field `([^`]*)`")
+_WORDS = {"float": "a number", "int": "an integer", "str": "a string", "bytes": "bytes", "object": "a map",
+          "array": "a list", "bool": "true or false", "null": "nil"}
+_NOTHING = object()
 
 
-def _check_value(mtype: str, name: str, value: Any, tp: Any, meta: Any) -> Any:
-    tp, origin, args, nil = _shape(tp)
-    if value is None and nil:
-        return None
-    if origin is list:
-        if not isinstance(value, (list, tuple)):
-            raise SchemaError(f"{mtype}: field {name!r} must be a list, got {type(value).__name__}")
-        limit = meta.get("max_items") or MAX_ITEMS
-        if len(value) > limit:
-            raise SchemaError(f"{mtype}: field {name!r} has {len(value)} items; the limit is {limit}")
-        return [_check_value(mtype, f"{name}[{i}]", v, args[0], meta) for i, v in enumerate(value)]
-    if origin is dict or tp is dict:
-        if not isinstance(value, dict):
-            raise SchemaError(f"{mtype}: field {name!r} must be a map, got {type(value).__name__}")
-        _map_size(f"{mtype}: field {name!r}", value, meta.get("max_bytes") or MAX_MAP_BYTES)
-        return value
-    if tp is bool:
-        if not isinstance(value, bool):
-            raise SchemaError(f"{mtype}: field {name!r} must be true or false, got {_show(value)}")
-        return value
-    if tp is float or tp is int:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise SchemaError(f"{mtype}: field {name!r} must be a number, got {type(value).__name__} {_show(value)}")
-        if tp is int and not isinstance(value, int):
-            if not (math.isfinite(value) and float(value).is_integer()):
-                raise SchemaError(f"{mtype}: field {name!r} must be an integer, got {value!r}")
-            value = int(value)
-        if tp is int and not INT_MIN <= value <= INT_MAX:  # 1e300 is integral, but no reply could carry it
-            raise SchemaError(f"{mtype}: field {name!r} = {_show(value)} is not a 64-bit integer")
-        if meta.get("finite", True) and not math.isfinite(value):
-            raise SchemaError(f"{mtype}: field {name!r} must be a finite number, got {value!r}")
-        lo, hi = meta.get("lo"), meta.get("hi")
-        if lo is not None and value < lo or hi is not None and value > hi:
-            raise SchemaError(f"{mtype}: field {name!r} = {_show(value)} is out of range [{lo}, {hi}]")
-        return float(value) if tp is float else value
-    if tp is str:
-        if not isinstance(value, str):
-            raise SchemaError(f"{mtype}: field {name!r} must be a string, got {type(value).__name__}")
-        limit = meta.get("max_len") or MAX_STR_LEN
-        if len(value) > limit:
-            raise SchemaError(f"{mtype}: field {name!r} is {len(value)} characters long; the limit is {limit}")
-    elif tp is bytes:
-        if not isinstance(value, (bytes, bytearray)):
-            raise SchemaError(f"{mtype}: field {name!r} must be bytes, got {type(value).__name__}")
-        limit = meta.get("max_len") or MAX_BYTES_LEN
-        if len(value) > limit:
-            raise SchemaError(f"{mtype}: field {name!r} is {len(value)} bytes long; the limit is {limit} bytes")
-        value = bytes(value)
-    elif tp is Any:
-        return value
-    else:  # pragma: no cover - a declaration mistake, not bad input
-        raise TypeError(f"{mtype}: field {name!r}: unsupported declared type {_type_name(tp)}")
-    choices = meta.get("choices")
-    if choices is not None and value not in choices:
-        raise SchemaError(f"{mtype}: field {name!r} = {_show(value)} is not one of {', '.join(map(repr, choices))}")
-    return value
+def error_text(exc: msgspec.ValidationError, cls: type, where: str, data: Any = None) -> str:
+    """msgspec's error in this project's words: `<where>: field 'x_deg' = 400.0 is out of range
+    [-360.0, 360.0]`, naming the limit and quoting a short piece of the value (`data`: what was
+    converted); at most ~300 characters, as an unknown key may be a megabyte long."""
+    path, phrase = explain(exc, cls, data)
+    if path.startswith("missing "):
+        return _clip(f"{where}: missing field {path[8:]!r}", 300)
+    return _clip(f"{where}: field {path!r}{phrase}" if path else f"{where}{phrase}", 300)
+
+
+def explain(exc: msgspec.ValidationError, cls: type, data: Any) -> tuple[str, str]:
+    """(the field's path, "rotctld.port" or "times[3]"; what is wrong, " = 0 is out of range [1, 65535]")
+    of msgspec's error; for a missing field, ("missing <name>", "")."""
+    match = _AT.match(str(exc))
+    what, path = match["what"], (match["path"] or "").lstrip(".")
+    value = _value_at(data, path)
+    meta = _meta_at(cls, path)
+    if missing := _MISSING.match(what):
+        return f"missing {'.'.join(filter(None, (path, missing[1])))}", ""
+    if what.startswith("Invalid base64"):
+        phrase = f" must be bytes, got {type(value).__name__}"
+    elif value is _NOTHING:
+        phrase = f": {what[:1].lower()}{what[1:]}"
+    elif isinstance(value, float) and not math.isfinite(value):
+        phrase = f" must be a finite number, got {value!r}"
+    elif isinstance(value, int) and not INT_MIN <= value <= INT_MAX:
+        phrase = f" = {_show(value)} is not a 64-bit integer"
+    elif _BOUND.match(what):
+        lo, hi = (None if abs(b) in (_FLOAT_MAX, -INT_MIN, INT_MAX) else b for b in (meta.get("ge"), meta.get("le")))
+        phrase = f" = {_show(value)} is out of range [{lo}, {hi}]"
+    elif length := _LENGTH.match(what):
+        kind, limit = length[1], length[2]
+        phrase = {"str": f" is {len(value)} characters long; the limit is {limit}",
+                  "bytes": f" is {len(value)} bytes long; the limit is {limit} bytes",
+                  "array": f" has {len(value)} items; the limit is {limit}",
+                  "object": f" has {len(value)} entries; the limit is {limit}"}[kind]
+    elif kind := _TYPE.match(what):
+        wanted = " or ".join(_WORDS.get(w, w) for w in kind[1].split(" | "))
+        shown = _show(value)
+        phrase = f" must be {wanted}, got {shown if shown.startswith('a ') else f'{type(value).__name__} {shown}'}"
+    elif what.startswith("Invalid enum value"):
+        phrase = f" = {_show(value)} is not one of {', '.join(map(repr, meta.get('choices', ())))}"
+    else:  # a section's or message's own check, ...
+        phrase = f": {what[:1].lower()}{what[1:]}"
+    return path, phrase
+
+
+def _value_at(data: Any, path: str) -> Any:
+    """The value at a field path ("times[3]", "rotctld.port") of what was decoded, or _NOTHING."""
+    if data is None or not path:
+        return _NOTHING
+    for name, index in re.findall(r"([^.\[\]]+)|\[(\d+)\]", path):
+        try:
+            data = data[int(index)] if index else data[name]
+        except (KeyError, IndexError, TypeError):
+            return _NOTHING
+    return data
+
+
+def _meta_at(cls: type, path: str) -> dict:
+    """The limits (ge, le, choices) declared for the field at a path ("rotctld.port", "times[3]")
+    of a Struct or dataclass; {} where there is none."""
+    hint: Any = cls
+    for name, index in re.findall(r"([^.\[\]]+)|\[(\d+)\]", path):
+        hint = _strip(hint, keep_annotated=False)
+        if index:
+            if typing.get_origin(hint) is not list:
+                return {}
+            hint = typing.get_args(hint)[0]
+            continue
+        record = dataclasses.is_dataclass(hint) or isinstance(hint, type) and issubclass(hint, msgspec.Struct)
+        hints = typing.get_type_hints(hint, include_extras=True) if record else {}
+        if name not in hints:
+            return {}
+        hint = hints[name]
+    hint = _strip(hint, keep_annotated=True)
+    out: dict = {}
+    if typing.get_origin(hint) is Annotated:
+        for meta in hint.__metadata__:
+            if isinstance(meta, Meta):
+                out.update({k: getattr(meta, k) for k in ("ge", "le") if getattr(meta, k) is not None})
+        hint = typing.get_args(hint)[0]
+    if typing.get_origin(hint) is Literal:
+        out["choices"] = typing.get_args(hint)
+    return out
+
+
+def limits(cls: type, name: str) -> dict:
+    """A field's declared limits: {"ge": ..., "le": ..., "choices": ...}, those it has."""
+    return _meta_at(cls, name)
+
+
+def _strip(hint: Any, keep_annotated: bool) -> Any:
+    """A type without `| None` around it, and without Annotated unless keep_annotated."""
+    while True:
+        origin = typing.get_origin(hint)
+        if origin is Annotated and not keep_annotated:
+            hint = typing.get_args(hint)[0]
+        elif origin in (typing.Union, types.UnionType):
+            hint = next(a for a in typing.get_args(hint) if a is not type(None))
+        else:
+            return hint
+
+
+def _show(value: Any, limit: int = 60) -> str:
+    """A value for an error text: its repr, cut short, and only a summary of a container (a
+    rejected value may be a megabyte long or nested a thousand deep)."""
+    if isinstance(value, (str, bytes, bytearray)):
+        if len(value) <= limit:
+            return repr(value)
+        unit = "characters" if isinstance(value, str) else "bytes"
+        return f"{value[:limit]!r}... ({len(value)} {unit})"
+    if isinstance(value, int) and not isinstance(value, bool) and value.bit_length() > 128:
+        return f"an integer of {value.bit_length()} bits"
+    if value is None or isinstance(value, (bool, int, float)):
+        return repr(value)
+    if isinstance(value, (list, tuple, dict)):
+        return f"a {type(value).__name__} of {len(value)} item{'' if len(value) == 1 else 's'}"
+    return f"a {type(value).__name__}"
+
+
+def _clip(text: str, limit: int = 200) -> str:
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+def _names(keys: Any, most: int = 8) -> str:
+    """Unknown field names for an error text: at most `most` of them, each cut short."""
+    keys = list(keys)
+    first = heapq.nsmallest(most, keys, key=str)  # not a sort: a body may hold a million of them
+    shown = ", ".join(_show(k if isinstance(k, (str, bytes)) else str(k), 40) for k in first)
+    return shown + (f" and {len(keys) - most} more" if len(keys) > most else "")
+
+
+# --------------------------------------------------------------------------- what a field declares
+
+@dataclasses.dataclass(frozen=True)
+class Declared:
+    """A field as declared, for what reads the declarations (the CLI's checks, the fuzzer, docs):
+    its plain type (float, int, str, bytes, bool, dict, list[...] of those, or a record), whether
+    nil is allowed, whether it must be given, and its limits: lo, hi, choices, finite, max_len,
+    max_items, max_bytes, doc (those it has)."""
+
+    name: str
+    tp: Any
+    optional: bool
+    required: bool
+    meta: dict
+
+
+def declared(cls: type) -> list[Declared]:
+    """The fields of a message Struct or a config dataclass, as declared."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    if dataclasses.is_dataclass(cls):
+        required = {f.name: f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+                    for f in dataclasses.fields(cls)}
+    else:
+        required = {f.name: f.required for f in msgspec.structs.fields(cls)}
+    out = []
+    for name in _field_names(cls):
+        hint = hints[name]
+        optional = typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
+        tp, meta = _plain(_strip(hint, keep_annotated=True))
+        if typing.get_origin(tp) is list:
+            item, item_meta = _plain(_strip(typing.get_args(tp)[0], keep_annotated=True))
+            meta = {**item_meta, "max_items": meta.pop("max_len", MAX_ITEMS), **meta}
+            tp = list[item]
+        out.append(Declared(name, tp, optional, required[name], meta))
+    return out
+
+
+def _plain(hint: Any) -> tuple[Any, dict]:
+    """(plain type, limits) of an Annotated type."""
+    metas = [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, Meta)]
+    tp = typing.get_args(hint)[0] if typing.get_origin(hint) is Annotated else hint
+    meta: dict = {}
+    for m in metas:
+        if m.description:
+            meta["doc"] = m.description
+        if m.max_length is not None:
+            meta["max_len"] = m.max_length
+        if m.extra and "max_bytes" in m.extra:
+            meta["max_bytes"] = m.extra["max_bytes"]
+            meta.pop("max_len", None)
+        for key, bound in (("lo", m.ge), ("hi", m.le)):
+            if bound is not None and abs(bound) not in (_FLOAT_MAX, -INT_MIN, INT_MAX):
+                meta[key] = bound
+    if typing.get_origin(tp) is Literal:
+        meta["choices"], tp = typing.get_args(tp), str
+    if typing.get_origin(tp) is dict:
+        tp = dict
+    if tp is float:
+        meta["finite"] = any(m.ge is not None for m in metas)
+    return tp, meta

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from shared.config import Config, ConfigError, SimConfig, build, load_config, read_toml, to_dict
-from shared.fields import spec
+from shared.fields import Str, integer, mapping, one_of, real, text
 from shared.physics.targets import TargetSpecError, make_track, tle_from_sets
 
 
@@ -33,24 +33,20 @@ POINTING_MODEL_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
 @dataclass(frozen=True)
 class AgentConfig:
-    knowledge: str = spec(choices=("ephemeris", "start"), default="ephemeris",
-                          doc="ephemeris: the target's ephemeris is known; start: only where it starts")
-    start_offset_x_deg: float = spec(-10.0, 10.0, default=0.0, doc="acquisition: first aim off the ephemeris")
-    start_offset_y_deg: float = spec(-10.0, 10.0, default=0.0)
-    scan_radius_deg: float = spec(0.0, 10.0, default=1.0)
-    max_step_deg: float = spec(0.0, 10.0, default=1.0, doc="largest aim displacement per step and axis")
-    park_dwell_s: float = spec(1.0, 3600.0, default=60.0, doc="dwell while waiting for the target to rise")
-    acquire_steps: int = spec(0, 1000, default=3, doc="steps after rise counted as acquisition")
-    record_iq: str = spec(default="", max_len=4096,
-                          doc="a directory on the SDR's host: every dwell's IQ as SigMF, <dir>/<session>.sigmf-*")
-    ephemeris: dict = spec(default={}, max_bytes=4096,
-                           doc="the tracker's ephemeris, a target spec, when it differs from [target] (the truth)"
-                               " - a stale TLE, say; empty: the tracker's ephemeris is [target]")
-    pointing_model: str = spec(default="", max_len=128,
-                               doc="a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's "
-                                   "name in the agent's sessions folder; empty: off")
+    knowledge: one_of("ephemeris", "start", doc="ephemeris: the target's ephemeris is known; start: only where it starts") = "ephemeris"
+    start_offset_x_deg: real(-10.0, 10.0, doc="acquisition: first aim off the ephemeris") = 0.0
+    start_offset_y_deg: real(-10.0, 10.0) = 0.0
+    scan_radius_deg: real(0.0, 10.0) = 1.0
+    max_step_deg: real(0.0, 10.0, doc="largest aim displacement per step and axis") = 1.0
+    park_dwell_s: real(1.0, 3600.0, doc="dwell while waiting for the target to rise") = 60.0
+    acquire_steps: integer(0, 1000, doc="steps after rise counted as acquisition") = 3
+    record_iq: text(4096, doc="a directory on the SDR's host: every dwell's IQ as SigMF, <dir>/<session>.sigmf-*") = ""
+    ephemeris: mapping(4096, doc="the tracker's ephemeris, a target spec, when it differs from [target] (the truth)"
+                               " - a stale TLE, say; empty: the tracker's ephemeris is [target]") = field(default_factory=dict)
+    pointing_model: text(128, doc="a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's "
+                                   "name in the agent's sessions folder; empty: off") = ""
 
-    def check(self) -> None:
+    def __post_init__(self) -> None:
         # A name, never a path: the agent writes the file, and a scenario arrives over the bus.
         if self.pointing_model and not POINTING_MODEL_NAME.fullmatch(self.pointing_model):
             raise ConfigError(f"[agent] pointing_model = {self.pointing_model[:60]!r} must be a file name of letters, "
@@ -59,13 +55,12 @@ class AgentConfig:
 
 @dataclass(frozen=True)
 class ScenarioMeta:
-    name: str = "unnamed"
-    description: str = ""
+    name: Str = "unnamed"
+    description: Str = ""
     start: Any = None
     end: Any = None
-    seed: int = spec(0, 2**32 - 1, default=0)
-    score_from: str = spec(choices=("rise", "track"), default="rise",
-                           doc="rise: every step once the target is up, acquisition included; track: after acquisition")
+    seed: integer(0, 2**32 - 1) = 0
+    score_from: one_of("rise", "track", doc="rise: every step once the target is up, acquisition included; track: after acquisition") = "rise"
 
 
 @dataclass(frozen=True)

@@ -88,13 +88,8 @@ def fuzz(examples: int):
 
 # =============================================================== the message model
 
-@dataclasses.dataclass(frozen=True)
-class Field:
-    name: str
-    tp: Any          # the declared type without `| None`
-    optional: bool   # nil is allowed
-    required: bool
-    meta: Any
+class Field(fields.Declared):
+    """A declared field (shared/fields.py) and the most it may carry."""
 
     def limit(self) -> int:
         m = self.meta
@@ -108,16 +103,7 @@ class Field:
 
 
 def fields_of(cls) -> list[Field]:
-    hints = typing.get_type_hints(cls)
-    out = []
-    for f in dataclasses.fields(cls):
-        tp, optional = hints[f.name], False
-        if typing.get_origin(tp) in (typing.Union, types.UnionType):
-            optional = type(None) in typing.get_args(tp)
-            tp = [a for a in typing.get_args(tp) if a is not type(None)][0]
-        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
-        out.append(Field(f.name, tp, optional, required, f.metadata))
-    return out
+    return [Field(**vars(f)) for f in fields.declared(cls)]
 
 
 FIELDS = {cls: fields_of(cls) for cls in MESSAGES.values()}
@@ -900,9 +886,8 @@ def target_variant(draw, walks: bool = True) -> tuple[dict, str]:
 
 
 def config_fields(cls) -> list[Field]:
-    hints = typing.get_type_hints(cls)
-    return [Field(f.name, hints[f.name], False, False, f.metadata) for f in dataclasses.fields(cls)
-            if not dataclasses.is_dataclass(hints[f.name])]
+    return [Field(**{**vars(f), "optional": False, "required": False}) for f in fields.declared(cls)
+            if not dataclasses.is_dataclass(f.tp)]
 
 
 @st.composite

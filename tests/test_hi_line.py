@@ -73,13 +73,11 @@ def test_m33_profile_is_double_horned_with_the_published_width():
 
 def test_the_configuration_names_what_shared_hi_line_holds():
     # shared/config.py spells these out so that importing it stays free of numpy.
-    import dataclasses
-
     from shared.config import ReceiverConfig, SimConfig
+    from shared.fields import limits
 
     assert ReceiverConfig().rest_frequency_hz == hi_line.HI_REST_HZ
-    hi_profile = {f.name: f for f in dataclasses.fields(SimConfig)}["hi_profile"]
-    assert set(hi_profile.metadata["choices"]) == set(hi_line.PROFILES)
+    assert set(limits(SimConfig, "hi_profile")["choices"]) == set(hi_line.PROFILES)
 
 
 def test_doppler_helpers_invert_each_other():

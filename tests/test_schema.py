@@ -13,7 +13,7 @@ from shared.protocol.keys import KeyError_, KeyParts, Keys, parse
 from shared.protocol.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
                              AgentStep, Command, DwellRequest, HwIq, ModelBlob, MountGoto, MountState, Position,
                              PositionQuery, Reply, SnrMeasurement)
-from shared.fields import MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_STR_LEN
+from shared.fields import MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_STR_LEN, limits
 from shared.protocol.schema import (MAX_PAYLOAD_BYTES, MAX_SRC_LEN, MAX_UNPACK_ARRAY_LEN, MAX_UNPACK_MAP_LEN, MESSAGES,
                                     SCHEMA_VERSION, SchemaError, decode, decode_raw, encode)
 
@@ -384,11 +384,9 @@ def test_a_payload_over_the_size_limit_is_refused_before_it_is_unpacked():
 
 
 def test_the_largest_iq_block_the_configuration_allows_fits():
-    import dataclasses
-
     from shared.config import ReceiverConfig
 
-    most = {f.name: f for f in dataclasses.fields(ReceiverConfig)}["samples_per_dwell"].metadata["hi"]
+    most = limits(ReceiverConfig, "samples_per_dwell")["le"]
     assert IQ_LEN == 8 * most  # complex64
     block = HwIq(t_start=0.0, t_end=1.0, sample_rate_hz=1e6, carrier_bin=256, iq=bytes(IQ_LEN))
     payload = encode(block, src="sim/x", seq=1, t=1.0)
@@ -441,12 +439,14 @@ def test_what_real_messages_carry_fits_their_limits():
         assert len(blob.weights) < MAX_PAYLOAD_BYTES / 4
 
 
-def test_an_integral_float_beyond_64_bits_is_refused():
-    # A 300-digit cmd_id decoded, and the mount's rejection echoing it could not be encoded: no answer.
-    rejects(wire("mount.goto", {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "cmd_id": 1e300}), "'cmd_id'",
-            "not a 64-bit integer")
-    assert decode(wire("mount.goto", {"commander": "a", "x_deg": 1.0, "y_deg": 2.0, "cmd_id": 2.0 ** 60}))[1] \
-        .cmd_id == 2 ** 60
+def test_an_integer_field_takes_a_signed_64_bit_integer_and_nothing_else():
+    # A float is refused, integral or not: a 300-digit cmd_id echoed in the mount's rejection could
+    # not be encoded (no answer at all); and msgpack's unsigned 64-bit integers beyond int64 too.
+    goto = {"commander": "a", "x_deg": 1.0, "y_deg": 2.0}
+    rejects(wire("mount.goto", {**goto, "cmd_id": 1e300}), "'cmd_id'", "must be an integer", "float")
+    rejects(wire("mount.goto", {**goto, "cmd_id": 2.0 ** 60}), "'cmd_id'", "must be an integer")
+    rejects(wire("mount.goto", {**goto, "cmd_id": 2 ** 63}), "'cmd_id'", "not a 64-bit integer")
+    assert decode(wire("mount.goto", {**goto, "cmd_id": 2 ** 63 - 1}))[1].cmd_id == 2 ** 63 - 1
 
 
 def test_error_texts_quote_only_a_short_piece_of_the_value():

@@ -275,9 +275,6 @@ def test_check_rejects_a_key_a_placeholder_already_covers():
 
 
 def test_check_rejects_an_unregistered_message_type():
-    from dataclasses import dataclass
-
-    @dataclass
     class NotRegistered(Message):  # a Message, but never declared with @message
         x: float = 0.0
 

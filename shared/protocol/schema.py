@@ -5,29 +5,28 @@ A payload is a msgpack map:
     {"v": SCHEMA_VERSION, "type": "mount.goto", "t": <unix s, UTC>, "src": "<sender>",
      "seq": <int>, "body": {...named fields...}}
 
-Message bodies are dataclasses registered with :func:`message`; decoding checks
-the payload's size, the envelope, the version, the type, unknown and missing
-fields, each field's type, length or size, finiteness and range, then the
-message's own ``check()``.  Every failure is a :class:`SchemaError` whose text
-says which field is wrong and why (quoting at most a short piece of the value).
+Message bodies are msgspec Structs registered with :func:`message`, their limits in
+their field types (shared/fields.py); decoding checks the payload's size, the
+envelope, the version and the type, then msgspec checks the body (unknown and
+missing fields, each field's type, length, finiteness and range), then the map
+fields' sizes and the message's own ``check()``.  Every failure is a
+:class:`SchemaError` whose text says which field is wrong and why.
 
-Every string, bytes, list and map field is bounded (shared/fields.py: spec's
-``max_len``, ``max_items`` and ``max_bytes``, else its defaults), so that a
-hostile payload cannot make a service hold, repeat or walk an unbounded value.
+Every string, bytes, list and map field is bounded (tests/test_schema.py checks
+that each declares its limit), so that a hostile payload cannot make a service
+hold, repeat or walk an unbounded value.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
 import math
-import typing
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
 import msgpack
+import msgspec
 
-from shared.fields import SchemaError, _check_value, _clip, _names, _show
+from shared.fields import SchemaError, _clip, _names, _show, check_maps, error_text
 
 SCHEMA_VERSION = 1
 _ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
@@ -47,8 +46,8 @@ MAX_UNPACK_ARRAY_LEN = 1 << 20
 M = TypeVar("M", bound="Message")
 
 
-class Message:
-    """Base of all message bodies; subclasses are dataclasses decorated with @message."""
+class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """Base of all message bodies; subclasses are registered with @message."""
 
     TYPE: ClassVar[str] = ""
 
@@ -56,24 +55,21 @@ class Message:
         """Cross-field validation; raise SchemaError naming the fields."""
 
     def to_body(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return msgspec.structs.asdict(self)
 
     @classmethod
     def from_body(cls: type[M], body: Any) -> M:
         if not isinstance(body, dict):
             raise SchemaError(f"{cls.TYPE}: body must be a map, got {type(body).__name__}")
-        fields = _fields_of(cls)
-        unknown = [k for k in body if k not in fields]
-        if unknown:
-            raise SchemaError(f"{cls.TYPE}: unknown field(s) {_names(unknown)}; known: {', '.join(fields)}")
-        values = {}
-        for name, (f, hint, required) in fields.items():
-            if name not in body:
-                if required:
-                    raise SchemaError(f"{cls.TYPE}: missing field {name!r}")
-                continue
-            values[name] = _check_value(cls.TYPE, name, body[name], hint, f.metadata)
-        obj = cls(**values)
+        try:
+            obj = msgspec.convert(body, cls)
+        except msgspec.ValidationError as exc:
+            unknown = [k for k in body if k not in cls.__struct_fields__]
+            if unknown:  # all of them, not msgspec's first, and what is known
+                raise SchemaError(f"{cls.TYPE}: unknown field(s) {_names(unknown)}; "
+                                  f"known: {', '.join(cls.__struct_fields__)}") from None
+            raise SchemaError(error_text(exc, cls, cls.TYPE, data=body)) from None
+        check_maps(obj, cls.TYPE)
         obj.check()
         return obj
 
@@ -83,8 +79,7 @@ class Message:
         `mount.state` plus its config): its own fields, checked as from_body checks them."""
         if not isinstance(state, dict):
             raise SchemaError(f"{cls.TYPE}: a state must be a map, got {type(state).__name__}")
-        fields = _fields_of(cls)
-        return cls.from_body({k: v for k, v in state.items() if k in fields})
+        return cls.from_body({k: v for k, v in state.items() if k in cls.__struct_fields__})
 
     def validate(self: M) -> M:
         """Check a locally built message as a decoder would (raises SchemaError)."""
@@ -92,10 +87,9 @@ class Message:
 
 
 def message(type_name: str):
-    """Class decorator: make a dataclass message and register its type name."""
+    """Class decorator: register a message class under its type name."""
 
     def wrap(cls):
-        cls = dataclass(cls)
         cls.TYPE = type_name
         if type_name in MESSAGES:
             raise RuntimeError(f"message type {type_name!r} declared twice")
@@ -103,15 +97,6 @@ def message(type_name: str):
         return cls
 
     return wrap
-
-
-@functools.lru_cache(maxsize=None)
-def _fields_of(cls: type) -> dict[str, tuple[dataclasses.Field, Any, bool]]:
-    """name -> (field, its type hint, required) of a message class, worked out once per class
-    (typing.get_type_hints costs far more than the rest of a decode)."""
-    hints = typing.get_type_hints(cls)
-    return {f.name: (f, hints[f.name], f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING)
-            for f in dataclasses.fields(cls)}
 
 
 @dataclass(frozen=True)
