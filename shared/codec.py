@@ -27,27 +27,23 @@ import dataclasses
 import math
 import numbers
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar, NamedTuple
+from typing import Annotated, Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
+from msgspec import Meta
 
+from shared.fields import check_fields, positive, real
 from shared.physics import coords
 from shared.physics.observation import SIGNAL_FLOORS, AssistedObservationBuilder, ObservationBuilder, SignalNormaliser
 
 
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _positive(name: str, value: Any) -> float:
-    if _number(name, value) <= 0.0:
-        raise ValueError(f"{name} must be positive, got {value!r}")
-    return float(value)
+def _beam_scale(k: Any) -> float:
+    if isinstance(k, bool) or not isinstance(k, numbers.Real) or not (math.isfinite(k) and k > 0):
+        raise ValueError(f"beam scale must be positive, got {k!r}")
+    return float(k)
 
 
 class Decoded(NamedTuple):
@@ -59,6 +55,7 @@ class Decoded(NamedTuple):
     radius_deg: np.ndarray     # (n,) of the next scan
 
 
+Above1 = Annotated[float, Meta(gt=1.0, le=1e6)]  # a scale's largest factor
 REWARDS = ("eq4", "linear", "signal")  # what a training env may reward (trainer_svc/env.py reward_of)
 
 
@@ -93,18 +90,13 @@ class AimCodec(Codec):
     action_size: ClassVar[int] = 3
     initial_radius_factor: ClassVar[float]  # the first scan's, before any action
     LEGACY: ClassVar[dict[str, Any]] = {"signal_floor": "seen"}  # every card without a signal_floor had it
-    min_radius_factor: float = 0.05
+    min_radius_factor: real(0.0, 1.0) = 0.05
     # What a normalised level of 0 is (shared/physics/observation.py SignalNormaliser): the noise level, or,
     # for a card written before this was a setting, the weakest level seen (LEGACY).
-    signal_floor: str = "noise"
+    signal_floor: Literal[SIGNAL_FLOORS] = "noise"
 
     def __post_init__(self) -> None:
-        factor = _number("min_radius_factor", self.min_radius_factor)
-        if not 0.0 <= factor <= 1.0:
-            raise ValueError(f"min_radius_factor must be in [0, 1], got {factor!r}")
-        object.__setattr__(self, "min_radius_factor", factor)
-        if self.signal_floor not in SIGNAL_FLOORS:
-            raise ValueError(f"signal_floor must be one of {', '.join(SIGNAL_FLOORS)}, got {self.signal_floor!r}")
+        check_fields(self)
 
     def normaliser(self, n: int = 1) -> SignalNormaliser:
         """A session's signal normaliser for n dishes, at this codec's floor."""
@@ -168,13 +160,8 @@ class PaperCodec(AimCodec):
 
     mode: ClassVar[str] = "paper"
     initial_radius_factor: ClassVar[float] = 1.0
-    max_radius_deg: float = 1.0
-    max_step_deg: float = 1.0
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        for name in ("max_radius_deg", "max_step_deg"):
-            object.__setattr__(self, name, _positive(name, getattr(self, name)))
+    max_radius_deg: positive() = 1.0
+    max_step_deg: positive() = 1.0
 
     @cached_property
     def builder(self) -> ObservationBuilder:
@@ -188,7 +175,7 @@ class PaperCodec(AimCodec):
         return self.max_radius_deg * factor
 
     def scaled(self, k: float) -> "PaperCodec":
-        k = _positive("beam scale", k)
+        k = _beam_scale(k)
         return dataclasses.replace(self, max_radius_deg=self.max_radius_deg * k, max_step_deg=self.max_step_deg * k)
 
     def _base(self, prev_aim, pred):
@@ -204,23 +191,16 @@ class AssistedCodec(AimCodec):
 
     mode: ClassVar[str] = "assisted"
     initial_radius_factor: ClassVar[float] = 0.5
-    residual_deg: float = 0.05
-    radius_range_deg: tuple[float, float] = (0.3, 1.5)
+    residual_deg: positive() = 0.05
+    radius_range_deg: tuple[positive(), positive()] = (0.3, 1.5)
     # The prediction and its velocity enter the observation in degrees, whatever the residual (in
     # units of this, which only a beam scale changes: `scaled`).
-    observation_step_deg: float = 1.0
+    observation_step_deg: positive() = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        object.__setattr__(self, "residual_deg", _positive("residual_deg", self.residual_deg))
-        object.__setattr__(self, "observation_step_deg", _positive("observation_step_deg", self.observation_step_deg))
-        r = self.radius_range_deg
-        if isinstance(r, str) or not isinstance(r, Sequence) or len(r) != 2:
-            raise ValueError(f"radius_range_deg must be a pair (lo, hi) of degrees, got {r!r}")
-        lo, hi = (_positive("radius_range_deg", v) for v in r)
-        if lo >= hi:
-            raise ValueError(f"radius_range_deg needs lo < hi, got {r!r}")
-        object.__setattr__(self, "radius_range_deg", (lo, hi))
+        if self.radius_range_deg[0] >= self.radius_range_deg[1]:
+            raise ValueError(f"radius_range_deg needs lo < hi, got {self.radius_range_deg!r}")
 
     @cached_property
     def builder(self) -> AssistedObservationBuilder:
@@ -236,7 +216,7 @@ class AssistedCodec(AimCodec):
         return lo + factor * (hi - lo)
 
     def scaled(self, k: float) -> "AssistedCodec":
-        k = _positive("beam scale", k)
+        k = _beam_scale(k)
         lo, hi = self.radius_range_deg
         return dataclasses.replace(self, residual_deg=self.residual_deg * k, radius_range_deg=(lo * k, hi * k),
                                    observation_step_deg=self.observation_step_deg * k)
@@ -304,19 +284,14 @@ class ScheduleCodec(Codec):
     rewards: ClassVar[tuple[str, ...]] = ("signal",)
     # Every scheduled card without receiver_noise was trained with a tracker that did not count it.
     LEGACY: ClassVar[dict[str, Any]] = {"receiver_noise": False}
-    radius_scale_max: float = 2.0
-    skip_scale_max: float = 10.0
+    radius_scale_max: Above1 = 2.0
+    skip_scale_max: Above1 = 10.0
     # The tracker counts the receiver estimator's noise (ConscanSettings.samples_per_dwell): a card
     # written before it did has not (LEGACY), and its tracker runs as it learned.
     receiver_noise: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("radius_scale_max", "skip_scale_max"):
-            if not _number(name, getattr(self, name)) > 1.0:
-                raise ValueError(f"{name} must be a finite number above 1, got {getattr(self, name)!r}")
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if not isinstance(self.receiver_noise, bool):
-            raise ValueError(f"receiver_noise must be true or false, got {self.receiver_noise!r}")
+        check_fields(self)
 
     @property
     def builder(self) -> FeatureSpace:
@@ -324,7 +299,7 @@ class ScheduleCodec(Codec):
 
     def scaled(self, k: float) -> "ScheduleCodec":
         """The same codec for a beam k times as wide: every feature is in the beam's units already."""
-        _positive("beam scale", k)
+        _beam_scale(k)
         return self
 
     def decode(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,11 +14,11 @@ import tomllib
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 import msgspec
 
-from shared.fields import Finite, Int, SchemaError, Str, _clip, check_maps, explain, integer, one_of, real, text
+from shared.fields import SchemaError, Str, _clip, check_maps, explain, integer, real, text
 
 T = TypeVar("T")
 
@@ -57,24 +57,24 @@ class RotctldConfig:
 
     host: Str = "127.0.0.1"
     port: integer(1, 65535) = 4533
-    poll_s: real(0.01, 10.0, doc="position polls while a move runs") = 0.2
-    tolerance_deg: real(0.001, 5.0, doc="a move has arrived within this, per axis") = 0.1
-    stall_s: real(0.5, 600.0, doc="a move that makes no progress this long is a fault") = 10.0
-    timeout_s: real(0.1, 60.0, doc="connect and reply timeout") = 3.0
+    poll_s: real(0.01, 10.0) = 0.2  # position polls while a move runs
+    tolerance_deg: real(0.001, 5.0) = 0.1  # a move has arrived within this, per axis
+    stall_s: real(0.5, 600.0) = 10.0  # a move that makes no progress this long is a fault
+    timeout_s: real(0.1, 60.0) = 3.0  # connect and reply timeout
 
 
 @dataclass(frozen=True)
 class MountConfig:
-    driver: one_of(*MOUNT_DRIVERS) = "sim"
-    geometry: one_of("xy", "azel", doc="xy: the paper's X-over-Y mount; azel: an Az/El mount (every Hamlib rotator)") = "xy"
+    driver: Literal[MOUNT_DRIVERS] = "sim"
+    geometry: Literal["xy", "azel"] = "xy"  # xy: the paper's X-over-Y mount; azel: an Az/El mount (every Hamlib rotator)
     x_min_deg: real(-90.0, 90.0) = -85.0
     x_max_deg: real(-90.0, 90.0) = 85.0
     y_min_deg: real(-90.0, 90.0) = -85.0
     y_max_deg: real(-90.0, 90.0) = 85.0
     rate_x_deg_s: real(1e-4, 10.0) = 0.1
     rate_y_deg_s: real(1e-4, 10.0) = 0.1
-    deadband_deg: real(0.0, 1.0, doc="no drive below this (encoder resolution)") = 0.0005
-    watchdog_s: real(0.1, 600.0, doc="wall seconds of commander silence before a stop") = 3.0
+    deadband_deg: real(0.0, 1.0) = 0.0005  # no drive below this (encoder resolution)
+    watchdog_s: real(0.1, 600.0) = 3.0  # wall seconds of commander silence before a stop
     stow_x_deg: real(-90.0, 90.0) = 0.0
     stow_y_deg: real(-90.0, 90.0) = 0.0
     # An Az/El mount (geometry = "azel"): the cable wrap, the elevation range, the zenith keyhole.
@@ -82,7 +82,7 @@ class MountConfig:
     az_max_deg: real(-540.0, 540.0) = 450.0
     el_min_deg: real(-10.0, 90.0) = 0.0
     el_max_deg: real(0.0, 180.0) = 90.0
-    keyhole_deg: real(0.0, 30.0, doc="cone around the zenith an Az/El mount will not enter") = 1.0
+    keyhole_deg: real(0.0, 30.0) = 1.0  # cone around the zenith an Az/El mount will not enter
     rate_az_deg_s: real(1e-4, 30.0) = 6.0
     rate_el_deg_s: real(1e-4, 30.0) = 6.0
     stow_az_deg: real(-540.0, 540.0) = 0.0
@@ -115,35 +115,39 @@ class MountConfig:
 
 @dataclass(frozen=True)
 class ReceiverConfig:
-    source: one_of(*RECEIVER_SOURCES, doc="sim: the simulator; iio: an AD9361 (Pluto, FMCOMMS); rtlsdr; sigmf: play a recording") = "sim"
-    sample_rate_hz: real(1e3, 1e8, doc="complex rate of the channel the estimator sees") = 1.0e6
+    # sim: the simulator; iio: an AD9361 (Pluto, FMCOMMS); rtlsdr; sigmf: play a recording
+    source: Literal[RECEIVER_SOURCES] = "sim"
+    sample_rate_hz: real(1e3, 1e8) = 1.0e6  # complex rate of the channel the estimator sees
     samples_per_dwell: integer(64, 1 << 20) = 2048
     carrier_bin: integer(1, 1 << 19) = 256
     search_bins: integer(0, 64) = 2
-    floor_dwells: integer(1, 1 << 20, doc="dwells the noise floor is averaged over") = 256
-    peak_snr_db: real(-30.0, 80.0, doc="carrier-to-noise on source, on axis") = 30.0
+    floor_dwells: integer(1, 1 << 20) = 256  # dwells the noise floor is averaged over
+    peak_snr_db: real(-30.0, 80.0) = 30.0  # carrier-to-noise on source, on axis
     # The hydrogen line (mode = "hi"; docs/ARCHITECTURE.md "Hydrogen line"): lo_hz tunes the band; the
     # dwell's spectrum has `channels` channels, its baseline fitted outside the line's window (LSRK).
-    mode: one_of("carrier", "hi", doc="carrier: a beacon's SNR; hi: the SNR of the 21 cm line in the dwell's spectrum") = "carrier"
-    rest_frequency_hz: real(1e6, 1e11, doc="hi: the line's rest frequency (HI)") = 1420.405751768e6
-    channels: integer(16, 1 << 16, doc="hi: FFT length; a dwell's segments of it are averaged") = 256
-    line_center_kms: real(-3e4, 3e4, doc="hi: centre of the line window, LSRK radio (M33's)") = -180.0
-    line_window_kms: real(1.0, 3e4, doc="hi: width of the window the line is summed over") = 280.0
-    baseline_order: integer(0, 5, doc="hi: polynomial fitted to the channels outside the window") = 1
-    spectra_dir: text(4096, doc="hi: write each dwell's spectrum as FITS here; empty: off") = ""
+    # carrier: a beacon's SNR; hi: the SNR of the 21 cm line in the dwell's spectrum
+    mode: Literal["carrier", "hi"] = "carrier"
+    rest_frequency_hz: real(1e6, 1e11) = 1420.405751768e6  # hi: the line's rest frequency (HI)
+    channels: integer(16, 1 << 16) = 256  # hi: FFT length; a dwell's segments of it are averaged
+    line_center_kms: real(-3e4, 3e4) = -180.0  # hi: centre of the line window, LSRK radio (M33's)
+    line_window_kms: real(1.0, 3e4) = 280.0  # hi: width of the window the line is summed over
+    baseline_order: integer(0, 5) = 1  # hi: polynomial fitted to the channels outside the window
+    spectra_dir: text(4096) = ""  # hi: write each dwell's spectrum as FITS here; empty: off
     # A real receiver (source iio or rtlsdr; docs/OPERATIONS.md "Receivers") and SigMF playback.  The
     # device's limits are checked when the service maps these to the driver (sdr_svc/sources).
-    uri: text(doc="iio: the IIO context (ip:HOST, usb:BUS.DEV.N, local:)") = "ip:192.168.2.1"
-    device_index: integer(0, 255, doc="rtlsdr: which dongle, when serial is empty") = 0
-    serial: text(doc="rtlsdr: the dongle's serial number (rtl_eeprom) instead of device_index") = ""
-    lo_hz: real(1e6, 7e9, doc="tuned centre frequency: the paper's 11.451 GHz beacon leaves its LNB at 851 MHz") = 851.0e6
-    rf_bandwidth_hz: real(0.0, 6e7, doc="iio: analog filter bandwidth; 0 = the hardware sample rate") = 0.0
-    decimation: integer(1, 64, doc="the device samples at sample_rate_hz x decimation; the service low-passes and decimates") = 1
-    gain_mode: one_of("manual", "slow_attack", "fast_attack", "hybrid", "auto", doc="manual keeps the noise floor still (an AGC moves it between dwells); "
-                              "iio: manual/slow_attack/fast_attack/hybrid; rtlsdr: manual/auto") = "manual"
-    gain_db: real(-10.0, 80.0, doc="manual gain (iio: -3..71 dB; rtlsdr: 0..50 dB)") = 40.0
-    ppm: integer(-1000, 1000, doc="rtlsdr: frequency correction of the dongle's crystal, ppm") = 0
-    sigmf_path: text(4096, doc="sigmf: the recording to play (.sigmf-meta or .sigmf-data)") = ""
+    uri: text() = "ip:192.168.2.1"  # iio: the IIO context (ip:HOST, usb:BUS.DEV.N, local:)
+    device_index: integer(0, 255) = 0  # rtlsdr: which dongle, when serial is empty
+    serial: text() = ""  # rtlsdr: the dongle's serial number (rtl_eeprom) instead of device_index
+    lo_hz: real(1e6, 7e9) = 851.0e6  # tuned centre frequency: the paper's 11.451 GHz beacon leaves its LNB at 851 MHz
+    rf_bandwidth_hz: real(0.0, 6e7) = 0.0  # iio: analog filter bandwidth; 0 = the hardware sample rate
+    # the device samples at sample_rate_hz x decimation; the service low-passes and decimates
+    decimation: integer(1, 64) = 1
+    # manual keeps the noise floor still (an AGC moves it between dwells); iio: manual/slow_attack/fast_attack/hybrid;
+    # rtlsdr: manual/auto
+    gain_mode: Literal["manual", "slow_attack", "fast_attack", "hybrid", "auto"] = "manual"
+    gain_db: real(-10.0, 80.0) = 40.0  # manual gain (iio: -3..71 dB; rtlsdr: 0..50 dB)
+    ppm: integer(-1000, 1000) = 0  # rtlsdr: frequency correction of the dongle's crystal, ppm
+    sigmf_path: text(4096) = ""  # sigmf: the recording to play (.sigmf-meta or .sigmf-data)
 
 
 @dataclass(frozen=True)
@@ -152,40 +156,43 @@ class SimPointingConfig:
     pointing_model_x_deg / _y_deg): one coefficient per term of shared/physics/pointing_model.py, in
     degrees, for either geometry (xy: C, NP, TN, TU, TF; azel: CA, NPAE, AN, AE, TF)."""
 
-    collimation_deg: real(-5.0, 5.0, doc="the beam leans by this off perpendicular to the second axis (X, or El)") = 0.0
-    nonperpendicularity_deg: real(-5.0, 5.0, doc="the axes' angle is 90 deg plus this") = 0.0
-    tilt_north_deg: real(-5.0, 5.0, doc="the first axis tilted north: xy, the Y axis' east end turned north; "
-                                     "azel, the azimuth axis' top leaning north") = 0.0
-    tilt_cross_deg: real(-5.0, 5.0, doc="the first axis tilted across: xy, the Y axis' east end raised; "
-                                     "azel, the azimuth axis' top leaning east") = 0.0
-    droop_deg: real(-5.0, 5.0, doc="gravity droop: the beam sags by this x cos(El)") = 0.0
+    collimation_deg: real(-5.0, 5.0) = 0.0  # the beam leans by this off perpendicular to the second axis (X, or El)
+    nonperpendicularity_deg: real(-5.0, 5.0) = 0.0  # the axes' angle is 90 deg plus this
+    # the first axis tilted north: xy, the Y axis' east end turned north; azel, the azimuth axis' top leaning north
+    tilt_north_deg: real(-5.0, 5.0) = 0.0
+    # the first axis tilted across: xy, the Y axis' east end raised; azel, the azimuth axis' top leaning east
+    tilt_cross_deg: real(-5.0, 5.0) = 0.0
+    droop_deg: real(-5.0, 5.0) = 0.0  # gravity droop: the beam sags by this x cos(El)
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    noise_profile: one_of(*NOISE_PROFILES) = "paper-additive"
-    timing: one_of(*TIMING_MODELS) = "paper"
+    noise_profile: Literal[NOISE_PROFILES] = "paper-additive"
+    timing: Literal[TIMING_MODELS] = "paper"
     moving_period_s: real(0.0, 3600.0) = 10.0
     measuring_period_s: real(0.0, 3600.0) = 4.0
     moves_per_step: integer(1, 100) = 4
     dwells_per_step: integer(1, 100) = 4
-    servo: one_of(*tuple(SERVO_PRESETS)) = "table4"
-    settle_s: real(0.0, 60.0, doc="servo timing: settling after each move") = 0.0
-    paper_slew_deg: real(0.0, 180.0, doc="paper timing: a move longer than this on an axis is a slew at the axis rates") = 5.0
+    servo: Literal[tuple(SERVO_PRESETS)] = "table4"
+    settle_s: real(0.0, 60.0) = 0.0  # servo timing: settling after each move
+    # paper timing: a move longer than this on an axis is a slew at the axis rates
+    paper_slew_deg: real(0.0, 180.0) = 5.0
     beamwidth_deg: real(1e-3, 90.0) = 2.0
     snr_acc: real(0.0, 1.0) = 0.95
     # The hydrogen line ([receiver] mode = "hi"): the target's profile (shared/physics/hi_line.py) and its strength.
-    hi_profile: one_of("M33", doc="the HI profile the target is given (hi_line.PROFILES)") = "M33"
-    hi_line_to_noise: real(0.0, 1e4, doc="the profile's peak over the receiver noise (T_peak / T_sys), on axis") = 10.0
-    pointing_error: real(0.0, 10.0, doc="Acc_ctr: deg (additive) or fraction (multiplicative)") = 0.01
-    encoder_error: real(0.0, 10.0, doc="Acc_encoder: deg (additive) or fraction") = 0.001
-    pointing_model_x_deg: real(-10.0, 10.0, doc="index offset of axis 1 (X, or Az): the beam is off the encoder frame by it") = 0.0
-    pointing_model_y_deg: real(-10.0, 10.0, doc="index offset of axis 2 (Y, or El)") = 0.0
+    hi_profile: Literal["M33"] = "M33"  # the HI profile the target is given (hi_line.PROFILES)
+    hi_line_to_noise: real(0.0, 1e4) = 10.0  # the profile's peak over the receiver noise (T_peak / T_sys), on axis
+    pointing_error: real(0.0, 10.0) = 0.01  # Acc_ctr: deg (additive) or fraction (multiplicative)
+    encoder_error: real(0.0, 10.0) = 0.001  # Acc_encoder: deg (additive) or fraction
+    # index offset of axis 1 (X, or Az): the beam is off the encoder frame by it
+    pointing_model_x_deg: real(-10.0, 10.0) = 0.0
+    pointing_model_y_deg: real(-10.0, 10.0) = 0.0  # index offset of axis 2 (Y, or El)
     pointing: SimPointingConfig = field(default_factory=SimPointingConfig)  # [sim.pointing]: the other terms
-    speed: real(0.0, 1e6, doc="pace the sim clock at N x real time; 0 = as fast as possible") = 0.0
-    dish: one_of("model", "telemetry", doc="model: the sim moves the dish; telemetry: a real mount does, and the sim reads where "
-                         "from the mount's telemetry (sky and receiver only, on the wall clock)") = "model"
-    power_up_offset_deg: real(-10.0, 10.0, doc="the incremental encoders' error at power-up, until the mount homes") = 0.0
+    speed: real(0.0, 1e6) = 0.0  # pace the sim clock at N x real time; 0 = as fast as possible
+    # model: the sim moves the dish; telemetry: a real mount does, and the sim reads where from the mount's telemetry
+    # (sky and receiver only, on the wall clock)
+    dish: Literal["model", "telemetry"] = "model"
+    power_up_offset_deg: real(-10.0, 10.0) = 0.0  # the incremental encoders' error at power-up, until the mount homes
 
     @property
     def servo_rates(self) -> tuple[float, float]:

@@ -40,38 +40,38 @@ class SchemaError(ValueError):
     """A payload or file that does not match its schema; the message names the field."""
 
 
-def real(lo: float | None = None, hi: float | None = None, *, finite: bool = True, doc: str = "") -> Any:
+def real(lo: float | None = None, hi: float | None = None, *, finite: bool = True) -> Any:
     """A float in [lo, hi]; finite (no NaN, no infinity) unless finite=False."""
     if not finite:
-        return Annotated[float, Meta(description=doc)] if doc else float
-    return Annotated[float, Meta(ge=_FLOAT_MAX * -1 if lo is None else lo, le=_FLOAT_MAX if hi is None else hi,
-                                 description=doc)]
+        return float
+    return Annotated[float, Meta(ge=-_FLOAT_MAX if lo is None else lo, le=_FLOAT_MAX if hi is None else hi)]
 
 
-def integer(lo: int | None = None, hi: int | None = None, *, doc: str = "") -> Any:
+def positive(hi: float | None = None) -> Any:
+    """A finite float above 0 (and at most hi)."""
+    return Annotated[float, Meta(gt=0.0, le=_FLOAT_MAX if hi is None else hi)]
+
+
+def integer(lo: int | None = None, hi: int | None = None) -> Any:
     """An int in [lo, hi], and one msgpack can carry."""
-    return Annotated[int, Meta(ge=INT_MIN if lo is None else lo, le=INT_MAX if hi is None else hi, description=doc)]
+    return Annotated[int, Meta(ge=INT_MIN if lo is None else lo, le=INT_MAX if hi is None else hi)]
 
 
-def text(max_len: int = MAX_STR_LEN, *, doc: str = "") -> Any:
-    return Annotated[str, Meta(max_length=max_len, description=doc)]
+def text(max_len: int = MAX_STR_LEN) -> Any:
+    return Annotated[str, Meta(max_length=max_len)]
 
 
-def blob(max_len: int = MAX_BYTES_LEN, *, doc: str = "") -> Any:
-    return Annotated[bytes, Meta(max_length=max_len, description=doc)]
+def blob(max_len: int = MAX_BYTES_LEN) -> Any:
+    return Annotated[bytes, Meta(max_length=max_len)]
 
 
-def listing(item: Any, max_items: int = MAX_ITEMS, *, doc: str = "") -> Any:
-    return Annotated[list[item], Meta(max_length=max_items, description=doc)]
+def listing(item: Any, max_items: int = MAX_ITEMS) -> Any:
+    return Annotated[list[item], Meta(max_length=max_items)]
 
 
-def mapping(max_bytes: int = MAX_MAP_BYTES, *, doc: str = "") -> Any:
+def mapping(max_bytes: int = MAX_MAP_BYTES) -> Any:
     """A map with string keys, at most `max_bytes` encoded and MAX_MAP_DEPTH deep (check_maps)."""
-    return Annotated[dict[str, Any], Meta(max_length=max_bytes, description=doc, extra={"max_bytes": max_bytes})]
-
-
-def one_of(*choices: str, doc: str = "") -> Any:
-    return Annotated[Literal[choices], Meta(description=doc)]
+    return Annotated[dict[str, Any], Meta(max_length=max_bytes, extra={"max_bytes": max_bytes})]
 
 
 Str = text()
@@ -155,7 +155,7 @@ def _map_size(where: str, value: dict, limit: int) -> None:
 
 # --------------------------------------------------------------------------- error texts
 
-_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$", re.S)
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `(?P<key>key` in `)?\$(?P<path>[^`]*)`)?$", re.S)
 _BOUND = re.compile(r"^Expected `(float|int)` [<>]=? ")
 _LENGTH = re.compile(r"^Expected `(str|bytes|array|object)` of length <= (\d+)")
 _TYPE = re.compile(r"^Expected `([a-z |]+)`, got `")
@@ -180,36 +180,65 @@ def explain(exc: msgspec.ValidationError, cls: type, data: Any) -> tuple[str, st
     of msgspec's error; for a missing field, ("missing <name>", "")."""
     match = _AT.match(str(exc))
     what, path = match["what"], (match["path"] or "").lstrip(".")
-    value = _value_at(data, path)
-    meta = _meta_at(cls, path)
     if missing := _MISSING.match(what):
         return f"missing {'.'.join(filter(None, (path, missing[1])))}", ""
-    if what.startswith("Invalid base64"):
-        phrase = f" must be bytes, got {type(value).__name__}"
-    elif value is _NOTHING:
-        phrase = f": {what[:1].lower()}{what[1:]}"
-    elif isinstance(value, float) and not math.isfinite(value):
-        phrase = f" must be a finite number, got {value!r}"
-    elif isinstance(value, int) and not INT_MIN <= value <= INT_MAX:
-        phrase = f" = {_show(value)} is not a 64-bit integer"
-    elif _BOUND.match(what):
-        lo, hi = (None if abs(b) in (_FLOAT_MAX, -INT_MIN, INT_MAX) else b for b in (meta.get("ge"), meta.get("le")))
-        phrase = f" = {_show(value)} is out of range [{lo}, {hi}]"
-    elif length := _LENGTH.match(what):
+    if match["key"]:
+        return path, " has a key that is not a string"
+    return path, _phrase(what, _value_at(data, path), _meta_at(cls, path))
+
+
+def _phrase(what: str, value: Any, meta: dict) -> str:
+    """What is wrong with a value, from msgspec's words for it and the field's limits."""
+    if value is _NOTHING:
+        return f": {what[:1].lower()}{what[1:]}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return f" must be a finite number, got {value!r}"
+    if isinstance(value, int) and not isinstance(value, bool) and not INT_MIN <= value <= INT_MAX:
+        return f" = {_show(value)} is not a 64-bit integer"
+    if _BOUND.match(what):
+        if meta.get("gt") == 0 and meta.get("le", _FLOAT_MAX) == _FLOAT_MAX:
+            return f" must be positive, got {_show(value)}"
+        lo, hi = (None if b is None or abs(b) in (_FLOAT_MAX, -INT_MIN, INT_MAX) else b
+                  for b in (meta.get("ge", meta.get("gt")), meta.get("le", meta.get("lt"))))
+        return f" = {_show(value)} is out of range {'(' if 'gt' in meta else '['}{lo}, {hi}{')' if 'lt' in meta else ']'}"
+    if length := _LENGTH.match(what):
         kind, limit = length[1], length[2]
-        phrase = {"str": f" is {len(value)} characters long; the limit is {limit}",
-                  "bytes": f" is {len(value)} bytes long; the limit is {limit} bytes",
-                  "array": f" has {len(value)} items; the limit is {limit}",
-                  "object": f" has {len(value)} entries; the limit is {limit}"}[kind]
-    elif kind := _TYPE.match(what):
+        return {"str": f" is {len(value)} characters long; the limit is {limit}",
+                "bytes": f" is {len(value)} bytes long; the limit is {limit} bytes",
+                "array": f" has {len(value)} items; the limit is {limit}",
+                "object": f" has {len(value)} entries; the limit is {limit}"}[kind]
+    if kind := _TYPE.match(what):
         wanted = " or ".join(_WORDS.get(w, w) for w in kind[1].split(" | "))
         shown = _show(value)
-        phrase = f" must be {wanted}, got {shown if shown.startswith('a ') else f'{type(value).__name__} {shown}'}"
-    elif what.startswith("Invalid enum value"):
-        phrase = f" = {_show(value)} is not one of {', '.join(map(repr, meta.get('choices', ())))}"
-    else:  # a section's or message's own check, ...
-        phrase = f": {what[:1].lower()}{what[1:]}"
-    return path, phrase
+        return f" must be {wanted}, got {shown if shown.startswith('a ') else f'{type(value).__name__} {shown}'}"
+    if what.startswith("Invalid enum value"):
+        return f" = {_show(value)} is not one of {', '.join(map(repr, meta.get('choices', ())))}"
+    return f": {what[:1].lower()}{what[1:]}"  # a section's or message's own check, ...
+
+
+def check_fields(obj: Any) -> None:
+    """Check a frozen dataclass's own fields against their declared types, for records built in code
+    and from maps alike (an env config, a codec), and keep what msgspec made of each (an int given
+    for a float becomes one, a list given for a tuple a tuple).  Fields that are records themselves
+    are left to their own checks.  SchemaError (a ValueError) names the field and the limit."""
+    for name, hint in _own_hints(type(obj)):
+        value = getattr(obj, name)
+        if type(value).__module__ == "numpy" and hasattr(value, "item"):  # a numpy scalar: its Python number
+            value = value.item()
+        try:
+            converted = msgspec.convert(value, hint, builtin_types=(bytes, bytearray))
+        except msgspec.ValidationError as exc:
+            what = _AT.match(str(exc))["what"]
+            raise SchemaError(f"{name}{_phrase(what, value, _meta_of(hint))}") from None
+        if converted is not getattr(obj, name):
+            object.__setattr__(obj, name, converted)
+
+
+@functools.lru_cache(maxsize=None)
+def _own_hints(cls: type) -> tuple[tuple[str, Any], ...]:
+    hints = typing.get_type_hints(cls, include_extras=True)
+    return tuple((f.name, hints[f.name]) for f in dataclasses.fields(cls)
+                 if not dataclasses.is_dataclass(_strip(hints[f.name], keep_annotated=False)))
 
 
 def _value_at(data: Any, path: str) -> Any:
@@ -240,12 +269,17 @@ def _meta_at(cls: type, path: str) -> dict:
         if name not in hints:
             return {}
         hint = hints[name]
+    return _meta_of(hint)
+
+
+def _meta_of(hint: Any) -> dict:
+    """The limits (ge, gt, le, lt, choices) a type declares, looking through `| None`."""
     hint = _strip(hint, keep_annotated=True)
     out: dict = {}
     if typing.get_origin(hint) is Annotated:
         for meta in hint.__metadata__:
             if isinstance(meta, Meta):
-                out.update({k: getattr(meta, k) for k in ("ge", "le") if getattr(meta, k) is not None})
+                out.update({k: getattr(meta, k) for k in ("ge", "gt", "le", "lt") if getattr(meta, k) is not None})
         hint = typing.get_args(hint)[0]
     if typing.get_origin(hint) is Literal:
         out["choices"] = typing.get_args(hint)
@@ -305,7 +339,7 @@ class Declared:
     """A field as declared, for what reads the declarations (the CLI's checks, the fuzzer, docs):
     its plain type (float, int, str, bytes, bool, dict, list[...] of those, or a record), whether
     nil is allowed, whether it must be given, and its limits: lo, hi, choices, finite, max_len,
-    max_items, max_bytes, doc (those it has)."""
+    max_items, max_bytes (those it has)."""
 
     name: str
     tp: Any
@@ -341,8 +375,6 @@ def _plain(hint: Any) -> tuple[Any, dict]:
     tp = typing.get_args(hint)[0] if typing.get_origin(hint) is Annotated else hint
     meta: dict = {}
     for m in metas:
-        if m.description:
-            meta["doc"] = m.description
         if m.max_length is not None:
             meta["max_len"] = m.max_length
         if m.extra and "max_bytes" in m.extra:

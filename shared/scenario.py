@@ -21,10 +21,10 @@ import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from shared.config import Config, ConfigError, SimConfig, build, load_config, read_toml, to_dict
-from shared.fields import Str, integer, mapping, one_of, real, text
+from shared.fields import Str, integer, mapping, real, text
 from shared.physics.targets import TargetSpecError, make_track, tle_from_sets
 
 
@@ -33,18 +33,21 @@ POINTING_MODEL_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
 
 @dataclass(frozen=True)
 class AgentConfig:
-    knowledge: one_of("ephemeris", "start", doc="ephemeris: the target's ephemeris is known; start: only where it starts") = "ephemeris"
-    start_offset_x_deg: real(-10.0, 10.0, doc="acquisition: first aim off the ephemeris") = 0.0
+    # ephemeris: the target's ephemeris is known; start: only where it starts
+    knowledge: Literal["ephemeris", "start"] = "ephemeris"
+    start_offset_x_deg: real(-10.0, 10.0) = 0.0  # acquisition: first aim off the ephemeris
     start_offset_y_deg: real(-10.0, 10.0) = 0.0
     scan_radius_deg: real(0.0, 10.0) = 1.0
-    max_step_deg: real(0.0, 10.0, doc="largest aim displacement per step and axis") = 1.0
-    park_dwell_s: real(1.0, 3600.0, doc="dwell while waiting for the target to rise") = 60.0
-    acquire_steps: integer(0, 1000, doc="steps after rise counted as acquisition") = 3
-    record_iq: text(4096, doc="a directory on the SDR's host: every dwell's IQ as SigMF, <dir>/<session>.sigmf-*") = ""
-    ephemeris: mapping(4096, doc="the tracker's ephemeris, a target spec, when it differs from [target] (the truth)"
-                               " - a stale TLE, say; empty: the tracker's ephemeris is [target]") = field(default_factory=dict)
-    pointing_model: text(128, doc="a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's "
-                                   "name in the agent's sessions folder; empty: off") = ""
+    max_step_deg: real(0.0, 10.0) = 1.0  # largest aim displacement per step and axis
+    park_dwell_s: real(1.0, 3600.0) = 60.0  # dwell while waiting for the target to rise
+    acquire_steps: integer(0, 1000) = 3  # steps after rise counted as acquisition
+    record_iq: text(4096) = ""  # a directory on the SDR's host: every dwell's IQ as SigMF, <dir>/<session>.sigmf-*
+    # the tracker's ephemeris, a target spec, when it differs from [target] (the truth) - a stale TLE, say; empty: the
+    # tracker's ephemeris is [target]
+    ephemeris: mapping(4096) = field(default_factory=dict)
+    # a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's name in the agent's sessions
+    # folder; empty: off
+    pointing_model: text(128) = ""
 
     def __post_init__(self) -> None:
         # A name, never a path: the agent writes the file, and a scenario arrives over the bus.
@@ -60,7 +63,8 @@ class ScenarioMeta:
     start: Any = None
     end: Any = None
     seed: integer(0, 2**32 - 1) = 0
-    score_from: one_of("rise", "track", doc="rise: every step once the target is up, acquisition included; track: after acquisition") = "rise"
+    # rise: every step once the target is up, acquisition included; track: after acquisition
+    score_from: Literal["rise", "track"] = "rise"
 
 
 @dataclass(frozen=True)

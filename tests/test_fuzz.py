@@ -38,7 +38,6 @@ import contextlib
 import dataclasses
 import json
 import math
-import types
 import typing
 from pathlib import Path
 from typing import Any, Callable
@@ -146,8 +145,7 @@ def valid_value(f: Field, tp: Any = None) -> st.SearchStrategy:
         lo, hi = _bounds(f)
         if tp is int:
             lo_, hi_ = INT_MIN if lo is None else int(lo), INT_MAX if hi is None else int(hi)
-            s = st.integers(lo_, hi_) | st.sampled_from([lo_, hi_])
-            return s | st.integers(max(lo_, -(2 ** 53)), min(hi_, 2 ** 53)).map(float)  # an integral float
+            return st.integers(lo_, hi_) | st.sampled_from([lo_, hi_])
         if lo is None and hi is None:
             finite = meta.get("finite", True)
             return st.floats(allow_nan=not finite, allow_infinity=not finite) | st.integers(-(2 ** 53), 2 ** 53)
@@ -191,7 +189,7 @@ def invalid_values(f: Field) -> list:
         out += [True, False, "1.0", b"1", [1.0], {"a": 1}]
         lo, hi = _bounds(f)
         if tp is int:
-            out += [1.5, -0.5]
+            out += [1.5, -0.5, 2.0, 2 ** 63]  # an integral float is not an integer; nor is what int64 cannot hold
             if lo is not None and lo > INT_MIN:
                 out += [int(lo) - 1, INT_MIN]
             if hi is not None and hi < INT_MAX:

@@ -213,7 +213,7 @@ def test_the_training_env_points_each_dish_through_its_own_drawn_model():
     off.reset()
     assert not off.pointing_terms.any() and np.array_equal(off.beam_xy(axes), axes)
     for bad in (-0.1, float("nan"), 6.0):
-        with pytest.raises(ValueError, match="pointing_terms_deg must be in"):
+        with pytest.raises(ValueError, match="pointing_terms_deg (= .* is out of range|must be a finite)"):
             ScheduleBatch(2, dataclasses.replace(cfg, pointing_terms_deg=bad))
 
 

@@ -56,7 +56,7 @@ def test_every_env_mode_has_a_codec_a_batch_and_a_live_policy():
         batch = make_batch(2, cfg, seed=0)
         assert isinstance(batch.codec, cls) and action_space(batch).shape == (cls.action_size,)
         assert codec_from_env({"mode": mode}) == cls(**cls.LEGACY)  # a card without the later fields
-    with pytest.raises(ValueError, match="unknown env mode 'nope'; known: paper, assisted, scheduled"):
+    with pytest.raises(ValueError, match="mode = 'nope' is not one of 'paper', 'assisted', 'scheduled'"):
         EnvConfig(mode="nope")
 
 

@@ -118,7 +118,7 @@ def test_the_signal_reward_is_what_the_steps_dwells_collect_less_the_error():
         rewards[factor] = float(b.step_gain.mean())
     # Scans at 1.5 deg of a 2 deg beam keep exp(-4 ln2 (1.5/2)^2) = 0.21 each; at 0.1 deg, 0.99.
     assert rewards[-1.0] > 0.95 and rewards[1.0] < 0.45
-    with pytest.raises(ValueError, match="unknown reward 'snr'"):
+    with pytest.raises(ValueError, match="reward = 'snr' is not one of 'eq4', 'linear', 'signal'"):
         TrackBatch(2, EnvConfig(reward="snr"))
 
 
@@ -179,10 +179,10 @@ def test_codecs_come_from_env_configs_and_refuse_wrong_values():
     # An env without a signal floor is a card from before it was a setting: the weakest level seen.
     assert codec_from_env({}) == legacy(PAPER) and codec_from_env({}, "assisted") == legacy(ASSISTED)
     for env, why in [({"mode": "rl"}, "unknown env mode 'rl'"), ({"max_step_deg": 0}, "max_step_deg must be positive"),
-                     ({"min_radius_factor": 1.5}, r"min_radius_factor must be in \[0, 1\]"),
-                     ({"max_radius_deg": "1"}, "max_radius_deg must be a finite number"),
+                     ({"min_radius_factor": 1.5}, r"min_radius_factor = 1.5 is out of range \[0.0, 1.0\]"),
+                     ({"max_radius_deg": "1"}, "max_radius_deg must be a number, got str"),
                      ({"mode": "assisted", "radius_range_deg": [1.8, 0.5]}, "lo < hi"),
-                     ({"signal_floor": "min"}, "signal_floor must be one of noise, seen")]:
+                     ({"signal_floor": "min"}, "signal_floor = 'min' is not one of 'noise', 'seen'")]:
         with pytest.raises(ValueError, match=why):
             codec_from_env(env)
     # The shipped cards: trained at the defaults, rl-fit before the signal floor was a setting.

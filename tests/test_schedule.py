@@ -136,7 +136,7 @@ def test_the_env_refuses_a_bad_config():
                         ({"eph_offset_deg": -1.0}, "eph_offset_deg"),
                         ({"error_cap_deg": 0.0}, "error_cap_deg must be positive"),
                         ({"peak_snr_db_range": (30.0, 6.0)}, "lo <= hi"),
-                        ({"radius_scale_max": 0.9}, "radius_scale_max must be a finite number above 1")]:
+                        ({"radius_scale_max": 0.9}, r"radius_scale_max = 0.9 is out of range \(1.0, ")]:
         with pytest.raises(ValueError, match=why):
             ScheduleBatch(2, dataclasses.replace(CFG, **change))
     # The fields every mode shares are checked for every mode.
@@ -148,9 +148,9 @@ def test_the_env_refuses_a_bad_config():
 
 
 def test_the_codec_refuses_bad_scales_and_bad_actions_change_nothing():
-    with pytest.raises(ValueError, match="radius_scale_max must be a finite number above 1"):
+    with pytest.raises(ValueError, match=r"radius_scale_max = 1.0 is out of range \(1.0, "):
         ScheduleCodec(radius_scale_max=1.0)
-    with pytest.raises(ValueError, match="skip_scale_max"):
+    with pytest.raises(ValueError, match="skip_scale_max must be a finite number, got nan"):
         ScheduleCodec(skip_scale_max=float("nan"))
     radius_scale, skip_scale = SCHEDULED.decode(np.array([[np.nan, 7.0], [-3.0, np.inf]]))
     assert np.allclose(radius_scale, [1.0, 0.5]) and np.allclose(skip_scale, [0.1, 0.1])
@@ -263,9 +263,8 @@ def test_servo_timing_steps_follow_the_scans_and_still_track():
     assert servo.std() > 0.5 and servo.mean() > paper_step  # at 0.1 deg/s a scan's moves take longer
     with_eph = np.isin(b.kind, (0, 3))
     assert e[:, with_eph & b.servo].mean() < 0.03 and e[:, with_eph & ~b.servo].mean() < 0.02
-    bad = dataclasses.replace(CFG, servo_fraction=1.5)
-    with pytest.raises(ValueError, match="servo_fraction must be in"):
-        ScheduleBatch(2, bad)
+    with pytest.raises(ValueError, match=r"servo_fraction = 1.5 is out of range \[0.0, 1.0\]"):
+        dataclasses.replace(CFG, servo_fraction=1.5)
 
 
 def test_train_takes_env_settings_and_refuses_unknown_ones_before_writing(tmp_path, monkeypatch):

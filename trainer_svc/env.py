@@ -34,18 +34,20 @@ Episodes end by truncation at `episode_steps`, never by termination.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import dataclasses
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from agent_svc.step import StepLayout, paper_move_s, paper_step_s
 from shared.physics import beam, coords, random_walk
-from shared.codec import ASSISTED, CODECS, PAPER, SCHEDULED, AssistedCodec, codec_from_env
+from shared.codec import ASSISTED, CODECS, PAPER, REWARDS, SCHEDULED, Above1, AssistedCodec, codec_from_env
+from shared.fields import check_fields, integer, positive, real
 from shared.config import MountConfig, ReceiverConfig, SimConfig, SiteConfig
 from shared.physics.noise import NoiseModel
-from shared.physics.observation import scan_offsets_uv
+from shared.physics.observation import SIGNAL_FLOORS, scan_offsets_uv
 from shared.physics.pointing_model import offsets_per_mount, terms_of
 from shared.physics.snr import simulated_estimate
 
@@ -55,6 +57,7 @@ KINDS = ("sidereal", "random_walk", "drift", "fixed")
 POINTING_GEOMETRY = "xy"
 POINTING_TERMS = terms_of(POINTING_GEOMETRY)
 MAX_POINTING_TERM_DEG = 5.0  # [sim.pointing]'s own bound on a term
+Weight = real(0.0, None)
 # A random walk heads home beyond this and a drift turns back at it, inside the mount's reach (_clamp),
 # so that its dish can always scan around it and an episode never scores a target that has left it.
 SKY_LIMIT_DEG = 75.0
@@ -74,58 +77,58 @@ class EnvConfig:
     range fields) is the codec's (shared/codec.py declares the defaults), kept flat here so that
     hyperparams.yaml and tuning override it like any other field; a model's card saves all of it."""
 
-    episode_steps: int = 256
-    max_radius_deg: float = PAPER.max_radius_deg
-    min_radius_factor: float = PAPER.min_radius_factor
-    max_step_deg: float = PAPER.max_step_deg
+    episode_steps: integer(1, 1_000_000) = 256
+    max_radius_deg: positive() = PAPER.max_radius_deg
+    min_radius_factor: real(0.0, 1.0) = PAPER.min_radius_factor
+    max_step_deg: positive() = PAPER.max_step_deg
     # What a normalised signal of 0 is in the observation (shared/physics/observation.py SignalNormaliser).
-    signal_floor: str = PAPER.signal_floor
-    start_offset_deg: float = 0.5
-    kind_weights: tuple[float, float, float, float] = (0.4, 0.4, 0.15, 0.05)
-    sigma_v_range: tuple[float, float] = (0.002, 0.025)
-    tau_s: float = 600.0
-    max_speed_deg_s: float = 0.05
-    drift_max_deg_s: float = 0.02
-    min_elevation_deg: float = 25.0
+    signal_floor: Literal[SIGNAL_FLOORS] = PAPER.signal_floor
+    start_offset_deg: real(0.0, 10.0) = 0.5
+    kind_weights: tuple[Weight, Weight, Weight, Weight] = (0.4, 0.4, 0.15, 0.05)  # of KINDS
+    sigma_v_range: tuple[real(0.0, 10.0), real(0.0, 10.0)] = (0.002, 0.025)
+    tau_s: real(1e-3, 1e9) = 600.0
+    max_speed_deg_s: real(0.0, 10.0) = 0.05
+    drift_max_deg_s: real(0.0, 10.0) = 0.02
+    min_elevation_deg: real(0.0, 89.0) = 25.0
     # `paper`: the action is the aim displacement from the previous aim and the radius factor.
     # `assisted` (the `rl` policy): the fit tracker runs alongside; the action corrects its
     # prediction by up to residual_deg and picks the scan radius in radius_range_deg.
-    mode: str = PAPER.mode
-    residual_deg: float = ASSISTED.residual_deg
-    radius_range_deg: tuple[float, float] = ASSISTED.radius_range_deg
+    mode: Literal[tuple(CODECS)] = PAPER.mode
+    residual_deg: positive() = ASSISTED.residual_deg
+    radius_range_deg: tuple[positive(), positive()] = ASSISTED.radius_range_deg
     # "eq4"; "linear": -100 D (deg), which keeps falling outside the beam; "signal": 100 x the mean true
     # beam gain of the step's four dwells (the aim and the scans its action chose) - error_penalty x D.
     # None: the mode's own default (its codec's rewards[0]; the scheduled mode trains with "signal" only).
-    reward: str | None = None
-    error_penalty: float = 1000.0  # per deg of the aim's error, in the "signal" reward
+    reward: Literal[REWARDS] | None = None
+    error_penalty: real(0.0, None) = 1000.0  # per deg of the aim's error, in the "signal" reward
     # The error the "signal" penalty counts at most (none: no cap): a lost target costs a bounded
     # amount a step, so one lost episode does not drown a batch's advantages.
-    error_cap_deg: float | None = None
+    error_cap_deg: positive() | None = None
     # `scheduled`: the penalty for a target whose rate the tracker was not given (a random walk, a drift, a
     # source known only by where it starts), where the observer wants the signal more than the position
     # (none: error_penalty).
-    error_penalty_free: float | None = None
+    error_penalty_free: real(0.0, None) | None = None
     # Each episode's peak SNR drawn uniformly in dB from this range (none: the receiver's peak_snr_db).
-    peak_snr_db_range: tuple[float, float] | None = None
+    peak_snr_db_range: tuple[real(-30.0, 80.0), real(-30.0, 80.0)] | None = None  # [receiver] peak_snr_db's range
     # `scheduled` (rl on the conscan tracker, trainer_svc/schedule_env.py): the ephemeris of a sidereal or
     # fixed target is off the truth by a constant offset of up to eph_offset_deg per axis (a pointing-model
     # error) that drifts at up to eph_drift_deg_s per axis (the model's error changes across the sky);
     # the action scales conscan's radius by up to radius_scale_max and its no-scan cost by skip_scale_max.
-    eph_offset_deg: float = 0.5
-    eph_drift_deg_s: float = 2e-5
+    eph_offset_deg: real(0.0, 10.0) = 0.5
+    eph_drift_deg_s: real(0.0, 1.0) = 2e-5
     # Each episode's mount has a pointing model (shared/physics/pointing_model.py, the X/Y mount's seven terms:
     # index offsets, collimation, non-perpendicularity, tilts, droop), every coefficient drawn from
     # U(-a, a) deg with a = pointing_terms_deg, and applied as the simulator applies [sim.pointing]: the
     # beam points where the axes are plus the model's offsets there, so the error a tracker must remove
     # changes with where the source is on the sky.  0: none (and nothing drawn for it).
-    pointing_terms_deg: float = 0.0
-    radius_scale_max: float = 2.0
-    skip_scale_max: float = 10.0
+    pointing_terms_deg: real(0.0, MAX_POINTING_TERM_DEG) = 0.0
+    radius_scale_max: Above1 = SCHEDULED.radius_scale_max
+    skip_scale_max: Above1 = SCHEDULED.skip_scale_max
     # `scheduled`: the fraction of episodes in `servo` timing (shared/physics/servo.py), the rest in the paper's.
     # Under servo timing a move takes the slower axis' slew at the sim's servo rates (sim.servo's
     # preset) plus sim.settle_s, and none within the mount's default deadband; under the paper's, its
     # share of the moving period.  A dish keeps its timing for the episode.
-    servo_fraction: float = 0.0
+    servo_fraction: real(0.0, 1.0) = 0.0
     # `scheduled`: the tracker counts the receiver estimator's noise (ScheduleCodec.receiver_noise).
     receiver_noise: bool = SCHEDULED.receiver_noise
     sim: SimConfig = field(default_factory=SimConfig)
@@ -134,8 +137,9 @@ class EnvConfig:
     mount: MountConfig = field(default_factory=MountConfig)  # its limits bound every dwell, as on the dish
 
     def __post_init__(self) -> None:
-        if self.mode not in CODECS:
-            raise ValueError(f"unknown env mode {self.mode!r}; known: {', '.join(CODECS)}")
+        check_fields(self)  # every field's type and range; then what ties fields together
+        if self.peak_snr_db_range is not None and not self.peak_snr_db_range[0] <= self.peak_snr_db_range[1]:
+            raise ValueError(f"peak_snr_db_range needs lo <= hi, got {self.peak_snr_db_range!r}")
         rewards = CODECS[self.mode].rewards
         if self.reward is None:
             object.__setattr__(self, "reward", rewards[0])
@@ -199,13 +203,6 @@ class TrackBatch:
 
     def _init_world(self, n: int, cfg: EnvConfig, seed: int | None) -> None:
         """The dishes and their targets, whatever the protocol that steps them."""
-        if cfg.error_cap_deg is not None and not cfg.error_cap_deg > 0:
-            raise ValueError(f"error_cap_deg must be positive, got {cfg.error_cap_deg!r}")
-        if cfg.peak_snr_db_range is not None and not cfg.peak_snr_db_range[0] <= cfg.peak_snr_db_range[1]:
-            raise ValueError(f"peak_snr_db_range needs lo <= hi, got {cfg.peak_snr_db_range!r}")
-        if not (math.isfinite(cfg.pointing_terms_deg) and 0.0 <= cfg.pointing_terms_deg <= MAX_POINTING_TERM_DEG):
-            raise ValueError(f"pointing_terms_deg must be in [0, {MAX_POINTING_TERM_DEG:g}] deg, "
-                             f"got {cfg.pointing_terms_deg!r}")
         self.n, self.cfg = n, cfg
         self.rng = np.random.default_rng(seed)
         self.noise = NoiseModel(cfg.sim, self.rng)

@@ -44,11 +44,6 @@ class ScheduleBatch(TrackBatch):
     """n dishes, each with a conscan tracker whose scans the action schedules."""
 
     def __init__(self, n: int, cfg: EnvConfig = EnvConfig(mode="scheduled"), seed: int | None = None):
-        for name in ("eph_offset_deg", "eph_drift_deg_s"):
-            if not np.isfinite(getattr(cfg, name)) or getattr(cfg, name) < 0:
-                raise ValueError(f"{name} must be a finite number >= 0, got {getattr(cfg, name)!r}")
-        if not 0.0 <= cfg.servo_fraction <= 1.0:
-            raise ValueError(f"servo_fraction must be in [0, 1], got {cfg.servo_fraction!r}")
         self._init_world(n, cfg, seed)
         self.servo = np.zeros(n, dtype=bool)                 # this episode in servo timing
         self.timing = TimingModel(cfg.sim)

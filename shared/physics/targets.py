@@ -2,7 +2,8 @@
 ephemeris service (knowledge) evaluate.
 
 A target is described by a plain map (a *target spec*) so it can travel in a
-message or sit in a scenario file:
+message or sit in a scenario file; shared/target_spec.py declares each kind's keys
+and their limits (a tagged union on `kind`), and make_track checks a spec there:
 
     {"kind": "catalog", "name": "M33"}
     {"kind": "radec", "ra_deg": 23.458, "dec_deg": 30.66, "name": "my source"}
@@ -31,44 +32,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from shared.physics import coords, random_walk
 from shared.config import SiteConfig
+from shared.physics import coords, random_walk
+from shared.target_spec import Body, Catalog, Fixed, RaDec, RandomWalk, TargetSpecError, Tle, parse_target
 
-TARGET_KINDS = ("catalog", "radec", "fixed", "tle", "body", "random_walk")
-DEFAULT_TLE_MAX_AGE_DAYS = 14.0  # older elements than this at the time of use give a warning
 GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
 # One request may ask for a span of times this long at most: the grid costs ~44 us a point, and a
 # hostile or mistaken query over years would tie up the service (and its memory) for minutes.
 MAX_REQUEST_SPAN_S = 7 * 86400.0
-MAX_WALK_S = 3 * 86400.0  # a random walk is integrated on a 1 s grid (~3 us a step): at most three days of it
-
-
-class TargetSpecError(ValueError):
-    """A target spec that cannot be used."""
-
-
-def _num(spec: dict, key: str, default=None, lo=-math.inf, hi=math.inf) -> float:
-    if key not in spec:
-        if default is None:
-            raise TargetSpecError(f"target {spec.get('kind')!r}: missing {key!r}")
-        return float(default)
-    v = spec[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise TargetSpecError(f"target {spec.get('kind')!r}: {key!r} must be a finite number, got {v!r}")
-    if not lo <= v <= hi:
-        raise TargetSpecError(f"target {spec.get('kind')!r}: {key!r} = {v} is out of range [{lo}, {hi}]")
-    return float(v)
-
-
-_ALLOWED = {
-    "catalog": {"name"},
-    "radec": {"ra_deg", "dec_deg", "name"},
-    "fixed": {"az_deg", "el_deg", "x_deg", "y_deg", "name"},
-    "tle": {"line1", "line2", "name", "max_age_days", "file"},
-    "body": {"name"},
-    "random_walk": {"x0_deg", "y0_deg", "sigma_v_deg_s", "tau_s", "max_speed_deg_s", "seed", "t0",
-                    "duration_s", "bound_deg", "name"},
-}
 
 
 @dataclass
@@ -191,17 +162,13 @@ def _sky_grid_builder(site: SiteConfig, compute_azel):
     return build
 
 
-def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def random_walk_xy(spec: dict | RandomWalk) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The seeded random-walk path on its 1 s grid: (times, x, y)."""
-    x0 = _num(spec, "x0_deg", lo=-89, hi=89)
-    y0 = _num(spec, "y0_deg", lo=-89, hi=89)
-    sigma = _num(spec, "sigma_v_deg_s", lo=0, hi=10)
-    tau = _num(spec, "tau_s", lo=1e-3, hi=1e9)
-    vmax = _num(spec, "max_speed_deg_s", 0.05, lo=0, hi=10)
-    t0 = _num(spec, "t0")
-    duration = _num(spec, "duration_s", lo=1, hi=MAX_WALK_S)
-    bound = _num(spec, "bound_deg", 60.0, lo=1, hi=89)
-    seed = int(_num(spec, "seed", 0, lo=0, hi=2**32 - 1))
+    walk = spec if isinstance(spec, RandomWalk) else parse_target(spec)
+    if not isinstance(walk, RandomWalk):
+        raise TargetSpecError(f"target {walk.kind!r} is not a random walk")
+    x0, y0, sigma, vmax, bound = walk.x0_deg, walk.y0_deg, walk.sigma_v_deg_s, walk.max_speed_deg_s, walk.bound_deg
+    duration, tau, t0, seed = walk.duration_s, walk.tau_s, walk.t0, walk.seed
     dt = 1.0
     n = int(math.ceil(duration / dt)) + 3600  # an hour past the end: sessions overrun by a step
     rng = np.random.default_rng(seed)
@@ -222,44 +189,34 @@ def random_walk_xy(spec: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
     """Build a target's path from its spec; raises TargetSpecError naming the problem."""
-    if not isinstance(spec, dict):
-        raise TargetSpecError(f"target spec must be a map, got {type(spec).__name__}")
-    kind = spec.get("kind")
-    if kind not in TARGET_KINDS:
-        raise TargetSpecError(f"unknown target kind {kind!r}; known: {', '.join(TARGET_KINDS)}")
-    extra = set(spec) - _ALLOWED[kind] - {"kind"}
-    if extra:
-        raise TargetSpecError(f"target {kind!r}: unknown key(s) {', '.join(sorted(extra))}")
-    name = str(spec.get("name", kind))
-    if kind in ("catalog", "radec"):
+    target = parse_target(spec)
+    kind, name = target.kind, target.label
+    if isinstance(target, (Catalog, RaDec)):
         from shared.physics import astro  # astropy is imported lazily there
 
-        if kind == "catalog":
+        if isinstance(target, Catalog):
             try:
-                src = astro.lookup_source(str(spec.get("name", "")))
+                src = astro.lookup_source(target.name)
             except ValueError as exc:
                 raise TargetSpecError(str(exc)) from None
             ra, dec, name = src.ra_deg, src.dec_deg, src.name
         else:
-            ra = _num(spec, "ra_deg", lo=0, hi=360)
-            dec = _num(spec, "dec_deg", lo=-90, hi=90)
+            ra, dec = target.ra_deg, target.dec_deg
 
         def azel(grid, s, ra=ra, dec=dec):
             return astro.radec_to_azel(ra, dec, grid, s.lat_deg, s.lon_deg, s.height_m)
 
         return TargetTrack(name, kind, site, ra_dec=(ra, dec), _grid_builder=_sky_grid_builder(site, azel))
-    if kind == "tle":
+    if isinstance(target, Tle):
         from shared.physics import astro
 
-        if "file" in spec:
-            raise TargetSpecError(f"target 'tle': 'file' = {str(spec['file'])[:80]!r} is read where the scenario "
+        if target.file is not None:
+            raise TargetSpecError(f"target 'tle': 'file' = {target.file[:80]!r} is read where the scenario "
                                   "or target list is loaded, and this spec was not (give line1 and line2)")
-        l1, l2 = spec.get("line1"), spec.get("line2")
-        if not isinstance(l1, str) or not isinstance(l2, str):
+        if target.line1 is None or target.line2 is None:
             raise TargetSpecError("target 'tle': 'line1' and 'line2' must be strings")
-        max_age = _num(spec, "max_age_days", DEFAULT_TLE_MAX_AGE_DAYS, lo=0.0, hi=36500.0)
         try:
-            l1, l2 = astro.check_tle(l1, l2)
+            l1, l2 = astro.check_tle(target.line1, target.line2)
         except ValueError as exc:
             raise TargetSpecError(f"target 'tle': {exc}") from None
 
@@ -270,12 +227,12 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
                 raise TargetSpecError(f"target {name!r}: {exc}") from None
 
         return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel),
-                           tle_epoch=astro.tle_epoch_unix(l1), max_age_days=max_age)
-    if kind == "body":
+                           tle_epoch=astro.tle_epoch_unix(l1), max_age_days=target.max_age_days)
+    if isinstance(target, Body):
         from shared.physics import astro
 
         try:
-            body = astro.lookup_body(spec.get("name", ""))
+            body = astro.lookup_body(target.name)
         except ValueError as exc:
             raise TargetSpecError(f"target 'body': {exc}") from None
 
@@ -283,11 +240,11 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
             return astro.body_to_azel(body, grid, s.lat_deg, s.lon_deg, s.height_m)
 
         return TargetTrack(body.capitalize(), kind, site, _grid_builder=_sky_grid_builder(site, azel))
-    if kind == "fixed":
-        if "az_deg" in spec or "el_deg" in spec:
-            v = coords.azel_to_enu(_num(spec, "az_deg", lo=-360, hi=360), _num(spec, "el_deg", lo=-90, hi=90))
+    if isinstance(target, Fixed):
+        if target.az_deg is not None:
+            v = coords.azel_to_enu(target.az_deg, target.el_deg)
         else:
-            v = coords.xy_to_enu(_num(spec, "x_deg", lo=-90, hi=90), _num(spec, "y_deg", lo=-90, hi=90))
+            v = coords.xy_to_enu(target.x_deg, target.y_deg)
         return TargetTrack(name, kind, site, _fixed_enu=np.asarray(v))
-    times, x, y = random_walk_xy(spec)
+    times, x, y = random_walk_xy(target)
     return TargetTrack(name, kind, site, _times=times, _enu=coords.xy_to_enu(x, y))

@@ -7,11 +7,11 @@ own, tighter limits (soft limits, elevation mask) on top and say why they reject
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from shared.protocol.policies import TRAINABLE
 from shared.protocol.states import ENDED, JobState, MountStatus, SessionPhase
-from shared.fields import MAX_MAP_BYTES, Finite, Int, SchemaError, Str, blob, integer, listing, mapping, one_of, real, text
+from shared.fields import MAX_MAP_BYTES, Finite, Int, SchemaError, Str, blob, integer, listing, mapping, real, text
 from shared.protocol.schema import MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, message
 
 ANGLE = 360.0
@@ -93,7 +93,7 @@ class Command(Message):
 
 @message("mount.state")
 class MountState(Message):
-    state: one_of(*MOUNT_STATES)
+    state: Literal[MOUNT_STATES]
     reason: text(QUOTING_LEN)
     commanded_x_deg: Finite
     commanded_y_deg: Finite
@@ -104,9 +104,10 @@ class MountState(Message):
     arrived: bool
     cmd_id: integer(0, None)
     commander: text(MAX_SRC_LEN)
-    hw_t: real(doc="hardware time of the reading")
-    geometry: one_of(*("xy", "azel"), doc="the axes the mount turns") = "xy"
-    measured_axis1_deg: real(-2 * ANGLE, 2 * ANGLE, doc="the encoders in the mount's own axes: X, or Az with its wrap") | None = None
+    hw_t: real()  # hardware time of the reading
+    geometry: Literal["xy", "azel"] = "xy"  # the axes the mount turns
+    # the encoders in the mount's own axes: X, or Az with its wrap
+    measured_axis1_deg: real(-2 * ANGLE, 2 * ANGLE) | None = None
     measured_axis2_deg: real(-2 * ANGLE, 2 * ANGLE) | None = None
 
 
@@ -116,7 +117,7 @@ class MountState(Message):
 class DwellRequest(Message):
     duration_s: real(1e-3, 3600.0)
     dwell_id: integer(0, None) = 0
-    label: text(doc="what the dwell is for: scan, aim, park") = ""
+    label: text() = ""  # what the dwell is for: scan, aim, park
     # Where the dish was sent and where its encoders say it arrived (mount X/Y, the sky frame):
     # a recording annotates each dwell with them, and a spectrum needs the direction for LSRK.
     commanded_x_deg: real(-ANGLE, ANGLE) | None = None
@@ -131,7 +132,7 @@ class IqRecord(Message):
     written by the SDR service on its own host."""
 
     directory: text(PATH_LEN)
-    session_id: text(MAX_SRC_LEN, doc="names the files: letters, digits, '_', '.', '-'")
+    session_id: text(MAX_SRC_LEN)  # names the files: letters, digits, '_', '.', '-'
     check_only: bool = False  # only check that the recording could start (a start's checks)
 
 
@@ -158,7 +159,7 @@ class PositionQuery(Message):
 
     target: mapping(INPUT_MAP_BYTES)
     times: listing(Finite, TIMES_LEN)
-    site: mapping(INPUT_MAP_BYTES, doc="a [site] table; default: the service's own site") | None = None
+    site: mapping(INPUT_MAP_BYTES) | None = None  # a [site] table; default: the service's own site
 
     def check(self) -> None:
         if not self.times:
@@ -169,7 +170,7 @@ class PositionQuery(Message):
 
 @message("ephemeris.position")
 class Position(Message):
-    target: text(INPUT_MAP_BYTES, doc="the target spec's name: as long as the spec allows")
+    target: text(INPUT_MAP_BYTES)  # the target spec's name: as long as the spec allows
     times: listing(Finite, TIMES_LEN)
     ra_deg: listing(Finite, TIMES_LEN) | None
     dec_deg: listing(Finite, TIMES_LEN) | None
@@ -221,7 +222,7 @@ class HwIq(Message):
     t_end: Finite
     sample_rate_hz: real(1.0, None)
     carrier_bin: integer(0, None)
-    iq: blob(IQ_LEN, doc="complex64 little-endian samples")
+    iq: blob(IQ_LEN)  # complex64 little-endian samples
 
 
 @message("sim.load")
@@ -253,19 +254,20 @@ class Truth(Message):
 class AgentStart(Message):
     scenario: mapping(INPUT_MAP_BYTES)
     policy: Str
-    seed: integer(0, 2**32 - 1, doc="default: the scenario's seed") | None = None
+    seed: integer(0, 2**32 - 1) | None = None  # default: the scenario's seed
     record_path: text(PATH_LEN) = ""
     session_id: text(MAX_SRC_LEN) = ""
-    model: text(PATH_LEN, doc="learned policies: a model file or registry:NAME; default models/<policy>") = ""
+    model: text(PATH_LEN) = ""  # learned policies: a model file or registry:NAME; default models/<policy>
     preempt: bool = False  # stop a running session first (else a running session refuses this start)
-    record_iq: text(PATH_LEN, doc="a directory on the SDR's host for the session's IQ as SigMF; default: the scenario's [agent] record_iq") = ""
+    # a directory on the SDR's host for the session's IQ as SigMF; default: the scenario's [agent] record_iq
+    record_iq: text(PATH_LEN) = ""
 
 
 @message("agent.model")
 class AgentModel(Message):
     """Switch the running session's learned policy to another model, between steps."""
 
-    model: text(PATH_LEN, doc="a model file or directory, or registry:NAME (fetched from trainer_svc)")
+    model: text(PATH_LEN)  # a model file or directory, or registry:NAME (fetched from trainer_svc)
 
 
 @message("trainer.model_query")
@@ -282,7 +284,7 @@ class ModelList(Message):
 class ModelBlob(Message):
     name: Str
     card: mapping(4 * MAX_MAP_BYTES)
-    weights: blob(MAX_PAYLOAD_BYTES, doc="bounded by the payload's own limit")
+    weights: blob(MAX_PAYLOAD_BYTES)  # bounded by the payload's own limit
 
 
 @message("trainer.progress")
@@ -295,10 +297,10 @@ class TrainingProgress(Message):
     max_deg: Finite | None = None
     mean_reward: Finite | None = None
     done: bool = False
-    job_id: text(doc="a job's progress, from the worker that runs it; \"\" for a local run") = ""
+    job_id: text() = ""  # a job's progress, from the worker that runs it; "" for a local run
     worker: Str = ""
-    efficiency: real(doc="the held-out evaluation's signal kept") | None = None
-    steps_per_s: real(doc="training steps a second since the run (or attempt) began") | None = None
+    efficiency: real() | None = None  # the held-out evaluation's signal kept
+    steps_per_s: real() | None = None  # training steps a second since the run (or attempt) began
 
 
 # --- training workers and their jobs ----------------------------------------------------
@@ -313,19 +315,20 @@ MAX_TIMESTEPS = 1_000_000_000
 class TrainJob(Message):
     """A training job, as `beamlock train --remote` submits it to the trainer's job board."""
 
-    policy: one_of(*TRAINABLE)
+    policy: Literal[TRAINABLE]
     timesteps: integer(1, MAX_TIMESTEPS)
     seed: integer(0, 2**31 - 1) = 0
-    eval_every: integer(1, MAX_TIMESTEPS, doc="steps between evaluations and checkpoints") = 20_000
-    name: text(64, doc="the model's registry name (default: <policy>-<job id>)") = ""
-    worker: text(MAX_SRC_LEN, doc="the worker to run it on (default: any idle one)") = ""
-    command: text(NOTE_LEN, doc="the command line that submitted it, for the card") = ""
-    kind: one_of(*JOB_KINDS, doc="train: one model, registered; tune: trials of a shared Optuna study, `timesteps` each") = "train"
-    overrides: mapping(doc="train: hyperparameters (and an `env` map) over hyperparams.yaml's") = {}
-    study: text(64, doc="tune: the study's name") = ""
-    storage: text(256, doc="tune: the study server, grpc://HOST:PORT") = ""
-    complete_trials: integer(0, 100_000, doc="tune: run trials until the study has this many complete") = 0
-    prune_above: real(0.0, None, doc="tune: also prune trials whose MAE exceeds it (deg)") | None = None
+    eval_every: integer(1, MAX_TIMESTEPS) = 20_000  # steps between evaluations and checkpoints
+    name: text(64) = ""  # the model's registry name (default: <policy>-<job id>)
+    worker: text(MAX_SRC_LEN) = ""  # the worker to run it on (default: any idle one)
+    command: text(NOTE_LEN) = ""  # the command line that submitted it, for the card
+    # train: one model, registered; tune: trials of a shared Optuna study, `timesteps` each
+    kind: Literal[JOB_KINDS] = "train"
+    overrides: mapping() = {}  # train: hyperparameters (and an `env` map) over hyperparams.yaml's
+    study: text(64) = ""  # tune: the study's name
+    storage: text(256) = ""  # tune: the study server, grpc://HOST:PORT
+    complete_trials: integer(0, 100_000) = 0  # tune: run trials until the study has this many complete
+    prune_above: real(0.0, None) | None = None  # tune: also prune trials whose MAE exceeds it (deg)
 
     def check(self) -> None:
         if self.kind == "tune":
@@ -355,7 +358,7 @@ class JobCheckpoint(Message):
     job_id: text(64)
     attempt: integer(1, None)
     timesteps: integer(0, None)
-    blob: blob(MAX_PAYLOAD_BYTES, doc="the checkpoint's ppo.zip")
+    blob: blob(MAX_PAYLOAD_BYTES)  # the checkpoint's ppo.zip
 
 
 @message("trainer.job_end")
@@ -364,10 +367,10 @@ class JobEnd(Message):
 
     job_id: text(64)
     attempt: integer(1, None)
-    state: one_of(*JOB_ENDS)
+    state: Literal[JOB_ENDS]
     reason: text(REASON_LEN) = ""
     card: mapping(4 * MAX_MAP_BYTES) = {}
-    weights: blob(MAX_PAYLOAD_BYTES, doc="policy.pt, for a done job") = b""
+    weights: blob(MAX_PAYLOAD_BYTES) = b""  # policy.pt, for a done job
 
 
 @message("worker.run")
@@ -376,7 +379,7 @@ class WorkerRun(Message):
 
     job_id: text(64)
     attempt: integer(1, None)
-    job: mapping(doc="the trainer.job's fields")
+    job: mapping()  # the trainer.job's fields
     checkpoint: blob(MAX_PAYLOAD_BYTES) = b""
 
 
@@ -384,7 +387,7 @@ class WorkerRun(Message):
 class WorkerState(Message):
     worker: text(MAX_SRC_LEN)
     host: Str
-    device: one_of(*("cpu", "cuda"))
+    device: Literal["cpu", "cuda"]
     cores: integer(1, None)
     busy: bool
     job_id: text(64) = ""
@@ -398,7 +401,7 @@ class AgentStep(Message):
 
     session_id: Str
     step: integer(0, None)
-    phase: one_of(*AGENT_PHASES)
+    phase: Literal[AGENT_PHASES]
     t: Finite
     scan_x_deg: listing(Finite)
     scan_y_deg: listing(Finite)
@@ -413,15 +416,15 @@ class AgentStep(Message):
     est_y_deg: Finite
     true_x_deg: Finite | None = None
     true_y_deg: Finite | None = None
-    error_deg: real(doc="at the aim dwell; the mean over the step's dwells on the estimate") | None = None
+    error_deg: real() | None = None  # at the aim dwell; the mean over the step's dwells on the estimate
     scored: bool = False
-    aim_dwells: integer(1, 16, doc="the step's dwells on the estimate: the aim, and those not scanned") = 1
+    aim_dwells: integer(1, 16) = 1  # the step's dwells on the estimate: the aim, and those not scanned
 
 
 @message("agent.status")
 class AgentStatus(Message):
     session_id: Str
-    phase: one_of(*AGENT_PHASES)
+    phase: Literal[AGENT_PHASES]
     policy: Str
     t: Finite
     step: Int
@@ -429,8 +432,8 @@ class AgentStatus(Message):
     snr_db: Finite | None
     message: text(QUOTING_LEN) = ""
     summary: mapping() = {}
-    scenario: text(doc="the session's scenario name") = ""
-    target: mapping(doc="the session's target spec (shared.physics.targets), for viewers") = {}
+    scenario: text() = ""  # the session's scenario name
+    target: mapping() = {}  # the session's target spec (shared.physics.targets), for viewers
 
 
 def body_of(obj: Any) -> dict:

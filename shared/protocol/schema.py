@@ -44,6 +44,7 @@ MAX_UNPACK_MAP_LEN = 1 << 16
 MAX_UNPACK_ARRAY_LEN = 1 << 20
 
 M = TypeVar("M", bound="Message")
+_NATIVE = (bytes, bytearray)  # msgpack carries bytes: a string in a bytes field is refused, not decoded
 
 
 class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -62,7 +63,7 @@ class Message(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
         if not isinstance(body, dict):
             raise SchemaError(f"{cls.TYPE}: body must be a map, got {type(body).__name__}")
         try:
-            obj = msgspec.convert(body, cls)
+            obj = msgspec.convert(body, cls, builtin_types=_NATIVE)  # no base64 text for bytes
         except msgspec.ValidationError as exc:
             unknown = [k for k in body if k not in cls.__struct_fields__]
             if unknown:  # all of them, not msgspec's first, and what is known
