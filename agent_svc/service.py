@@ -22,8 +22,8 @@ from agent_svc.telescope import OUTAGE_BUDGET_S, BusTelescope
 from services.runtime import ServiceRuntime, new_id
 from shared.config import to_dict
 from services.bus import BusError
-from shared.protocol.messages import (AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob,
-                             ModelQuery, Reply)
+from shared.protocol.messages import (AgentStart, AgentStatus, AgentStep, Command, IqRecord, ModelBlob, ModelQuery,
+                                      RecordingStarted, Reply, SessionStarted)
 from shared.paths import sessions_dir
 from shared.scenario import from_dict
 
@@ -155,8 +155,9 @@ class AgentService:
                                   target=scenario.target)
         self.model = msg.model
         self._thread.start()
-        return Reply(accepted=True, reason="session started", data={"session_id": sid, "record": str(path)}
-                     | ({"record_iq": iq.data.get("meta", "")} if iq else {}))
+        iq_meta = iq.data.meta if iq is not None and isinstance(iq.data, RecordingStarted) else ""
+        return Reply(accepted=True, reason="session started",
+                     data=SessionStarted(session_id=sid, record=str(path), record_iq=iq_meta))
 
     def _check_receiver(self, sdr_state: dict, record_iq: str, sid: str) -> str:
         """Why the SDR cannot run this session (no receiver; a recording it cannot write), or ''."""

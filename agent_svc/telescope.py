@@ -11,8 +11,8 @@ import time
 
 from agent_svc.session import Arrival, Ephemeris, Measurement, ServiceLost, StepInterrupted, TrackingStopped
 from services.bus import Bus, BusError, Worker
-from shared.protocol.messages import (DwellRequest, MountGoto, Command, MountState, Position, PositionQuery,
-                             Reply, SnrMeasurement, Truth, TruthQuery)
+from shared.protocol.messages import (Command, DwellRequest, MountFaulted, MountGoto, MountState, Position,
+                                      PositionQuery, Reply, SnrMeasurement, Truth, TruthQuery)
 
 log = logging.getLogger(__name__)
 
@@ -126,7 +126,7 @@ class BusTelescope:
         reply = self.bus.request(self.k.cmd("mount", verb), msg, timeout=10.0)
         if not isinstance(reply, Reply) or not reply.accepted:
             reason = getattr(reply, "reason", reply)
-            if "is in FAULT" in str(reason):  # its driver's link may be back in a moment: wait it out
+            if isinstance(getattr(reply, "data", None), MountFaulted):  # its driver may be back in a moment: wait it out
                 raise _Outage(f"mount rejected {verb}: {reason}")
             raise TrackingStopped(f"mount rejected {verb}: {reason}")
         return reply

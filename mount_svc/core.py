@@ -17,7 +17,6 @@ import logging
 import threading
 import time
 from dataclasses import dataclass, replace
-from enum import StrEnum
 from typing import Callable
 
 from mount_svc.drivers.base import DriverError, DriverPose, LinkDown, MountDriver
@@ -25,8 +24,8 @@ from mount_svc.safety import Rejected, check_axes, check_position, resolve_targe
 from services.bus import InlineWorker, Worker
 from shared.physics import coords
 from shared.config import Config
-from shared.protocol.messages import MountGoto, Command, MountState, Reply
-from shared.protocol.states import MOUNT_TRANSITIONS, MountStatus, check_transition
+from shared.protocol.messages import Command, MountFaulted, MountGoto, MountState, Reply
+from shared.protocol.states import MOUNT_TRANSITIONS, MountFault, MountStatus, check_transition
 from shared.physics.mount_geometry import geometry_of
 
 log = logging.getLogger(__name__)
@@ -34,20 +33,11 @@ VERBS = ("goto", "stop", "stow", "home", "heartbeat")
 NO_DRIVER = "driver not answering"
 
 
-class Fault(StrEnum):
-    """Why the mount is in FAULT: what the watchdog does about it."""
-
-    NONE = ""              # not in FAULT
-    LINK = "link"          # the driver's link is down: asked again each second, cleared when it answers
-    HARDWARE = "hardware"  # the rotator refused or faulted: waits for a stop or home from a person
-    HALT = "halt"          # a stop that did not get through: sent again each second until it does
-
-
 @dataclass
 class Snapshot:
     state: str = "IDLE"
     reason: str = "started"
-    fault: Fault = Fault.NONE
+    fault: MountFault = MountFault.NONE
     commanded: tuple[float, float] = (0.0, 0.0)  # sky frame (X/Y)
     measured: tuple[float, float] = (0.0, 0.0)
     axes: tuple[float, float] | None = None       # the last encoder reading, in the mount's own axes
@@ -87,7 +77,7 @@ class MountCore:
             self.snap = Snapshot(commanded=self._sky(pose), measured=self._sky(pose), axes=self._axes(pose),
                                  hw_t=pose.t)
         except DriverError as exc:
-            self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}", fault=Fault.LINK)
+            self.snap = Snapshot(state="FAULT", reason=f"{NO_DRIVER}: {exc}", fault=MountFault.LINK)
 
     def _sky(self, pose: DriverPose) -> tuple[float, float]:
         x, y = self.geometry.to_sky(pose.axis1_deg, pose.axis2_deg)
@@ -117,14 +107,14 @@ class MountCore:
                           measured_y_deg=s.measured[1], measured_az_deg=az, measured_el_deg=el,
                           arrived=s.arrived, cmd_id=s.cmd_id, commander=s.commander, hw_t=s.hw_t,
                           geometry=self.geometry.name, measured_axis1_deg=s.axes[0] if s.axes else None,
-                          measured_axis2_deg=s.axes[1] if s.axes else None)
+                          measured_axis2_deg=s.axes[1] if s.axes else None, fault=s.fault)
 
     def _set(self, **changes) -> None:
         with self._lock:
             state = check_transition(MOUNT_TRANSITIONS, self.snap.state, changes.get("state", self.snap.state))
             changes["state"] = state
             if state != MountStatus.FAULT:
-                changes["fault"] = Fault.NONE
+                changes["fault"] = MountFault.NONE
             self.snap = replace(self.snap, **changes)
             msg = self.message()
         self.publish(msg)
@@ -145,7 +135,7 @@ class MountCore:
                 raise Rejected(f"{verb} needs a command message")
             return getattr(self, f"_{verb}")(msg, sender)
         except Rejected as exc:
-            return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0)
+            return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0, data=exc.data)
 
     def _heard(self, sender: str) -> None:
         if sender == self.snap.commander:
@@ -156,7 +146,8 @@ class MountCore:
         with self._lock:
             axes = check_position(x, y, self.geometry, self.site, near=self._commanded_axes or self.snap.axes)
             if self.snap.state == "FAULT":
-                raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it")
+                raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",
+                               MountFaulted(fault=self.snap.fault))
             if self.tracking and sender != self.snap.commander:
                 raise Rejected(f"mount is tracking for {self.snap.commander}; stop that session first")
             cmd_id = next(self._ids)
@@ -200,7 +191,7 @@ class MountCore:
             # answers); a rotator that refused or faulted waits for a stop or home from a person.
             link = isinstance(exc, LinkDown)
             self._set(state="FAULT", reason=f"{NO_DRIVER}: {exc}" if link else str(exc), arrived=False,
-                      fault=Fault.LINK if link else Fault.HARDWARE)
+                      fault=MountFault.LINK if link else MountFault.HARDWARE)
             return
         with self._lock:
             self._in_motion = False
@@ -229,7 +220,7 @@ class MountCore:
             # The stop did not get through (the driver's link is down or congested): the watchdog
             # sends it again each second until it does, and only then leaves FAULT.
             self._halt_unfinished, self._last_try = reason, self.clock()
-            self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="", fault=Fault.HALT)
+            self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="", fault=MountFault.HALT)
             return
         self._halt_unfinished = None
         # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
@@ -268,7 +259,7 @@ class MountCore:
     # --- watchdog ------------------------------------------------------------------------
     def watchdog_check(self) -> None:
         if self.snap.state == "FAULT" and self._retry_due():
-            if self.snap.fault is Fault.LINK:
+            if self.snap.fault is MountFault.LINK:
                 self._reconnect()
             elif self._halt_unfinished is not None:
                 self.halt(self._halt_unfinished)

@@ -15,7 +15,12 @@ from shared.physics.mount_geometry import AxisPair, Geometry, OutOfReach
 
 
 class Rejected(ValueError):
-    """A command the mount will not carry out; the text is the reason sent back."""
+    """A command the mount will not carry out; the text is the reason sent back, with what else the
+    reply carries (a MountFaulted: why the mount is in FAULT)."""
+
+    def __init__(self, reason: str, data=None):
+        super().__init__(reason)
+        self.data = data
 
 
 def resolve_target(cmd: MountGoto) -> tuple[float, float]:

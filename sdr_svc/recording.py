@@ -33,6 +33,7 @@ import numpy as np
 from sdr_svc.sigmf_format import DATA_SUFFIX, EXTENSION, META_SUFFIX, SIGMF_VERSION, WRITE_DATATYPE, iso_utc
 from sdr_svc.sources.base import IqCapture
 from shared.atomic import replace_atomically
+from shared.protocol.messages import RecordingStarted
 
 MIN_ROOM = 4096  # bytes of room an array starts with (a few dwells' entries)
 SESSION_NAME = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9_.-]{0,127}")
@@ -188,18 +189,18 @@ class IqRecorder:
         self.current: SigmfRecording | None = None
         self.last: dict = {}
 
-    def start(self, directory: str, session_id: str, check_only: bool) -> tuple[bool, str, dict]:
-        """(accepted, reason, data).  A new start ends the recording before it."""
+    def start(self, directory: str, session_id: str, check_only: bool) -> tuple[bool, str, RecordingStarted | None]:
+        """(accepted, reason, the files).  A new start ends the recording before it."""
         try:
             if check_only:
                 meta, data = recording_paths(directory, session_id)
-                return True, f"can record IQ to {meta.parent}", {"meta": str(meta), "data": str(data)}
+                return True, f"can record IQ to {meta.parent}", RecordingStarted(meta=str(meta), data=str(data))
             rec = SigmfRecording(directory, session_id, self.receiver.sample_rate_hz, self.receiver.lo_hz, self.hw)
         except RecordingError as exc:
-            return False, str(exc), {}
+            return False, str(exc), None
         self.stop()
         self.current = rec
-        return True, f"recording IQ to {rec.data_path}", {"meta": str(rec.meta_path), "data": str(rec.data_path)}
+        return True, f"recording IQ to {rec.data_path}", RecordingStarted(meta=str(rec.meta_path), data=str(rec.data_path))
 
     def add(self, cap: IqCapture, label: str, annotation: dict) -> None:
         """Record a dwell (no-op when not recording).  A failure ends the recording and is raised."""

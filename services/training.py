@@ -13,7 +13,7 @@ from typing import Callable
 
 from services.bus import Bus, BusError
 from services.control import ClientError
-from shared.protocol.messages import AgentModel, JobList, JobRef, ModelList, Reply, TrainJob, WorkerState
+from shared.protocol.messages import AgentModel, JobAccepted, JobList, JobRef, ModelList, Reply, TrainJob, WorkerState
 
 ASK_TIMEOUT_S = 10.0   # the board's or the workers' answer to a listing
 SUBMIT_TIMEOUT_S = 30.0  # the board hands the job to a worker (10 s each) before it answers
@@ -52,7 +52,9 @@ def submit(bus: Bus, job: TrainJob) -> tuple[str, str]:
     """(job id, worker), or ClientError with the board's reason (no worker free, ...)."""
     r = _ask(bus, bus.keys.cmd("trainer", "submit"), job, Reply, "the trainer's job board", SUBMIT_TIMEOUT_S,
              "job refused:")
-    return r.data["job_id"], r.data["worker"]
+    if not isinstance(r.data, JobAccepted):
+        raise ClientError(f"the trainer's job board accepted the job without saying which it is: {r.reason}")
+    return r.data.job_id, r.data.worker
 
 
 def cancel(bus: Bus, job_id: str) -> str:

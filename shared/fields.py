@@ -13,6 +13,7 @@ What msgspec cannot say in a type (a map's size encoded, its depth) is declared 
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import heapq
 import math
@@ -281,9 +282,18 @@ def _meta_of(hint: Any) -> dict:
             if isinstance(meta, Meta):
                 out.update({k: getattr(meta, k) for k in ("ge", "gt", "le", "lt") if getattr(meta, k) is not None})
         hint = typing.get_args(hint)[0]
-    if typing.get_origin(hint) is Literal:
-        out["choices"] = typing.get_args(hint)
+    if choices := _choices(hint):
+        out["choices"] = choices
     return out
+
+
+def _choices(tp: Any) -> tuple:
+    """The values a Literal or a string Enum allows; () for any other type."""
+    if typing.get_origin(tp) is Literal:
+        return typing.get_args(tp)
+    if isinstance(tp, type) and issubclass(tp, enum.Enum):
+        return tuple(member.value for member in tp)
+    return ()
 
 
 def limits(cls: type, name: str) -> dict:
@@ -383,8 +393,8 @@ def _plain(hint: Any) -> tuple[Any, dict]:
         for key, bound in (("lo", m.ge), ("hi", m.le)):
             if bound is not None and abs(bound) not in (_FLOAT_MAX, -INT_MIN, INT_MAX):
                 meta[key] = bound
-    if typing.get_origin(tp) is Literal:
-        meta["choices"], tp = typing.get_args(tp), str
+    if choices := _choices(tp):
+        meta["choices"], tp = choices, str
     if typing.get_origin(tp) is dict:
         tp = dict
     if tp is float:

@@ -10,7 +10,8 @@ import numpy as np
 from services.bus import Worker
 from services.runtime import ServiceRuntime
 from shared.config import ConfigError
-from shared.protocol.messages import HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad, TruthQuery
+from shared.protocol.messages import (HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad,
+                                      SimLoaded, TruthQuery)
 from shared.scenario import from_dict, load_scenario
 from sim_svc.world import Pose, World
 
@@ -73,7 +74,7 @@ class SimService:
             return Reply(accepted=False, reason=f"scenario rejected: {exc}")
         self.world.load(scenario, msg.seed, self.world.speed if self.rt.args.speed is not None else None)
         log.info("loaded scenario %s (seed %d)", scenario.name, msg.seed)
-        return Reply(accepted=True, data={"t": self.world.t})
+        return Reply(accepted=True, data=SimLoaded(t=self.world.t))
 
     def state(self) -> dict:
         return self.world.state()

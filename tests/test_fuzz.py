@@ -206,7 +206,7 @@ def invalid_values(f: Field) -> list:
         if limit < 100_000:
             out += ["x" * (limit + 1), "é" * (limit + 1)]
         if meta.get("choices"):
-            out += ["NOPE", meta["choices"][0].lower() + "x", ""]
+            out += [v for v in ("NOPE", meta["choices"][0].lower() + "x", "") if v not in meta["choices"]]
     elif tp is bytes:
         out += ["bytes", 0, [1], {"a": 1}, True]
         if limit < 100_000:
@@ -262,7 +262,7 @@ def pack(obj: Any) -> bytes:
 
 _DROP = object()
 ENVELOPE_FAULTS: list[dict] = [
-    *({"v": v} for v in (0, 2, True, "1", None, 1.0, -1)),
+    *({"v": v} for v in (0, SCHEMA_VERSION - 1, SCHEMA_VERSION + 1, True, str(SCHEMA_VERSION), None, float(SCHEMA_VERSION), -1)),
     *({"type": v} for v in ("nope.type", "", 5, None, "x" * 300, b"mount.goto")),
     *({"src": v} for v in ("x" * (schema.MAX_SRC_LEN + 1), HUGE_STR[:100_000], 5, None, b"cli/x", ["a"])),
     *({"seq": v} for v in ("1", True, 1.5, None, [1])),
@@ -713,7 +713,7 @@ def sdr_record_on_valid(root: Path):
                 assert str(exc) in reply.reason, f"{where}: {reply.reason!r:.300}, expected {exc}"
             return
         assert SESSION_NAME.fullmatch(msg.session_id) and msg.directory, f"{where}: accepted: {reply!r:.300}"
-        meta, data = Path(reply.data["meta"]), Path(reply.data["data"])
+        meta, data = Path(reply.data.meta), Path(reply.data.data)
         assert meta.parent == data.parent and meta.parent.is_relative_to(root), where
         assert str(meta.relative_to(root)) not in files and str(data.relative_to(root)) not in files, where
         if msg.check_only:
@@ -1036,7 +1036,7 @@ def sim_on_valid(verb: str):
                 assert_rejected(reply, where, str(want))
                 return
             assert isinstance(reply, M.Reply) and reply.accepted, f"{where}: {reply!r:.300}"
-            assert reply.data["t"] == want.t_start, where
+            assert reply.data.t == want.t_start, where
             # back to the stack's own scenario, so the other handlers' checks stand
             again = answer(h.t, h.key, pack(env("sim.load", {"scenario": FIXED_SCENARIO, "seed": 1})))
             assert isinstance(again, M.Reply) and again.accepted, again

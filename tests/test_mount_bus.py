@@ -14,7 +14,7 @@ from conftest import SITE, Collector, scenario_file, wait_until
 from shared.protocol.keys import Keys
 from shared.protocol.messages import Command, MountGoto, Reply, ServiceState
 from shared.scenario import load_scenario
-from shared.protocol.schema import decode
+from shared.protocol.schema import SCHEMA_VERSION, decode
 
 KEYS = Keys(SITE)
 
@@ -40,7 +40,7 @@ def mount_stack(module_memory):
 
 
 def envelope(body: dict, mtype: str = "mount.goto") -> bytes:
-    return msgpack.packb({"v": 1, "type": mtype, "t": 0.0, "src": "cli/test", "seq": 1, "body": body})
+    return msgpack.packb({"v": SCHEMA_VERSION, "type": mtype, "t": 0.0, "src": "cli/test", "seq": 1, "body": body})
 
 
 BAD = [

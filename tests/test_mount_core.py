@@ -14,7 +14,7 @@ from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverError, DriverPose
 from shared.config import Config
 from shared.protocol.messages import Command, MountGoto
-from shared.protocol.schema import SchemaError, decode, encode
+from shared.protocol.schema import SCHEMA_VERSION, SchemaError, decode, encode
 
 
 class RecordingDriver:
@@ -119,7 +119,7 @@ def test_rejected_positions_never_reach_the_driver(core, x, y, why):
 def test_malformed_goto_is_a_schema_error_naming_the_field(body, field):
     import msgpack
 
-    payload = msgpack.packb({"v": 1, "type": "mount.goto", "t": 0.0, "src": "a", "seq": 1, "body": body})
+    payload = msgpack.packb({"v": SCHEMA_VERSION, "type": "mount.goto", "t": 0.0, "src": "a", "seq": 1, "body": body})
     with pytest.raises(SchemaError) as exc:
         decode(payload)
     assert field in str(exc.value)
@@ -273,7 +273,7 @@ def test_a_stop_the_driver_did_not_take_is_sent_again_until_it_does(core):
 def test_the_kind_of_fault_not_its_text_decides_what_the_watchdog_does(core):
     """A lost link is asked again each second and cleared when it answers; a rotator that refused
     waits for a person, even when its own error's text reads like a lost link."""
-    from mount_svc.core import Fault
+    from shared.protocol.states import MountFault as Fault
     from mount_svc.drivers.base import LinkDown
 
     for x, error, kind in ((5.0, LinkDown("no answer"), Fault.LINK),

@@ -10,7 +10,8 @@ import pytest
 
 from shared.protocol import keys as K
 from shared.protocol.keys import KeyError_, KeyParts, Keys, parse
-from shared.protocol.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart,
+from shared.protocol.states import MountFault
+from shared.protocol.messages import (INPUT_MAP_BYTES, IQ_LEN, NOTE_LEN, PATH_LEN, REASON_LEN, TIMES_LEN, AgentStart, JobAccepted, MountFaulted,
                              AgentStep, Command, DwellRequest, HwIq, ModelBlob, MountGoto, MountState, Position,
                              PositionQuery, Reply, SnrMeasurement)
 from shared.fields import MAX_ITEMS, MAX_MAP_BYTES, MAX_MAP_DEPTH, MAX_STR_LEN, limits
@@ -131,7 +132,9 @@ ROUND_TRIP = [
     MountGoto(commander="agent", x_deg=21.86, y_deg=-16.28, cmd_id=7),
     MountGoto(commander="cli", az_deg=125.0, el_deg=63.0, track=False),
     Command(commander="operator", reason="end of session", cmd_id=3),
-    Reply(accepted=False, reason="below the elevation limit", cmd_id=3, data={"el": 4.5}),
+    Reply(accepted=False, reason="below the elevation limit", cmd_id=3),
+    Reply(accepted=True, reason="job 7 runs on w1", data=JobAccepted(job_id="7", worker="w1")),
+    Reply(accepted=False, reason="mount is in FAULT", data=MountFaulted(fault=MountFault.LINK)),
     DwellRequest(duration_s=1.0, dwell_id=12, label="scan"),
     SnrMeasurement(dwell_id=12, label="aim", t_start=100.0, t_end=101.0, snr_db=-math.inf,
                    snr_linear=0.0, carrier_power=-1e-3, noise_power=1.0, n_samples=2048),
@@ -210,7 +213,7 @@ def test_unknown_envelope_field():
     rejects(wire("sdr.dwell", {"duration_s": 1.0}, extra=1), "envelope", "unknown", "'extra'")
 
 
-@pytest.mark.parametrize("version", [0, 2, SCHEMA_VERSION + 1, "1"])
+@pytest.mark.parametrize("version", [0, 1, SCHEMA_VERSION + 1, "2"])
 def test_wrong_schema_version(version):
     rejects(wire("sdr.dwell", {"duration_s": 1.0}, v=version), "'v'", "version")
 
@@ -263,7 +266,7 @@ def test_wrong_types_for_other_fields():
     rejects(wire("sdr.dwell", {"duration_s": 1.0, "label": 5}), "'label'", "string")
     rejects(wire("sdr.dwell", {"duration_s": 1.0, "dwell_id": 1.5}), "'dwell_id'", "integer")
     rejects(wire("reply", {"accepted": 1}), "'accepted'", "true or false")
-    rejects(wire("reply", {"accepted": True, "data": [1]}), "'data'", "map")
+    rejects(wire("reply", {"accepted": True, "data": [1]}), "'data'", "map")  # a typed answer is a map
     rejects(wire("sim.hw_iq", {"t_start": 0.0, "t_end": 1.0, "sample_rate_hz": 1e6, "carrier_bin": 1,
                                "iq": "abc"}), "'iq'", "bytes")
     rejects(wire("ephemeris.position_query", {"target": {}, "times": 1.0}), "'times'", "list")
@@ -412,13 +415,30 @@ def test_maps_have_a_size_limit():
     rejects(wire("agent.start", {**start, "scenario": {"x": "y" * INPUT_MAP_BYTES}}), "'scenario'",
             f"larger than its limit of {INPUT_MAP_BYTES} bytes")
     rejects(wire("agent.start", {**start, "scenario": {"x": list(range(INPUT_MAP_BYTES))}}), "'scenario'", "limit")
-    rejects(wire("reply", {"accepted": True, "data": {"x": "y" * MAX_MAP_BYTES}}), "'data'",
+    rejects(wire("agent.status", {**_agent_status_body(), "summary": {"x": "y" * MAX_MAP_BYTES}}), "'summary'",
             f"limit of {MAX_MAP_BYTES} bytes")
     deep: object = 1
     for _ in range(MAX_MAP_DEPTH + 1):
         deep = {"a": deep}
-    rejects(wire("reply", {"accepted": True, "data": deep}), "'data'", f"deeper than {MAX_MAP_DEPTH} levels")
-    rejects(wire("reply", {"accepted": True, "data": {"a": [{b"key": 1}]}}), "'data'", "key that is not a string")
+    rejects(wire("agent.status", {**_agent_status_body(), "summary": deep}), "'summary'",
+            f"deeper than {MAX_MAP_DEPTH} levels")
+    rejects(wire("agent.status", {**_agent_status_body(), "summary": {"a": [{b"key": 1}]}}), "'summary'",
+            "key that is not a string")
+
+
+def _agent_status_body() -> dict:
+    return {"session_id": "s", "phase": "TRACK", "policy": "fit", "t": 1.0, "step": 3, "error_deg": None,
+            "snr_db": None}
+
+
+def test_a_replys_data_is_a_typed_answer_tagged_by_its_kind():
+    body = {"accepted": True, "data": {"kind": "job_accepted", "job_id": "7", "worker": "w1"}}
+    assert decode(wire("reply", body))[1].data == JobAccepted(job_id="7", worker="w1")
+    rejects(wire("reply", {"accepted": True, "data": {"kind": "job_accepted", "job_id": "7"}}), "missing", "worker")
+    rejects(wire("reply", {"accepted": True, "data": {"kind": "nope"}}), "'data.kind'", "nope")
+    rejects(wire("reply", {"accepted": True, "data": {"job_id": "7", "worker": "w1"}}), "missing", "kind")
+    rejects(wire("reply", {"accepted": True, "data": {"x": 1}}), "'data.kind'")
+    rejects(wire("reply", {"accepted": True, "data": [1]}), "'data'")
 
 
 def test_what_real_messages_carry_fits_their_limits():

@@ -14,7 +14,7 @@ from conftest import SITE, Collector, in_thread, scenario_file
 from services.bus import Bus, Worker
 from services.control import ClientError, start_track
 from shared.protocol.keys import Keys
-from shared.protocol.messages import AgentStatus, Reply, ServiceState
+from shared.protocol.messages import AgentStatus, Reply, ServiceState, SessionStarted
 from shared.scenario import load_scenario
 
 KEYS = Keys(SITE)
@@ -114,7 +114,8 @@ def test_a_forged_status_and_an_impostors_state_cannot_end_a_session(stack, scen
 
 def test_two_services_answering_the_start_are_both_distrusted(stack, scenario):
     impostor, worker = Bus(stack.transport(), KEYS, "agent", "impostor"), Worker("impostor-start")
-    impostor.serve(KEYS.cmd_all("agent"), lambda *_: Reply(accepted=True, data={"session_id": "x"}), worker)
+    impostor.serve(KEYS.cmd_all("agent"), lambda *_: Reply(accepted=True, data=SessionStarted(session_id="x", record="x.jsonl")),
+                  worker)
     with pytest.raises(ClientError, match="2 services answer as the agent"):
         start_track(stack.bus("careful"), scenario, "fit", 1, "careful")
     worker.close()

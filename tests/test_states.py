@@ -32,7 +32,8 @@ def test_a_transition_outside_the_table_is_refused_and_the_same_state_is_not_a_t
 def test_a_move_queued_before_a_fault_does_not_move_the_dish_after_it():
     """Two gotos of one session, the first cut by a lost link: the second, queued behind it, is
     voided by the fault (only a stop or home clears it) instead of driving the dish."""
-    from mount_svc.core import Fault, MountCore
+    from mount_svc.core import MountCore
+    from shared.protocol.states import MountFault as Fault
     from mount_svc.drivers.base import DriverPose, LinkDown
     from shared.config import Config
     from shared.protocol.messages import MountGoto

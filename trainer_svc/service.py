@@ -14,8 +14,9 @@ import threading
 
 from services.bus import BusError, Worker
 from services.runtime import ServiceRuntime, new_id
-from shared.protocol.messages import (JobCheckpoint, JobEnd, JobList, JobRef, ModelBlob, ModelList, ModelQuery, Reply,
-                             TrainingProgress, TrainJob, WorkerRun, WorkerState)
+from shared.protocol.messages import (JobAccepted, JobCheckpoint, JobEnd, JobList, JobRef, ModelBlob, ModelList,
+                                      ModelQuery, ModelRegistered, Reply, TrainJob, TrainingProgress, WorkerRun,
+                                      WorkerState)
 from trainer_svc import jobs as jobmod
 from trainer_svc.registry import ModelRegistry, RegistryError
 
@@ -109,7 +110,7 @@ class TrainerService:
                 self.board.started(job_id, job, worker)
                 log.info("job %s (%s, %d steps) runs on %s", job_id, job.policy, job.timesteps, worker)
                 return Reply(accepted=True, reason=f"job {job_id} runs on {worker}",
-                             data={"job_id": job_id, "worker": worker})
+                             data=JobAccepted(job_id=job_id, worker=worker))
             why.append(refused)
         return Reply(accepted=False, reason="no worker took the job: " + "; ".join(why))
 
@@ -166,7 +167,7 @@ class TrainerService:
         self.board.ended(job, "done", f"registered as {job.model_name}", job.model_name)
         log.info("job %s done: model %s registered", job.job_id, job.model_name)
         self._dispatch()
-        return Reply(accepted=True, reason=f"registered as {job.model_name}", data={"model": job.model_name})
+        return Reply(accepted=True, reason=f"registered as {job.model_name}", data=ModelRegistered(model=job.model_name))
 
     # --- lost jobs find new workers ----------------------------------------------------------
     def _dispatch(self) -> None:

@@ -7,10 +7,12 @@ own, tighter limits (soft limits, elevation mask) on top and say why they reject
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any, Literal, Union
+
+import msgspec
 
 from shared.protocol.policies import TRAINABLE
-from shared.protocol.states import ENDED, JobState, MountStatus, SessionPhase
+from shared.protocol.states import ENDED, JobState, MountFault, MountStatus, SessionPhase
 from shared.fields import MAX_MAP_BYTES, Finite, Int, SchemaError, Str, blob, integer, listing, mapping, real, text
 from shared.protocol.schema import MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, message
 
@@ -36,14 +38,67 @@ IQ_LEN = 8 * (1 << 20)  # bytes of the largest IQ block: 2**20 complex64 samples
 
 # --- generic -------------------------------------------------------------------------
 
+class ReplyData(msgspec.Struct, kw_only=True, forbid_unknown_fields=True, tag_field="kind"):
+    """What a reply carries beyond accepted and why: one kind of answer a Struct, tagged by `kind`."""
+
+
+class SessionStarted(ReplyData, tag="session_started"):
+    """agent/cmd/start: the session, its record file and, if recording, its IQ's SigMF metadata file."""
+
+    session_id: text(MAX_SRC_LEN)
+    record: text(PATH_LEN)
+    record_iq: text(PATH_LEN) = ""
+
+
+class RecordingStarted(ReplyData, tag="recording_started"):
+    """sdr/cmd/record: the SigMF files the SDR service writes, on its host."""
+
+    meta: text(PATH_LEN)
+    data: text(PATH_LEN)
+
+
+class SimLoaded(ReplyData, tag="sim_loaded"):
+    """sim/cmd/load: the sim clock at the scenario's start."""
+
+    t: Finite
+
+
+class JobAccepted(ReplyData, tag="job_accepted"):
+    """trainer/cmd/submit: the job's id and the worker it went to ("" while it waits for one)."""
+
+    job_id: text(64)
+    worker: text(MAX_SRC_LEN)
+
+
+class ModelRegistered(ReplyData, tag="model_registered"):
+    """trainer/cmd/job_end of a done job: the registry name its model was given."""
+
+    model: text(64)
+
+
+class MountFaulted(ReplyData, tag="mount_fault"):
+    """A mount command refused because the mount is in FAULT: why it is, which says what clears it."""
+
+    fault: MountFault
+
+
+ReplyPayload = Union[SessionStarted, RecordingStarted, SimLoaded, JobAccepted, ModelRegistered, MountFaulted]
+
+
 @message("reply")
 class Reply(Message):
-    """The answer to every command: accepted or rejected, and why."""
+    """The answer to every command: accepted or rejected, and why, and what else the verb answers."""
 
     accepted: bool
     reason: text(REASON_LEN) = ""
     cmd_id: integer(0, None) = 0
-    data: mapping() = {}
+    data: ReplyPayload | None = None
+
+    def to_body(self) -> dict:
+        body = super().to_body()
+        if self.data is not None:
+            body["data"] = msgspec.to_builtins(self.data)
+        return body
 
 
 @message("service.state")
@@ -109,6 +164,7 @@ class MountState(Message):
     # the encoders in the mount's own axes: X, or Az with its wrap
     measured_axis1_deg: real(-2 * ANGLE, 2 * ANGLE) | None = None
     measured_axis2_deg: real(-2 * ANGLE, 2 * ANGLE) | None = None
+    fault: MountFault = MountFault.NONE  # in FAULT: why (link, hardware, halt), which says what clears it
 
 
 # --- SDR -----------------------------------------------------------------------------

@@ -28,7 +28,7 @@ import msgspec
 
 from shared.fields import SchemaError, _clip, _names, _show, check_maps, error_text
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: a reply's `data` is a typed answer tagged by `kind`; mount.state has `fault`
 _ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
 MESSAGES: dict[str, type["Message"]] = {}
 

@@ -15,6 +15,15 @@ class MountStatus(StrEnum):
     FAULT = "FAULT"
 
 
+class MountFault(StrEnum):
+    """Why the mount is in FAULT, which says what clears it (mount.state's `fault`)."""
+
+    NONE = ""              # not in FAULT
+    LINK = "link"          # the driver's link is down: asked again each second, cleared when it answers
+    HARDWARE = "hardware"  # the rotator refused or faulted: waits for a stop or home from a person
+    HALT = "halt"          # a stop that did not get through: sent again each second until it does
+
+
 class SessionPhase(StrEnum):
     IDLE = "IDLE"
     PARKED = "PARKED"      # the target is below the limit: the dish stowed, the session waits
