@@ -95,8 +95,8 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
             submitted.append((job_id, job.name))
         for job_id, name in submitted:
             end = training.follow_job(bus, job_id, timeout_s=600)
-            if end["state"] != "done":
-                raise RuntimeError(f"job {job_id} {end['state']}: {end['reason']}")
+            if end.state != "done":
+                raise RuntimeError(f"job {job_id} {end.state}: {end.reason}")
         wall = time.monotonic() - t0
         progress(f"farm-bench: {jobs} jobs in {wall:.1f} s")
         # Job end to a usable model, one job at a time: polled for its model from its last progress on.
@@ -114,16 +114,16 @@ def run(jobs: int = 8, workers: int = 2, progress=print) -> dict:
         for how, sig in (("killed", signal.SIGKILL), ("hung", signal.SIGSTOP)):
             _wait(lambda: all(not w.busy for w in training.workers(bus, 0.5)), 120, "idle workers")
             job_id, victim = training.submit(bus, TrainJob(policy="rl", timesteps=50 * 8192, eval_every=8192))
-            _wait(lambda: training.job(bus, job_id)["checkpoint_timesteps"] > 0, 300, "a first checkpoint")
+            _wait(lambda: training.job(bus, job_id).checkpoint_timesteps > 0, 300, "a first checkpoint")
             proc = next(c.proc for c in farm.children if c.name == victim)
             t_sig = time.time()
             proc.send_signal(sig)
 
             def lost():
-                return next((e for e in training.job(bus, job_id)["events"] if e["event"] == "lost"), None)
+                return next((e for e in training.job(bus, job_id).events if e.event == "lost"), None)
 
             event = _wait(lost, 60, f"the {how} worker's job reported")
-            noticed[how] = event["t"] - t_sig
+            noticed[how] = event.t - t_sig
             training.cancel(bus, job_id)
             proc.kill()
             proc.wait()

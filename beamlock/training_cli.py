@@ -9,6 +9,10 @@ import sys
 import time
 from contextlib import contextmanager
 
+import msgspec
+
+from shared.protocol.messages import JobSummary
+
 
 @contextmanager
 def _bus(args):
@@ -50,12 +54,12 @@ def cmd_workers(args) -> int:
     return 0
 
 
-def _job_row(j: dict) -> tuple:
-    last = j["curve"][-1] if j["curve"] else {}
-    mae = f"{last['mae_deg']:.4f}" if last.get("mae_deg") is not None else "-"
-    eff = f"{last['efficiency']:.3f}" if last.get("efficiency") is not None else "-"
-    return (j["job_id"], j["policy"], j["state"], j["worker"], j["attempt"], f"{j['timesteps']}/{j['total']}", mae,
-            eff, j["name"], j["reason"])
+def _job_row(j: JobSummary) -> tuple:
+    last = j.curve[-1] if j.curve else None
+    mae = f"{last.mae_deg:.4f}" if last is not None else "-"
+    eff = f"{last.efficiency:.3f}" if last is not None and last.efficiency is not None else "-"
+    return (j.job_id, j.policy, j.state, j.worker, j.attempt, f"{j.timesteps}/{j.total}", mae,
+            eff, j.name, j.reason)
 
 
 def cmd_jobs(args) -> int:
@@ -67,7 +71,7 @@ def cmd_jobs(args) -> int:
             return 0
         listing = training.jobs(bus)
     if args.json:
-        print(json.dumps(listing))
+        print(json.dumps(msgspec.to_builtins(listing)))
         return 0
     if not listing:
         print("no jobs")
@@ -93,16 +97,16 @@ def cmd_train_remote(args) -> int:
             return 0
         t0 = time.monotonic()
 
-        def show(entry: dict) -> None:
-            last = entry["curve"][-1] if entry["curve"] else {}
-            bits = [f"{time.monotonic() - t0:6.1f} s", entry["state"], f"on {entry['worker']}",
-                    f"{entry['timesteps']}/{entry['total']} steps"]
-            if last.get("mae_deg") is not None:
-                bits.append(f"MAE {last['mae_deg']:.4f} deg, efficiency {last['efficiency']:.3f}, "
-                            f"{last['steps_per_s']:.0f} steps/s")
-            if entry["reason"]:
-                bits.append(entry["reason"])
-            if not args.quiet or entry["state"] != "running":
+        def show(entry: JobSummary) -> None:
+            last = entry.curve[-1] if entry.curve else None
+            bits = [f"{time.monotonic() - t0:6.1f} s", entry.state, f"on {entry.worker}",
+                    f"{entry.timesteps}/{entry.total} steps"]
+            if last is not None:
+                bits.append(f"MAE {last.mae_deg:.4f} deg, efficiency {last.efficiency or 0:.3f}, "
+                            f"{last.steps_per_s or 0:.0f} steps/s")
+            if entry.reason:
+                bits.append(entry.reason)
+            if not args.quiet or entry.state != "running":
                 print("job " + job_id + ": " + "; ".join(bits), flush=True)
 
         try:
@@ -110,10 +114,10 @@ def cmd_train_remote(args) -> int:
         except KeyboardInterrupt:
             print(f"\njob {job_id} goes on on its worker; `beamlock jobs --cancel {job_id}` ends it", file=sys.stderr)
             return 130
-    if end["state"] != "done":
-        print(f"job {job_id} {end['state']}: {end['reason']}", file=sys.stderr)
+    if end.state != "done":
+        print(f"job {job_id} {end.state}: {end.reason}", file=sys.stderr)
         return 1
-    print(f"job {job_id} done: model {end['model']} registered (use it: beamlock model use {end['model']})")
+    print(f"job {job_id} done: model {end.model} registered (use it: beamlock model use {end.model})")
     return 0
 
 
@@ -194,14 +198,14 @@ def cmd_tune_remote(args) -> int:
             if server is not None:
                 out["stale_failed"] = server.failed
             if args.json:
-                print(json.dumps(out | {"jobs": {e["job_id"]: e["state"] for e in ends}}))
+                print(json.dumps(out | {"jobs": {e.job_id: e.state for e in ends}}))
             else:
                 print(f"study {out['study']}: {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
                       f"pruned, {out['failed']} failed; best MAE {out['best_mae_deg']} deg with {out['best_params']} "
                       f"({time.monotonic() - t0:.0f} s)")
-            if any(e["state"] != "done" for e in ends):
-                print("jobs not done: " + "; ".join(f"{e['job_id']} {e['state']}: {e['reason']}" for e in ends
-                                                    if e["state"] != "done"), file=sys.stderr)
+            if any(e.state != "done" for e in ends):
+                print("jobs not done: " + "; ".join(f"{e.job_id} {e.state}: {e.reason}" for e in ends
+                                                    if e.state != "done"), file=sys.stderr)
                 return 1
             if args.train_best:
                 if out["best_params"] is None:
@@ -212,10 +216,10 @@ def cmd_tune_remote(args) -> int:
                 job_id, worker = training.submit(bus, job.validate())
                 print(f"job {job_id}: the best trial, {args.best_timesteps} steps, on {worker}", flush=True)
                 end = training.follow_job(bus, job_id)
-                if end["state"] != "done":
-                    print(f"job {job_id} {end['state']}: {end['reason']}", file=sys.stderr)
+                if end.state != "done":
+                    print(f"job {job_id} {end.state}: {end.reason}", file=sys.stderr)
                     return 1
-                print(f"job {job_id} done: model {end['model']} registered")
+                print(f"job {job_id} done: model {end.model} registered")
         finally:
             if server is not None:
                 server.close()
@@ -248,23 +252,23 @@ def _submit_all(bus, args, storage: str, workers: list[str]) -> list[str]:
     return started
 
 
-def _follow_all(bus, job_ids: list[str], t0: float, quiet: bool = False) -> list[dict]:
+def _follow_all(bus, job_ids: list[str], t0: float, quiet: bool = False) -> list[JobSummary]:
     from services import training
 
-    ended: dict[str, dict] = {}
+    ended: dict[str, JobSummary] = {}
     seen: dict[str, tuple] = {}
     while len(ended) < len(job_ids):
         for j in training.jobs(bus):
-            if j["job_id"] not in job_ids or j["job_id"] in ended:
+            if j.job_id not in job_ids or j.job_id in ended:
                 continue
-            now = (j["state"], j["worker"], j["attempt"])
-            if now != seen.get(j["job_id"]) and (not quiet or j["state"] != "running"):
-                print(f"{time.monotonic() - t0:6.1f} s job {j['job_id']}: {j['state']} on {j['worker']}"
-                      + (f" (attempt {j['attempt']})" if j["attempt"] > 1 else "")
-                      + (f"; {j['reason']}" if j["reason"] else ""), flush=True)
-            seen[j["job_id"]] = now
-            if j["state"] in ("done", "failed", "cancelled"):
-                ended[j["job_id"]] = j
+            now = (j.state, j.worker, j.attempt)
+            if now != seen.get(j.job_id) and (not quiet or j.state != "running"):
+                print(f"{time.monotonic() - t0:6.1f} s job {j.job_id}: {j.state} on {j.worker}"
+                      + (f" (attempt {j.attempt})" if j.attempt > 1 else "")
+                      + (f"; {j.reason}" if j.reason else ""), flush=True)
+            seen[j.job_id] = now
+            if j.state in ("done", "failed", "cancelled"):
+                ended[j.job_id] = j
         time.sleep(1.0)
     return [ended[i] for i in job_ids]
 

@@ -13,7 +13,8 @@ from typing import Callable
 
 from services.bus import Bus, BusError
 from services.control import ClientError
-from shared.protocol.messages import AgentModel, JobAccepted, JobList, JobRef, ModelList, Reply, TrainJob, WorkerState
+from shared.protocol.messages import (AgentModel, JobAccepted, JobList, JobRef, JobSummary, ModelList, Reply, TrainJob,
+                                      WorkerState)
 
 ASK_TIMEOUT_S = 10.0   # the board's or the workers' answer to a listing
 SUBMIT_TIMEOUT_S = 30.0  # the board hands the job to a worker (10 s each) before it answers
@@ -40,7 +41,7 @@ def _ask(bus: Bus, key: str, msg, answer: type, who: str, timeout: float = ASK_T
     return r
 
 
-def jobs(bus: Bus) -> list[dict]:
+def jobs(bus: Bus) -> list[JobSummary]:
     return _ask(bus, bus.keys.query("trainer", "jobs"), None, JobList, "the trainer's job board").jobs
 
 
@@ -62,15 +63,15 @@ def cancel(bus: Bus, job_id: str) -> str:
                 SUBMIT_TIMEOUT_S, "not cancelled:").reason
 
 
-def job(bus: Bus, job_id: str) -> dict:
+def job(bus: Bus, job_id: str) -> JobSummary:
     for j in jobs(bus):
-        if j["job_id"] == job_id:
+        if j.job_id == job_id:
             return j
     raise ClientError(f"the job board does not know job {job_id}")
 
 
-def follow_job(bus: Bus, job_id: str, on_change: Callable[[dict], None] | None = None,
-               timeout_s: float | None = None) -> dict:
+def follow_job(bus: Bus, job_id: str, on_change: Callable[[JobSummary], None] | None = None,
+               timeout_s: float | None = None) -> JobSummary:
     """Follow a job to its end (done, failed or cancelled): its board entry at the end.  on_change
     gets the entry each time its state, worker or timesteps change.  A `lost` job is waited for:
     it resumes when a worker is free.  ClientError after timeout_s, or when the board is silent
@@ -89,11 +90,11 @@ def follow_job(bus: Bus, job_id: str, on_change: Callable[[dict], None] | None =
                     raise ClientError(f"{exc} (no answer about job {job_id} for {BOARD_SILENCE_S:g} s)") from None
                 entry = None
             if entry is not None:
-                now = (entry["state"], entry["worker"], entry["timesteps"], len(entry["curve"]))
+                now = (entry.state, entry.worker, entry.timesteps, len(entry.curve))
                 if now != seen and on_change is not None:
                     on_change(entry)
                 seen = now
-                if entry["state"] in ("done", "failed", "cancelled"):
+                if entry.state in ("done", "failed", "cancelled"):
                     return entry
             if timeout_s is not None and time.monotonic() - t0 > timeout_s:
                 raise ClientError(f"job {job_id} has not ended after {timeout_s:g} s (it is {seen[0] if seen else '?'})")

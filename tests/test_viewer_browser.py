@@ -289,7 +289,7 @@ def test_the_snr_map_image_a_learning_curve_and_a_model_put_on_the_session(stack
     wait_until(lambda: [w.worker for w in training.workers(bus, 0.5)] == ["page-worker"], 60, "the worker")
     job_id, _ = training.submit(bus, TrainJob(policy="rl", timesteps=4096, eval_every=2048, name="page-rl"))
     end = training.follow_job(bus, job_id, timeout_s=180)
-    assert end["state"] == "done", end
+    assert end.state == "done", end
     page.get_by_text(f"job {job_id}", exact=False).first.wait_for(timeout=20_000)
     curve = page.locator(".uplot", has=page.locator(".u-title", has_text="learning curve: held-out MAE (deg)"))
     wait_until(lambda: _coloured(_image(page, curve.locator("canvas").first)) > 50, 20, "the learning curve drawn")

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from shared.protocol.messages import TrainingProgress, WorkerState
+import msgspec
+
+from shared.protocol.messages import JobSummary, TrainingProgress, WorkerState
 from viewer_svc import snr_map
 from viewer_svc.training import MAX_CURVES, TrainingView
 
@@ -12,6 +14,14 @@ from viewer_svc.training import MAX_CURVES, TrainingView
 def progress(job, steps, mae, eff=0.9):
     return TrainingProgress(run=f"job-{job}", policy="rl", timesteps=steps, total=10_000, mae_deg=mae, job_id=job,
                             worker="w1", efficiency=eff)
+
+
+def summary(job_id: str, state: str, **fields) -> JobSummary:
+    """A board entry as trainer.jobs carries it (the fields a test does not set: a job just started)."""
+    return msgspec.convert({"job_id": job_id, "policy": "rl", "name": f"rl-{job_id}", "state": state, "worker": "w1",
+                            "attempt": 1, "submitted_t": 0.0, "started_t": 0.0, "ended_t": None, "reason": "",
+                            "timesteps": 0, "total": 100, "checkpoint_timesteps": 0, "resumed_from": [],
+                            "curve": [], "model": "", "events": [], **fields}, JobSummary)
 
 
 def test_curves_follow_the_progress_and_the_running_job_is_shown():
@@ -24,7 +34,7 @@ def test_curves_follow_the_progress_and_the_running_job_is_shown():
     assert list(x) == [100, 200] and list(mae) == [0.05, 0.03] and what == "training steps"
     assert tv.shown_job() == "b"  # the latest with a curve, while none runs
     tv.on_listing([WorkerState(worker="w1", host="h", device="cpu", cores=2, busy=True, job_id="a")],
-                  [{"job_id": "a", "state": "running", "curve": []}, {"job_id": "b", "state": "done", "curve": []}],
+                  [summary("a", "running"), summary("b", "done")],
                   [{"name": "rl"}])
     assert tv.shown_job() == "a" and tv.model_names() == ["rl"]
     # A tune job's trials each count from 0: drawn by evaluation, in turn.
@@ -39,8 +49,7 @@ def test_curves_follow_the_progress_and_the_running_job_is_shown():
 def test_the_boards_curve_fills_what_the_page_missed():
     tv = TrainingView()
     curve = [{"timesteps": 100 * i, "mae_deg": 0.1 / i, "efficiency": 0.9} for i in range(1, 4)]
-    tv.on_listing([], [{"job_id": "x", "policy": "rl", "state": "done", "worker": "w", "timesteps": 300,
-                        "total": 300, "curve": curve}], [])
+    tv.on_listing([], [summary("x", "done", worker="w", timesteps=300, total=300, curve=curve)], [])
     assert list(tv.curve("x")[0]) == [100, 200, 300]
     md = tv.markdown()
     assert "none connected" in md and "| x | rl | done | w | 300/300 | 0.0333 |" in md

@@ -144,12 +144,12 @@ def test_a_job_runs_on_one_worker_and_its_model_is_registered(board):
     with pytest.raises(ClientError, match="a job already makes model 'tiny'"):
         training.submit(bus, job(name="tiny"))
     end = training.follow_job(bus, job_id, timeout_s=120)
-    assert end["state"] == "done", end
-    assert end["model"] == "tiny" and end["curve"] and end["curve"][-1]["mae_deg"] > 0
+    assert end.state == "done", end
+    assert end.model == "tiny" and end.curve and end.curve[-1].mae_deg > 0
     card = training.models(bus)
     assert "tiny" in {m["name"] for m in card}
     assert (models / "tiny" / "policy.pt").is_file()
-    assert [j["job_id"] for j in training.jobs(bus)] == [job_id]
+    assert [j.job_id for j in training.jobs(bus)] == [job_id]
 
 
 def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
@@ -163,10 +163,10 @@ def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
     # Only the board hands out work: a run from anyone else is refused by the worker.
     r = bus.request(KEYS.at("worker", "w1", "run"), WorkerRun(job_id="x", attempt=1, job=job().to_body()))
     assert not r.accepted and "jobs come from the trainer's job board" in r.reason
-    assert training.job(bus, job_id)["state"] == "running"
+    assert training.job(bus, job_id).state == "running"
     assert training.cancel(bus, job_id).startswith(f"job {job_id} is being cancelled")
     end = training.follow_job(bus, job_id, timeout_s=60)
-    assert end["state"] == "cancelled" and "cancelled at" in end["reason"]
+    assert end.state == "cancelled" and "cancelled at" in end.reason
     assert "rl-" + job_id not in {m["name"] for m in training.models(bus)}
     forged_worker.close()
 
@@ -175,8 +175,8 @@ def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
 def test_a_worker_shutting_down_leaves_its_job_to_be_resumed_not_cancelled(board):
     memory, bus, _ = board
     job_id, worker = training.submit(bus, job(timesteps=8 * 8192, eval_every=8192))
-    wait_until(lambda: training.job(bus, job_id)["checkpoint_timesteps"] > 0, 120, "a first checkpoint")
+    wait_until(lambda: training.job(bus, job_id).checkpoint_timesteps > 0, 120, "a first checkpoint")
     memory.stop(worker)  # SIGTERM's path: the core closes, then its token goes
     end = training.follow_job(bus, job_id, timeout_s=180)
-    assert end["state"] == "done" and end["attempt"] == 2 and end["worker"] != worker, end
-    assert [e["event"] for e in end["events"]] == ["started", "lost", "resumed", "done"]
+    assert end.state == "done" and end.attempt == 2 and end.worker != worker, end
+    assert [e.event for e in end.events] == ["started", "lost", "resumed", "done"]

@@ -124,9 +124,9 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
     wait_until(lambda: all(not w.busy for w in training.workers(bus, 0.5)), 60, "idle workers")
     name = f"farm-resumed-{sig.name.lower()}"
     job_id, victim = training.submit(bus, TrainJob(policy="rl", timesteps=8 * 8192, eval_every=8192, name=name))
-    wait_until(lambda: training.job(bus, job_id)["checkpoint_timesteps"] >= 8192, 120, "a first checkpoint")
+    wait_until(lambda: training.job(bus, job_id).checkpoint_timesteps >= 8192, 120, "a first checkpoint")
     at_kill = training.job(bus, job_id)
-    assert at_kill["state"] == "running" and at_kill["timesteps"] < 8 * 8192
+    assert at_kill.state == "running" and at_kill.timesteps < 8 * 8192
     killed = time.time()  # the board's events carry its wall clock (the same machine's)
     LOST.add(victim)
     if sig == signal.SIGKILL:
@@ -135,21 +135,21 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
         workers[victim].popen.send_signal(sig)  # hung: its socket stays open, its lease lapses
 
     def lost_event():
-        return next((e for e in training.job(bus, job_id)["events"] if e["event"] == "lost"), None)
+        return next((e for e in training.job(bus, job_id).events if e.event == "lost"), None)
 
     wait_until(lost_event, 30, "the job reported lost")
     lost = lost_event()
-    noticed = lost["t"] - killed
-    assert 0 <= noticed < 30 and f"attempt 1 failed: worker {victim} lost" in lost["reason"], lost
+    noticed = lost.t - killed
+    assert 0 <= noticed < 30 and f"attempt 1 failed: worker {victim} lost" in lost.reason, lost
     end = training.follow_job(bus, job_id, timeout_s=300)
-    assert end["state"] == "done", end
-    assert end["worker"] != victim and end["attempt"] == 2
-    assert len(end["resumed_from"]) == 1 and at_kill["checkpoint_timesteps"] <= end["resumed_from"][0] < 8 * 8192
+    assert end.state == "done", end
+    assert end.worker != victim and end.attempt == 2
+    assert len(end.resumed_from) == 1 and at_kill.checkpoint_timesteps <= end.resumed_from[0] < 8 * 8192
     card = json.loads((models / name / "card.json").read_text())
-    assert card["resumed_from"] == end["resumed_from"][0] and card["job"]["attempts"] == 2
+    assert card["resumed_from"] == end.resumed_from[0] and card["job"]["attempts"] == 2
     assert card["timesteps_done"] >= 8 * 8192
     print(f"\nworker {victim} {'killed' if sig == signal.SIGKILL else 'hung'}: its job reported lost after "
-          f"{noticed:.1f} s, resumed on {end['worker']} from {end['resumed_from'][0]} steps")
+          f"{noticed:.1f} s, resumed on {end.worker} from {end.resumed_from[0]} steps")
     if sig != signal.SIGKILL:
         # Woken, the hung worker finds its job moved on at its next checkpoint and stops training.
         workers[victim].popen.send_signal(signal.SIGCONT)

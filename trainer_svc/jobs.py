@@ -21,7 +21,9 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 
-from shared.protocol.messages import JOB_ENDS, TrainJob
+import msgspec
+
+from shared.protocol.messages import JOB_ENDS, JobSummary, TrainJob
 from shared.protocol.states import JOB_TRANSITIONS, JobState, check_transition
 
 MAX_ATTEMPTS = 5  # a job lost this many times is failed for good: something about it kills workers
@@ -60,9 +62,10 @@ class Job:
     model: str = ""               # the registry name, once done
     events: list[dict] = field(default_factory=list)        # (t, what) for `beamlock jobs --show`
 
-    def summary(self) -> dict:
+    def summary(self) -> JobSummary:
         d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("checkpoint", "spec")}
-        return d | {"policy": self.spec["policy"], "total": self.spec["timesteps"], "name": self.model_name}
+        return msgspec.convert(d | {"policy": self.spec["policy"], "total": self.spec["timesteps"],
+                                    "name": self.model_name}, JobSummary)
 
     @property
     def model_name(self) -> str:
@@ -190,7 +193,7 @@ class JobBoard:
         """A lost job, cancelled before it resumed: nothing runs it, so it ends here."""
         self._end(job, "cancelled", f"cancelled by {by} while waiting for a worker")
 
-    def listing(self) -> list[dict]:
+    def listing(self) -> list[JobSummary]:
         return [j.summary() for j in sorted(self.jobs.values(), key=lambda j: j.submitted_t)]
 
     def _end(self, job: Job, state: str, reason: str) -> None:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from shared.protocol.messages import TrainingProgress, WorkerState
+from shared.protocol.messages import JobSummary, TrainingProgress, WorkerState
 
 MAX_CURVES = 16   # jobs whose curves are kept (the latest)
 MAX_POINTS = 500  # evaluations per curve
@@ -19,7 +19,7 @@ MAX_POINTS = 500  # evaluations per curve
 class TrainingView:
     lock: threading.Lock = field(default_factory=threading.Lock)
     workers: list[WorkerState] = field(default_factory=list)
-    jobs: list[dict] = field(default_factory=list)
+    jobs: list[JobSummary] = field(default_factory=list)
     models: list[dict] = field(default_factory=list)
     curves: dict[str, list[tuple[int, float, float]]] = field(default_factory=dict)  # job -> (steps, MAE, eff)
     version: int = 0
@@ -36,22 +36,22 @@ class TrainingView:
             del curve[:-MAX_POINTS]
             self.version += 1
 
-    def on_listing(self, workers: list[WorkerState], jobs: list[dict], models: list[dict]) -> None:
+    def on_listing(self, workers: list[WorkerState], jobs: list[JobSummary], models: list[dict]) -> None:
         with self.lock:
             if (workers, jobs, models) != (self.workers, self.jobs, self.models):
                 self.workers, self.jobs, self.models = workers, jobs, models
                 self.version += 1
             for j in jobs:  # the board's curve, where this page missed the telemetry (it started later)
-                if j["curve"] and len(j["curve"]) > len(self.curves.get(j["job_id"], [])):
-                    self.curves[j["job_id"]] = [(c["timesteps"], c["mae_deg"],
-                                                 c["efficiency"] if c.get("efficiency") is not None else float("nan"))
-                                                for c in j["curve"][-MAX_POINTS:]]
+                if j.curve and len(j.curve) > len(self.curves.get(j.job_id, [])):
+                    self.curves[j.job_id] = [(c.timesteps, c.mae_deg,
+                                              c.efficiency if c.efficiency is not None else float("nan"))
+                                             for c in j.curve[-MAX_POINTS:]]
                     self.version += 1
 
     def shown_job(self) -> str | None:
         """The job whose curve the page draws: the latest running one, else the latest with a curve."""
         with self.lock:
-            running = [j["job_id"] for j in self.jobs if j["state"] == "running" and j["job_id"] in self.curves]
+            running = [j.job_id for j in self.jobs if j.state == "running" and j.job_id in self.curves]
             if running:
                 return running[-1]
             return next(reversed(self.curves), None) if self.curves else None
@@ -87,7 +87,7 @@ class TrainingView:
         else:
             lines += ["| job | policy | state | worker | steps | MAE (deg) |", "|---|---|---|---|---|---|"]
             for j in jobs[-8:]:
-                last = j["curve"][-1]["mae_deg"] if j["curve"] else None
-                lines.append(f"| {j['job_id']} | {j['policy']} | {j['state']} | {j['worker']} | "
-                             f"{j['timesteps']}/{j['total']} | {'-' if last is None else f'{last:.4f}'} |")
+                last = j.curve[-1].mae_deg if j.curve else None
+                lines.append(f"| {j.job_id} | {j.policy} | {j.state} | {j.worker} | "
+                             f"{j.timesteps}/{j.total} | {'-' if last is None else f'{last:.4f}'} |")
         return "\n".join(lines)

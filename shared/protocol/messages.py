@@ -401,9 +401,54 @@ class JobRef(Message):
     job_id: text(64)
 
 
+class CurvePoint(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """A held-out evaluation of a job's model, after `timesteps` training steps (trainer.progress's)."""
+
+    timesteps: integer(0, None)
+    mae_deg: real(finite=False)
+    max_deg: real(finite=False) | None = None
+    efficiency: real(finite=False) | None = None
+    steps_per_s: real(finite=False) | None = None
+
+
+class JobEvent(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """What happened to a job when (`beamlock jobs --show`): started, lost, resumed or how it ended."""
+
+    t: Finite
+    event: text(32)
+    worker: text(MAX_SRC_LEN) = ""
+    reason: text(REASON_LEN) = ""
+    resumed_from: integer(0, None) | None = msgspec.field(default=None, name="from")  # the steps it resumed at
+
+
+class JobSummary(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
+    """A job on the trainer's board, as trainer.jobs lists it."""
+
+    job_id: text(64)
+    policy: Str
+    name: text(64)  # the registry name its model gets
+    state: JobState
+    worker: text(MAX_SRC_LEN)
+    attempt: integer(1, None)
+    submitted_t: Finite
+    started_t: Finite
+    ended_t: Finite | None
+    reason: text(REASON_LEN)
+    timesteps: integer(0, None)  # the last progress report's
+    total: integer(0, None)
+    checkpoint_timesteps: integer(0, None)
+    resumed_from: listing(Int, 1000)  # each later attempt's starting timesteps
+    curve: listing(CurvePoint, 100_000)
+    model: text(64)  # the registry name, once done
+    events: listing(JobEvent, 10_000)
+
+
 @message("trainer.jobs")
 class JobList(Message):
-    jobs: listing(mapping(4 * MAX_MAP_BYTES))
+    jobs: listing(JobSummary, 10_000)
+
+    def to_body(self) -> dict:
+        return {"jobs": msgspec.to_builtins(self.jobs)}
 
 
 @message("trainer.checkpoint")
