@@ -38,11 +38,14 @@ import contextlib
 import dataclasses
 import json
 import math
+import sys
+import types
 import typing
 from pathlib import Path
 from typing import Any, Callable
 
 import msgpack
+import msgspec
 import pytest
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
@@ -87,8 +90,17 @@ def fuzz(examples: int):
 
 # =============================================================== the message model
 
-class Field(fields.Declared):
-    """A declared field (shared/fields.py) and the most it may carry."""
+@dataclasses.dataclass(frozen=True)
+class Field:
+    """A field as declared (shared/fields.py types): its plain type (float, int, str, bytes, bool,
+    dict, list[...] of those, or a record), whether nil is allowed, whether it must be given, and
+    its limits: lo, hi, choices, finite, max_len, max_items, max_bytes (those it has)."""
+
+    name: str
+    tp: Any
+    optional: bool
+    required: bool
+    meta: dict
 
     def limit(self) -> int:
         m = self.meta
@@ -102,7 +114,47 @@ class Field(fields.Declared):
 
 
 def fields_of(cls) -> list[Field]:
-    return [Field(**vars(f)) for f in fields.declared(cls)]
+    """The fields of a message Struct or a config dataclass, as declared."""
+    hints = typing.get_type_hints(cls, include_extras=True)
+    if dataclasses.is_dataclass(cls):
+        required = {f.name: f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+                    for f in dataclasses.fields(cls)}
+    else:
+        required = {f.name: f.required for f in msgspec.structs.fields(cls)}
+    out = []
+    for name in required:
+        hint = hints[name]
+        optional = typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint)
+        tp, meta = _plain(fields._strip(hint, keep_annotated=True))
+        if typing.get_origin(tp) is list:
+            item, item_meta = _plain(fields._strip(typing.get_args(tp)[0], keep_annotated=True))
+            meta = {**item_meta, "max_items": meta.pop("max_len", fields.MAX_ITEMS), **meta}
+            tp = list[item]
+        out.append(Field(name, tp, optional, required[name], meta))
+    return out
+
+
+def _plain(hint: Any) -> tuple[Any, dict]:
+    """(plain type, limits) of an Annotated type."""
+    metas = [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, msgspec.Meta)]
+    tp = typing.get_args(hint)[0] if typing.get_origin(hint) is typing.Annotated else hint
+    meta: dict = {}
+    for m in metas:
+        if m.max_length is not None:
+            meta["max_len"] = m.max_length
+        if m.extra and "max_bytes" in m.extra:
+            meta["max_bytes"] = m.extra["max_bytes"]
+            meta.pop("max_len", None)
+        for key, bound in (("lo", m.ge), ("hi", m.le)):
+            if bound is not None and abs(bound) not in (sys.float_info.max, -fields.INT_MIN, fields.INT_MAX):
+                meta[key] = bound
+    if choices := fields._choices(tp):
+        meta["choices"], tp = choices, str
+    if typing.get_origin(tp) is dict:
+        tp = dict
+    if tp is float:
+        meta["finite"] = any(m.ge is not None for m in metas)
+    return tp, meta
 
 
 FIELDS = {cls: fields_of(cls) for cls in MESSAGES.values()}
@@ -884,7 +936,7 @@ def target_variant(draw, walks: bool = True) -> tuple[dict, str]:
 
 
 def config_fields(cls) -> list[Field]:
-    return [Field(**{**vars(f), "optional": False, "required": False}) for f in fields.declared(cls)
+    return [dataclasses.replace(f, optional=False, required=False) for f in fields_of(cls)
             if not dataclasses.is_dataclass(f.tp)]
 
 

@@ -7,7 +7,7 @@ own, tighter limits (soft limits, elevation mask) on top and say why they reject
 
 from __future__ import annotations
 
-from typing import Any, Literal, Union
+from typing import Literal, Union
 
 import msgspec
 
@@ -536,6 +536,3 @@ class AgentStatus(Message):
     scenario: text() = ""  # the session's scenario name
     target: mapping() = {}  # the session's target spec (shared.physics.targets), for viewers
 
-
-def body_of(obj: Any) -> dict:
-    return obj.to_body() if isinstance(obj, Message) else dict(obj)

@@ -234,7 +234,8 @@ _SIM_HW = dict(owner="sim", used_by="mount `sim` driver")
 SUBJECTS: tuple[Subject, ...] = (
     # --- mount ---
     Subject("mount/cmd/goto", payload=(MountGoto,), replies=(Reply,), **_MOUNT_CMD,
-            answer_note=" (`cmd_id`: wait for it on `mount/tm/state`)",
+            answer_note=" (`cmd_id`: wait for it on `mount/tm/state`); refused in FAULT with `data`, `mount_fault`: "
+                        "`fault`, why",
             used_by="agent (`BusTelescope.goto`)",
             rate="per move: 4 per step, plus 2 per acquisition (the slew, then the move to where the target "
                  "is on arrival)"),
@@ -278,7 +279,7 @@ SUBJECTS: tuple[Subject, ...] = (
             used_by="agent (`prepare_stack`, before each session)",
             rate="per session"),
     Subject("sdr/cmd/record", payload=(IqRecord,), replies=(Reply,), **_SDR_CMD,
-            answer_note=" (`data.meta`, `data.data`: the files). From then on every dwell's IQ is appended "
+            answer_note=" (`data`, `recording_started`: `meta`, `data`, the files). From then on every dwell's IQ is appended "
                         "to `<directory>/<session_id>.sigmf-data` and annotated in its `.sigmf-meta` "
                         "(docs/OPERATIONS.md). `check_only`: the checks alone, nothing opened. Rejected for "
                         "a directory that cannot take the recording (not a directory, not writable, the "
@@ -307,7 +308,7 @@ SUBJECTS: tuple[Subject, ...] = (
                  "time (after a failure, at most every 10 s)"),
     # --- simulator ---
     Subject("sim/cmd/load", "command", payload=(SimLoad,), replies=(Reply,), owner="sim",
-            answer_note=" (`data.t`: the sim clock after loading; rejected: `scenario rejected: <why>`)",
+            answer_note=" (`data`, `sim_loaded`: `t`, the sim clock after loading; rejected: `scenario rejected: <why>`)",
             used_by="agent (`prepare_stack`, before each session, when the mount's driver is `sim` or the scenario has `dish = \"telemetry\"`)",
             rate="per session"),
     Subject("sim/query/truth", "query", payload=(TruthQuery,), replies=(Truth,), owner="sim",
@@ -331,7 +332,7 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per dwell"),
     # --- agent ---
     Subject("agent/cmd/start", payload=(AgentStart,), replies=(Reply,), **_AGENT_CMD,
-            answer_note=" (`data`: `session_id`, `record`); rejected, with nothing changed, while a session "
+            answer_note=" (`data`, `session_started`: `session_id`, `record`, `record_iq`); rejected, with nothing changed, while a session "
                         "runs (unless `preempt`), for a bad scenario, policy or model, or a scenario the running "
                         "stack is not configured for",
             used_by="CLI and viewer (`services/control.py` `start_track`; the viewer's Start with `preempt`)",
@@ -371,7 +372,7 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per held-out evaluation (`--eval-every`), then one with `done = true` (`train`, and a job); "
                  "`tune`: per evaluation of each trial (about 4 per trial), none with `done`"),
     Subject("trainer/cmd/submit", "command", payload=(TrainJob,), replies=(Reply,), owner="trainer",
-            answer_note=": accepted with `data`: `job_id`, `worker`; rejected, with nothing started, when no "
+            answer_note=": accepted with `data`, `job_accepted`: `job_id`, `worker`; rejected, with nothing started, when no "
                         "worker is free (or the one named is not, or unknown), or for a job the board refuses",
             used_by="CLI (`beamlock train --remote`)",
             rate="per job"),
@@ -388,7 +389,7 @@ SUBJECTS: tuple[Subject, ...] = (
             used_by="worker (after each evaluation)",
             rate="per held-out evaluation of a job"),
     Subject("trainer/cmd/job_end", "command", payload=(JobEnd,), replies=(Reply,), owner="trainer",
-            answer_note=": a `done` job's model is registered (`data.model`); rejected from anyone but the "
+            answer_note=": a `done` job's model is registered (`data`, `model_registered`: `model`); rejected from anyone but the "
                         "job's worker, for an ended job, or a model that cannot be registered",
             used_by="worker (when a job ends on it)",
             rate="per job attempt"),
