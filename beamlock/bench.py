@@ -421,6 +421,8 @@ def format_perf(rows: list[dict]) -> str:
         failed = f"   {r['failures']}/{r['rounds']} failed" if r.get("failures") else ""
         if "error" in r:
             lines.append(f"{r['what']:<58} {r['error']}")
+        elif "decode_us" in r:
+            lines.append(f"{r['what']:<58} {r['encode_us']:8.2f} / {r['decode_us']:.2f} us  ({r['bytes']} bytes)")
         elif "median_ms" in r and "target_ms" not in r:  # the raw Zenoh yardstick: no target of its own
             lines.append(f"{r['what']:<58} {r['median_ms']:8.3f} ms median   p99 {r['p99_ms']:.3f} ms{failed}")
         elif "median_ms" in r:

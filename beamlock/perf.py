@@ -75,10 +75,39 @@ def env_throughput(n_envs=(1, 64), steps: int = 200, mode: str = "paper") -> lis
     return rows
 
 
+def message_codec(n: int = 20_000) -> list[dict]:
+    """Mean microseconds to encode, and to decode with every check of the schema, the messages a
+    tracking step sends most (a mount command and its reply, the mount's state, the agent's step)."""
+    from shared.protocol.messages import AgentStep, Command, MountState, Reply
+    from shared.protocol.schema import decode, encode
+
+    three = [1.0, 2.0, 3.0]
+    messages = (Command(commander="agent/x", cmd_id=5), Reply(accepted=True, cmd_id=5),
+                MountState(state="TRACKING", reason="goto arrived", commanded_x_deg=1.0, commanded_y_deg=2.0,
+                           measured_x_deg=1.0, measured_y_deg=2.0, measured_az_deg=3.0, measured_el_deg=40.0,
+                           arrived=True, cmd_id=3, commander="agent/x", hw_t=1.0),
+                AgentStep(session_id="s", step=1, phase="TRACK", t=1.0, scan_x_deg=three, scan_y_deg=three,
+                          scan_snr_db=three, scan_radius_deg=1.0, aim_cmd_x_deg=1.0, aim_cmd_y_deg=1.0, aim_x_deg=1.0,
+                          aim_y_deg=1.0, aim_snr_db=1.0, est_x_deg=1.0, est_y_deg=1.0))
+    rows = []
+    for msg in messages:
+        payload = encode(msg, src="agent/x", seq=1, t=1.0)
+        times = {}
+        for what, fn in (("encode_us", lambda: encode(msg, src="agent/x", seq=1, t=1.0)),
+                         ("decode_us", lambda: decode(payload))):
+            t0 = time.perf_counter()
+            for _ in range(n):
+                fn()
+            times[what] = (time.perf_counter() - t0) / n * 1e6
+        rows.append({"what": f"encode / decode {msg.TYPE}", **times, "bytes": len(payload)})
+    return rows
+
+
 def all_env_throughput() -> list[dict]:
-    """Decision latency and the env's steps/s in each mode (the scheduled one is the shipped `rl`'s)."""
+    """Decision latency, the env's steps/s in each mode (the scheduled one is the shipped `rl`'s) and
+    the message codec's speed."""
     return (decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted")
-            + env_throughput((8, 64), mode="scheduled"))
+            + env_throughput((8, 64), mode="scheduled") + message_codec())
 
 
 def main(quiet: bool = False) -> list[dict]:
@@ -86,6 +115,8 @@ def main(quiet: bool = False) -> list[dict]:
     for r in [] if quiet else rows:
         if "error" in r:
             print(f"{r['what']:<40} {r['error']}")
+        elif "decode_us" in r:
+            print(f"{r['what']:<40} {r['encode_us']:8.2f} / {r['decode_us']:.2f} us   ({r['bytes']} bytes)")
         elif "median_ms" in r:
             print(f"{r['what']:<40} {r['median_ms']:8.3f} ms median   target {r['target_ms']} ms   "
                   f"ratio {r['ratio_to_target']:.2f} (lower is better)")
