@@ -134,6 +134,16 @@ def fields_of(cls) -> list[Field]:
     return out
 
 
+class Record:
+    """The plain type of a field that holds a typed record (a Struct, or a tagged union of them:
+    a reply's `data`, trainer.jobs' entries): its fuzzing draws nil or no entries as valid values."""
+
+
+def _is_record(tp: Any) -> bool:
+    args = typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, types.UnionType) else (tp,)
+    return all(isinstance(a, type) and issubclass(a, msgspec.Struct) for a in args if a is not type(None))
+
+
 def _plain(hint: Any) -> tuple[Any, dict]:
     """(plain type, limits) of an Annotated type."""
     metas = [m for m in getattr(hint, "__metadata__", ()) if isinstance(m, msgspec.Meta)]
@@ -150,6 +160,8 @@ def _plain(hint: Any) -> tuple[Any, dict]:
                 meta[key] = bound
     if choices := fields._choices(tp):
         meta["choices"], tp = choices, str
+    if _is_record(tp):
+        tp = Record
     if typing.get_origin(tp) is dict:
         tp = dict
     if tp is float:
@@ -188,6 +200,8 @@ def valid_value(f: Field, tp: Any = None) -> st.SearchStrategy:
     tp = f.tp if tp is None else tp
     meta = f.meta
     if typing.get_origin(tp) is list:
+        if typing.get_args(tp)[0] is Record:
+            return st.just([])
         return st.lists(valid_value(f, typing.get_args(tp)[0]), max_size=6)
     if tp is dict:
         return st.dictionaries(st.text(max_size=8), JUNK, max_size=4)
@@ -211,6 +225,8 @@ def valid_value(f: Field, tp: Any = None) -> st.SearchStrategy:
         return st.text(max_size=16) | st.just("é" * longest) if longest <= 70_000 else st.text(max_size=16)
     if tp is bytes:
         return st.binary(max_size=32)
+    if tp is Record:
+        return st.nothing()  # nil, where the field takes it (VALID adds it)
     return JUNK
 
 
@@ -259,6 +275,8 @@ def invalid_values(f: Field) -> list:
             out += ["x" * (limit + 1), "é" * (limit + 1)]
         if meta.get("choices"):
             out += [v for v in ("NOPE", meta["choices"][0].lower() + "x", "") if v not in meta["choices"]]
+    elif tp is Record:
+        out += [1, "record", True, [1], {}, {"kind": "nope"}, {"unknown": 1}]
     elif tp is bytes:
         out += ["bytes", 0, [1], {"a": 1}, True]
         if limit < 100_000:
