@@ -17,8 +17,10 @@ forgetting sums of them, per tracker.  Under the paper's timing every pair has t
 the slope is zero, so nothing changes there.
 
 Every function takes n trackers along the leading axis (the scalar tracker passes n = 1).
-Travel is the larger axis' |dX| or |dY| (deg): exact for equal axis rates (the shipped mounts'
-0.1 deg/s on both); for unequal ones the slope is an average over the directions the moves took.
+The law is the simulator's and the training env's (shared/physics/servo.py `slew_seconds`, which
+TimingModel times moves with), with one rate for both axes, learned: travel is the larger axis'
+|dX| or |dY| (deg), exact for equal axis rates (the shipped mounts' 0.1 deg/s on both); for
+unequal ones the slope is an average over the directions the moves took.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from shared.physics.servo import slew_seconds
 
 MOVE_MEMORY = 0.1        # the sums' forgetting per scan step
 MIN_S_PER_DEG = 1e-3     # a slope below this is no slope (1000 deg/s; float noise of the clock is ~1e-7)
@@ -41,8 +45,10 @@ def fresh_sums(n: int) -> np.ndarray:
 
 
 def travel_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The larger axis' travel (deg) between X/Y positions a and b (..., 2)."""
-    return np.max(np.abs(b - a), axis=-1)
+    """The larger axis' travel (deg) between X/Y positions a and b (..., 2): the servo law's
+    (shared/physics/servo.py) at 1 deg/s, so that the seconds per degree learned here are the
+    inverse of the rate that law moves the dish at."""
+    return slew_seconds(b - a, 1.0)
 
 
 def fold_moves(sums: np.ndarray, xy: np.ndarray, t: np.ndarray, made: np.ndarray) -> np.ndarray:

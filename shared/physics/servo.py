@@ -26,9 +26,16 @@ class AxisRates:
         return AxisRates(min(self.x_deg_s, other.x_deg_s), min(self.y_deg_s, other.y_deg_s))
 
 
+def slew_seconds(delta_xy, rates_deg_s) -> np.ndarray:
+    """The servo law: a move of delta_xy (..., 2) deg takes the slower axis' travel over its rate
+    (rates_deg_s: (2,) deg/s, or one rate for both).  TimingModel times the dish's moves with it,
+    and conscan's move-time model (agent_svc/policies/move_time.py) learns its own rate for it."""
+    return np.max(np.abs(np.asarray(delta_xy, dtype=float)) / np.asarray(rates_deg_s, dtype=float), axis=-1)
+
+
 def slew_time(start_xy, end_xy, rates: AxisRates) -> float:
-    dx, dy = np.abs(np.asarray(end_xy, dtype=float) - np.asarray(start_xy, dtype=float))
-    return float(max(dx / rates.x_deg_s, dy / rates.y_deg_s))
+    return float(slew_seconds(np.asarray(end_xy, dtype=float) - np.asarray(start_xy, dtype=float),
+                              (rates.x_deg_s, rates.y_deg_s)))
 
 
 def position_at(start_xy, end_xy, rates: AxisRates, elapsed_s: float) -> np.ndarray:
@@ -55,7 +62,7 @@ class TimingModel:
         timing says); deadband_deg: a servo-timed move within it on both axes is none (the mount
         does not drive)."""
         d = np.abs(np.asarray(end_xy, dtype=float) - np.asarray(start_xy, dtype=float))
-        need = np.max(d / np.asarray(rates_deg_s, dtype=float), axis=-1)
+        need = slew_seconds(d, rates_deg_s)
         servo_s = need + np.where(need > 0, self.cfg.settle_s, 0.0)
         if deadband_deg > 0:
             servo_s = np.where(np.all(d < deadband_deg, axis=-1), 0.0, servo_s)
