@@ -41,7 +41,6 @@ class XYGeometry:
     y_min_deg: float = -85.0
     y_max_deg: float = 85.0
     name: str = "xy"
-    axis_names: tuple[str, str] = ("x", "y")
 
     def to_axes(self, x_deg: float, y_deg: float, near: AxisPair | None = None) -> AxisPair:
         """Axis angles that point at X/Y; raises OutOfReach outside the soft limits."""
@@ -64,7 +63,6 @@ class AzElGeometry:
     el_max_deg: float = 90.0
     keyhole_deg: float = 1.0
     name: str = "azel"
-    axis_names: tuple[str, str] = ("az", "el")
 
     def to_axes(self, x_deg: float, y_deg: float, near: AxisPair | None = None) -> AxisPair:
         """Az/El that point at X/Y: the azimuth within the wrap nearest `near`'s (or the lowest)."""

@@ -80,6 +80,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from shared.physics import coords
+from shared.physics.coords import _scalar
 
 POLE_GUARD_DEG = 1.0  # the shapes' 1 / cos s is taken no nearer than this to the first axis' pole
 
@@ -90,11 +91,6 @@ TERMS: dict[str, tuple[str, ...]] = {
     "xy": ("IX", "IY", "C", "NP", "TN", "TU", "TF"),
     "azel": ("IA", "IE", "CA", "NPAE", "AN", "AE", "TF"),
 }
-
-# The [sim.pointing] key (shared/config.py SimPointingConfig) or [sim] index key each term's
-# coefficient comes from, the same for both geometries.
-CONFIG_KEYS = ("pointing_model_x_deg", "pointing_model_y_deg", "collimation_deg", "nonperpendicularity_deg",
-               "tilt_north_deg", "tilt_cross_deg", "droop_deg")
 
 DESCRIPTIONS: dict[str, str] = {
     "IX": "index offset of the X axis", "IY": "index offset of the Y axis",
@@ -293,8 +289,3 @@ class PointingModel:
             a1, a2 = float(t1) - float(d1), float(t2) - float(d2)
         x, y = axes_to_sky(self.geometry, a1, a2)
         return float(x), float(y)
-
-
-def _scalar(a):
-    a = np.asarray(a)
-    return float(a) if a.ndim == 0 else a
