@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.config import SiteConfig
-from shared.physics import coords, random_walk
+from shared.physics import astro, coords, random_walk  # astro imports astropy only where it computes
 from shared.target_spec import Body, Catalog, Fixed, RaDec, RandomWalk, TargetSpecError, Tle, parse_target
 
 GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
@@ -147,8 +147,6 @@ def tle_from_sets(spec: dict, sets, source: str) -> dict:
         names = [s.name or s.norad_id for s in sets]
         some = ", ".join(repr(n) for n in names[:8]) + (f", ... ({len(names)} in all)" if len(names) > 8 else "")
         raise TargetSpecError(f"target 'tle': no set named {want!r} in {source}; it has {some}")
-    from shared.physics import astro
-
     best = max(found, key=lambda s: astro.tle_epoch_unix(s.line1))
     out = {k: v for k, v in spec.items() if k != "file"}
     out.update(name=best.name or want.strip(), line1=best.line1, line2=best.line2)
@@ -192,8 +190,6 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
     target = parse_target(spec)
     kind, name = target.kind, target.label
     if isinstance(target, (Catalog, RaDec)):
-        from shared.physics import astro  # astropy is imported lazily there
-
         if isinstance(target, Catalog):
             try:
                 src = astro.lookup_source(target.name)
@@ -208,8 +204,6 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
 
         return TargetTrack(name, kind, site, ra_dec=(ra, dec), _grid_builder=_sky_grid_builder(site, azel))
     if isinstance(target, Tle):
-        from shared.physics import astro
-
         if target.file is not None:
             raise TargetSpecError(f"target 'tle': 'file' = {target.file[:80]!r} is read where the scenario "
                                   "or target list is loaded, and this spec was not (give line1 and line2)")
@@ -229,8 +223,6 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
         return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel),
                            tle_epoch=astro.tle_epoch_unix(l1), max_age_days=target.max_age_days)
     if isinstance(target, Body):
-        from shared.physics import astro
-
         try:
             body = astro.lookup_body(target.name)
         except ValueError as exc:
