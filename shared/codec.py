@@ -70,6 +70,9 @@ class Codec(ABC):
     rewards: ClassVar[tuple[str, ...]] = REWARDS
     LEGACY: ClassVar[dict[str, Any]] = {}
 
+    def __post_init__(self) -> None:
+        check_fields(self)
+
     @property
     @abstractmethod
     def builder(self):
@@ -94,9 +97,6 @@ class AimCodec(Codec):
     # What a normalised level of 0 is (shared/physics/observation.py SignalNormaliser): the noise level, or,
     # for a card written before this was a setting, the weakest level seen (LEGACY).
     signal_floor: Literal[SIGNAL_FLOORS] = "noise"
-
-    def __post_init__(self) -> None:
-        check_fields(self)
 
     def normaliser(self, n: int = 1) -> SignalNormaliser:
         """A session's signal normaliser for n dishes, at this codec's floor."""
@@ -289,9 +289,6 @@ class ScheduleCodec(Codec):
     # The tracker counts the receiver estimator's noise (ConscanSettings.samples_per_dwell): a card
     # written before it did has not (LEGACY), and its tracker runs as it learned.
     receiver_noise: bool = True
-
-    def __post_init__(self) -> None:
-        check_fields(self)
 
     @property
     def builder(self) -> FeatureSpace:
