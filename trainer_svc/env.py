@@ -58,7 +58,7 @@ POINTING_GEOMETRY = "xy"
 POINTING_TERMS = terms_of(POINTING_GEOMETRY)
 MAX_POINTING_TERM_DEG = 5.0  # [sim.pointing]'s own bound on a term
 Weight = real(0.0, None)
-# A random walk heads home beyond this and a drift turns back at it, inside the mount's reach (_clamp),
+# A random walk heads home beyond this and a drift turns back at it, inside the mount's reach (StepLayout.clamp),
 # so that its dish can always scan around it and an episode never scores a target that has left it.
 SKY_LIMIT_DEG = 75.0
 SERVO_STEP_FACTOR = 2.0  # a servo-timed step lasts up to about twice the paper's 14 s (20-30 s at 0.1 deg/s)
@@ -228,13 +228,13 @@ class TrackBatch:
         w = np.asarray(c.kind_weights, dtype=float)
         self.kind[idx] = rng.choice(len(KINDS), size=m, p=w / w.sum())
         self._index_kinds()
-        lat = c.site.lat_deg
+        lat, step_s = c.site.lat_deg, paper_step_s(c.sim)
         # Sidereal: a declination and hour angle where the source stays high for the episode.
         for i in idx:
             for _ in range(100):
                 dec = rng.uniform(-60.0, 80.0)
                 ha = rng.uniform(-90.0, 60.0)
-                span = ha + SIDEREAL_DEG_S * self.move_step_s() * c.episode_steps
+                span = ha + SIDEREAL_DEG_S * step_s * c.episode_steps
                 el = np.degrees(np.arcsin(coords.hadec_to_enu(np.array([ha, span]), dec, lat)[:, 2]))
                 if el.min() >= c.min_elevation_deg:
                     break
@@ -249,7 +249,7 @@ class TrackBatch:
         self.v[idx] = np.where((kinds == 3)[:, None], 0.0, v)
         # A drift starts where its whole episode's path stays inside the sky (turning back at its edge
         # is a reversal no source makes); SERVO_STEP_FACTOR allows for the longer steps of servo timing.
-        travel = self.v[idx] * (c.episode_steps * self.move_step_s() * SERVO_STEP_FACTOR)
+        travel = self.v[idx] * (c.episode_steps * step_s * SERVO_STEP_FACTOR)
         lo, hi = -SKY_LIMIT_DEG - np.minimum(travel, 0.0), SKY_LIMIT_DEG - np.maximum(travel, 0.0)
         fits = (kinds == 2)[:, None] & (lo <= hi)
         self.p0[idx] = np.where(fits, np.clip(self.p0[idx], lo, hi), self.p0[idx])
@@ -264,9 +264,6 @@ class TrackBatch:
         """The rows of each kind of target (KINDS' order), kept for target_xy, which every dwell asks:
         only _draw_targets changes a target's kind."""
         self.rows_of_kind = tuple(np.flatnonzero(self.kind == k) for k in range(len(KINDS)))
-
-    def move_step_s(self) -> float:
-        return paper_step_s(self.cfg.sim)
 
     def _sidereal_xy(self, t: np.ndarray, out: np.ndarray) -> None:
         """X/Y of the sidereal targets at times t (n,), written into their rows of out (n, 2)."""
@@ -298,9 +295,6 @@ class TrackBatch:
         return out
 
     # --- hardware ------------------------------------------------------------------------
-    def _clamp(self, xy: np.ndarray) -> np.ndarray:
-        return self.layout.clamp(xy)
-
     def beam_xy(self, axes_xy: np.ndarray) -> np.ndarray:
         """Where each dish's beam points with its axes at axes_xy (n, 2): the axes plus its pointing
         model's offsets there (sim_svc/world.py's PointingModel.beam_axes, batched over dishes)."""
@@ -320,6 +314,14 @@ class TrackBatch:
                * beam.gain(err, self.cfg.sim.beamwidth_deg))
         return enc, simulated_estimate(snr, self.cfg.receiver.samples_per_dwell, self.rng), err
 
+    def _move_and_dwell(self, move_s, commanded: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Move for move_s, then dwell at commanded X/Y (n, 2): _dwell's readings and the dwell's mid-time (n,)."""
+        self.t = self.t + move_s + self.dwell_s / 2
+        t_mid = self.t.copy()
+        enc, snr, err = self._dwell(commanded, t_mid)
+        self.t = self.t + self.dwell_s / 2
+        return enc, snr, err, t_mid
+
     def _scan(self) -> np.ndarray:
         """Scan around the current aim; returns the observation."""
         uv = scan_offsets_uv(self.radius_deg)                     # (n, 3, 2)
@@ -327,15 +329,11 @@ class TrackBatch:
         t_mid = np.empty((self.n, 3))
         levels = np.empty((self.n, 3))
         gains = np.empty((self.n, 3))
-        points = np.stack(coords.from_local_offsets(self.aim[:, None, 0], self.aim[:, None, 1], uv[..., 0], uv[..., 1]), -1)
+        points = self.layout.clamp(np.stack(coords.from_local_offsets(self.aim[:, None, 0], self.aim[:, None, 1],
+                                                                      uv[..., 0], uv[..., 1]), -1))
         for k in range(3):
-            self.t = self.t + self.move_s + self.dwell_s / 2
-            enc, snr, err = self._dwell(self._clamp(points[:, k]), self.t)
+            enc_xy[:, k], levels[:, k], err, t_mid[:, k] = self._move_and_dwell(self.move_s, points[:, k])
             gains[:, k] = beam.gain(err, self.cfg.sim.beamwidth_deg)
-            t_mid[:, k] = self.t
-            self.t = self.t + self.dwell_s / 2
-            enc_xy[:, k] = enc
-            levels[:, k] = snr
         self.scan_gain = gains.mean(axis=1)
         fit = {}
         if self.assisted:
@@ -362,29 +360,22 @@ class TrackBatch:
         self.steps[:] = 0
         self.norm.reset()
         off = self.rng.uniform(-self.cfg.start_offset_deg, self.cfg.start_offset_deg, size=(self.n, 2))
-        self.aim = self._clamp(self.target_xy(self.t) + off)
+        self.aim = self.layout.clamp(self.target_xy(self.t) + off)
         self.prev_step_uv[:] = 0.0
         self.radius_factor[:] = self.codec.initial_radius_factor
         self.radius_deg[:] = self.codec.radius_deg(self.radius_factor)
         if self.assisted:
             self.tracker.reset(self.aim, self.t)
         # A first dwell at the start point gives the previous-aim level.
-        self.t = self.t + self.dwell_s / 2
-        self.aim_enc, self.aim_level_raw, self.last_error = self._dwell(self.aim, self.t)
-        self.aim_t = self.t.copy()
-        self.t = self.t + self.dwell_s / 2
+        self.aim_enc, self.aim_level_raw, self.last_error, self.aim_t = self._move_and_dwell(0.0, self.aim)
         return self._scan()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Apply actions (n, 3) in [-1, 1] as the codec decodes them (the aim, within the mount's
         limits, and the next scan radius); returns (obs, reward, error_deg, truncated)."""
         self.aim, self.prev_step_uv, self.radius_factor, self.radius_deg = self.codec.decode(
-            action, self.aim, self.pred if self.assisted else None, clamp=self._clamp)
-        self.t = self.t + self.move_s + self.dwell_s / 2
-        self.aim_enc, snr, err = self._dwell(self.aim, self.t)
-        self.aim_t = self.t.copy()
-        self.t = self.t + self.dwell_s / 2
-        self.aim_level_raw = snr
+            action, self.aim, self.pred if self.assisted else None, clamp=self.layout.clamp)
+        self.aim_enc, self.aim_level_raw, err, self.aim_t = self._move_and_dwell(self.move_s, self.aim)
         self.last_error = err
         obs = self._scan()
         # The step's four dwells, equally long: the aim and the scan its action chose.

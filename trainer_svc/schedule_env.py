@@ -88,7 +88,7 @@ class ScheduleBatch(TrackBatch):
     def _dwell_where(self, xy: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Move to xy (n, 2) and dwell, where mask (n,); elsewhere the clock stands.  Returns the
         encoder X/Y, measured SNR, true error and mid-time (n,) of the dwells made."""
-        target = self._clamp(xy)
+        target = self.layout.clamp(xy)
         self.t = self.t + np.where(mask, self.move_s_to(target) + self.dwell_s / 2, 0.0)
         self.at = np.where(mask[:, None], target, self.at)
         t_mid = self.t.copy()
@@ -116,20 +116,17 @@ class ScheduleBatch(TrackBatch):
         eph0 = self.ephemeris(self.t)
         ahead = self.ephemeris(self.t + RATE_BASELINE_S)
         near = self.start_truth + rng.uniform(-c.start_offset_deg, c.start_offset_deg, size=(n, 2))
-        start = self._clamp(np.where(self.has_eph[:, None], eph0, near))
+        start = self.layout.clamp(np.where(self.has_eph[:, None], eph0, near))
         velocity = np.where(self.has_eph[:, None], (ahead - eph0) / RATE_BASELINE_S, 0.0)
         self.servo = rng.random(n) < c.servo_fraction if c.servo_fraction > 0 else np.zeros(n, dtype=bool)
         self.at = start.copy()
         self.lead_s = first_lead_s(c.sim)
         self.tracker.reset(start, self.t, velocity)
         # The first dwell, at the start: the first step's previous aim.
-        self.t = self.t + self.dwell_s / 2
-        enc, snr, err = self._dwell(start, self.t)
+        enc, snr, self.last_error, t_mid = self._move_and_dwell(0.0, start)
         self.prev = (enc[:, None].repeat(SCAN_POINTS + 1, axis=1), snr[:, None].repeat(SCAN_POINTS + 1, axis=1),
-                     self.t[:, None].repeat(SCAN_POINTS + 1, axis=1), np.ones(n, dtype=int))
+                     t_mid[:, None].repeat(SCAN_POINTS + 1, axis=1), np.ones(n, dtype=int))
         self.last_aim_enc = enc
-        self.last_error = err
-        self.t = self.t + self.dwell_s / 2
         return self.observe()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
