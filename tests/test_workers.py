@@ -11,7 +11,8 @@ from services import training
 from services.bus import Bus
 from services.control import ClientError
 from shared.protocol.keys import Keys
-from shared.protocol.messages import JobCheckpoint, JobEnd, Reply, TrainJob, WorkerRun
+from shared.protocol.messages import MAX_CURVE_POINTS, JobCheckpoint, JobEnd, JobList, Reply, TrainJob, WorkerRun
+from shared.protocol.schema import MAX_PAYLOAD_BYTES, decode, encode
 from trainer_svc import jobs as J
 from trainer_svc.registry import MODELS
 
@@ -79,6 +80,28 @@ def test_a_lost_workers_job_waits_and_resumes_from_its_last_checkpoint():
     assert [e["event"] for e in j1.events] == ["started", "lost", "resumed"]
     b.ended(b.check_end("j1", 2, "w2", "done"), "done", model="rl-j1")
     assert j1.checkpoint == b"" and j1.state == "done"
+
+
+def test_the_boards_listing_stays_inside_a_payload_however_long_the_jobs_ran():
+    # eval_every can be 1: a job's curve would grow with its steps, and one listing of the board
+    # too large to decode would leave `beamlock jobs` and the page with nothing.
+    b = board_with(*(f"w{i}" for i in range(J.KEPT_ENDED + 8)))
+    for i in range(J.KEPT_ENDED + 8):
+        b.started(f"j{i}", job(eval_every=1, timesteps=10_000), f"w{i}")
+        for steps in range(1, 3 * MAX_CURVE_POINTS + 2):
+            b.progress(f"j{i}", f"w{i}", steps, {"timesteps": steps, "mae_deg": 0.01, "max_deg": 0.02,
+                                                 "efficiency": 0.97, "steps_per_s": 3000.0})
+        if i < J.KEPT_ENDED:
+            b.ended(b.check_end(f"j{i}", 1, f"w{i}", "done"), "done", model=f"m{i}")
+    entries = b.listing()
+    assert len(entries) == J.KEPT_ENDED + 8
+    curve = entries[-1].curve
+    assert MAX_CURVE_POINTS // 2 <= len(curve) <= MAX_CURVE_POINTS
+    assert curve[-1].timesteps == 3 * MAX_CURVE_POINTS + 1  # the latest is kept, the older thinned
+    assert all(a.timesteps < b.timesteps for a, b in zip(curve, curve[1:]))
+    payload = encode(JobList(jobs=entries), src="trainer/x", seq=1, t=1.0)
+    assert len(payload) < MAX_PAYLOAD_BYTES / 2
+    assert decode(payload)[1].jobs == entries
 
 
 def test_a_job_that_keeps_losing_workers_is_failed_for_good():

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import msgspec
 
-from shared.protocol.messages import JOB_ENDS, JobSummary, TrainJob
+from shared.protocol.messages import JOB_ENDS, MAX_CURVE_POINTS, JobSummary, TrainJob
 from shared.protocol.states import JOB_TRANSITIONS, JobState, check_transition
 
 MAX_ATTEMPTS = 5  # a job lost this many times is failed for good: something about it kills workers
@@ -165,6 +165,8 @@ class JobBoard:
         j.timesteps = max(j.timesteps, timesteps)
         if point is not None and (not j.curve or j.curve[-1]["timesteps"] < point["timesteps"]):
             j.curve.append(point)
+            if len(j.curve) > MAX_CURVE_POINTS:  # every other evaluation, counted back from the latest
+                j.curve = j.curve[::-2][::-1]
 
     def checkpoint(self, job_id: str, attempt: int, worker: str, timesteps: int, blob: bytes) -> None:
         j = self._running(job_id, attempt, worker)

@@ -401,6 +401,11 @@ class JobRef(Message):
     job_id: text(64)
 
 
+# The evaluations a job's entry carries at most (the board thins a longer curve): with the board's
+# 64 ended jobs and its running ones, trainer.jobs stays a few MiB, inside a payload's 16 MiB.
+MAX_CURVE_POINTS = 1000
+
+
 class CurvePoint(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     """A held-out evaluation of a job's model, after `timesteps` training steps (trainer.progress's)."""
 
@@ -438,14 +443,14 @@ class JobSummary(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     total: integer(0, None)
     checkpoint_timesteps: integer(0, None)
     resumed_from: listing(Int, 1000)  # each later attempt's starting timesteps
-    curve: listing(CurvePoint, 100_000)
+    curve: listing(CurvePoint, MAX_CURVE_POINTS)
     model: text(64)  # the registry name, once done
     events: listing(JobEvent, 10_000)
 
 
 @message("trainer.jobs")
 class JobList(Message):
-    jobs: listing(JobSummary, 10_000)
+    jobs: listing(JobSummary)
 
     def to_body(self) -> dict:
         return {"jobs": msgspec.to_builtins(self.jobs)}
