@@ -159,6 +159,24 @@ def test_encode_decode_round_trip(msg):
     assert decode(payload, expect=type(msg))[1] == msg
 
 
+@pytest.mark.parametrize("msg", ROUND_TRIP, ids=lambda m: m.TYPE)
+def test_the_wire_is_what_the_msgpack_package_packs(msg):
+    # msgspec encodes the Struct; a peer with only the msgpack package must read and write the same bytes.
+    envelope = {"v": SCHEMA_VERSION, "type": msg.TYPE, "t": 1755781200.25, "src": "test-src", "seq": 42,
+                "body": msg.to_body()}
+    assert encode(msg, src="test-src", seq=42, t=1755781200.25) == msgpack.packb(envelope, use_bin_type=True)
+
+
+def test_numpy_scalars_in_a_body_travel_as_numbers_and_other_objects_are_refused():
+    import numpy as np
+
+    goto = MountGoto(commander="agent", x_deg=np.float64(21.5), y_deg=np.float64(-16.25), cmd_id=np.int64(7))
+    assert decode(encode(goto, src="a/b", seq=1, t=1.0))[1] == MountGoto(commander="agent", x_deg=21.5,
+                                                                          y_deg=-16.25, cmd_id=7)
+    with pytest.raises(TypeError, match="cannot encode a object"):
+        encode(Reply(accepted=True, reason=object()), src="a/b", seq=1, t=1.0)
+
+
 def test_round_trip_restores_the_declared_types():
     # An int on the wire for a float field comes back as a float.
     env, back = decode(wire("sdr.dwell", {"duration_s": 2}))

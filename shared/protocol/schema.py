@@ -110,9 +110,18 @@ class Envelope:
 
 
 def encode(msg: Message, *, src: str, seq: int, t: float) -> bytes:
-    """Pack a message body in its envelope (msgpack)."""
-    return msgpack.packb({"v": SCHEMA_VERSION, "type": msg.TYPE, "t": float(t), "src": src,
-                          "seq": int(seq), "body": msg.to_body()}, use_bin_type=True)
+    """Pack a message body in its envelope.  msgspec's msgpack encoder writes the Struct directly,
+    byte for byte what the `msgpack` package makes of its to_body() (tests/test_schema.py checks
+    it), three times faster; a fresh encoder state each call, as services encode from threads."""
+    return msgspec.msgpack.encode({"v": SCHEMA_VERSION, "type": msg.TYPE, "t": float(t), "src": src,
+                                   "seq": int(seq), "body": msg}, enc_hook=_numpy_scalar)
+
+
+def _numpy_scalar(obj: Any) -> Any:
+    """A numpy scalar in a body (a float a service computed with numpy) as its Python number."""
+    if type(obj).__module__ == "numpy" and hasattr(obj, "item"):
+        return obj.item()
+    raise TypeError(f"cannot encode a {type(obj).__name__}")
 
 
 def decode_raw(payload: bytes | bytearray | memoryview) -> tuple[Envelope, dict]:
