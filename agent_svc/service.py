@@ -225,7 +225,10 @@ class AgentService:
             now = time.perf_counter()
             if now - last_status[0] > 0.2:
                 last_status[0] = now
-                self._publish_status(phase="PARKED", t=t, message="waiting for the target to rise")
+                waiting = session.phase == "WAIT"
+                self._publish_status(phase=session.phase if waiting else "PARKED", t=t,
+                                     message="waiting: the target is out of the mount's reach" if waiting
+                                     else "waiting for the target to rise")
 
         session = TrackingSession(scenario, policy, aims, sid, on_step, self._stop, on_park)
         self.session = session

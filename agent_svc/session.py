@@ -15,9 +15,10 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from agent_svc.frame import EphemerisFrame, SkyFrame
 from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.base import SCAN_POINTS
-from agent_svc.step import StepLayout, first_lead_s, reaims
+from agent_svc.step import StepLayout, first_lead_s, paper_step_s, reaims
 from shared.physics import beam, coords
 from shared.protocol.messages import AgentStep
 from shared.physics.metrics import error_stats, loss_db, mean_db, on_source_efficiency
@@ -40,6 +41,11 @@ class ServiceLost(TrackingStopped):
 class StepInterrupted(Exception):
     """A service was away during the step and is back: the step's dwells are stale, so the session
     abandons the step (it counts as lost; nothing partial is recorded) and does it again."""
+
+
+class AimUnreachable(TrackingStopped):
+    """The mount refused a move as out of its reach (the elevation mask, a limit, the keyhole): the
+    session waits (WAIT) and tries again, it does not end."""
 
 
 class PolicyFault(TrackingStopped):
@@ -93,6 +99,8 @@ class SessionResult:
     steps_lost: int = 0                                       # abandoned (and redone) for an outage
     outages: list[dict] = field(default_factory=list)        # what was away, and for how long
     gains: list[float] = field(default_factory=list)         # the true beam gain of every scan and aim dwell
+    wait_s: float = 0.0                                       # time in WAIT: the aim out of the mount's reach
+    waits: list[dict] = field(default_factory=list)          # each wait: when it began, how long, why
 
     def summary(self, scenario: Scenario, policy: str, seed: int, wall_s: float) -> dict:
         scored = [s for s in self.steps if s.scored]
@@ -104,7 +112,7 @@ class SessionResult:
                 "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
                 "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
-                "outages": list(self.outages)}
+                "outages": list(self.outages), "wait_s": self.wait_s, "waits": list(self.waits)}
 
 
 class TrackingSession:
@@ -130,6 +138,9 @@ class TrackingSession:
         self.t = scenario.t_start
         self.result = SessionResult()
         self._last_truth: tuple[float, float, float] | None = None  # of the last scan or aim dwell
+        # Program track (agent_svc/frame.py): the policy steers an offset on the ephemeris.
+        self.frame = EphemerisFrame(self._ephemeris_xy) if scenario.agent.program_track else SkyFrame()
+        self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
 
     # --- helpers ---------------------------------------------------------------------
     def _enter(self, phase: SessionPhase) -> None:
@@ -139,13 +150,21 @@ class TrackingSession:
         if self.stop_event.is_set():
             raise TrackingStopped("stopped by command")
 
+    def _ephemeris_xy(self, t: float) -> tuple[float, float]:
+        e = self.tel.ephemeris(t)
+        return e.x_deg, e.y_deg
+
     def _dwell(self, label: str, x: float, y: float, duration_s: float | None = None) -> Dwell:
+        """Measure where the dish is (x, y: its encoders, on the sky); the dwell in the policy's frame."""
         m = self.tel.dwell(duration_s or self.dwell_s, label)
         if m.t_start < self.t - CLOCK_SLACK_S:
             raise WorldDisturbed(f"the clock went back from {self.t:.3f} to {m.t_start:.3f} during the session "
                                  "(the world was reloaded under it)")
         self.t = m.t_end
-        dwell = Dwell(x, y, m.snr_linear, m.snr_db, 0.5 * (m.t_start + m.t_end))
+        t_mid = 0.5 * (m.t_start + m.t_end)
+        if label in ("scan", "aim"):
+            x, y = self.frame.to_policy(x, y, t_mid)
+        dwell = Dwell(x, y, m.snr_linear, m.snr_db, t_mid)
         if label in ("scan", "aim"):
             # What the observation collected (where a simulator knows the truth): the signal kept.
             self._last_truth = self.tel.truth(dwell.t)
@@ -154,9 +173,17 @@ class TrackingSession:
         return dwell
 
     def _goto(self, x: float, y: float) -> Arrival:
+        self._last_sky = (x, y)
         arr = self.tel.goto(x, y)
         self.t = max(self.t, arr.t)
         return arr
+
+    def _move(self, x: float, y: float) -> Arrival:
+        """Go to a point of the policy's frame: in program track, the offset on the ephemeris at the
+        time the dwell there is expected (one move and half a dwell ahead), within the limits."""
+        if self.frame.program_track:
+            x, y = self._clamp(*self.frame.to_sky(x, y, self.t + self.aim_lead_s))
+        return self._goto(x, y)
 
     def _clamp(self, x: float, y: float) -> tuple[float, float]:
         x, y = self.layout.clamp(np.array([x, y], dtype=float))
@@ -186,6 +213,7 @@ class TrackingSession:
         known_start: Ephemeris | None = None
         prev_aims: list[Dwell] = []
         step_no, tracked = 0, 0
+        acquired = False  # the policy has been started on this pass (a wait in program track resumes it)
         try:
             while self.t < sc.t_end:
                 self._check_stop()
@@ -203,12 +231,17 @@ class TrackingSession:
                         if self.phase != "PARKED":
                             self._enter(SessionPhase.PARKED)
                             self.tel.stow()
+                            acquired = False
                         # Keep measuring while parked: it passes the time and the record stays continuous.
                         self._dwell("park", 0.0, 0.0, min(agent.park_dwell_s, max(sc.t_end - self.t, 1e-3)))
                         self.on_park(self.t)
                         continue
+                    if self.phase == "WAIT" and acquired and self.frame.program_track:
+                        # Back within reach: the offset on the ephemeris is still the pointing error's.
+                        self._enter(SessionPhase.TRACK if tracked >= agent.acquire_steps else SessionPhase.ACQUIRE)
                     if self.phase not in ("ACQUIRE", "TRACK"):
                         eph, first = self._acquire(eph)
+                        acquired = True
                         if agent.knowledge == "start" and known_start is None:
                             known_start = eph
                         self.result.rise_t = self.result.rise_t or self.t
@@ -224,12 +257,28 @@ class TrackingSession:
                     # A service was away mid-step (its outage is in tel.outages): the step's dwells are
                     # stale, so it is dropped, not recorded, and the loop does it again.
                     self.result.steps_lost += 1
+                except AimUnreachable as exc:
+                    self._wait(str(exc))
             self.result.phase = "DONE"
         except (WorldDisturbed, ServiceLost, PolicyFault) as exc:
             self.result.phase, self.result.message = "ERROR", str(exc)
         except TrackingStopped as exc:
             self.result.phase, self.result.message = "STOPPED", str(exc)
         return self.result
+
+    def _wait(self, why: str) -> None:
+        """The mount cannot point where the target is (its mask, limits or keyhole): hold where the
+        dish is for a step's time and try again; the time waited goes in the summary."""
+        last = self.result.waits[-1] if self.result.waits else None
+        if last is None or last["steps"] != len(self.result.steps):  # a step since the last: a new wait
+            self.result.waits.append({"t": self.t, "seconds": 0.0, "why": why, "steps": len(self.result.steps)})
+        if self.phase != "WAIT":
+            self._enter(SessionPhase.WAIT)
+        t0 = self.t
+        self._dwell("wait", 0.0, 0.0, min(paper_step_s(self.cfg.sim), max(self.scenario.t_end - self.t, 1e-3)))
+        self.result.wait_s += self.t - t0
+        self.result.waits[-1]["seconds"] += self.t - t0
+        self.on_park(self.t)
 
     def _acquire(self, eph: Ephemeris) -> tuple[Ephemeris, Dwell]:
         """Slew to the target, start the policy from the ephemeris (plus any offset) where the target
@@ -243,31 +292,38 @@ class TrackingSession:
             # The ephemeris' rate starts the motion model, so the first aims lead the source.
             ahead = self.tel.ephemeris(self.t + RATE_BASELINE_S)
             velocity = ((ahead.x_deg - eph.x_deg) / RATE_BASELINE_S, (ahead.y_deg - eph.y_deg) / RATE_BASELINE_S)
-        start = self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg)
+        if self.frame.program_track:  # the offset starts where [agent] puts it; it does not move
+            start, velocity = (a.start_offset_x_deg, a.start_offset_y_deg), (0.0, 0.0)
+        else:
+            start = self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg)
         self.policy.reset(*start, self.t, velocity)
-        arr = self._goto(*start)
+        arr = self._move(*start)
         return eph, self._dwell("aim", arr.x_deg, arr.y_deg)
 
     def _step(self, step_no: int, eph: Ephemeris, prev_aims: list[Dwell]) -> tuple[AgentStep, list[Dwell]]:
         plan = self.policy.scan_plan(self.t + self.aim_lead_s / 2)
         scans: list[Dwell] = []
+        scans_sky: list[tuple[float, float]] = []  # where the encoders were, for the record
         for x, y in self._scan_points(plan):
             self._check_stop()
-            arr = self._goto(x, y)
+            arr = self._move(x, y)
+            scans_sky.append((arr.x_deg, arr.y_deg))
             scans.append(self._dwell("scan", arr.x_deg, arr.y_deg))
         t_scan_end = self.t
         eph_aim = None
         if self.policy.needs_ephemeris:
             eph_aim = (eph.x_deg, eph.y_deg)
             if self.agent.knowledge == "ephemeris":
-                e = self.tel.ephemeris(self.t + self.aim_lead_s)
-                eph_aim = (e.x_deg, e.y_deg)
+                t_aim = self.t + self.aim_lead_s
+                e = self.tel.ephemeris(t_aim)
+                eph_aim = self.frame.to_policy(e.x_deg, e.y_deg, t_aim)
         prev_aim = prev_aims[-1] if prev_aims else None
         ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth,
                                            tuple(prev_aims)))
         ax, ay = self._on_estimate(prev_aim, ax, ay) if prev_aim is not None else self._clamp(ax, ay)
         self._check_stop()
-        arr = self._goto(ax, ay)
+        arr = self._move(ax, ay)
+        aim_cmd, aim_sky = self._last_sky, (arr.x_deg, arr.y_deg)
         aims = [self._dwell("aim", arr.x_deg, arr.y_deg)]
         truths = [self._last_truth]  # each asked at its aim dwell's middle (_dwell)
         self.aim_lead_s = aims[0].t - t_scan_end
@@ -277,20 +333,20 @@ class TrackingSession:
             self._check_stop()
             x, y = aim_at(self.t + self.aim_lead_s) if aim_at else (ax, ay)
             x, y = self._on_estimate(aims[0], x, y)
-            arr = self._goto(x, y)
+            arr = self._move(x, y)
             aims.append(self._dwell("aim", arr.x_deg, arr.y_deg))
             truths.append(self._last_truth)
         observe_aims = getattr(self.policy, "observe_aims", None)
         if observe_aims:
             observe_aims(tuple(aims))
-        ex, ey = self.policy.estimate()
+        ex, ey = self.frame.to_sky(*self.policy.estimate(), aims[0].t)
         known = [t for t in truths if t is not None]
         truth = truths[0]
         rec = AgentStep(
             session_id=self.session_id, step=step_no, phase=self.phase, t=aims[0].t,
-            scan_x_deg=[d.x_deg for d in scans], scan_y_deg=[d.y_deg for d in scans],
+            scan_x_deg=[x for x, _ in scans_sky], scan_y_deg=[y for _, y in scans_sky],
             scan_snr_db=[d.snr_db for d in scans], scan_radius_deg=plan.radius_deg if scans else 0.0,
-            aim_cmd_x_deg=ax, aim_cmd_y_deg=ay, aim_x_deg=aims[0].x_deg, aim_y_deg=aims[0].y_deg,
+            aim_cmd_x_deg=aim_cmd[0], aim_cmd_y_deg=aim_cmd[1], aim_x_deg=aim_sky[0], aim_y_deg=aim_sky[1],
             aim_snr_db=sum(d.snr_db for d in aims) / len(aims), aim_dwells=len(aims),
             est_x_deg=ex, est_y_deg=ey,
             true_x_deg=truth[0] if truth else None, true_y_deg=truth[1] if truth else None,
@@ -303,6 +359,9 @@ class TrackingSession:
 
     def _on_estimate(self, origin: Dwell, x: float, y: float) -> tuple[float, float]:
         """A dwell on the estimate: no farther than the largest displacement per step (paper section
-        2.3) per axis from `origin`, and within the mount's limits."""
-        x, y = self.layout.on_estimate(np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float))[0]
+        2.3) per axis from `origin`, and within the mount's limits (in program track: the offset's
+        change is limited, and the limits apply to the offset on the ephemeris, in _move)."""
+        origin_xy, xy = np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float)
+        limited = self.layout.limit(origin_xy, xy) if self.frame.program_track else self.layout.on_estimate(origin_xy, xy)
+        x, y = limited[0]
         return float(x), float(y)

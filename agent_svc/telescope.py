@@ -9,10 +9,11 @@ import logging
 import threading
 import time
 
-from agent_svc.session import Arrival, Ephemeris, Measurement, ServiceLost, StepInterrupted, TrackingStopped
+from agent_svc.session import (AimUnreachable, Arrival, Ephemeris, Measurement, ServiceLost, StepInterrupted,
+                               TrackingStopped)
 from services.bus import Bus, BusError, Worker
 from shared.protocol.messages import (Command, DwellRequest, MountFaulted, MountGoto, MountState, Position,
-                                      PositionQuery, Reply, SnrMeasurement, Truth, TruthQuery)
+                                      PositionQuery, Reply, SnrMeasurement, Truth, TruthQuery, Unreachable)
 
 log = logging.getLogger(__name__)
 
@@ -128,6 +129,8 @@ class BusTelescope:
             reason = getattr(reply, "reason", reply)
             if isinstance(getattr(reply, "data", None), MountFaulted):  # its driver may be back in a moment: wait it out
                 raise _Outage(f"mount rejected {verb}: {reason}")
+            if isinstance(getattr(reply, "data", None), Unreachable):  # the session waits for the target
+                raise AimUnreachable(f"mount rejected {verb}: {reason}")
             raise TrackingStopped(f"mount rejected {verb}: {reason}")
         return reply
 

@@ -1,5 +1,5 @@
 """The `beamlock` command: up, track, viewer, status, echo, train, tune, bench, perf, certs, pointing,
-workers, jobs, model."""
+passes, workers, jobs, model."""
 
 from __future__ import annotations
 
@@ -602,7 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
     pm.add_argument("--json", action="store_true", help="the file's fit and sessions as JSON (not its samples)")
     pm.set_defaults(fn=cmd_pointing)
 
+    from beamlock.passes import add_parser as add_passes_parser
     from beamlock.training_cli import add_parsers as add_training_parsers
+
+    add_passes_parser(sub)
 
     add_training_parsers(sub, common)
 

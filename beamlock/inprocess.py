@@ -15,13 +15,13 @@ from pathlib import Path
 
 from agent_svc.pointing import PointingLearner
 from agent_svc.policies import policy_for
-from agent_svc.session import Arrival, Ephemeris, Measurement, TrackingSession, TrackingStopped
+from agent_svc.session import AimUnreachable, Arrival, Ephemeris, Measurement, TrackingSession, TrackingStopped
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverPose
 from sdr_svc.estimator import SnrEstimator
 from sdr_svc.spectrum import LineReceiver
 from services.bus import InlineWorker
-from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply
+from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply, Unreachable
 from shared.paths import sessions_dir
 from shared.scenario import Scenario
 from shared.physics.targets import make_track
@@ -78,7 +78,8 @@ class LocalTelescope:
         self._states.clear()
         reply: Reply = self.mount.handle(verb, msg, COMMANDER)
         if not reply.accepted:
-            raise TrackingStopped(f"mount rejected {verb}: {reply.reason}")
+            stop = AimUnreachable if isinstance(reply.data, Unreachable) else TrackingStopped
+            raise stop(f"mount rejected {verb}: {reply.reason}")
         st = self._states[-1]
         if not st.arrived or st.cmd_id != reply.cmd_id:
             raise TrackingStopped(f"mount stopped: {st.state} ({st.reason})")

@@ -10,7 +10,7 @@ import math
 
 from shared.physics import coords
 from shared.config import SiteConfig
-from shared.protocol.messages import MountGoto
+from shared.protocol.messages import MountGoto, Unreachable
 from shared.physics.mount_geometry import AxisPair, Geometry, OutOfReach
 
 
@@ -32,17 +32,18 @@ def resolve_target(cmd: MountGoto) -> tuple[float, float]:
 
 def check_position(x: float, y: float, geometry: Geometry, site: SiteConfig, *, near: AxisPair | None = None,
                    is_stow: bool = False) -> AxisPair:
-    """The axis angles that point at X/Y, or Rejected with the reason the dish may not go there."""
+    """The axis angles that point at X/Y, or Rejected with the reason the dish may not go there (with
+    Unreachable where the direction is out of reach, which a tracker waits out)."""
     if not (math.isfinite(x) and math.isfinite(y)):
         raise Rejected(f"position ({x}, {y}) is not finite")
     try:
         axes = geometry.to_axes(x, y, near)
     except OutOfReach as exc:
-        raise Rejected(str(exc)) from None
+        raise Rejected(str(exc), Unreachable()) from None
     el = coords.elevation_of_xy(x, y)
     if not is_stow and el < site.elevation_limit_deg:
         raise Rejected(f"elevation {el:.3f} deg of ({x:.4f}, {y:.4f}) is below the limit "
-                       f"{site.elevation_limit_deg} deg")
+                       f"{site.elevation_limit_deg} deg", Unreachable())
     return axes
 
 

@@ -34,6 +34,10 @@ DEFAULT_SITE = "kmitl"  # the paper's dish at KMITL, Bangkok: the site every key
 SERVO_PRESETS = {
     "table4": {"rate_x_deg_s": 0.1, "rate_y_deg_s": 0.1},
     "table2": {"rate_x_deg_s": 0.15, "rate_y_deg_s": 0.30},  # X secondary 0.15, Y primary 0.30
+    # An X-over-Y pedestal for low Earth orbit passes (5 deg/s an axis).
+    "xy-leo": {"rate_x_deg_s": 5.0, "rate_y_deg_s": 5.0},
+    # A Yaesu G-5500 Az/El rotator (axis 1 azimuth, 360 deg in 58 s; axis 2 elevation, 180 deg in 67 s).
+    "g5500": {"rate_x_deg_s": 6.2, "rate_y_deg_s": 2.7},
 }
 
 

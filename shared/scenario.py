@@ -48,8 +48,13 @@ class AgentConfig:
     # a pointing model learned while tracking (agent_svc/pointing.py): the JSON file's name in the agent's sessions
     # folder; empty: off
     pointing_model: text(128) = ""
+    # program track (agent_svc/frame.py): the dish follows the ephemeris and the policy steers an offset on it,
+    # which max_step_deg limits per step; for targets that cross the sky fast (satellite passes). Needs the ephemeris.
+    program_track: bool = False
 
     def __post_init__(self) -> None:
+        if self.program_track and self.knowledge != "ephemeris":
+            raise ConfigError('[agent] program_track follows the ephemeris: it needs knowledge = "ephemeris"')
         # A name, never a path: the agent writes the file, and a scenario arrives over the bus.
         if self.pointing_model and not POINTING_MODEL_NAME.fullmatch(self.pointing_model):
             raise ConfigError(f"[agent] pointing_model = {self.pointing_model[:60]!r} must be a file name of letters, "

@@ -147,6 +147,16 @@ def _guarded(item, phase: str):
     return result
 
 
+def pytest_sessionstart(session):
+    # matplotlib builds its font cache the first time it is imported on a machine, asking fontconfig
+    # (`fc-list`, a process): built here, before any test's guard, so that the first test to draw
+    # does not look like a test that starts processes on a fresh machine.
+    try:
+        import matplotlib.font_manager  # noqa: F401
+    except ImportError:
+        pass
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_setup(item):
     return (yield from _guarded(item, "setup"))

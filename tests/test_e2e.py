@@ -198,3 +198,18 @@ def test_up_started_with_sigint_ignored_stops_cleanly(tmp_path, short_scenario, 
         if proc.poll() is None:
             proc.kill()
         log.close()
+
+
+def test_a_satellite_pass_on_program_track_through_the_stack_is_what_it_is_in_process(tmp_path):
+    # The pass of scenarios/leo-xy.toml: every dwell's ephemeris asked of the ephemeris service.
+    from beamlock.inprocess import run_inprocess
+    from shared.scenario import load_scenario
+
+    path = ROOT / "scenarios" / "leo-xy.toml"
+    env = _env_without_stack(tmp_path)
+    stack = json.loads(beamlock("track", "--scenario", str(path), "--policy", "conscan", "--json",
+                                "--log-dir", str(tmp_path / "logs"), env=env).stdout)
+    local = run_inprocess(load_scenario(path), "conscan", 1)
+    assert stack["phase"] == local["phase"] == "DONE" and stack["steps"] == local["steps"] >= 20
+    for key in ("mae_deg", "max_deg", "efficiency", "mean_snr_db"):
+        assert stack[key] == pytest.approx(local[key], abs=1e-9), key

@@ -13,7 +13,7 @@ import pytest
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverError, DriverPose
 from shared.config import Config
-from shared.protocol.messages import Command, MountGoto
+from shared.protocol.messages import Command, MountGoto, Unreachable
 from shared.protocol.schema import SCHEMA_VERSION, SchemaError, decode, encode
 
 
@@ -104,6 +104,7 @@ def test_rejected_positions_never_reach_the_driver(core, x, y, why):
     before = list(core.published)
     r = core.handle("goto", MountGoto(commander="agent/a", x_deg=x, y_deg=y), "agent/a")
     assert not r.accepted and why in r.reason
+    assert isinstance(r.data, Unreachable)  # out of reach, not a fault: a tracker waits for the target
     wait_motion(core)
     assert gotos(core) == [] and core.published == before and not core.tracking
 

@@ -217,6 +217,14 @@ def tle_epoch_unix(line1: str) -> float:
     return start + (day - 1.0) * 86400.0
 
 
+def tle_revs_per_day(line2: str) -> float:
+    """The mean motion of an element set (line 2, columns 53-63), revolutions a day."""
+    try:
+        return float(line2[52:63])
+    except ValueError:
+        raise ValueError(f"TLE line 2: mean motion {line2[52:63]!r} is not a number") from None
+
+
 @dataclass(frozen=True)
 class TleSet:
     name: str    # the name line ("" in the 2-line format)
@@ -286,10 +294,14 @@ def tle_to_azel(line1: str, line2: str, unix_times,
 
     teme = TEME(CartesianRepresentation(r.T.reshape((3, *t.shape)) * u.km),
                 obstime=t)
-    # ITRS -> AltAz subtracts the observer position (topocentric, no stellar
-    # aberration), which is what a near-Earth object needs.
-    itrs = teme.transform_to(ITRS(obstime=t))
-    aa = itrs.transform_to(_altaz(t, _location(lat_deg, lon_deg, height_m)))
+    # The satellite seen from the site, in the Earth-fixed frame: topocentric ITRS goes to AltAz
+    # by a rotation alone.  A geocentric ITRS position would go through CIRS, with the stellar
+    # aberration and light deflection of a distant source: 0.084 deg off for an ISS-class pass
+    # near culmination, 0.0007 deg for a GEO satellite (tests/test_passes.py checks it against a
+    # computation written out there).
+    loc = _location(lat_deg, lon_deg, height_m)
+    topo = teme.transform_to(ITRS(obstime=t)).cartesian.without_differentials() - loc.get_itrs(t).cartesian
+    aa = ITRS(topo, obstime=t, location=loc).transform_to(_altaz(t, loc))
     return aa.az.deg, aa.alt.deg
 
 

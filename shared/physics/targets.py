@@ -37,6 +37,11 @@ from shared.physics import astro, coords, random_walk  # astro imports astropy o
 from shared.target_spec import Body, Catalog, Fixed, RaDec, RandomWalk, TargetSpecError, Tle, parse_target
 
 GRID_S = 30.0  # interpolation grid of sky sources; the error is < 1e-6 deg at sidereal rates
+# A satellite below a few thousand km crosses the sky in minutes (an ISS-class pass turns ~1 deg/s
+# overhead): on the 30 s grid its interpolated position is 1.2 deg off at culmination, on a 1 s grid
+# 0.0013 deg (tests/test_passes.py).  Elements of more than FAST_REVS_PER_DAY get the fine grid.
+FAST_GRID_S = 1.0
+FAST_REVS_PER_DAY = 2.5
 # One request may ask for a span of times this long at most: the grid costs ~44 us a point, and a
 # hostile or mistaken query over years would tie up the service (and its memory) for minutes.
 MAX_REQUEST_SPAN_S = 7 * 86400.0
@@ -56,6 +61,7 @@ class TargetTrack:
     _grid_builder: object = None
     tle_epoch: float | None = None     # unix time of a TLE's epoch
     max_age_days: float | None = None  # a TLE's elements are stale past this age
+    grid_s: float = GRID_S             # the interpolation grid's spacing
 
     def __post_init__(self) -> None:
         self._set_grid(self._times, self._enu)
@@ -97,17 +103,20 @@ class TargetTrack:
         if hi - lo > MAX_REQUEST_SPAN_S:
             raise TargetSpecError(f"target {self.name!r}: the times asked span {(hi - lo) / 86400:.3g} days; at most "
                                   f"{MAX_REQUEST_SPAN_S / 86400:g} days in one request")
-        # Extend to cover the request, with margin so a session builds it once; only the new part
-        # is computed.  Far from the grid (another day), start a new one rather than fill the gap.
-        start = math.floor((lo - 3600.0) / GRID_S) * GRID_S
-        end = math.ceil((hi + 6 * 3600.0) / GRID_S) * GRID_S
+        # Extend to cover the request, with margin so a session builds it once (a fine grid: a few
+        # times; each point costs the same); only the new part is computed.  Far from the grid
+        # (another day), start a new one rather than fill the gap.
+        step = self.grid_s
+        scale = step / GRID_S
+        start = math.floor((lo - max(120.0, 3600.0 * scale)) / step) * step
+        end = math.ceil((hi + max(720.0, 6 * 3600.0 * scale)) / step) * step
         old = self._times
         if old is None or start > old[-1] + 86400.0 or end < old[0] - 86400.0:
-            grid = np.arange(start, end + GRID_S, GRID_S)
+            grid = np.arange(start, end + step, step)
             self._set_grid(grid, self._grid_builder(grid))
             return
-        before = np.arange(start, old[0], GRID_S) if start < old[0] else np.empty(0)
-        after = old[-1] + GRID_S * np.arange(1, int(round((end - old[-1]) / GRID_S)) + 1) if end > old[-1] else np.empty(0)
+        before = np.arange(start, old[0], step) if start < old[0] else np.empty(0)
+        after = old[-1] + step * np.arange(1, int(round((end - old[-1]) / step)) + 1) if end > old[-1] else np.empty(0)
         parts_t, parts_enu = [old], [self._enu]
         if before.size:
             parts_t.insert(0, before)
@@ -126,6 +135,15 @@ class TargetTrack:
     def xy_at(self, t: float) -> tuple[float, float]:
         x, y = self.xy([t])
         return float(x[0]), float(y[0])
+
+
+def direct_azel(spec: dict, site: SiteConfig):
+    """Az/El (deg) of a target at any times, computed for each time (no interpolation grid): what
+    shared/physics/passes.py searches.  TargetSpecError as make_track."""
+    track = make_track(spec, site)
+    if track._grid_builder is None:  # a fixed direction or a random walk: its track is exact
+        return track.azel
+    return lambda times: coords.enu_to_azel(track._grid_builder(np.asarray(times, dtype=float)))
 
 
 def _day(t: float) -> str:
@@ -220,8 +238,10 @@ def make_track(spec: dict, site: SiteConfig) -> TargetTrack:
             except ValueError as exc:  # sgp4 cannot propagate these elements to these times
                 raise TargetSpecError(f"target {name!r}: {exc}") from None
 
+        fast = astro.tle_revs_per_day(l2) > FAST_REVS_PER_DAY
         return TargetTrack(name, kind, site, _grid_builder=_sky_grid_builder(site, azel),
-                           tle_epoch=astro.tle_epoch_unix(l1), max_age_days=target.max_age_days)
+                           tle_epoch=astro.tle_epoch_unix(l1), max_age_days=target.max_age_days,
+                           grid_s=FAST_GRID_S if fast else GRID_S)
     if isinstance(target, Body):
         try:
             body = astro.lookup_body(target.name)

@@ -82,7 +82,13 @@ class MountFaulted(ReplyData, tag="mount_fault"):
     fault: MountFault
 
 
-ReplyPayload = Union[SessionStarted, RecordingStarted, SimLoaded, JobAccepted, ModelRegistered, MountFaulted]
+class Unreachable(ReplyData, tag="unreachable"):
+    """A mount goto refused because its direction is out of the mount's reach (the elevation mask, a
+    soft or axis limit, the zenith keyhole): not a fault; a tracker waits for the target to come back."""
+
+
+ReplyPayload = Union[SessionStarted, RecordingStarted, SimLoaded, JobAccepted, ModelRegistered, MountFaulted,
+                     Unreachable]
 
 
 @message("reply")

@@ -27,6 +27,7 @@ class MountFault(StrEnum):
 class SessionPhase(StrEnum):
     IDLE = "IDLE"
     PARKED = "PARKED"      # the target is below the limit: the dish stowed, the session waits
+    WAIT = "WAIT"          # the aim is out of the mount's reach (its limits, the keyhole): the dish holds, the session waits
     ACQUIRE = "ACQUIRE"
     TRACK = "TRACK"
     DONE = "DONE"
@@ -54,10 +55,11 @@ MOUNT_TRANSITIONS = {
     M.FAULT: {M.IDLE},
 }
 SESSION_TRANSITIONS = {
-    P.IDLE: {P.PARKED, P.ACQUIRE} | ENDED,
-    P.PARKED: {P.ACQUIRE} | ENDED,
-    P.ACQUIRE: {P.TRACK, P.PARKED} | ENDED,
-    P.TRACK: {P.PARKED} | ENDED,
+    P.IDLE: {P.PARKED, P.ACQUIRE, P.WAIT} | ENDED,
+    P.PARKED: {P.ACQUIRE, P.WAIT} | ENDED,
+    P.ACQUIRE: {P.TRACK, P.PARKED, P.WAIT} | ENDED,
+    P.TRACK: {P.PARKED, P.WAIT} | ENDED,
+    P.WAIT: {P.ACQUIRE, P.TRACK, P.PARKED} | ENDED,
     **{end: set() for end in ENDED},
 }
 JOB_TRANSITIONS = {

@@ -235,7 +235,7 @@ SUBJECTS: tuple[Subject, ...] = (
     # --- mount ---
     Subject("mount/cmd/goto", payload=(MountGoto,), replies=(Reply,), **_MOUNT_CMD,
             answer_note=" (`cmd_id`: wait for it on `mount/tm/state`); refused in FAULT with `data`, `mount_fault`: "
-                        "`fault`, why",
+                        "`fault`, why; refused out of reach (the mask, a limit, the keyhole) with `data`, `unreachable`",
             used_by="agent (`BusTelescope.goto`)",
             rate="per move: 4 per step, plus 2 per acquisition (the slew, then the move to where the target "
                  "is on arrival)"),

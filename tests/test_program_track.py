@@ -1,0 +1,70 @@
+"""Program track with offsets (agent_svc/frame.py, [agent] program_track) and the WAIT phase: a
+satellite pass followed on its ephemeris, the closed loop on the offset, and a target out of the
+mount's reach waited out instead of ending the session."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from agent_svc.frame import EphemerisFrame, SkyFrame
+from beamlock.inprocess import run_inprocess
+from shared.config import ConfigError
+from shared.paths import SCENARIOS
+from shared.physics import coords
+from shared.scenario import from_dict, load_scenario
+
+
+def test_the_ephemeris_frame_is_an_offset_on_the_ephemeris_and_back():
+    path = lambda t: (10.0 + 0.9 * t, 40.0 - 0.3 * t)  # a target crossing the sky at ~1 deg/s
+    frame = EphemerisFrame(path)
+    for t, (u, v) in ((0.0, (0.3, -0.1)), (20.0, (0.0, 0.0)), (41.5, (-1.2, 0.8))):
+        x, y = frame.to_sky(u, v, t)
+        assert coords.separation_deg(x, y, *path(t)) == pytest.approx(np.hypot(u, v), rel=1e-3)  # gnomonic
+        assert frame.to_policy(x, y, t) == pytest.approx((u, v), abs=1e-9)
+    assert frame.to_policy(*path(7.0), 7.0) == pytest.approx((0.0, 0.0), abs=1e-12)
+    assert SkyFrame().to_sky(1.5, 2.5, 3.0) == (1.5, 2.5) == SkyFrame().to_policy(1.5, 2.5, 3.0)
+
+
+def test_the_frame_asks_the_ephemeris_once_a_time():
+    asked = []
+    frame = EphemerisFrame(lambda t: asked.append(t) or (0.0, 45.0), cache_size=2)
+    for t in (1.0, 1.0, 2.0, 1.0, 3.0, 1.0):
+        frame.to_sky(0.1, 0.1, t)
+    assert asked == [1.0, 2.0, 3.0, 1.0]  # the oldest time was let go for the third
+
+
+def test_program_track_needs_the_ephemeris():
+    raw = {"scenario": {"start": "2026-03-15T16:52:00+00:00", "end": "+10min"}, "target": {"kind": "catalog", "name": "M33"},
+           "agent": {"program_track": True, "knowledge": "start"}}
+    with pytest.raises(ConfigError, match='program_track follows the ephemeris: it needs knowledge = "ephemeris"'):
+        from_dict(raw)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("policy", ["program", "conscan", "rl"])
+def test_an_iss_class_pass_is_tracked_on_the_xy_mount(policy):
+    # Before program track every policy ended STOPPED with 0 steps (the slew was refused below the mask).
+    r = run_inprocess(load_scenario(SCENARIOS / "leo-xy.toml"), policy, 1)
+    assert r["phase"] == "DONE" and r["scored_steps"] >= 20 and r["wait_s"] == 0.0
+    if policy == "program":  # open loop: its error is the pointing model's 0.316 deg, not lag
+        assert abs(r["mae_deg"] - np.hypot(0.3, 0.1)) < 0.02
+    else:
+        assert r["mae_deg"] < 0.05 and r["efficiency"] > 0.85
+
+
+@pytest.mark.slow
+def test_a_target_in_the_keyhole_is_waited_out_not_the_end_of_the_session():
+    sc = load_scenario(SCENARIOS / "leo-azel.toml")
+    # A 15 deg keyhole: the pass (culminating at 77.4 deg) is out of reach above 75 deg for ~30 s.
+    mount = dataclasses.replace(sc.config.mount, keyhole_deg=15.0)
+    sc = dataclasses.replace(sc, config=dataclasses.replace(sc.config, mount=mount))
+    r = run_inprocess(sc, "conscan", 1)
+    assert r["phase"] == "DONE" and r["message"] == "target set below the elevation limit"
+    (wait,) = r["waits"]
+    assert "zenith keyhole" in wait["why"] and 10.0 <= wait["seconds"] == r["wait_s"] <= 60.0
+    steps = r["_result"].steps
+    after = [s for s in steps if s.t > wait["t"] + wait["seconds"]]
+    assert len(after) >= 10 and max(s.error_deg for s in after[1:]) < 0.3  # tracking resumed on the offset
