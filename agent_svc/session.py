@@ -112,7 +112,36 @@ class SessionResult:
                 "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
                 "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
-                "outages": list(self.outages), "wait_s": self.wait_s, "waits": list(self.waits)}
+                "outages": list(self.outages), "wait_s": self.wait_s, "waits": list(self.waits),
+                **keyhole_summary(scenario, self.steps, scored)}
+
+
+def keyhole_summary(scenario: Scenario, steps: list[AgentStep], scored: list[AgentStep]) -> dict:
+    """On an Az/El mount in program track: the keyhole gap of the passes in the session (where the
+    ephemeris goes into the zenith keyhole or turns its azimuth faster than the axis can:
+    shared/physics/passes.py), the session's own gap (the steps that span any of it, and how long
+    they took), and the errors outside it: every scored step but the gap's and the first one after
+    each (the reacquisition, whose error is given too)."""
+    if not (scenario.agent.program_track and scenario.config.mount.geometry == "azel"):
+        return {}
+    from shared.physics import passes
+    from shared.physics.targets import direct_azel
+
+    site = scenario.config.site
+    found = passes.find_passes(direct_azel(scenario.ephemeris_target, site), scenario.t_start, scenario.t_end,
+                               site.elevation_limit_deg, step_s=10.0, mount=scenario.config.mount)
+    spans = [span for p in found for span in p.keyhole_spans]
+    gap, gap_s, after = set(), 0.0, []
+    for prev, s in zip(steps, steps[1:]):
+        if any(prev.t < b and a < s.t for a, b in spans):
+            gap.add(s.step)
+            gap_s += s.t - prev.t
+        elif prev.step in gap:
+            after.append(s)
+    outside = error_stats([s.error_deg for s in scored if s.step not in gap and s not in after])
+    return {"keyhole_s": sum(b - a for a, b in spans), "keyhole_gap_s": gap_s, "keyhole_steps": len(gap),
+            "reacquire_error_deg": [s.error_deg for s in after],
+            "mae_outside_gap_deg": outside["mae_deg"], "max_outside_gap_deg": outside["max_deg"]}
 
 
 class TrackingSession:

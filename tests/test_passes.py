@@ -66,6 +66,8 @@ def test_an_az_el_mount_sees_the_keyhole_gap_and_the_wrap_side():
     (p,) = find_passes(_sky(el, swing(350.0, 180.0)), 0.0, 1000.0, min_el_deg=10.0, step_s=5.0, mount=mount)
     assert p.max_az_rate_deg_s == pytest.approx(15.0, rel=0.02)
     assert 12.0 <= p.keyhole_s <= 15.0
+    ((a, b),) = p.keyhole_spans  # one span, around the top
+    assert a < 500.0 < b and b - a == pytest.approx(p.keyhole_s, abs=1.0)
     assert p.wrap == "unwrap"  # 350 -> 530 deg fits no side of a 0-450 deg wrap
     (p,) = find_passes(_sky(el, swing(10.0, -180.0)), 0.0, 1000.0, min_el_deg=10.0, step_s=5.0, mount=mount)
     assert p.wrap == "az+360"  # 10 -> -170 deg is 370 -> 190 on the wrap's second turn

@@ -68,3 +68,16 @@ def test_a_target_in_the_keyhole_is_waited_out_not_the_end_of_the_session():
     steps = r["_result"].steps
     after = [s for s in steps if s.t > wait["t"] + wait["seconds"]]
     assert len(after) >= 10 and max(s.error_deg for s in after[1:]) < 0.3  # tracking resumed on the offset
+
+
+@pytest.mark.slow
+def test_the_summary_gives_the_keyhole_gap_and_the_errors_outside_it():
+    # A pass 1.5 deg from the zenith on an Az/El mount at 0.1 deg/s: for 523 s the azimuth would have
+    # to turn faster than that (beamlock passes says so too); the errors outside the gap are small.
+    r = run_inprocess(load_scenario(SCENARIOS / "meo-zenith.toml"), "conscan", 1)
+    assert r["phase"] == "DONE"
+    assert 480.0 < r["keyhole_s"] < 560.0 and r["keyhole_gap_s"] >= r["keyhole_s"] and r["keyhole_steps"] >= 1
+    assert r["mae_outside_gap_deg"] < 0.05 < r["mae_deg"]
+    assert len(r["reacquire_error_deg"]) == 1
+    # An X-Y mount has no keyhole: no such figures.
+    assert "keyhole_s" not in run_inprocess(load_scenario(SCENARIOS / "leo-xy.toml"), "program", 1)

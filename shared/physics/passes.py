@@ -43,6 +43,7 @@ class Pass:
     keyhole_s: float | None = None  # Az/El: seconds in the keyhole or needing more azimuth rate than the axis has
     wrap: str | None = None         # Az/El: "az" or "az+360" (the wrap side that needs no unwrap), or "unwrap"
     out_of_reach_s: float | None = None  # seconds the path is outside the mount's limits (X/Y or Az/El)
+    keyhole_spans: tuple[tuple[float, float], ...] = ()  # Az/El: the (start, end) of each part of the keyhole gap
     rises: bool = True  # False: it was already up when the window began (aos_t is the window's start)
     sets: bool = True   # False: still up when the window ended (los_t is the window's end)
 
@@ -144,4 +145,13 @@ def _on_mount(mount, t: np.ndarray, az_path: np.ndarray, el: np.ndarray, az_rate
         if mount.az_min_deg <= float(base.min()) + shift and float(base.max()) + shift <= mount.az_max_deg:
             wrap = name
             break
-    return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, out_of_reach_s=mid(outside))
+    return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, out_of_reach_s=mid(outside),
+                keyhole_spans=_spans(t, in_keyhole | too_fast))
+
+
+def _spans(t: np.ndarray, flagged: np.ndarray) -> tuple[tuple[float, float], ...]:
+    """The (start, end) times of each run of flagged samples, widened to the samples around it."""
+    if not flagged.any():
+        return ()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], flagged.astype(np.int8), [0]])))
+    return tuple((float(t[max(a - 1, 0)]), float(t[min(b, len(t) - 1)])) for a, b in zip(edges[::2], edges[1::2]))
