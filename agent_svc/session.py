@@ -16,6 +16,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from agent_svc.frame import EphemerisFrame, SkyFrame
+from agent_svc.lead import ITERATIONS, MoveLead
 from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.step import StepLayout, first_lead_s, paper_step_s, reaims
@@ -170,6 +171,9 @@ class TrackingSession:
         # Program track (agent_svc/frame.py): the policy steers an offset on the ephemeris.
         self.frame = EphemerisFrame(self._ephemeris_xy) if scenario.agent.program_track else SkyFrame()
         self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
+        self._here: tuple[float, float] | None = None  # where the encoders said the dish arrived last
+        self.move_lead = MoveLead(scenario.config.mount)  # program track: how far ahead a move aims
+        self._pending_move: tuple[float, float | None] | None = None  # (its start, its servo time)
 
     # --- helpers ---------------------------------------------------------------------
     def _enter(self, phase: SessionPhase) -> None:
@@ -193,6 +197,10 @@ class TrackingSession:
         t_mid = 0.5 * (m.t_start + m.t_end)
         if label in ("scan", "aim"):
             x, y = self.frame.to_policy(x, y, t_mid)
+            if self._pending_move is not None:
+                started, servo_s = self._pending_move
+                self.move_lead.fold(servo_s, t_mid - started)
+                self._pending_move = None
         dwell = Dwell(x, y, m.snr_linear, m.snr_db, t_mid)
         if label in ("scan", "aim"):
             # What the observation collected (where a simulator knows the truth): the signal kept.
@@ -205,13 +213,20 @@ class TrackingSession:
         self._last_sky = (x, y)
         arr = self.tel.goto(x, y)
         self.t = max(self.t, arr.t)
+        self._here = (arr.x_deg, arr.y_deg)
         return arr
 
     def _move(self, x: float, y: float) -> Arrival:
         """Go to a point of the policy's frame: in program track, the offset on the ephemeris at the
         time the dwell there is expected (one move and half a dwell ahead), within the limits."""
         if self.frame.program_track:
-            x, y = self._clamp(*self.frame.to_sky(x, y, self.t + self.aim_lead_s))
+            lead, servo_s = self.aim_lead_s, None
+            for _ in range(ITERATIONS):  # where the target is when the dish gets there, and dwells
+                sky = self._clamp(*self.frame.to_sky(x, y, self.t + lead))
+                servo_s = self.move_lead.servo_s(self._here, sky) if self._here is not None else None
+                lead = self.move_lead.lead_s(servo_s, self.aim_lead_s)
+            x, y = self._clamp(*self.frame.to_sky(x, y, self.t + lead))
+            self._pending_move = (self.t, servo_s)
         return self._goto(x, y)
 
     def _clamp(self, x: float, y: float) -> tuple[float, float]:

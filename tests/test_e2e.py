@@ -200,12 +200,14 @@ def test_up_started_with_sigint_ignored_stops_cleanly(tmp_path, short_scenario, 
         log.close()
 
 
-def test_a_satellite_pass_on_program_track_through_the_stack_is_what_it_is_in_process(tmp_path):
-    # The pass of scenarios/leo-xy.toml: every dwell's ephemeris asked of the ephemeris service.
+@pytest.mark.parametrize("name", ["leo-xy", "leo-azel"])
+def test_a_satellite_pass_on_program_track_through_the_stack_is_what_it_is_in_process(tmp_path, name):
+    # A pass: every dwell's ephemeris asked of the ephemeris service; on the Az/El rotator (servo
+    # timing) each move's lead learnt from the dwells' times as they come over the bus.
     from beamlock.inprocess import run_inprocess
     from shared.scenario import load_scenario
 
-    path = ROOT / "scenarios" / "leo-xy.toml"
+    path = ROOT / "scenarios" / f"{name}.toml"
     env = _env_without_stack(tmp_path)
     stack = json.loads(beamlock("track", "--scenario", str(path), "--policy", "conscan", "--json",
                                 "--log-dir", str(tmp_path / "logs"), env=env).stdout)

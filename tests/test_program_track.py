@@ -77,7 +77,42 @@ def test_the_summary_gives_the_keyhole_gap_and_the_errors_outside_it():
     r = run_inprocess(load_scenario(SCENARIOS / "meo-zenith.toml"), "conscan", 1)
     assert r["phase"] == "DONE"
     assert 480.0 < r["keyhole_s"] < 560.0 and r["keyhole_gap_s"] >= r["keyhole_s"] and r["keyhole_steps"] >= 1
-    assert r["mae_outside_gap_deg"] < 0.05 < r["mae_deg"]
+    assert r["mae_outside_gap_deg"] < min(0.05, r["mae_deg"])
     assert len(r["reacquire_error_deg"]) == 1
     # An X-Y mount has no keyhole: no such figures.
     assert "keyhole_s" not in run_inprocess(load_scenario(SCENARIOS / "leo-xy.toml"), "program", 1)
+
+
+def test_the_move_lead_is_learnt_as_a_line_in_servo_time_and_is_the_measured_one_in_paper_timing():
+    from agent_svc.lead import MoveLead
+    from shared.config import MountConfig
+
+    lead = MoveLead(MountConfig(geometry="azel", rate_az_deg_s=6.0, rate_el_deg_s=3.0))
+    here, there = (coords.azel_to_xy(100.0, el) for el in (40.0, 43.0))
+    assert lead.servo_s(here, there) == pytest.approx(1.0, rel=1e-6)  # 3 deg of elevation at 3 deg/s
+    assert lead.servo_s(here, (0.0, 0.0)) is None  # the zenith: in the keyhole
+    assert lead.lead_s(2.0, measured_s=2.5) == 2.5  # nothing learnt yet: the measured lead
+    for servo_s in (0.1, 0.4, 0.9, 1.6, 2.5, 3.6):  # the paper's timing: every move the same time
+        lead.fold(servo_s, 3.0)
+    assert lead.lead_s(5.0, measured_s=3.0) == 3.0
+    learnt = MoveLead(MountConfig())
+    for servo_s in (0.1, 0.4, 0.9, 1.6, 2.5, 3.6):  # servo timing: half a dwell and settling, plus the travel
+        learnt.fold(servo_s, 0.7 + servo_s)
+    assert learnt.lead_s(8.0, measured_s=3.0) == pytest.approx(8.7, rel=1e-9)
+    learnt.fold(None, 5.0)  # a move out of reach, or a lead that is no time, teaches nothing
+    learnt.fold(1.0, float("nan"))
+    assert learnt.lead_s(8.0, measured_s=3.0) == pytest.approx(8.7, rel=1e-9)
+
+
+@pytest.mark.slow
+def test_an_iss_class_pass_is_tracked_on_an_az_el_rotator():
+    # Servo timing at a G-5500's rates: near culmination a move needs tens of degrees of azimuth, and
+    # the lead each move aims ahead by is learnt from the moves (before it: MAE 0.084 deg, max 0.94).
+    sc = load_scenario(SCENARIOS / "leo-azel.toml")
+    best = max((run_inprocess(sc, p, 1) for p in ("conscan", "rl")), key=lambda r: r["efficiency"])
+    assert best["phase"] == "DONE" and best["efficiency"] >= 0.85 and best["mae_deg"] <= 0.05
+    program = run_inprocess(sc, "program", 1)
+    # Open loop, its error is the pointing model's on the sky: 0.3 deg of azimuth is 0.3 cos(El) across.
+    model = [np.hypot(0.3 * np.cos(np.radians(float(coords.xy_to_azel(s.true_x_deg, s.true_y_deg)[1]))), 0.1)
+             for s in program["_result"].steps]
+    assert max(abs(s.error_deg - m) for s, m in zip(program["_result"].steps, model)) < 0.02
