@@ -102,6 +102,8 @@ class SessionResult:
     gains: list[float] = field(default_factory=list)         # the true beam gain of every scan and aim dwell
     wait_s: float = 0.0                                       # time in WAIT: the aim out of the mount's reach
     waits: list[dict] = field(default_factory=list)          # each wait: when it began, how long, why
+    passes: list | None = None                                # program track on Az/El: the passes (keyhole)
+    crossings: list[dict] = field(default_factory=list)      # each keyhole crossed: when left, when met
 
     def summary(self, scenario: Scenario, policy: str, seed: int, wall_s: float) -> dict:
         scored = [s for s in self.steps if s.scored]
@@ -114,34 +116,42 @@ class SessionResult:
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
                 "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
                 "outages": list(self.outages), "wait_s": self.wait_s, "waits": list(self.waits),
-                **keyhole_summary(scenario, self.steps, scored)}
+                **keyhole_summary(self.passes, self.steps, scored, self.crossings)}
 
 
-def keyhole_summary(scenario: Scenario, steps: list[AgentStep], scored: list[AgentStep]) -> dict:
-    """On an Az/El mount in program track: the keyhole gap of the passes in the session (where the
-    ephemeris goes into the zenith keyhole or turns its azimuth faster than the axis can:
-    shared/physics/passes.py), the session's own gap (the steps that span any of it, and how long
-    they took), and the errors outside it: every scored step but the gap's and the first one after
-    each (the reacquisition, whose error is given too)."""
+def keyhole_passes(scenario: Scenario) -> list | None:
+    """On an Az/El mount in program track, the session's passes with their keyhole spans and the
+    shortest crossing of each (shared/physics/passes.py), from the tracker's ephemeris spec; None
+    elsewhere."""
     if not (scenario.agent.program_track and scenario.config.mount.geometry == "azel"):
-        return {}
+        return None
     from shared.physics import passes
     from shared.physics.targets import direct_azel
 
     site = scenario.config.site
-    found = passes.find_passes(direct_azel(scenario.ephemeris_target, site), scenario.t_start, scenario.t_end,
-                               site.elevation_limit_deg, step_s=10.0, mount=scenario.config.mount)
+    return passes.find_passes(direct_azel(scenario.ephemeris_target, site), scenario.t_start, scenario.t_end,
+                              site.elevation_limit_deg, step_s=10.0, mount=scenario.config.mount)
+
+
+def keyhole_summary(found: list | None, steps: list[AgentStep], scored: list[AgentStep], crossings: list[dict]) -> dict:
+    """On an Az/El mount in program track: the keyhole of the session's passes (where the ephemeris
+    is in the zenith keyhole or turns its azimuth faster than the axis can), the least time out of
+    the beam crossing it costs at the axis rates (shared/physics/passes.py), and the session's own
+    gap: from leaving the target to meeting it again for each crossing made (where a span was not
+    crossed, the span itself).  The errors outside the gap leave out the steps inside it and the
+    first one after each (the reacquisition, whose error is given)."""
+    if found is None:
+        return {}
     spans = [span for p in found for span in p.keyhole_spans]
-    gap, gap_s, after = set(), 0.0, []
-    for prev, s in zip(steps, steps[1:]):
-        if any(prev.t < b and a < s.t for a, b in spans):
-            gap.add(s.step)
-            gap_s += s.t - prev.t
-        elif prev.step in gap:
-            after.append(s)
-    outside = error_stats([s.error_deg for s in scored if s.step not in gap and s not in after])
-    return {"keyhole_s": sum(b - a for a, b in spans), "keyhole_gap_s": gap_s, "keyhole_steps": len(gap),
-            "reacquire_error_deg": [s.error_deg for s in after],
+    gaps = [(c["left"], c["met"]) for c in crossings]
+    gaps += [(a, b) for a, b in spans if not any(left <= b and a <= met for left, met in gaps)]
+    inside = {s.step for s in steps if any(a <= s.t <= b for a, b in gaps)}
+    after = {next((s.step for s in steps if s.t > b), None) for _, b in gaps} - {None}
+    outside = error_stats([s.error_deg for s in scored if s.step not in inside | after])
+    return {"keyhole_s": sum(b - a for a, b in spans),
+            "keyhole_min_gap_s": sum(p.keyhole_min_gap_s or 0.0 for p in found),
+            "keyhole_gap_s": sum(b - a for a, b in gaps), "keyhole_steps": len(inside), "crossings": list(crossings),
+            "reacquire_error_deg": [s.error_deg for s in steps if s.step in after],
             "mae_outside_gap_deg": outside["mae_deg"], "max_outside_gap_deg": outside["max_deg"]}
 
 
@@ -173,6 +183,9 @@ class TrackingSession:
         self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
         self._here: tuple[float, float] | None = None  # where the encoders said the dish arrived last
         self.move_lead = MoveLead(scenario.config.mount)  # program track: how far ahead a move aims
+        # Program track on Az/El: when to leave the target before each zenith keyhole, and where to meet it.
+        self.result.passes = keyhole_passes(scenario)
+        self._crossings = sorted(c for p in self.result.passes or () for c in p.keyhole_crossings)
         self._pending_move: tuple[float, float | None] | None = None  # (its start, its servo time)
 
     # --- helpers ---------------------------------------------------------------------
@@ -291,6 +304,10 @@ class TrackingSession:
                         self.result.rise_t = self.result.rise_t or self.t
                         self._enter(SessionPhase.ACQUIRE)
                         tracked, prev_aims = 0, [first]
+                    # Leave for a keyhole crossing rather than start a step that would end after its time.
+                    if self._crossings and acquired and self._crossings[0][0] <= self.t + self._last_step_s():
+                        self._cross_keyhole(*self._crossings.pop(0))
+                        continue
                     _, prev_aims = self._step(step_no, eph, prev_aims)
                     step_no += 1
                     tracked += 1
@@ -323,6 +340,25 @@ class TrackingSession:
         self.result.wait_s += self.t - t0
         self.result.waits[-1]["seconds"] += self.t - t0
         self.on_park(self.t)
+
+    def _last_step_s(self) -> float:
+        """How long the last step took (the lead, before there are two)."""
+        steps = self.result.steps
+        return steps[-1].t - steps[-2].t if len(steps) >= 2 else self.aim_lead_s
+
+    def _cross_keyhole(self, t_leave: float, t_meet: float) -> None:
+        """Near an Az/El mount's zenith the azimuth cannot keep up: leave the target when the shortest
+        crossing says (shared/physics/passes.py), slew to where it will be at t_meet with the offset
+        the policy has, and wait there for it; the steps go on from there."""
+        left = self.t
+        self._move_at(self.policy.estimate(), t_meet)
+        if self.t < t_meet - self.dwell_s / 2:
+            self._dwell("wait", 0.0, 0.0, t_meet - self.dwell_s / 2 - self.t)
+        self.result.crossings.append({"left": left, "met": self.t, "planned": [t_leave, t_meet]})
+
+    def _move_at(self, offset: tuple[float, float], t: float) -> Arrival:
+        """Program track: go to the offset on the ephemeris at time t, within the limits."""
+        return self._goto(*self._clamp(*self.frame.to_sky(*offset, t)))
 
     def _acquire(self, eph: Ephemeris) -> tuple[Ephemeris, Dwell]:
         """Slew to the target, start the policy from the ephemeris (plus any offset) where the target

@@ -73,12 +73,20 @@ def test_a_target_in_the_keyhole_is_waited_out_not_the_end_of_the_session():
 @pytest.mark.slow
 def test_the_summary_gives_the_keyhole_gap_and_the_errors_outside_it():
     # A pass 1.5 deg from the zenith on an Az/El mount at 0.1 deg/s: for 523 s the azimuth would have
-    # to turn faster than that (beamlock passes says so too); the errors outside the gap are small.
+    # to turn faster than that (beamlock passes says so too), and crossing it costs at least 1370 s
+    # out of the beam (leave the target, slew, meet it).  The session crosses that way: before the
+    # planned crossing it followed the target until it was lost, and took 1495 s.
     r = run_inprocess(load_scenario(SCENARIOS / "meo-zenith.toml"), "conscan", 1)
-    assert r["phase"] == "DONE"
-    assert 480.0 < r["keyhole_s"] < 560.0 and r["keyhole_gap_s"] >= r["keyhole_s"] and r["keyhole_steps"] >= 1
-    assert r["mae_outside_gap_deg"] < min(0.05, r["mae_deg"])
-    assert len(r["reacquire_error_deg"]) == 1
+    assert r["phase"] == "DONE" and r["efficiency"] >= 0.85
+    assert 480.0 < r["keyhole_s"] < 560.0 and r["keyhole_min_gap_s"] == pytest.approx(1370.0, abs=10.0)
+    (crossing,) = r["crossings"]
+    steps = r["_result"].steps
+    step_s = float(np.median(np.diff([s.t for s in steps])))
+    assert r["keyhole_min_gap_s"] <= r["keyhole_gap_s"] <= r["keyhole_min_gap_s"] + step_s
+    assert crossing["met"] == pytest.approx(crossing["planned"][1], abs=1.0)
+    assert r["mae_outside_gap_deg"] <= 0.05
+    (reacquired,) = r["reacquire_error_deg"]  # the first step after the crossing is on the target again
+    assert reacquired < 0.5 * load_scenario(SCENARIOS / "meo-zenith.toml").config.sim.beamwidth_deg
     # An X-Y mount has no keyhole: no such figures.
     assert "keyhole_s" not in run_inprocess(load_scenario(SCENARIOS / "leo-xy.toml"), "program", 1)
 

@@ -44,6 +44,10 @@ class Pass:
     wrap: str | None = None         # Az/El: "az" or "az+360" (the wrap side that needs no unwrap), or "unwrap"
     out_of_reach_s: float | None = None  # seconds the path is outside the mount's limits (X/Y or Az/El)
     keyhole_spans: tuple[tuple[float, float], ...] = ()  # Az/El: the (start, end) of each part of the keyhole gap
+    # Az/El: the shortest time the dish must leave the path to get across each span at its axis rates
+    # (leave it, slew, meet it again), summed over the spans, and when to leave and meet for each
+    keyhole_min_gap_s: float | None = None
+    keyhole_crossings: tuple[tuple[float, float], ...] = ()
     rises: bool = True  # False: it was already up when the window began (aos_t is the window's start)
     sets: bool = True   # False: still up when the window ended (los_t is the window's end)
 
@@ -123,7 +127,34 @@ def _describe(azel: AzElFunction, aos: float, los: float, min_el: float, tol_s: 
                    max_az_rate_deg_s=float(az_rate.max()) if az_rate.size else 0.0, rises=rises, sets=sets)
     if mount is not None:
         figures.update(_on_mount(mount, t, az_path, el, az_rate))
+        if mount.geometry == "azel":
+            crossings = tuple(_crossing_plan(azel, a, b, aos, los, mount) for a, b in figures["keyhole_spans"])
+            figures["keyhole_crossings"] = crossings
+            figures["keyhole_min_gap_s"] = sum(t2 - t1 for t1, t2 in crossings)
     return Pass(**figures)
+
+
+def _crossing_plan(azel: AzElFunction, a: float, b: float, aos: float, los: float, mount,
+                   step_s: float = 5.0) -> tuple[float, float]:
+    """The shortest (t1, t2) around the span [a, b] over which the axes can go from the path at t1
+    to the path at t2 at their rates: when to leave the target and where to meet it again, the
+    least time out of the beam that crossing costs (with a beam wider than the azimuth's lag near
+    the zenith, turning early could shorten it)."""
+    reach = 180.0 / min(mount.rate_az_deg_s, mount.rate_el_deg_s)  # the longest way round, at the slower rate
+    t = np.arange(max(aos, a - reach), min(los, b + reach) + step_s, step_s)
+    az, el = (np.asarray(v, dtype=float) for v in azel(t))
+    az = np.degrees(np.unwrap(np.radians(az)))
+    before, after = np.flatnonzero(t <= a), np.flatnonzero(t >= b)
+    if before.size == 0 or after.size == 0:
+        return float(a), float(b)
+    dt = t[after][None, :] - t[before][:, None]
+    need = np.maximum(np.abs(az[after][None, :] - az[before][:, None]) / mount.rate_az_deg_s,
+                      np.abs(el[after][None, :] - el[before][:, None]) / mount.rate_el_deg_s)
+    gaps = np.where(need <= dt, dt, np.inf)
+    i, j = np.unravel_index(int(np.argmin(gaps)), gaps.shape)
+    if not math.isfinite(float(gaps[i, j])):
+        return float(t[0]), float(t[-1])
+    return float(t[before][i]), float(t[after][j])
 
 
 def _on_mount(mount, t: np.ndarray, az_path: np.ndarray, el: np.ndarray, az_rate: np.ndarray) -> dict:
