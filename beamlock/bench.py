@@ -20,7 +20,8 @@ from shared.paths import SCENARIOS
 from shared.protocol.policies import NAMES, OPEN_LOOP
 from shared.scenario import Scenario, load_scenario
 
-PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error")
+PUBLIC_SCENARIOS = ("paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error",
+                    "leo-xy", "leo-azel", "meo-zenith")
 POLICIES = NAMES  # every policy, in shared/protocol/policies.py's order
 # The paper's published figures (Galaxies 2025, 13(6), 124, section 3), shown beside the rows they match.
 PAPER = {("paper-m33", "rl-paper"): {"mae_deg": 0.0691, "max_deg": 0.12},
@@ -198,22 +199,30 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
         from shared.scenario import replace_receiver
 
         loaded = {name: replace_receiver(sc, peak_snr_db=float(peak_snr_db)) for name, sc in loaded.items()}
-    jobs = [(s, p, seed) for s in loaded for p in policies for seed in range(1, seeds + 1)]
     runs: list[Run] = []
-    session = sup = None
-    if stack:
-        session, sup = _stack(endpoint, loaded)
-    try:
-        from tqdm import tqdm
+    from tqdm import tqdm
 
-        for name, pol, seed in tqdm(jobs, desc="bench", unit="run", disable=not progress):
-            sc = loaded[name]
-            runs.append(run_on_stack(session, sc, pol, seed) if stack else run_inprocess(sc, pol, seed))
-    finally:
-        if session is not None:
-            session.close()
-        if sup is not None:
-            sup.stop()
+    bar = tqdm(total=len(loaded) * len(policies) * seeds, desc="bench", unit="run", disable=not progress)
+    # Through the stack: one stack for the scenarios whose [site], [mount] and [receiver] it can serve
+    # (agent_svc/stack.py refuses the others), started here for each group in turn; a stack named by
+    # --connect serves them all.
+    for group in _stack_groups(loaded) if stack and endpoint is None else [loaded]:
+        session = sup = None
+        try:
+            if stack:
+                session, sup = _stack(endpoint, group)
+            for name in group:
+                for pol in policies:
+                    for seed in range(1, seeds + 1):
+                        sc = loaded[name]
+                        runs.append(run_on_stack(session, sc, pol, seed) if stack else run_inprocess(sc, pol, seed))
+                        bar.update()
+        finally:
+            if session is not None:
+                session.close()
+            if sup is not None:
+                sup.stop()
+    bar.close()
     rows = aggregate(runs)
     pngs = []
     if plots:
@@ -237,6 +246,21 @@ def _scenario_path(name: str) -> Path:
     if not p.is_file():
         raise ValueError(f"unknown scenario {name!r}; public: {', '.join(PUBLIC_SCENARIOS)}")
     return p
+
+
+def _stack_groups(loaded: dict[str, Scenario]) -> list[dict[str, Scenario]]:
+    """The scenarios in groups that one stack serves: equal [site], [mount] and [receiver], in order."""
+    groups: list[dict[str, Scenario]] = []
+    for name, sc in loaded.items():
+        key = (sc.config.site, sc.config.mount, sc.config.receiver)
+        for group in groups:
+            first = next(iter(group.values())).config
+            if (first.site, first.mount, first.receiver) == key:
+                group[name] = sc
+                break
+        else:
+            groups.append({name: sc})
+    return groups
 
 
 def _stack(endpoint: str | None, loaded: dict[str, Scenario]):

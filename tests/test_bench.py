@@ -136,3 +136,14 @@ def test_bench_runs_a_scenario_in_servo_timing(short):
     out = subprocess.run([sys.executable, "-m", "beamlock.cli", "bench", "--timing", "warp"],
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 2 and "invalid choice: 'warp'" in out.stderr
+
+
+def test_bench_through_stacks_groups_the_scenarios_one_stack_can_serve():
+    from beamlock.bench import PUBLIC_SCENARIOS, _scenario_path, _stack_groups
+    from shared.scenario import load_scenario
+
+    loaded = {name: load_scenario(_scenario_path(name)) for name in PUBLIC_SCENARIOS}
+    groups = [list(g) for g in _stack_groups(loaded)]
+    # The sidereal five share the default [site], [mount] and [receiver]; each pass has its own [mount].
+    assert groups == [["paper-m33", "m33-transit", "random-walk", "random-fast", "pointing-error"],
+                      ["leo-xy"], ["leo-azel"], ["meo-zenith"]]
