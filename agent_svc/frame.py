@@ -65,4 +65,3 @@ class EphemerisFrame:
         return float(np.asarray(x)), float(np.asarray(y))
 
 
-Frame = SkyFrame | EphemerisFrame

@@ -304,7 +304,10 @@ class TrackingSession:
                         self.result.rise_t = self.result.rise_t or self.t
                         self._enter(SessionPhase.ACQUIRE)
                         tracked, prev_aims = 0, [first]
-                    # Leave for a keyhole crossing rather than start a step that would end after its time.
+                    # Leave for a keyhole crossing rather than start a step that would end after its time
+                    # (one whose meeting has passed, while the dish was parked, is dropped).
+                    while self._crossings and self._crossings[0][1] <= self.t:
+                        self._crossings.pop(0)
                     if self._crossings and acquired and self._crossings[0][0] <= self.t + self._last_step_s():
                         self._cross_keyhole(*self._crossings.pop(0))
                         continue
@@ -351,14 +354,10 @@ class TrackingSession:
         crossing says (shared/physics/passes.py), slew to where it will be at t_meet with the offset
         the policy has, and wait there for it; the steps go on from there."""
         left = self.t
-        self._move_at(self.policy.estimate(), t_meet)
+        self._goto(*self._clamp(*self.frame.to_sky(*self.policy.estimate(), t_meet)))
         if self.t < t_meet - self.dwell_s / 2:
             self._dwell("wait", 0.0, 0.0, t_meet - self.dwell_s / 2 - self.t)
         self.result.crossings.append({"left": left, "met": self.t, "planned": [t_leave, t_meet]})
-
-    def _move_at(self, offset: tuple[float, float], t: float) -> Arrival:
-        """Program track: go to the offset on the ephemeris at time t, within the limits."""
-        return self._goto(*self._clamp(*self.frame.to_sky(*offset, t)))
 
     def _acquire(self, eph: Ephemeris) -> tuple[Ephemeris, Dwell]:
         """Slew to the target, start the policy from the ephemeris (plus any offset) where the target
