@@ -8,6 +8,7 @@ import dataclasses
 import datetime as dt
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -28,8 +29,10 @@ def add_parser(sub) -> None:
     ps.add_argument("--name", default=None, help="the set to take from a TLE file (name or NORAD number)")
     ps.add_argument("--site", default=None, metavar="LAT,LON[,HEIGHT_M]",
                     help="where from (default: the scenario's site, else KMITL)")
-    ps.add_argument("--start", default="now", help="ISO date-time with offset, or 'now' (default)")
-    ps.add_argument("--hours", type=float, default=24.0, help=f"how far ahead to look (default 24, at most {MAX_HOURS:g})")
+    ps.add_argument("--start", default=None,
+                    help="ISO date-time with offset, or 'now' (default: a scenario's start, else now)")
+    ps.add_argument("--hours", type=float, default=None,
+                    help=f"how far ahead to look (default: a scenario's window, else 24; at most {MAX_HOURS:g})")
     ps.add_argument("--min-el", type=float, default=None,
                     help="the elevation a pass is above (default: the site's elevation_limit_deg, 10)")
     ps.add_argument("--geometry", choices=("xy", "azel"), default=None,
@@ -69,8 +72,8 @@ def _time(text: str) -> float:
     return when.timestamp()
 
 
-def resolve(target: str | None, name: str | None) -> tuple[dict, SiteConfig | None, MountConfig | None]:
-    """(the target spec, the scenario's site and mount if `target` is a scenario) from --target."""
+def resolve(target: str | None, name: str | None):
+    """(the target spec, the scenario if `target` is one, else None) from --target."""
     from shared.physics import astro
     from shared.physics.targets import tle_from_sets
     from shared.scenario import load_scenario
@@ -81,7 +84,7 @@ def resolve(target: str | None, name: str | None) -> tuple[dict, SiteConfig | No
     path = Path(target).expanduser()
     if path.suffix == ".toml" and path.is_file():
         scenario = load_scenario(path)
-        return scenario.target, scenario.config.site, scenario.config.mount
+        return scenario.target, scenario
     if path.is_file():
         try:
             sets = astro.parse_tle_text(path.read_text(errors="replace"), str(path))
@@ -93,20 +96,20 @@ def resolve(target: str | None, name: str | None) -> tuple[dict, SiteConfig | No
                               "pick one with --name")
         want = name if name is not None else (sets[0].name or sets[0].norad_id)
         try:
-            return tle_from_sets({"kind": "tle", "file": str(path), "name": want}, sets, str(path)), None, None
+            return tle_from_sets({"kind": "tle", "file": str(path), "name": want}, sets, str(path)), None
         except TargetSpecError as exc:
             raise ConfigError(str(exc)) from None
     if target.endswith((".toml", ".tle", ".txt")):
         raise ConfigError(f"no such file: {target}")
     listed = _listed(target)
     if listed is not None:
-        return listed, None, None
+        return listed, None
     for kind, lookup in (("catalog", astro.lookup_source), ("body", astro.lookup_body)):
         try:
             lookup(target)
         except ValueError:
             continue
-        return {"kind": kind, "name": target}, None, None
+        return {"kind": kind, "name": target}, None
     raise ConfigError(f"unknown target {target!r}: not a file, not in {VIEWER_TARGETS.name}, not a catalogue "
                       f"source ({', '.join(astro.CATALOGUE)}) and not a body ({', '.join(astro.BODIES)})")
 
@@ -126,7 +129,7 @@ def _listed(name: str) -> dict | None:
 
 def search(spec: dict, site: SiteConfig, mount: MountConfig, t_start: float, hours: float,
            min_el_deg: float, step_s: float | None = None) -> list[pass_search.Pass]:
-    from shared.physics.targets import direct_azel
+    from shared.physics.targets import direct_azel, make_track
 
     if not (math.isfinite(hours) and 0.0 < hours <= MAX_HOURS):
         raise ConfigError(f"--hours must be in (0, {MAX_HOURS:g}], got {hours}")
@@ -135,6 +138,9 @@ def search(spec: dict, site: SiteConfig, mount: MountConfig, t_start: float, hou
     if step_s is None:
         step_s = 10.0 if spec.get("kind") == "tle" else 60.0
     try:
+        stale = make_track(spec, site).stale_warning(t_start)
+        if stale:
+            print(f"beamlock passes: warning: {stale}", file=sys.stderr)
         azel = direct_azel(spec, site)
         return pass_search.find_passes(azel, t_start, t_start + hours * 3600.0, min_el_deg, step_s=step_s,
                                        mount=mount)
@@ -164,14 +170,18 @@ def reach_text(p: pass_search.Pass, mount: MountConfig) -> str:
 
 
 def cmd_passes(args) -> int:
-    spec, scenario_site, scenario_mount = resolve(args.target, args.name)
-    site = _site(args.site, scenario_site or SiteConfig())
-    mount = scenario_mount or MountConfig(geometry="azel")
+    spec, scenario = resolve(args.target, args.name)
+    site = _site(args.site, scenario.config.site if scenario else SiteConfig())
+    mount = scenario.config.mount if scenario else MountConfig(geometry="azel")
     if args.geometry is not None and args.geometry != mount.geometry:
         mount = dataclasses.replace(mount, geometry=args.geometry)
-    t0 = _time(args.start)
+    # A scenario's own window by default: its target may be defined only there (a random walk).
+    t0 = _time(args.start) if args.start is not None else (scenario.t_start if scenario else _time("now"))
+    hours = args.hours if args.hours is not None else (
+        (scenario.t_end - t0) / 3600.0 if scenario and args.start is None else 24.0)
+    args.hours = hours
     min_el = site.elevation_limit_deg if args.min_el is None else args.min_el
-    found = search(spec, site, mount, t0, args.hours, min_el, args.step)
+    found = search(spec, site, mount, t0, hours, min_el, args.step)
     label = spec.get("name") or spec.get("kind")
     if args.json:
         print(json.dumps({"target": label, "site": dataclasses.asdict(site), "geometry": mount.geometry,
@@ -179,7 +189,7 @@ def cmd_passes(args) -> int:
                           "passes": [p.to_dict() for p in found]}))
         return 0
     print(f"{label}: passes above {min_el:g} deg over {site.name} ({site.lat_deg:.4f}, {site.lon_deg:.4f}), "
-          f"{_utc(t0)} UTC + {args.hours:g} h, on an {'Az/El' if mount.geometry == 'azel' else 'X/Y'} mount")
+          f"{_utc(t0)} UTC + {_duration(hours * 3600.0)}, on an {'Az/El' if mount.geometry == 'azel' else 'X/Y'} mount")
     if not found:
         print("no pass in the window")
         return 0
@@ -188,6 +198,6 @@ def cmd_passes(args) -> int:
     print_table(("AOS (UTC)", "TCA", "LOS", "length", "max el", "az AOS/TCA/LOS", "mount"),
                 [(_utc(p.aos_t) + ("" if p.rises else " (up)"), _utc(p.tca_t, False),
                   _utc(p.los_t, False) + ("" if p.sets else " (up)"), _duration(p.duration_s),
-                  f"{p.max_el_deg:.1f}", f"{p.aos_az_deg:.0f}/{p.tca_az_deg:.0f}/{p.los_az_deg:.0f}",
+                  f"{p.max_el_deg:.1f}", "/".join(f"{round(a) % 360}" for a in (p.aos_az_deg, p.tca_az_deg, p.los_az_deg)),
                   reach_text(p, mount)) for p in found])
     return 0

@@ -178,3 +178,12 @@ def test_the_cli_says_what_is_wrong_with_its_input(tmp_path, capfd):
     for argv, said in cases:
         assert main(["passes", *argv]) == 2, argv
         assert said in capfd.readouterr().err, argv
+
+
+def test_a_scenario_brings_its_window_site_and_mount_and_stale_elements_are_said(capfd):
+    # A random walk is defined only in its scenario's window, which is the default one.
+    assert main(["passes", "--target", str(ROOT / "scenarios" / "random-walk.toml"), "--json"]) == 0
+    out = json.loads(capfd.readouterr().out)
+    assert out["hours"] == pytest.approx(4.0) and out["geometry"] == "xy" and len(out["passes"]) == 1
+    assert main(["passes", "--target", str(LEO_TLE), "--start", "2027-03-15T12:00:00+00:00", "--hours", "1"]) == 0
+    assert "elements of 2026-03-15 12:00 UTC are 365.0 days old" in capfd.readouterr().err
