@@ -82,7 +82,8 @@ class Ephemeris:
 
 
 class Telescope(Protocol):
-    def goto(self, x_deg: float, y_deg: float) -> Arrival: ...
+    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None) -> Arrival:
+        """Go to X/Y; with `rate` (deg/s), follow the sky at that rate after arriving (a dwell on the move)."""
     def dwell(self, duration_s: float, label: str) -> Measurement: ...
     def stow(self) -> None: ...
     def ephemeris(self, t: float) -> Ephemeris: ...
@@ -182,6 +183,7 @@ class TrackingSession:
         self.frame = EphemerisFrame(self._ephemeris_xy) if scenario.agent.program_track else SkyFrame()
         self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
         self._here: tuple[float, float] | None = None  # where the encoders said the dish arrived last
+        self._following: tuple[float, tuple[float, float]] | None = None  # program track: (arrival, sky rate)
         self.move_lead = MoveLead(scenario.config.mount)  # program track: how far ahead a move aims
         # Program track on Az/El: when to leave the target before each zenith keyhole, and where to meet it.
         self.result.passes = keyhole_passes(scenario)
@@ -209,6 +211,10 @@ class TrackingSession:
         self.t = m.t_end
         t_mid = 0.5 * (m.t_start + m.t_end)
         if label in ("scan", "aim"):
+            if self._following is not None:  # the dish moved on from where it arrived: where it was at mid-dwell
+                t_arrived, (rx, ry) = self._following
+                self._here = (x + rx * (m.t_end - t_arrived), y + ry * (m.t_end - t_arrived))  # and is now
+                x, y = x + rx * (t_mid - t_arrived), y + ry * (t_mid - t_arrived)
             x, y = self.frame.to_policy(x, y, t_mid)
             if self._pending_move is not None:
                 started, servo_s = self._pending_move
@@ -222,11 +228,12 @@ class TrackingSession:
                 self.result.gains.append(beam.gain(self._last_truth[2], self.beamwidth))
         return dwell
 
-    def _goto(self, x: float, y: float) -> Arrival:
+    def _goto(self, x: float, y: float, rate: tuple[float, float] | None = None) -> Arrival:
         self._last_sky = (x, y)
-        arr = self.tel.goto(x, y)
+        arr = self.tel.goto(x, y, rate) if rate is not None else self.tel.goto(x, y)
         self.t = max(self.t, arr.t)
         self._here = (arr.x_deg, arr.y_deg)
+        self._following = (arr.t, rate) if rate is not None else None
         return arr
 
     def _move(self, x: float, y: float) -> Arrival:
@@ -234,12 +241,17 @@ class TrackingSession:
         time the dwell there is expected (one move and half a dwell ahead), within the limits."""
         if self.frame.program_track:
             lead, servo_s = self.aim_lead_s, None
-            for _ in range(ITERATIONS):  # where the target is when the dish gets there, and dwells
-                sky = self._clamp(*self.frame.to_sky(x, y, self.t + lead))
+            for _ in range(ITERATIONS):  # where the target is when the dish gets there and its dwell begins
+                sky = self._clamp(*self.frame.to_sky(x, y, self.t + lead - self.dwell_s / 2))
                 servo_s = self.move_lead.servo_s(self._here, sky) if self._here is not None else None
                 lead = self.move_lead.lead_s(servo_s, self.aim_lead_s)
-            x, y = self._clamp(*self.frame.to_sky(x, y, self.t + lead))
+            # The dish arrives where the target (and the offset) will be when the dwell begins, and
+            # follows it at the ephemeris' rate through the dwell, as an antenna control unit does.
+            t_start = self.t + lead - self.dwell_s / 2
+            x0, y0 = self._clamp(*self.frame.to_sky(x, y, t_start))
+            x1, y1 = self.frame.to_sky(x, y, t_start + 1.0)
             self._pending_move = (self.t, servo_s)
+            return self._goto(x0, y0, (x1 - x0, y1 - y0))
         return self._goto(x, y)
 
     def _clamp(self, x: float, y: float) -> tuple[float, float]:

@@ -37,8 +37,10 @@ class WorldMountDriver:
     def __init__(self, world: World):
         self.world = world
 
-    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s) -> DriverPose:
-        p = self.world.goto(axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s)
+    follows_drift = True
+
+    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s, drift=None) -> DriverPose:
+        p = self.world.goto(axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s, drift)
         return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg, p.stopped)
 
     def stop(self) -> None:
@@ -85,8 +87,10 @@ class LocalTelescope:
             raise TrackingStopped(f"mount stopped: {st.state} ({st.reason})")
         return st
 
-    def goto(self, x_deg, y_deg) -> Arrival:
-        st = self._command("goto", MountGoto(commander=COMMANDER, x_deg=x_deg, y_deg=y_deg, track=True))
+    def goto(self, x_deg, y_deg, rate=None) -> Arrival:
+        st = self._command("goto", MountGoto(commander=COMMANDER, x_deg=x_deg, y_deg=y_deg, track=True,
+                                             rate_x_deg_s=rate[0] if rate else None,
+                                             rate_y_deg_s=rate[1] if rate else None))
         self._pointing = DwellRequest(duration_s=1.0, commanded_x_deg=x_deg, commanded_y_deg=y_deg,
                                       measured_x_deg=st.measured_x_deg, measured_y_deg=st.measured_y_deg)
         return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)

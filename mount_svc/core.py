@@ -26,7 +26,7 @@ from shared.physics import coords
 from shared.config import Config
 from shared.protocol.messages import Command, MountFaulted, MountGoto, MountState, Reply
 from shared.protocol.states import MOUNT_TRANSITIONS, MountFault, MountStatus, check_transition
-from shared.physics.mount_geometry import geometry_of
+from shared.physics.mount_geometry import OutOfReach, geometry_of
 
 log = logging.getLogger(__name__)
 VERBS = ("goto", "stop", "stow", "home", "heartbeat")
@@ -62,6 +62,7 @@ class MountCore:
         self._ids = itertools.count(time.time_ns() // 1000)
         self._generation = 0  # bumped by stop: queued or running motions of older generations are void
         self._in_motion = False
+        self._drifting = False  # the last motion moves on at its drift (a dwell on the move)
         self.tracking = False
         self.last_heard = clock()
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
@@ -158,20 +159,36 @@ class MountCore:
                 self.tracking = True
                 self.last_heard = self.clock()
             final = "TRACKING" if cmd.track else "IDLE"
-            if within_deadband(x, y, *self.snap.commanded, self.mount.deadband_deg) and not self._in_motion:
+            drift = self._drift(x, y, axes, cmd)
+            if (drift is None and not self._drifting and not self._in_motion
+                    and within_deadband(x, y, *self.snap.commanded, self.mount.deadband_deg)):
                 # No drive chatter: report arrival without moving.
                 self._set(state=final, reason="within deadband", arrived=True, cmd_id=cmd_id, commander=sender)
                 return Reply(accepted=True, reason="within deadband", cmd_id=cmd_id)
             self._set(commanded=(x, y), commander=sender)
-            self._queue_motion(cmd_id, axes, final, "goto")
+            self._queue_motion(cmd_id, axes, final, "goto", drift)
         return Reply(accepted=True, cmd_id=cmd_id)
 
-    def _queue_motion(self, cmd_id: int, axes: tuple[float, float], final: str, why: str) -> None:
+    def _drift(self, x: float, y: float, axes: tuple[float, float], cmd: MountGoto) -> tuple[float, float] | None:
+        """The axes' rates (deg/s) that follow the goto's sky rate from where it arrives, where it
+        asks for one and the driver can follow it; None where the direction a second on would be out
+        of reach (the dish then holds there)."""
+        if cmd.rate_x_deg_s is None or not getattr(self.driver, "follows_drift", False):
+            return None
+        try:
+            ahead = self.geometry.to_axes(x + cmd.rate_x_deg_s, y + cmd.rate_y_deg_s, axes)
+        except OutOfReach:
+            return None
+        return ahead[0] - axes[0], ahead[1] - axes[1]
+
+    def _queue_motion(self, cmd_id: int, axes: tuple[float, float], final: str, why: str,
+                      drift: tuple[float, float] | None = None) -> None:
         gen = self._generation
         self._commanded_axes = axes
-        self.motion.submit(lambda: self._run_motion(gen, cmd_id, axes, final, why))
+        self.motion.submit(lambda: self._run_motion(gen, cmd_id, axes, final, why, drift))
 
-    def _run_motion(self, gen: int, cmd_id: int, axes: tuple[float, float], final: str, why: str) -> None:
+    def _run_motion(self, gen: int, cmd_id: int, axes: tuple[float, float], final: str, why: str,
+                    drift: tuple[float, float] | None = None) -> None:
         with self._lock:
             if gen != self._generation or self.snap.state == MountStatus.FAULT:
                 return  # voided by a stop while queued, or by a fault since (a stop or home clears it)
@@ -180,6 +197,8 @@ class MountCore:
         try:
             if why == "home":
                 pose = self.driver.home() or self.driver.goto(*axes, *self.mount.axis_rates)
+            elif drift is not None:
+                pose = self.driver.goto(*axes, *self.mount.axis_rates, drift)
             else:
                 pose = self.driver.goto(*axes, *self.mount.axis_rates)
         except DriverError as exc:
@@ -196,6 +215,7 @@ class MountCore:
         with self._lock:
             self._in_motion = False
             stale = gen != self._generation or pose.stopped
+            self._drifting = drift is not None and not stale
         if stale:
             self._set(state="IDLE", reason=self.snap.reason if gen != self._generation else "stopped",
                       commanded=self._sky(pose), arrived=False, **self._reading(pose))
@@ -223,6 +243,7 @@ class MountCore:
             self._set(state="FAULT", reason=f"{reason}; driver: {exc}", commander="", fault=MountFault.HALT)
             return
         self._halt_unfinished = None
+        self._drifting = False  # the driver's stop ended any drift
         # A fresh command id tells anyone waiting on a voided motion that it will never arrive.
         changes = dict(state="IDLE", reason=reason, commander="", arrived=False, cmd_id=next(self._ids))
         if pose is not None:

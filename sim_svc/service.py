@@ -43,7 +43,8 @@ class SimService:
         bus.serve(keys.cmd("sim", "load"), self.on_load, rt.worker)
 
     def on_goto(self, parts, env, msg: HwGoto):
-        return _pose_msg(self.world.goto(msg.axis1_deg, msg.axis2_deg, msg.rate1_deg_s, msg.rate2_deg_s))
+        return _pose_msg(self.world.goto(msg.axis1_deg, msg.axis2_deg, msg.rate1_deg_s, msg.rate2_deg_s,
+                                         (msg.drift1_deg_s, msg.drift2_deg_s)))
 
     def on_mount_state(self, parts, env, msg: MountState):
         if msg.geometry == self.world.geometry.name and msg.measured_axis1_deg is not None:

@@ -29,14 +29,21 @@ from sim_svc.homing import SIM_AXES, home_axis
 
 @dataclass(frozen=True)
 class Segment:
-    """One motion of the true axes: from `start` at t0 to `end` at t1 (then at rest).  A reading of
-    the mount's telemetry is a segment of no length."""
+    """One motion of the true axes: from `start` at t0 to `end` at t1, then at rest, or moving on at
+    `drift` (deg/s an axis: a goto that follows the target).  A reading of the mount's telemetry is a
+    segment of no length."""
 
     t0: float
     t1: float
     start: tuple[float, float]
     end: tuple[float, float]
     rates: AxisRates
+    drift: tuple[float, float] | None = None
+
+    def after(self, t: float) -> np.ndarray:
+        """Where the axes are at t >= t1."""
+        end = np.asarray(self.end)
+        return end if self.drift is None else end + np.asarray(self.drift) * (t - self.t1)
 
 
 @dataclass(frozen=True)
@@ -114,12 +121,15 @@ class World:
         return passed
 
     # --- mount hardware --------------------------------------------------------------
-    def goto(self, axis1_deg: float, axis2_deg: float, rate1: float, rate2: float) -> Pose:
-        """Drive the axes to commanded encoder angles; returns the encoder reading on arrival."""
+    def goto(self, axis1_deg: float, axis2_deg: float, rate1: float, rate2: float,
+             drift: tuple[float, float] | None = None) -> Pose:
+        """Drive the axes to commanded encoder angles; returns the encoder reading on arrival.  With
+        `drift` (deg/s an axis) the axes move on at that rate after arriving, until the next motion
+        or a stop: a dwell on a moving target."""
         with self._lock:
             self._stop.clear()
             rates = AxisRates(rate1, rate2).limit(self.timing.servo_rates)
-            start = self.true_axes.copy()
+            start = self._axes_now()
             goal = self.noise.true_position(np.array([axis1_deg, axis2_deg], dtype=float) - self.enc_offset)
             duration = self.timing.move_duration(start, goal, rates)
             t0 = self.t
@@ -132,12 +142,24 @@ class World:
                 end = position_at(start, goal, frac_rates, passed)
             else:
                 end = goal
-            return self._arrive(t0, start, end, stopped)
+            return self._arrive(t0, start, end, stopped, drift=None if stopped else drift)
 
-    def _arrive(self, t0: float, start: np.ndarray, end: np.ndarray, stopped: bool = False) -> Pose:
+    def _axes_now(self) -> np.ndarray:
+        """The true axes now: where the last motion ended, or where its drift has taken them."""
+        last = self.segments[-1] if self.segments else None
+        if last is None or last.drift is None:
+            return self.true_axes.copy()
+        return last.after(self.t)
+
+    def _arrive(self, t0: float, start: np.ndarray, end: np.ndarray, stopped: bool = False,
+                drift: tuple[float, float] | None = None) -> Pose:
         """A motion from `start` at t0 has ended at `end` now: record it, read the encoders."""
+        # A stop while the motion ran (from another thread) ends the drift before it begins.
+        moving_on = drift is not None and any(drift) and not self._stop.is_set()
+        drift = (float(drift[0]), float(drift[1])) if moving_on else None
         self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
-                                     AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9)))))
+                                     AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9))),
+                                     drift))
         self.true_axes = end
         self.enc_axes = self.noise.encoder_reading(end) + self.enc_offset
         self.moves += 1
@@ -149,7 +171,7 @@ class World:
         with self._lock:
             self._stop.clear()
             rates = self.timing.servo_rates
-            start = self.true_axes.copy()
+            start = self._axes_now()
             runs = [home_axis(float(start[i]), SIM_AXES[i], r) for i, r in enumerate((rates.x_deg_s, rates.y_deg_s))]
             end = np.array([r.final_deg for r in runs])
             t0 = self.t
@@ -170,18 +192,34 @@ class World:
             self.t = max(self.t, time.time())
 
     def stop(self) -> None:
-        """Cut a paced motion short (takes effect at once, outside the lock)."""
+        """Cut a paced motion short (takes effect at once, outside the lock), and a drift."""
         self._stop.set()
+        if self._lock.acquire(blocking=False):  # no motion running: end the drift where it has got to
+            try:
+                self._end_drift()
+            finally:
+                self._lock.release()
+
+    def _end_drift(self) -> None:
+        last = self.segments[-1] if self.segments else None
+        if last is not None and last.drift is not None:
+            here = last.after(self.t)
+            self.enc_axes = self.enc_axes + (here - self.true_axes)
+            self.true_axes = here
+            self.segments.append(Segment(self.t, self.t, tuple(here), tuple(here), AxisRates(1.0, 1.0)))
 
     def read(self) -> Pose:
         with self._lock:
-            return Pose(self.t, float(self.enc_axes[0]), float(self.enc_axes[1]), False, self.t)
+            last = self.segments[-1] if self.segments else None
+            enc = self.enc_axes if last is None or last.drift is None else \
+                self.enc_axes + (last.after(self.t) - self.true_axes)
+            return Pose(self.t, float(enc[0]), float(enc[1]), False, self.t)
 
     def true_pose_at(self, t: float) -> np.ndarray:
         for seg in reversed(self.segments):
             if seg.t0 <= t:
                 if t >= seg.t1:
-                    return np.asarray(seg.end)
+                    return seg.after(t)
                 return position_at(seg.start, seg.end, seg.rates, t - seg.t0)
         return self.true_axes.copy() if not self.segments else np.asarray(self.segments[0].start)
 

@@ -294,3 +294,49 @@ def test_the_kind_of_fault_not_its_text_decides_what_the_watchdog_does(core):
             assert not reads and core.snap.state == "FAULT" and core.snap.fault is Fault.HARDWARE
             core.handle("stop", Command(commander="operator/o"), "operator/o")  # a person clears it
             assert core.snap.state == "IDLE" and core.snap.fault is Fault.NONE
+
+
+class DriftingDriver(RecordingDriver):
+    follows_drift = True
+
+    def goto(self, x, y, rx, ry, drift=None):
+        pose = super().goto(x, y, rx, ry)
+        self.calls[-1] = ("goto", x, y, rx, ry, drift)
+        return pose
+
+
+def test_a_goto_with_a_sky_rate_drives_on_at_the_axes_rate_where_the_driver_can():
+    drv = DriftingDriver()
+    c = MountCore(drv, Config(), lambda st: None, clock=Clock())
+    try:
+        r = c.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0, rate_x_deg_s=0.5, rate_y_deg_s=-0.2), "a")
+        assert r.accepted
+        wait_motion(c)
+        (call,) = [k for k in drv.calls if k[0] == "goto"]
+        assert call[5] == pytest.approx((0.5, -0.2))  # X/Y axes: the sky rate itself
+        # The dish is moving on, so a goto to the point it was sent to is a move, not the deadband.
+        c.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0), "a")
+        wait_motion(c)
+        assert len([k for k in drv.calls if k[0] == "goto"]) == 2
+    finally:
+        c.close()
+
+
+def test_a_driver_that_cannot_follow_a_rate_is_asked_to_move_as_before(core):
+    r = core.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0, rate_x_deg_s=0.5, rate_y_deg_s=0.1), "a")
+    assert r.accepted
+    wait_motion(core)
+    assert gotos(core)[0] == ("goto", 10.0, 20.0, 0.1, 0.1)
+
+
+@pytest.mark.parametrize("body,why", [
+    ({"commander": "a", "x_deg": 1.0, "y_deg": 0.0, "rate_x_deg_s": 0.1}, "give both rate_x_deg_s and rate_y_deg_s"),
+    ({"commander": "a", "az_deg": 10.0, "el_deg": 40.0, "rate_x_deg_s": 0.1, "rate_y_deg_s": 0.1}, "go with x_deg"),
+    ({"commander": "a", "x_deg": 1.0, "y_deg": 0.0, "rate_x_deg_s": 20.0, "rate_y_deg_s": 0.1}, "rate_x_deg_s"),
+])
+def test_a_goto_rate_that_does_not_hold_together_is_a_schema_error(body, why):
+    import msgpack
+
+    payload = msgpack.packb({"v": SCHEMA_VERSION, "type": "mount.goto", "t": 0.0, "src": "a", "seq": 1, "body": body})
+    with pytest.raises(SchemaError, match=why):
+        decode(payload)

@@ -248,3 +248,49 @@ def test_stop_while_idle_does_not_shorten_the_next_dwell(scenario):
     block = w.iq(1.0)
     assert w.t - t0 == pytest.approx(1.0)
     assert block.t_end - block.t_start == pytest.approx(1.0)
+
+
+def test_a_goto_with_drift_moves_on_after_arriving_until_the_next_motion_or_a_stop(scenario):
+    w = World(scenario, seed=3)
+    w.goto(0.5, 0.2, RATE, RATE)
+    w.iq(1.0)
+    at_rest = w.true_pose_at(w.t)
+    arrived = w.goto(1.0, 0.5, RATE, RATE, drift=(0.2, -0.1))
+    t_arrived = w.t
+    w.iq(2.0)  # a dwell on the move: the axes have gone on 0.4 and -0.2 deg
+    moved = w.true_pose_at(w.t) - w.true_pose_at(t_arrived)
+    assert moved == pytest.approx([0.4, -0.2], abs=1e-9)
+    read = w.read()
+    assert (read.axis1_enc_deg - arrived.axis1_enc_deg, read.axis2_enc_deg - arrived.axis2_enc_deg) == \
+        pytest.approx((0.4, -0.2), abs=1e-9)
+    w.stop()  # a stop ends the drift where it has got to
+    held = w.true_pose_at(w.t)
+    w.iq(5.0)
+    assert w.true_pose_at(w.t) == pytest.approx(held, abs=1e-12)
+    assert not np.allclose(held, at_rest)
+    # The next motion starts where the drift left the axes, and a goto without drift stays put.
+    w.goto(1.5, 0.5, RATE, RATE)
+    t1 = w.t
+    w.iq(3.0)
+    assert w.true_pose_at(w.t) == pytest.approx(w.true_pose_at(t1), abs=1e-12)
+
+
+def test_a_dwell_on_the_move_keeps_more_of_a_moving_targets_signal():
+    # The ISS-class pass of leo-xy.toml at culmination, 0.9 deg/s, without its pointing-model error:
+    # a dish that arrives on the target and holds loses it across a 1 s dwell; one that follows keeps it.
+    sc = replace_sim(load_scenario(ROOT / "scenarios" / "leo-xy.toml"), pointing_model_x_deg=0.0,
+                     pointing_model_y_deg=0.0)
+    kept = []
+    for follow in (False, True):
+        w = World(sc, seed=2)
+        park_until(w, sc.t_start + 318.0)
+        w.goto(*w.target.xy_at(w.t + 10.0), 5.0, 5.0)  # near the target first (a slew)
+        t_arrive = w.t + sc.config.sim.moving_period_s / sc.config.sim.moves_per_step  # a paper move
+        x0, y0 = w.target.xy_at(t_arrive)
+        x1, y1 = w.target.xy_at(t_arrive + 1.0)
+        w.goto(x0, y0, 5.0, 5.0, drift=(x1 - x0, y1 - y0) if follow else None)
+        assert w.t == pytest.approx(t_arrive)
+        t0 = w.t
+        w.iq(1.0)
+        kept.append(np.mean([w.gain_at(t) for t in np.linspace(t0, w.t, 21)]))
+    assert kept[1] > 0.99 and kept[0] < kept[1] - 0.02, kept

@@ -28,7 +28,13 @@ class DriverPose:
 
 
 class MountDriver(Protocol):
-    def goto(self, axis1_deg: float, axis2_deg: float, rate1_deg_s: float, rate2_deg_s: float) -> DriverPose:
+    # Whether goto takes `drift`: after arriving, keep the axes moving at these rates (deg/s) until
+    # the next motion or a stop, so that a dwell follows a moving target.  A driver without it is
+    # called without drift, and its dish holds still after each move.
+    follows_drift: bool
+
+    def goto(self, axis1_deg: float, axis2_deg: float, rate1_deg_s: float, rate2_deg_s: float,
+             drift: tuple[float, float] | None = None) -> DriverPose:
         """Drive both axes at no more than the given rates; return on arrival (or stop)."""
 
     def stop(self) -> None:

@@ -27,9 +27,13 @@ class SimMountDriver:
             raise DriverError(f"sim mount link rejected {verb}: {out.reason}")
         return out if isinstance(out, HwPose) else None
 
-    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s) -> DriverPose:
+    follows_drift = True  # the simulated axes move on at a goto's drift (sim_svc/world.py)
+
+    def goto(self, axis1_deg, axis2_deg, rate1_deg_s, rate2_deg_s, drift=None) -> DriverPose:
+        d1, d2 = drift or (0.0, 0.0)
         p = self._call("goto", HwGoto(axis1_deg=axis1_deg, axis2_deg=axis2_deg, rate1_deg_s=rate1_deg_s,
-                                      rate2_deg_s=rate2_deg_s), timeout=self.timeout_s)
+                                      rate2_deg_s=rate2_deg_s, drift1_deg_s=d1, drift2_deg_s=d2),
+                       timeout=self.timeout_s)
         return DriverPose(p.t, p.axis1_enc_deg, p.axis2_enc_deg, p.stopped)
 
     def stop(self) -> None:

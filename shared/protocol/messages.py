@@ -132,8 +132,16 @@ class MountGoto(Message):
     el_deg: real(-90.0, 90.0) | None = None
     track: bool = True  # part of a tracking session (watchdog armed)
     cmd_id: integer(0, None) = 0
+    # After arriving, follow the sky at this X/Y rate until the next command (program track: a dwell
+    # on the move); X/Y only.  The sim driver follows it; a driver that cannot holds still.
+    rate_x_deg_s: real(-10.0, 10.0) | None = None
+    rate_y_deg_s: real(-10.0, 10.0) | None = None
 
     def check(self) -> None:
+        if (self.rate_x_deg_s is None) != (self.rate_y_deg_s is None):
+            raise SchemaError("mount.goto: give both rate_x_deg_s and rate_y_deg_s, or neither")
+        if self.rate_x_deg_s is not None and self.x_deg is None:
+            raise SchemaError("mount.goto: rate_x_deg_s and rate_y_deg_s go with x_deg and y_deg")
         xy = (self.x_deg is not None, self.y_deg is not None)
         azel = (self.az_deg is not None, self.el_deg is not None)
         if xy == (True, True) and azel == (False, False):
@@ -254,6 +262,9 @@ class HwGoto(Message):
     axis2_deg: real(-2 * ANGLE, 2 * ANGLE)
     rate1_deg_s: real(1e-6, 100.0)
     rate2_deg_s: real(1e-6, 100.0)
+    # After arriving, keep the axes moving at these rates until the next command (a dwell on the move).
+    drift1_deg_s: real(-100.0, 100.0) = 0.0
+    drift2_deg_s: real(-100.0, 100.0) = 0.0
 
 
 @message("sim.hw_pose")
