@@ -65,6 +65,7 @@ class RotctldConfig:
     tolerance_deg: real(0.001, 5.0) = 0.1  # a move has arrived within this, per axis
     stall_s: real(0.5, 600.0) = 10.0  # a move that makes no progress this long is a fault
     timeout_s: real(0.1, 60.0) = 3.0  # connect and reply timeout
+    follow_s: real(0.1, 10.0) = 0.5  # a goto's drift is followed by a P command this often (Gpredict: about 1 s)
 
 
 @dataclass(frozen=True)

@@ -96,3 +96,27 @@ def test_the_mount_core_on_rotctld_faults_then_recovers_when_it_returns(rotctld)
     assert core.snap.state == "IDLE" and core.snap.reason == "driver connected"
     assert core.handle("stop", Command(commander="t/a"), "t/a").accepted
     core.close()
+
+
+@pytest.mark.hamlib
+def test_a_goto_with_drift_is_followed_by_positions_along_it_until_a_stop(rotctld):
+    drv = _driver(rotctld.port)
+    try:
+        pose = drv.goto(10.0, 20.0, 6.0, 6.0, drift=(1.0, 0.5))
+        arrived = time.monotonic()
+        assert pose.axis1_deg == pytest.approx(10.0, abs=0.1)
+        time.sleep(2.2)
+        now = drv.read()
+        t = time.monotonic() - arrived
+        # The dummy turns 6 deg/s and is sent a position half a period ahead every 0.5 s (follow_s).
+        assert now.axis1_deg == pytest.approx(10.0 + 1.0 * t, abs=0.6)
+        assert now.axis2_deg == pytest.approx(20.0 + 0.5 * t, abs=0.6)
+        drv.stop()
+        held = drv.read()
+        time.sleep(0.5)
+        assert drv.read().axis1_deg == pytest.approx(held.axis1_deg, abs=0.05)  # no more positions after a stop
+        drv.goto(12.0, 21.0, 6.0, 6.0)  # a goto without drift holds where it arrives
+        time.sleep(0.5)
+        assert drv.read().axis1_deg == pytest.approx(12.0, abs=0.1)
+    finally:
+        drv.close()

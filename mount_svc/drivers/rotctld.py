@@ -16,6 +16,13 @@ named after Hamlib's error code; a connection that fails or drops is LinkDown,
 and the next call connects again, so a restarted rotctld is picked up.
 Hamlib rotators turn at their own speed: the rates the mount passes are not
 sent (most rotators have no speed setting).
+
+A goto with a drift (program track: a dwell on the move) is followed, after it
+arrives, by a read and a `P` command along the drift line every `follow_s`, half
+a period ahead, as Gpredict sends its positions (a rotator needs time to act
+on each: Hamlib's dummy hardly moves when sent one every 0.05 s), until the next
+goto, a stop or FOLLOW_MAX_S (a dwell lasts seconds; nothing is followed for
+long without a command).
 """
 
 from __future__ import annotations
@@ -37,6 +44,7 @@ HAMLIB_ERRORS = {
     21: "limit exceeded", 22: "access denied",
 }
 MAX_REPLY_LINES = 16  # a reply longer than this is not from rotctld
+FOLLOW_MAX_S = 60.0   # a drift is followed at most this long after its goto arrived
 
 
 def hamlib_error(code: int) -> str:
@@ -51,6 +59,7 @@ class RotctldDriver:
         self._buf = b""
         self._lock = threading.Lock()      # one exchange on the socket at a time
         self._stopping = threading.Event()  # a stop() during goto()
+        self._following: tuple[threading.Thread, threading.Event] | None = None  # a drift being followed
 
     # --- the protocol -----------------------------------------------------------------
     def _connect(self) -> socket.socket:
@@ -118,7 +127,43 @@ class RotctldDriver:
         except (KeyError, ValueError):
             raise DriverError(f"{self.where}: cannot read a position in {lines!r}") from None
 
-    def goto(self, axis1_deg: float, axis2_deg: float, rate1_deg_s: float, rate2_deg_s: float) -> DriverPose:
+    follows_drift = True  # by P commands along the drift line, after the move arrives
+
+    def goto(self, axis1_deg: float, axis2_deg: float, rate1_deg_s: float, rate2_deg_s: float,
+             drift: tuple[float, float] | None = None) -> DriverPose:
+        self._end_follow()
+        pose = self._move(axis1_deg, axis2_deg)
+        if drift is not None and any(drift) and not pose.stopped:
+            self._follow(axis1_deg, axis2_deg, drift)
+        return pose
+
+    def _follow(self, axis1_deg: float, axis2_deg: float, drift: tuple[float, float]) -> None:
+        """Send the rotator along axis + drift x t, every poll_s, from now, on a thread of its own."""
+        done, start = threading.Event(), time.monotonic()
+
+        def run() -> None:
+            period = self.cfg.follow_s
+            while not done.wait(period):
+                t = time.monotonic() - start + period / 2  # where the path is half a period on
+                if t > FOLLOW_MAX_S:
+                    return
+                try:
+                    self.read()  # as Gpredict does: Hamlib's dummy rotator advances its motion only when read
+                    self.ask(f"P {axis1_deg + drift[0] * t:.3f} {axis2_deg + drift[1] * t:.3f}")
+                except DriverError:  # out of the rotator's range, or the link: the next command says why
+                    return
+
+        thread = threading.Thread(target=run, name="rotctld-follow", daemon=True)
+        self._following = (thread, done)
+        thread.start()
+
+    def _end_follow(self) -> None:
+        following, self._following = self._following, None
+        if following is not None:
+            following[1].set()
+            following[0].join(self.cfg.timeout_s + self.cfg.poll_s + 1.0)
+
+    def _move(self, axis1_deg: float, axis2_deg: float) -> DriverPose:
         self._stopping.clear()
         self.ask(f"P {axis1_deg:.3f} {axis2_deg:.3f}")
         tol, started = self.cfg.tolerance_deg, time.monotonic()
@@ -140,12 +185,14 @@ class RotctldDriver:
 
     def stop(self) -> None:
         self._stopping.set()
+        self._end_follow()
         self.ask("S")
 
     def home(self) -> DriverPose | None:
         return None  # a Hamlib rotator's controller knows its zero: the mount drives to it
 
     def close(self) -> None:
+        self._end_follow()
         with self._lock:
             self._drop()
 

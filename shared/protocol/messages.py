@@ -133,7 +133,7 @@ class MountGoto(Message):
     track: bool = True  # part of a tracking session (watchdog armed)
     cmd_id: integer(0, None) = 0
     # After arriving, follow the sky at this X/Y rate until the next command (program track: a dwell
-    # on the move); X/Y only.  The sim driver follows it; a driver that cannot holds still.
+    # on the move); X/Y only.  The sim and rotctld drivers follow it; a driver that cannot holds still.
     rate_x_deg_s: real(-10.0, 10.0) | None = None
     rate_y_deg_s: real(-10.0, 10.0) | None = None
 
