@@ -244,7 +244,9 @@ class TrackingSession:
             for _ in range(ITERATIONS):  # where the target is when the dish gets there and its dwell begins
                 sky = self._clamp(*self.frame.to_sky(x, y, self.t + lead - self.dwell_s / 2))
                 servo_s = self.move_lead.servo_s(self._here, sky) if self._here is not None else None
-                lead = self.move_lead.lead_s(servo_s, self.aim_lead_s)
+                # Never less than the move itself takes at the axes' rates: a slew before the line is
+                # learnt (the acquisition's catch-up) is as long as its travel, not one step's lead.
+                lead = max(self.move_lead.lead_s(servo_s, self.aim_lead_s), (servo_s or 0.0) + self.dwell_s / 2)
             # The dish arrives where the target (and the offset) will be when the dwell begins, and
             # follows it at the ephemeris' rate through the dwell, as an antenna control unit does.
             t_start = self.t + lead - self.dwell_s / 2

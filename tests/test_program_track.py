@@ -81,7 +81,8 @@ def test_the_summary_gives_the_keyhole_gap_and_the_errors_outside_it():
     assert 480.0 < r["keyhole_s"] < 560.0 and r["keyhole_min_gap_s"] == pytest.approx(1370.0, abs=10.0)
     (crossing,) = r["crossings"]
     steps = r["_result"].steps
-    step_s = float(np.median(np.diff([s.t for s in steps])))
+    before = [s for s in steps if s.t <= crossing["left"]]
+    step_s = before[-1].t - before[-2].t  # the session leaves rather than start a step that would end too late
     assert r["keyhole_min_gap_s"] <= r["keyhole_gap_s"] <= r["keyhole_min_gap_s"] + step_s
     assert crossing["met"] == pytest.approx(crossing["planned"][1], abs=1.0)
     assert r["mae_outside_gap_deg"] <= 0.05
