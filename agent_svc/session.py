@@ -378,15 +378,15 @@ class TrackingSession:
         is on arrival, and dwell there: that first dwell is the step loop's previous aim."""
         a = self.agent
         self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg))
-        velocity = (0.0, 0.0)
+        velocity = (0.0, 0.0)  # and on program track: the offset the policy steers does not move
         if a.knowledge == "ephemeris" or self.result.rise_t is None:
             eph = self.tel.ephemeris(self.t)
-        if a.knowledge == "ephemeris":
+        if a.knowledge == "ephemeris" and not self.frame.program_track:
             # The ephemeris' rate starts the motion model, so the first aims lead the source.
             ahead = self.tel.ephemeris(self.t + RATE_BASELINE_S)
             velocity = ((ahead.x_deg - eph.x_deg) / RATE_BASELINE_S, (ahead.y_deg - eph.y_deg) / RATE_BASELINE_S)
-        if self.frame.program_track:  # the offset starts where [agent] puts it; it does not move
-            start, velocity = (a.start_offset_x_deg, a.start_offset_y_deg), (0.0, 0.0)
+        if self.frame.program_track:  # the offset starts where [agent] puts it
+            start = (a.start_offset_x_deg, a.start_offset_y_deg)
         else:
             start = self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg)
         self.policy.reset(*start, self.t, velocity)
@@ -406,10 +406,12 @@ class TrackingSession:
         eph_aim = None
         if self.policy.needs_ephemeris:
             eph_aim = (eph.x_deg, eph.y_deg)
-            if self.agent.knowledge == "ephemeris":
+            if self.frame.program_track:  # the ephemeris' own offset, from the frame's (cached) ephemeris
                 t_aim = self.t + self.aim_lead_s
-                e = self.tel.ephemeris(t_aim)
-                eph_aim = self.frame.to_policy(e.x_deg, e.y_deg, t_aim)
+                eph_aim = self.frame.to_policy(*self.frame.ephemeris_xy(t_aim), t_aim)
+            elif self.agent.knowledge == "ephemeris":
+                e = self.tel.ephemeris(self.t + self.aim_lead_s)
+                eph_aim = (e.x_deg, e.y_deg)
         prev_aim = prev_aims[-1] if prev_aims else None
         ax, ay = self.policy.aim(StepInput(scans, prev_aim, self.t + self.aim_lead_s, eph_aim, self.beamwidth,
                                            tuple(prev_aims)))

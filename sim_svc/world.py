@@ -144,12 +144,15 @@ class World:
                 end = goal
             return self._arrive(t0, start, end, stopped, drift=None if stopped else drift)
 
+    def _drifting(self) -> Segment | None:
+        """The last motion, where its axes are moving on at its drift; None where they are at rest."""
+        last = self.segments[-1] if self.segments else None
+        return last if last is not None and last.drift is not None else None
+
     def _axes_now(self) -> np.ndarray:
         """The true axes now: where the last motion ended, or where its drift has taken them."""
-        last = self.segments[-1] if self.segments else None
-        if last is None or last.drift is None:
-            return self.true_axes.copy()
-        return last.after(self.t)
+        last = self._drifting()
+        return self.true_axes.copy() if last is None else last.after(self.t)
 
     def _arrive(self, t0: float, start: np.ndarray, end: np.ndarray, stopped: bool = False,
                 drift: tuple[float, float] | None = None) -> Pose:
@@ -201,8 +204,8 @@ class World:
                 self._lock.release()
 
     def _end_drift(self) -> None:
-        last = self.segments[-1] if self.segments else None
-        if last is not None and last.drift is not None:
+        last = self._drifting()
+        if last is not None:
             here = last.after(self.t)
             self.enc_axes = self.enc_axes + (here - self.true_axes)
             self.true_axes = here
@@ -210,9 +213,8 @@ class World:
 
     def read(self) -> Pose:
         with self._lock:
-            last = self.segments[-1] if self.segments else None
-            enc = self.enc_axes if last is None or last.drift is None else \
-                self.enc_axes + (last.after(self.t) - self.true_axes)
+            last = self._drifting()
+            enc = self.enc_axes if last is None else self.enc_axes + (last.after(self.t) - self.true_axes)
             return Pose(self.t, float(enc[0]), float(enc[1]), False, self.t)
 
     def true_pose_at(self, t: float) -> np.ndarray:

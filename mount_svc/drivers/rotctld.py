@@ -138,7 +138,7 @@ class RotctldDriver:
         return pose
 
     def _follow(self, axis1_deg: float, axis2_deg: float, drift: tuple[float, float]) -> None:
-        """Send the rotator along axis + drift x t, every poll_s, from now, on a thread of its own."""
+        """Send the rotator along axis + drift x t, every follow_s, from now, on a thread of its own."""
         done, start = threading.Event(), time.monotonic()
 
         def run() -> None:
@@ -161,7 +161,8 @@ class RotctldDriver:
         following, self._following = self._following, None
         if following is not None:
             following[1].set()
-            following[0].join(self.cfg.timeout_s + self.cfg.poll_s + 1.0)
+            # It may be in the middle of its read and its P: each exchange has its timeout.
+            following[0].join(2 * self.cfg.timeout_s + 1.0)
 
     def _move(self, axis1_deg: float, axis2_deg: float) -> DriverPose:
         self._stopping.clear()
