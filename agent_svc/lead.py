@@ -32,11 +32,14 @@ class MoveLead:
         self.rates = np.array(mount.axis_rates, dtype=float)
         self.sums = np.zeros(5)  # weight, servo time, lead, servo time^2, servo time x lead
 
-    def servo_s(self, from_xy: tuple[float, float], to_xy: tuple[float, float]) -> float | None:
-        """The move's servo time at the mount's axis rates, or None where a point is out of reach."""
+    def servo_s(self, from_xy: tuple[float, float], to_xy: tuple[float, float],
+                near: tuple[float, float] | None = None) -> float | None:
+        """The move's servo time at the mount's axis rates, or None where a point is out of reach.
+        `near`: the mount's axes where the dish is, so that the move starts on the turn of the cable
+        wrap the dish is on (an unwrap is a long move, and must be timed as one)."""
         try:
-            a = self.geometry.to_axes(*from_xy)
-            b = self.geometry.to_axes(*to_xy, a)  # the wrap's azimuth nearest where the dish is
+            a = self.geometry.to_axes(*from_xy, near)
+            b = self.geometry.to_axes(*to_xy, a)  # the wrap's azimuth nearest where the dish is, as the mount takes
         except OutOfReach:
             return None
         return float(np.max(np.abs(np.subtract(b, a)) / self.rates))

@@ -63,6 +63,13 @@ class Arrival:
     x_deg: float  # encoder readings on arrival
     y_deg: float
     t: float
+    axes: tuple[float, float] | None = None  # the same in the mount's own axes (an azimuth on its cable wrap)
+
+    @classmethod
+    def of(cls, st) -> "Arrival":
+        """The arrival a mount.state reports."""
+        axes = None if st.measured_axis1_deg is None else (st.measured_axis1_deg, st.measured_axis2_deg)
+        return cls(st.measured_x_deg, st.measured_y_deg, st.hw_t, axes)
 
 
 @dataclass(frozen=True)
@@ -183,6 +190,7 @@ class TrackingSession:
         self.frame = EphemerisFrame(self._ephemeris_xy) if scenario.agent.program_track else SkyFrame()
         self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
         self._here: tuple[float, float] | None = None  # where the encoders said the dish arrived last
+        self._here_axes: tuple[float, float] | None = None  # the same in the mount's axes: its wrap's turn
         self._following: tuple[float, tuple[float, float]] | None = None  # program track: (arrival, sky rate)
         self.move_lead = MoveLead(scenario.config.mount)  # program track: how far ahead a move aims
         # Program track on Az/El: when to leave the target before each zenith keyhole, and where to meet it.
@@ -232,7 +240,7 @@ class TrackingSession:
         self._last_sky = (x, y)
         arr = self.tel.goto(x, y, rate) if rate is not None else self.tel.goto(x, y)
         self.t = max(self.t, arr.t)
-        self._here = (arr.x_deg, arr.y_deg)
+        self._here, self._here_axes = (arr.x_deg, arr.y_deg), arr.axes
         self._following = (arr.t, rate) if rate is not None else None
         return arr
 
@@ -243,7 +251,7 @@ class TrackingSession:
             lead, servo_s = self.aim_lead_s, None
             for _ in range(ITERATIONS):  # where the target is when the dish gets there and its dwell begins
                 sky = self._clamp(*self.frame.to_sky(x, y, self.t + lead - self.dwell_s / 2))
-                servo_s = self.move_lead.servo_s(self._here, sky) if self._here is not None else None
+                servo_s = self.move_lead.servo_s(self._here, sky, self._here_axes) if self._here is not None else None
                 # Never less than the move itself takes at the axes' rates: a slew before the line is
                 # learnt (the acquisition's catch-up) is as long as its travel, not one step's lead.
                 lead = max(self.move_lead.lead_s(servo_s, self.aim_lead_s), (servo_s or 0.0) + self.dwell_s / 2)

@@ -186,7 +186,7 @@ class BusTelescope:
         st = self._call("mount goto", lambda: self._move("goto", msg))
         self._pointing = dict(commanded_x_deg=x_deg, commanded_y_deg=y_deg, measured_x_deg=st.measured_x_deg,
                               measured_y_deg=st.measured_y_deg)
-        return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
+        return Arrival.of(st)
 
     def stow(self) -> None:
         self._call("mount stow", lambda: self._move("stow", Command(commander=self.bus.src,

@@ -93,7 +93,7 @@ class LocalTelescope:
                                              rate_y_deg_s=rate[1] if rate else None))
         self._pointing = DwellRequest(duration_s=1.0, commanded_x_deg=x_deg, commanded_y_deg=y_deg,
                                       measured_x_deg=st.measured_x_deg, measured_y_deg=st.measured_y_deg)
-        return Arrival(st.measured_x_deg, st.measured_y_deg, st.hw_t)
+        return Arrival.of(st)
 
     def stow(self) -> None:
         self._command("stow", Command(commander=COMMANDER, reason="target below limit"))

@@ -8,6 +8,7 @@ import dataclasses
 import datetime as dt
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -40,6 +41,9 @@ def add_parser(sub) -> None:
     ps.add_argument("--step", type=float, default=None,
                     help="seconds between the search's samples (default 10 for a satellite, 60 otherwise)")
     ps.add_argument("--json", action="store_true", help="one JSON object: the site, the window and the passes")
+    # A southern or western site starts with a minus: `--site -33.92,18.42` is a value, not an option
+    # (argparse takes only a lone negative number for one).
+    ps._negative_number_matcher = re.compile(r"^-\d*\.?\d+(,-?\d*\.?\d+)*$")
     ps.set_defaults(fn=cmd_passes)
 
 

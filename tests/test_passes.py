@@ -187,3 +187,11 @@ def test_a_scenario_brings_its_window_site_and_mount_and_stale_elements_are_said
     assert out["hours"] == pytest.approx(4.0) and out["geometry"] == "xy" and len(out["passes"]) == 1
     assert main(["passes", "--target", str(LEO_TLE), "--start", "2027-03-15T12:00:00+00:00", "--hours", "1"]) == 0
     assert "elements of 2026-03-15 12:00 UTC are 365.0 days old" in capfd.readouterr().err
+
+
+def test_a_southern_or_western_site_is_a_value_not_an_option(capfd):
+    assert main(["passes", "--target", str(LEO_TLE), "--site", "-33.92,-18.42,10", "--start",
+                 "2026-03-15T12:00:00+00:00", "--hours", "24", "--json"]) == 0
+    out = json.loads(capfd.readouterr().out)
+    assert (out["site"]["lat_deg"], out["site"]["lon_deg"], out["site"]["height_m"]) == (-33.92, -18.42, 10.0)
+    assert out["passes"]  # an ISS-class orbit passes over 34 S as well

@@ -125,3 +125,14 @@ def test_an_iss_class_pass_is_tracked_on_an_az_el_rotator():
     model = [np.hypot(0.3 * np.cos(np.radians(float(coords.xy_to_azel(s.true_x_deg, s.true_y_deg)[1]))), 0.1)
              for s in program["_result"].steps]
     assert max(abs(s.error_deg - m) for s, m in zip(program["_result"].steps, model)) < 0.02
+
+
+def test_a_move_is_timed_on_the_cable_wraps_turn_the_dish_is_on():
+    # On a 0-450 deg wrap at 6 deg/s, a dish at azimuth 440 sent on to 489 (= 129) must unwrap: 311 deg.
+    from agent_svc.lead import MoveLead
+    from shared.config import MountConfig
+
+    lead = MoveLead(MountConfig(geometry="azel", rate_az_deg_s=6.0, rate_el_deg_s=3.0))
+    here, there = coords.azel_to_xy(80.0, 30.0), coords.azel_to_xy(129.0, 30.0)
+    assert lead.servo_s(here, there) == pytest.approx(49.0 / 6.0, rel=1e-6)  # from the lowest turn: no unwrap
+    assert lead.servo_s(here, there, near=(440.0, 30.0)) == pytest.approx(311.0 / 6.0, rel=1e-6)
