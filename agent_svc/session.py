@@ -191,6 +191,7 @@ class TrackingSession:
         self._last_sky = (math.nan, math.nan)  # where the last move was sent, on the sky
         self._here: tuple[float, float] | None = None  # where the encoders said the dish arrived last
         self._here_axes: tuple[float, float] | None = None  # the same in the mount's axes: its wrap's turn
+        self._aim_offset = (0.0, 0.0)  # program track: the offset the last dwell on the estimate was sent to
         self._following: tuple[float, tuple[float, float]] | None = None  # program track: (arrival, sky rate)
         self.move_lead = MoveLead(scenario.config.mount)  # program track: how far ahead a move aims
         # Program track on Az/El: when to leave the target before each zenith keyhole, and where to meet it.
@@ -394,7 +395,7 @@ class TrackingSession:
             ahead = self.tel.ephemeris(self.t + RATE_BASELINE_S)
             velocity = ((ahead.x_deg - eph.x_deg) / RATE_BASELINE_S, (ahead.y_deg - eph.y_deg) / RATE_BASELINE_S)
         if self.frame.program_track:  # the offset starts where [agent] puts it
-            start = (a.start_offset_x_deg, a.start_offset_y_deg)
+            start = self._aim_offset = (a.start_offset_x_deg, a.start_offset_y_deg)
         else:
             start = self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg)
         self.policy.reset(*start, self.t, velocity)
@@ -464,7 +465,12 @@ class TrackingSession:
         """A dwell on the estimate: no farther than the largest displacement per step (paper section
         2.3) per axis from `origin`, and within the mount's limits (in program track: the offset's
         change is limited, and the limits apply to the offset on the ephemeris, in _move)."""
-        origin_xy, xy = np.array([[origin.x_deg, origin.y_deg]]), np.array([[x, y]], dtype=float)
-        limited = self.layout.limit(origin_xy, xy) if self.frame.program_track else self.layout.on_estimate(origin_xy, xy)
-        x, y = limited[0]
+        xy = np.array([[x, y]], dtype=float)
+        if self.frame.program_track:
+            # From the offset last commanded, not the one measured: a dish that lagged (an unwrap, a
+            # long slew) says nothing of where the pointing error is, and must not drag the offset.
+            x, y = self.layout.limit(np.array([self._aim_offset]), xy)[0]
+            self._aim_offset = (float(x), float(y))
+        else:
+            x, y = self.layout.on_estimate(np.array([[origin.x_deg, origin.y_deg]]), xy)[0]
         return float(x), float(y)

@@ -136,3 +136,24 @@ def test_a_move_is_timed_on_the_cable_wraps_turn_the_dish_is_on():
     here, there = coords.azel_to_xy(80.0, 30.0), coords.azel_to_xy(129.0, 30.0)
     assert lead.servo_s(here, there) == pytest.approx(49.0 / 6.0, rel=1e-6)  # from the lowest turn: no unwrap
     assert lead.servo_s(here, there, near=(440.0, 30.0)) == pytest.approx(311.0 / 6.0, rel=1e-6)
+
+
+@pytest.mark.slow
+def test_a_pass_that_must_unwrap_the_cable_is_followed_on_after_the_unwrap():
+    # The same ISS-class orbit from 34 S, a pass through the north (azimuth 322 -> 45 -> 129) on a
+    # 0-450 deg wrap: no turn holds it (beamlock passes says "unwrap needed"), so mid-pass the dish
+    # swings 360 deg back.  Before, the lagging dish dragged the offset and `program` stayed ~30 deg
+    # off for the rest of the pass (one max_step_deg a step back).
+    import datetime as dt
+
+    base = load_scenario(SCENARIOS / "leo-azel.toml")
+    site = dataclasses.replace(base.config.site, name="capetown", lat_deg=-33.92, lon_deg=18.42, height_m=10.0)
+    t0 = dt.datetime(2026, 3, 16, 0, 52, tzinfo=dt.timezone.utc).timestamp()
+    sc = dataclasses.replace(base, config=dataclasses.replace(base.config, site=site), t_start=t0, t_end=t0 + 600)
+    conscan = run_inprocess(sc, "conscan", 1)
+    assert conscan["phase"] == "DONE" and conscan["max_deg"] < 0.5 and conscan["efficiency"] > 0.9
+    program = run_inprocess(sc, "program", 1)
+    errors = [s.error_deg for s in program["_result"].steps]
+    unwrap = max(range(len(errors)), key=errors.__getitem__)  # the dwell taken as the dish swung round
+    assert errors[unwrap] > 10.0 and len(errors) - unwrap > 10
+    assert max(errors[unwrap + 5:]) < 0.5  # back on the pointing model's error within five steps
