@@ -157,8 +157,9 @@ class CorrectedTelescope:
         self.inner = inner
         self.model = model
 
-    def goto(self, x_deg: float, y_deg: float) -> Arrival:
-        return self.inner.goto(x_deg, y_deg)
+    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None,
+             near_az_deg: float | None = None) -> Arrival:
+        return self.inner.goto(x_deg, y_deg, rate, near_az_deg)
 
     def dwell(self, duration_s: float, label: str) -> Measurement:
         return self.inner.dwell(duration_s, label)

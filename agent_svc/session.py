@@ -20,7 +20,10 @@ from agent_svc.lead import ITERATIONS, MoveLead
 from agent_svc.policies import Dwell, Policy, ScanPlan, StepInput
 from agent_svc.policies.base import SCAN_POINTS
 from agent_svc.step import StepLayout, first_lead_s, paper_step_s, reaims
+from agent_svc.reach import next_in_reach
+from agent_svc.wrap import WrapPlan
 from shared.physics import beam, coords
+from shared.physics.mount_geometry import geometry_of
 from shared.protocol.messages import AgentStep
 from shared.physics.metrics import error_stats, loss_db, mean_db, on_source_efficiency
 from shared.scenario import Scenario
@@ -89,8 +92,10 @@ class Ephemeris:
 
 
 class Telescope(Protocol):
-    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None) -> Arrival:
-        """Go to X/Y; with `rate` (deg/s), follow the sky at that rate after arriving (a dwell on the move)."""
+    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None,
+             near_az_deg: float | None = None) -> Arrival:
+        """Go to X/Y; with `rate` (deg/s), follow the sky at that rate after arriving (a dwell on the
+        move); with `near_az_deg`, on the Az/El cable wrap's turn nearest that azimuth."""
     def dwell(self, duration_s: float, label: str) -> Measurement: ...
     def stow(self) -> None: ...
     def ephemeris(self, t: float) -> Ephemeris: ...
@@ -198,6 +203,10 @@ class TrackingSession:
         self.result.passes = keyhole_passes(scenario)
         self._crossings = sorted(c for p in self.result.passes or () for c in p.keyhole_crossings)
         self._pending_move: tuple[float, float | None] | None = None  # (its start, its servo time)
+        self.wrap = WrapPlan(scenario)  # Az/El: the turn of the cable wrap each meeting with the pass takes
+        self._meeting = False  # the next move meets the pass again (after a wait): its turn is planned
+        self._wait_until: float | None = None  # program track: when the target is back in reach (agent_svc/reach.py)
+        self._waits_parked = 0  # the waits that have had their parking move
 
     # --- helpers ---------------------------------------------------------------------
     def _enter(self, phase: SessionPhase) -> None:
@@ -237,9 +246,17 @@ class TrackingSession:
                 self.result.gains.append(beam.gain(self._last_truth[2], self.beamwidth))
         return dwell
 
-    def _goto(self, x: float, y: float, rate: tuple[float, float] | None = None) -> Arrival:
+    def _goto(self, x: float, y: float, rate: tuple[float, float] | None = None, meet_t: float | None = None) -> Arrival:
+        """Go to X/Y (with `rate`: and follow it); `meet_t`: the slew meets the pass at that time, on
+        the cable wrap's turn that holds the rest of it (agent_svc/wrap.py)."""
         self._last_sky = (x, y)
-        arr = self.tel.goto(x, y, rate) if rate is not None else self.tel.goto(x, y)
+        near_az = None
+        if meet_t is not None:
+            near_az = self.wrap.az_for(meet_t, self._here_axes[0] if self._here_axes is not None else None)
+        if near_az is not None:
+            arr = self.tel.goto(x, y, rate, near_az)
+        else:
+            arr = self.tel.goto(x, y, rate) if rate is not None else self.tel.goto(x, y)
         self.t = max(self.t, arr.t)
         self._here, self._here_axes = (arr.x_deg, arr.y_deg), arr.axes
         self._following = (arr.t, rate) if rate is not None else None
@@ -262,7 +279,8 @@ class TrackingSession:
             x0, y0 = self._clamp(*self.frame.to_sky(x, y, t_start))
             x1, y1 = self.frame.to_sky(x, y, t_start + 1.0)
             self._pending_move = (self.t, servo_s)
-            return self._goto(x0, y0, (x1 - x0, y1 - y0))
+            meet_t, self._meeting = (t_start if self._meeting else None), False
+            return self._goto(x0, y0, (x1 - x0, y1 - y0), meet_t)
         return self._goto(x, y)
 
     def _clamp(self, x: float, y: float) -> tuple[float, float]:
@@ -354,18 +372,46 @@ class TrackingSession:
         return self.result
 
     def _wait(self, why: str) -> None:
-        """The mount cannot point where the target is (its mask, limits or keyhole): hold where the
-        dish is for a step's time and try again; the time waited goes in the summary."""
+        """The mount cannot point where the target is (its mask, limits or keyhole): on program track,
+        go once a wait to where its path is back in reach (_park_for_wait), else hold where the dish
+        is; dwell a step's time (or until the target is in reach) and try again.  The time waited,
+        the move to the waiting point with it, goes in the summary."""
         last = self.result.waits[-1] if self.result.waits else None
+        t0 = self.t
         if last is None or last["steps"] != len(self.result.steps):  # a step since the last: a new wait
             self.result.waits.append({"t": self.t, "seconds": 0.0, "why": why, "steps": len(self.result.steps)})
         if self.phase != "WAIT":
             self._enter(SessionPhase.WAIT)
-        t0 = self.t
-        self._dwell("wait", 0.0, 0.0, min(paper_step_s(self.cfg.sim), max(self.scenario.t_end - self.t, 1e-3)))
+        if len(self.result.waits) != self._waits_parked:  # once a wait: where to wait for it
+            self._waits_parked = len(self.result.waits)
+            self._wait_until = self._park_for_wait()
+        self._meeting = True
+        hold = paper_step_s(self.cfg.sim)
+        if self._wait_until is not None:  # try again when the move would meet it in reach
+            hold = min(hold, max(self._wait_until - self.aim_lead_s - self.t, self.dwell_s))
+        self._dwell("wait", 0.0, 0.0, min(hold, max(self.scenario.t_end - self.t, 1e-3)))
         self.result.wait_s += self.t - t0
         self.result.waits[-1]["seconds"] += self.t - t0
         self.on_park(self.t)
+
+    def _park_for_wait(self) -> float | None:
+        """Program track: go where the target's coming path (the ephemeris plus the policy's offset)
+        is first back in reach, on the wrap's turn for the rest of the pass, and say when that is;
+        None where it is not soon (the dish holds where it is, and the session asks each step)."""
+        if not self.frame.program_track:
+            return None
+        offset = self.policy.estimate()
+        path = lambda t: self._clamp(*self.frame.to_sky(*offset, t))
+        margin = self.policy.max_scan_radius_deg + 0.1  # the scan circle's, as _ready_to_track asks
+        t_meet = next_in_reach(path, self.t, self.scenario.t_end, geometry_of(self.cfg.mount),
+                               self.cfg.site.elevation_limit_deg + margin)
+        if t_meet is None:
+            return None
+        try:
+            self._goto(*path(t_meet), meet_t=t_meet)
+        except AimUnreachable:  # the mount knows better (its limits changed): hold
+            return None
+        return t_meet
 
     def _last_step_s(self) -> float:
         """How long the last step took (the lead, before there are two)."""
@@ -377,7 +423,7 @@ class TrackingSession:
         crossing says (shared/physics/passes.py), slew to where it will be at t_meet with the offset
         the policy has, and wait there for it; the steps go on from there."""
         left = self.t
-        self._goto(*self._clamp(*self.frame.to_sky(*self.policy.estimate(), t_meet)))
+        self._goto(*self._clamp(*self.frame.to_sky(*self.policy.estimate(), t_meet)), meet_t=t_meet)
         if self.t < t_meet - self.dwell_s / 2:
             self._dwell("wait", 0.0, 0.0, t_meet - self.dwell_s / 2 - self.t)
         self.result.crossings.append({"left": left, "met": self.t, "planned": [t_leave, t_meet]})
@@ -386,7 +432,7 @@ class TrackingSession:
         """Slew to the target, start the policy from the ephemeris (plus any offset) where the target
         is on arrival, and dwell there: that first dwell is the step loop's previous aim."""
         a = self.agent
-        self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg))
+        self._goto(*self._clamp(eph.x_deg + a.start_offset_x_deg, eph.y_deg + a.start_offset_y_deg), meet_t=self.t)
         velocity = (0.0, 0.0)  # and on program track: the offset the policy steers does not move
         if a.knowledge == "ephemeris" or self.result.rise_t is None:
             eph = self.tel.ephemeris(self.t)

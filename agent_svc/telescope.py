@@ -180,8 +180,9 @@ class BusTelescope:
         left = self._mount_left
         return self._wait_arrival(self._command(verb, msg).cmd_id, left)
 
-    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None) -> Arrival:
-        msg = MountGoto(commander=self.bus.src, x_deg=x_deg, y_deg=y_deg, track=True,
+    def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None,
+             near_az_deg: float | None = None) -> Arrival:
+        msg = MountGoto(commander=self.bus.src, x_deg=x_deg, y_deg=y_deg, track=True, near_az_deg=near_az_deg,
                         rate_x_deg_s=rate[0] if rate else None, rate_y_deg_s=rate[1] if rate else None)
         st = self._call("mount goto", lambda: self._move("goto", msg))
         self._pointing = dict(commanded_x_deg=x_deg, commanded_y_deg=y_deg, measured_x_deg=st.measured_x_deg,

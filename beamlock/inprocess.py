@@ -87,8 +87,9 @@ class LocalTelescope:
             raise TrackingStopped(f"mount stopped: {st.state} ({st.reason})")
         return st
 
-    def goto(self, x_deg, y_deg, rate=None) -> Arrival:
+    def goto(self, x_deg, y_deg, rate=None, near_az_deg=None) -> Arrival:
         st = self._command("goto", MountGoto(commander=COMMANDER, x_deg=x_deg, y_deg=y_deg, track=True,
+                                             near_az_deg=near_az_deg,
                                              rate_x_deg_s=rate[0] if rate else None,
                                              rate_y_deg_s=rate[1] if rate else None))
         self._pointing = DwellRequest(duration_s=1.0, commanded_x_deg=x_deg, commanded_y_deg=y_deg,

@@ -145,7 +145,10 @@ class MountCore:
     def _goto(self, cmd: MountGoto, sender: str) -> Reply:
         x, y = resolve_target(cmd)
         with self._lock:
-            axes = check_position(x, y, self.geometry, self.site, near=self._commanded_axes or self.snap.axes)
+            # The cable wrap's turn: the one the goto asks for (a pass planned on one turn), else the
+            # one nearest where the dish is or was last sent.
+            near = (cmd.near_az_deg, 0.0) if cmd.near_az_deg is not None else self._commanded_axes or self.snap.axes
+            axes = check_position(x, y, self.geometry, self.site, near=near)
             if self.snap.state == "FAULT":
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",
                                MountFaulted(fault=self.snap.fault))

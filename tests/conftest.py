@@ -287,14 +287,16 @@ class Rotctld:
     """Hamlib's real rotctld with its dummy rotator (model 1: 6 deg/s on both axes, az -180..450,
     el 0..90) on a free loopback port."""
 
-    def __init__(self, log_dir: Path, port: int | None = None):
+    def __init__(self, log_dir: Path, port: int | None = None, *options: str):
         self.log_dir = log_dir
         self.port = port or free_port()
+        self.options = options  # rotctld's own, e.g. ("-o", "-318"): an azimuth offset
         self.proc: Proc | None = None
         self.start()
 
     def start(self) -> None:
-        self.proc = Proc("rotctld", ["rotctld", "-m", "1", "-T", "127.0.0.1", "-t", str(self.port)], self.log_dir)
+        self.proc = Proc("rotctld", ["rotctld", "-m", "1", "-T", "127.0.0.1", "-t", str(self.port), *self.options],
+                         self.log_dir)
         wait_until(lambda: port_open("127.0.0.1", self.port) or self.proc.popen.poll() is not None, 10, "rotctld")
         assert self.proc.popen.poll() is None, self.proc.output()
 

@@ -128,6 +128,22 @@ def test_an_azel_mount_tracks_through_north_on_its_cable_wrap():
     assert [round(s[0], 6) for s in drv.sent] == [355.0, 359.0, 363.0, 368.0]
 
 
+def test_a_goto_may_name_the_turn_of_the_cable_wrap():
+    # A pass met from az 0 that runs 60 -> 0 -> 340 deg: the nearest turn (60) would unwrap at north,
+    # the one the agent plans (420) holds it.  The hint picks among the turns that point there; one
+    # past the wrap's ends is not taken, and an X/Y mount has no wrap to pick.
+    core, drv, _ = _azel_core(start=(0.0, 30.0))
+    assert core.handle("goto", MountGoto(commander="t/a", az_deg=60.0, el_deg=30.0, near_az_deg=420.0), "t/a").accepted
+    assert core.handle("goto", MountGoto(commander="t/a", az_deg=55.0, el_deg=30.0), "t/a").accepted
+    assert [round(s[0], 6) for s in drv.sent] == [420.0, 415.0]  # the next moves stay on that turn
+    assert core.handle("goto", MountGoto(commander="t/a", az_deg=200.0, el_deg=30.0, near_az_deg=530.0), "t/a").accepted
+    assert round(drv.sent[-1][0], 6) == 200.0  # 560 is past the cable limit
+    from services.bus import InlineWorker
+
+    xy = MountCore(AxisDriver(), Config(), lambda st: None, motion=InlineWorker())
+    assert xy.handle("goto", MountGoto(commander="t/a", x_deg=5.0, y_deg=5.0, near_az_deg=400.0), "t/a").accepted
+
+
 def test_an_azel_mount_refuses_the_keyhole_and_moves_nothing():
     core, drv, published = _azel_core()
     n = len(published)

@@ -195,3 +195,18 @@ def test_a_southern_or_western_site_is_a_value_not_an_option(capfd):
     out = json.loads(capfd.readouterr().out)
     assert (out["site"]["lat_deg"], out["site"]["lon_deg"], out["site"]["height_m"]) == (-33.92, -18.42, 10.0)
     assert out["passes"]  # an ISS-class orbit passes over 34 S as well
+
+
+def test_the_wrap_turns_that_hold_a_path_and_the_one_nearer_the_dish():
+    from shared.physics.passes import turn_az, wrap_turns
+
+    wrap = MountConfig(geometry="azel", az_min_deg=0.0, az_max_deg=450.0)
+    through_north = np.array([60.0, 30.0, 0.0, 340.0, 300.0])  # decreasing through north
+    assert wrap_turns(wrap, through_north) == [1]  # only 420 -> 300 holds it on 0-450
+    assert turn_az(60.0, [1], near_az_deg=0.0) == 420.0
+    wide = MountConfig(geometry="azel", az_min_deg=-180.0, az_max_deg=450.0)
+    assert wrap_turns(wide, np.array([30.0, 45.0, 60.0])) == [0, 1]  # 30 -> 60 and 390 -> 420
+    assert turn_az(30.0, [0, 1], near_az_deg=400.0) == 390.0 and turn_az(30.0, [0, 1], near_az_deg=-100.0) == 30.0
+    assert turn_az(30.0, [0, 1]) == 30.0  # with nothing to be near, the lower
+    assert wrap_turns(wrap, np.linspace(0.0, 500.0, 101) % 360.0) == []  # 500 deg of azimuth: more than the wrap
+    assert turn_az(30.0, []) is None

@@ -55,19 +55,43 @@ def test_an_iss_class_pass_is_tracked_on_the_xy_mount(policy):
         assert r["mae_deg"] < 0.05 and r["efficiency"] > 0.85
 
 
+def _wide_keyhole():
+    # A 15 deg keyhole: the pass (culminating at 77.4 deg) is out of reach above 75 deg for ~30 s.
+    sc = load_scenario(SCENARIOS / "leo-azel.toml")
+    mount = dataclasses.replace(sc.config.mount, keyhole_deg=15.0)
+    return dataclasses.replace(sc, config=dataclasses.replace(sc.config, mount=mount))
+
+
 @pytest.mark.slow
 def test_a_target_in_the_keyhole_is_waited_out_not_the_end_of_the_session():
-    sc = load_scenario(SCENARIOS / "leo-azel.toml")
-    # A 15 deg keyhole: the pass (culminating at 77.4 deg) is out of reach above 75 deg for ~30 s.
-    mount = dataclasses.replace(sc.config.mount, keyhole_deg=15.0)
-    sc = dataclasses.replace(sc, config=dataclasses.replace(sc.config, mount=mount))
-    r = run_inprocess(sc, "conscan", 1)
+    # The planned crossing meets the pass a moment before it leaves the keyhole: the goto is refused,
+    # and the session waits until the path is back in reach (1 s), not a whole step (14 s, before).
+    r = run_inprocess(_wide_keyhole(), "conscan", 1)
     assert r["phase"] == "DONE" and r["message"] == "target set below the elevation limit"
     (wait,) = r["waits"]
-    assert "zenith keyhole" in wait["why"] and 10.0 <= wait["seconds"] == r["wait_s"] <= 60.0
+    assert "zenith keyhole" in wait["why"] and 0.0 < wait["seconds"] == r["wait_s"] <= 5.0
     steps = r["_result"].steps
     after = [s for s in steps if s.t > wait["t"] + wait["seconds"]]
-    assert len(after) >= 10 and max(s.error_deg for s in after[1:]) < 0.3  # tracking resumed on the offset
+    assert after[0].t - (wait["t"] + wait["seconds"]) < 8.0  # the next step at once
+    assert len(after) >= 10 and max(s.error_deg for s in after) < 0.1  # tracking resumed on the offset
+
+
+@pytest.mark.slow
+def test_a_target_out_of_reach_is_waited_for_where_its_path_comes_back(monkeypatch):
+    # The same keyhole with no crossing planned (as for a path the session did not foresee): the goto
+    # into it is refused, and the dish goes to where the path (with the offset) leaves the keyhole,
+    # across the zenith, and waits there.  Before, it held where it was refused: it waited 28 s, its
+    # next step came 53 s after the wait began, 0.71 deg off, across the azimuth's swing.
+    import agent_svc.session
+
+    monkeypatch.setattr(agent_svc.session, "keyhole_passes", lambda scenario: None)
+    r = run_inprocess(_wide_keyhole(), "conscan", 1)
+    assert r["phase"] == "DONE" and "crossings" not in r  # no pass planned
+    (wait,) = r["waits"]
+    assert "zenith keyhole" in wait["why"] and wait["seconds"] < 20.0
+    after = [s for s in r["_result"].steps if s.t > wait["t"] + wait["seconds"]]
+    assert after[0].t - wait["t"] < 30.0 and after[0].error_deg < 0.1
+    assert r["max_deg"] < 0.1 and r["efficiency"] > 0.93
 
 
 @pytest.mark.slow
@@ -157,3 +181,24 @@ def test_a_pass_that_must_unwrap_the_cable_is_followed_on_after_the_unwrap():
     unwrap = max(range(len(errors)), key=errors.__getitem__)  # the dwell taken as the dish swung round
     assert errors[unwrap] > 10.0 and len(errors) - unwrap > 10
     assert max(errors[unwrap + 5:]) < 0.5  # back on the pointing model's error within five steps
+
+
+@pytest.mark.slow
+def test_a_pass_is_met_on_the_turn_of_the_cable_wrap_that_holds_it(monkeypatch):
+    # On a -180..450 deg wrap the pass (azimuth 320 -> 233 -> 147 deg) is met from the stow at az 0;
+    # the turn nearest the dish is -40, from where it would run past -180 and unwrap mid-pass.  The
+    # session plans the meeting on the turn that holds the pass (agent_svc/wrap.py): no unwrap.
+    from mount_svc.core import MountCore
+
+    sc = load_scenario(SCENARIOS / "leo-azel.toml")
+    mount = dataclasses.replace(sc.config.mount, az_min_deg=-180.0)
+    sc = dataclasses.replace(sc, config=dataclasses.replace(sc.config, mount=mount))
+    sent, queue = [], MountCore._queue_motion
+    monkeypatch.setattr(MountCore, "_queue_motion", lambda self, cmd_id, axes, final, why, *a: (
+        sent.append((why, axes[0])), queue(self, cmd_id, axes, final, why, *a))[1])
+    r = run_inprocess(sc, "conscan", 1)
+    assert r["phase"] == "DONE" and r["scored_steps"] >= 40
+    azimuths = [az for why, az in sent if why == "goto"]
+    assert 140.0 < min(azimuths) and max(azimuths) < 325.0, (min(azimuths), max(azimuths))
+    assert max(abs(np.diff(azimuths))) < 20.0  # no unwrap: every move a step's
+    assert r["max_deg"] < 0.15 and r["efficiency"] > 0.93

@@ -149,7 +149,7 @@ def _sky_separation_deg(az1, el1, az2, el2):
     return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
 
 
-def test_the_real_rotctld_follows_three_minutes_of_a_leo_pass_on_program_track(tmp_path, rotctld):
+def test_the_real_rotctld_follows_three_minutes_of_a_leo_pass_on_program_track(tmp_path):
     # The ISS-class pass of leo-azel.toml, moved to now: three minutes about its culmination at 77
     # deg, where the azimuth turns at up to 4.6 deg/s (the dummy turns 6).  The agent follows it on
     # program track with the sky from the rotator's telemetry, scanning at radius 0 so that the
@@ -160,6 +160,7 @@ def test_the_real_rotctld_follows_three_minutes_of_a_leo_pass_on_program_track(t
     import threading
     import time
 
+    from conftest import Rotctld
     from shared.config import SiteConfig
     from shared.paths import ROOT
     from shared.physics import astro
@@ -173,9 +174,12 @@ def test_the_real_rotctld_follows_three_minutes_of_a_leo_pass_on_program_track(t
     track = make_track({"kind": "tle", "name": "SYNTH LEO", "line1": sat.line1, "line2": sat.line2,
                         "max_age_days": 1e4}, site)
     (p,) = [p for p in find_passes(track.azel, old_start, old_start + 900.0, site.elevation_limit_deg) if p.max_el_deg > 75]
-    # The dummy starts at (0, 0): its first slew, to 318 deg of azimuth on the mount's 0-450 deg
-    # wrap, takes 53 s at 6 deg/s, and the services start meanwhile.
-    t_from = time.time() + 65.0
+    # The dummy starts at (0, 0), 53 s at 6 deg/s from where the three minutes begin (318 deg of
+    # azimuth on the mount's 0-450 deg wrap).  Hamlib's azimuth offset (rotctld -o, a rotator's
+    # calibration: it reports its own azimuth less the offset) starts it at 318 instead, and the
+    # pass (320 -> 147 deg) stays within the dummy's own -180..450 deg.
+    rotctld = Rotctld(tmp_path, None, "-o", "-318")
+    t_from = time.time() + 18.0
     t_to = t_from + 180.0
     line1, line2 = _tle_moved_to(sat.line1, sat.line2, t_from + 90.0 - p.tca_t)
     tle = tmp_path / "leo-now.tle"
@@ -227,6 +231,7 @@ def test_the_real_rotctld_follows_three_minutes_of_a_leo_pass_on_program_track(t
         done.set()
         reader.join(5)
         bench.close()
+        rotctld.proc.stop()
     (tmp_path / "readings.json").write_text(json.dumps({"t_from": t_from, "readings": readings, "line1": line1, "line2": line2}))
     assert out.returncode == 0, out.stderr
     result = json.loads(out.stdout)

@@ -42,6 +42,7 @@ class Pass:
     # The mount's side; None where no mount was given.
     keyhole_s: float | None = None  # Az/El: seconds in the keyhole or needing more azimuth rate than the axis has
     wrap: str | None = None         # Az/El: "az" or "az+360" (the wrap side that needs no unwrap), or "unwrap"
+    wrap_turns: tuple[int, ...] | None = None  # Az/El: every such side k, the path's azimuth + k x 360 deg
     out_of_reach_s: float | None = None  # seconds the path is outside the mount's limits (X/Y or Az/El)
     keyhole_spans: tuple[tuple[float, float], ...] = ()  # Az/El: the (start, end) of each part of the keyhole gap
     # Az/El: the shortest time the dish must leave the path to get across each span at its axis rates
@@ -170,14 +171,30 @@ def _on_mount(mount, t: np.ndarray, az_path: np.ndarray, el: np.ndarray, az_rate
     too_fast = np.zeros_like(in_keyhole)
     too_fast[1:] |= az_rate > mount.rate_az_deg_s
     outside = (el < mount.el_min_deg) | (el > mount.el_max_deg)
-    base = az_path - 360.0 * math.floor(az_path[0] / 360.0)  # starts in [0, 360)
-    wrap = "unwrap"
-    for name, shift in (("az", 0.0), ("az+360", 360.0), ("az-360", -360.0)):
-        if mount.az_min_deg <= float(base.min()) + shift and float(base.max()) + shift <= mount.az_max_deg:
-            wrap = name
-            break
-    return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, out_of_reach_s=mid(outside),
+    turns = wrap_turns(mount, az_path)
+    wrap = next((name for name, turn in (("az", 0), ("az+360", 1), ("az-360", -1)) if turn in turns), "unwrap")
+    return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, wrap_turns=tuple(turns), out_of_reach_s=mid(outside),
                 keyhole_spans=_spans(t, in_keyhole | too_fast))
+
+
+def wrap_turns(mount, az_deg: np.ndarray) -> list[int]:
+    """The turns k of the cable wrap (the path's azimuths, read from [0, 360) at its start, plus k x
+    360 deg) that hold the whole azimuth path az_deg (sampled in time order, any turn) without an
+    unwrap."""
+    path = np.degrees(np.unwrap(np.radians(np.asarray(az_deg, dtype=float))))  # continuous through north
+    base = path - 360.0 * math.floor(path[0] / 360.0)  # starts in [0, 360)
+    low, high = float(base.min()), float(base.max())
+    return [k for k in range(-2, 3) if mount.az_min_deg <= low + 360.0 * k and high + 360.0 * k <= mount.az_max_deg]
+
+
+def turn_az(az_deg: float, turns, near_az_deg: float | None = None) -> float | None:
+    """The mount azimuth of az_deg on one of the wrap's turns (wrap_turns): of two, the one nearer
+    near_az_deg (the shorter slew); None where there is none (no turn holds the path: the mount
+    then takes the turn nearest the dish, and unwraps on the way)."""
+    if not turns:
+        return None
+    ref = near_az_deg if near_az_deg is not None and math.isfinite(near_az_deg) else -math.inf
+    return min((az_deg % 360.0 + 360.0 * k for k in turns), key=lambda a: (abs(a - ref), a))
 
 
 def _spans(t: np.ndarray, flagged: np.ndarray) -> tuple[tuple[float, float], ...]:

@@ -136,6 +136,10 @@ class MountGoto(Message):
     # on the move); X/Y only.  The sim and rotctld drivers follow it; a driver that cannot holds still.
     rate_x_deg_s: real(-10.0, 10.0) | None = None
     rate_y_deg_s: real(-10.0, 10.0) | None = None
+    # An Az/El mount's cable wrap: of the azimuth's turns that point there, take the one nearest this
+    # (a pass planned to hold on one turn, shared/physics/passes.py); without it, the one nearest where
+    # the dish is.  An X/Y mount has no wrap and ignores it.
+    near_az_deg: real(-540.0, 540.0) | None = None
 
     def check(self) -> None:
         if (self.rate_x_deg_s is None) != (self.rate_y_deg_s is None):

@@ -28,8 +28,8 @@ import msgspec
 
 from shared.fields import SchemaError, _clip, _names, _show, check_maps, error_text
 
-SCHEMA_VERSION = 3  # 3: the session phase WAIT, a reply's `data` may be `unreachable`; 2: a reply's `data` is a
-# typed answer tagged by `kind`, mount.state has `fault`
+SCHEMA_VERSION = 4  # 4: mount.goto may carry near_az_deg (the cable wrap's turn); 3: the session phase WAIT, a
+# reply's `data` may be `unreachable`; 2: a reply's `data` is a typed answer tagged by `kind`, mount.state has `fault`
 _ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
 MESSAGES: dict[str, type["Message"]] = {}
 
