@@ -202,3 +202,14 @@ def test_a_pass_is_met_on_the_turn_of_the_cable_wrap_that_holds_it(monkeypatch):
     assert 140.0 < min(azimuths) and max(azimuths) < 325.0, (min(azimuths), max(azimuths))
     assert max(abs(np.diff(azimuths))) < 20.0  # no unwrap: every move a step's
     assert r["max_deg"] < 0.15 and r["efficiency"] > 0.93
+
+
+@pytest.mark.slow
+def test_program_track_runs_with_a_pointing_model(tmp_path):
+    # The pointing model's telescope wraps the session's: it passed a goto on without its rate, and
+    # every program-tracked session with [agent] pointing_model ended in a TypeError.
+    sc = load_scenario(SCENARIOS / "leo-xy.toml")
+    sc = dataclasses.replace(sc, agent=dataclasses.replace(sc.agent, pointing_model="leo-test"))
+    r = run_inprocess(sc, "conscan", 1, sessions=tmp_path)
+    assert r["phase"] == "DONE" and r["scored_steps"] >= 20 and r["efficiency"] > 0.85
+    assert (tmp_path / "leo-test").exists() and " samples from 1 session(s)" in r["pointing_model"]  # and it learnt
