@@ -13,6 +13,7 @@ count) or its liveliness token disappears (a killed process).
 from __future__ import annotations
 
 import itertools
+import math
 import logging
 import threading
 import time
@@ -147,7 +148,7 @@ class MountCore:
         with self._lock:
             # The cable wrap's turn: the one the goto asks for (a pass planned on one turn), else the
             # one nearest where the dish is or was last sent.
-            near = (cmd.near_az_deg, 0.0) if cmd.near_az_deg is not None else self._commanded_axes or self.snap.axes
+            near = (cmd.near_az_deg, math.nan) if cmd.near_az_deg is not None else self._commanded_axes or self.snap.axes
             axes = check_position(x, y, self.geometry, self.site, near=near)
             if self.snap.state == "FAULT":
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",

@@ -3,6 +3,8 @@ wrap, elevation limits and a zenith keyhole, and the mount core drives either.""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from mount_svc.core import MountCore
@@ -40,6 +42,23 @@ def test_azel_cable_wrap_takes_the_azimuth_nearest_the_current_one():
     assert g.to_axes(x, y, near=(100.0, 40.0))[0] == pytest.approx(20.0)
     x, y = coords.azel_to_xy(200.0, 40.0)
     assert g.to_axes(x, y, near=(380.0, 40.0))[0] == pytest.approx(200.0)  # 560 is past the cable limit
+
+
+def test_a_rotator_with_180_deg_of_elevation_points_over_the_top_and_stays_on_the_side_it_is_on():
+    g = AzElGeometry(az_min_deg=0.0, az_max_deg=450.0, el_max_deg=180.0)
+    x, y = coords.azel_to_xy(322.0, 30.0)
+    assert g.to_axes(x, y) == pytest.approx((322.0, 30.0))  # upright unless asked: the lowest azimuth
+    assert g.to_axes(x, y, near=(140.0, math.nan)) == pytest.approx((142.0, 150.0))  # the side asked for
+    assert g.to_sky(142.0, 150.0) == pytest.approx((x, y), abs=1e-9)  # the same direction
+    x2, y2 = coords.azel_to_xy(330.0, 35.0)
+    assert g.to_axes(x2, y2, near=(142.0, 150.0)) == pytest.approx((150.0, 145.0))  # and stays over
+    assert g.to_axes(x2, y2, near=(322.0, 30.0)) == pytest.approx((330.0, 35.0))
+    # A rotator to 90 deg has no such side, and one to 150 deg only above 30 deg of elevation.
+    assert AzElGeometry(el_max_deg=90.0).to_axes(x, y, near=(140.0, math.nan)) == pytest.approx((322.0, 30.0))
+    short = AzElGeometry(el_max_deg=150.0)
+    low = coords.azel_to_xy(322.0, 20.0)
+    assert short.to_axes(*low, near=(140.0, math.nan)) == pytest.approx((322.0, 20.0))
+    assert short.to_axes(x, y, near=(140.0, math.nan)) == pytest.approx((142.0, 150.0))
 
 
 def test_azel_keyhole_and_elevation_limits_refuse():

@@ -202,11 +202,31 @@ def test_the_wrap_turns_that_hold_a_path_and_the_one_nearer_the_dish():
 
     wrap = MountConfig(geometry="azel", az_min_deg=0.0, az_max_deg=450.0)
     through_north = np.array([60.0, 30.0, 0.0, 340.0, 300.0])  # decreasing through north
-    assert wrap_turns(wrap, through_north) == [1]  # only 420 -> 300 holds it on 0-450
-    assert turn_az(60.0, [1], near_az_deg=0.0) == 420.0
+    assert wrap_turns(wrap, through_north) == [(1, False)]  # only 420 -> 300 holds it on 0-450
+    assert turn_az(60.0, [(1, False)], near_az_deg=0.0) == 420.0
     wide = MountConfig(geometry="azel", az_min_deg=-180.0, az_max_deg=450.0)
-    assert wrap_turns(wide, np.array([30.0, 45.0, 60.0])) == [0, 1]  # 30 -> 60 and 390 -> 420
-    assert turn_az(30.0, [0, 1], near_az_deg=400.0) == 390.0 and turn_az(30.0, [0, 1], near_az_deg=-100.0) == 30.0
-    assert turn_az(30.0, [0, 1]) == 30.0  # with nothing to be near, the lower
+    sides = wrap_turns(wide, np.array([30.0, 45.0, 60.0]))
+    assert sides == [(0, False), (1, False)]  # 30 -> 60 and 390 -> 420
+    assert turn_az(30.0, sides, near_az_deg=400.0) == 390.0 and turn_az(30.0, sides, near_az_deg=-100.0) == 30.0
+    assert turn_az(30.0, sides) == 30.0  # with nothing to be near, the lower
     assert wrap_turns(wrap, np.linspace(0.0, 500.0, 101) % 360.0) == []  # 500 deg of azimuth: more than the wrap
     assert turn_az(30.0, []) is None
+
+
+def test_a_rotator_with_180_deg_of_elevation_takes_a_pass_over_the_top_where_no_turn_holds_it():
+    from shared.physics.passes import turn_az, wrap_turns
+
+    # 322 -> 45 -> 129 deg through north, up to 60 deg: on a 0..450 wrap no turn holds it (from 322
+    # it runs to 489); over the top it is 142 -> 225 -> 309 deg at elevations 180 - El.
+    az = np.array([322.0, 350.0, 20.0, 45.0, 80.0, 129.0])
+    el = np.array([12.0, 35.0, 55.0, 60.0, 40.0, 12.0])
+    upright = MountConfig(geometry="azel", az_min_deg=0.0, az_max_deg=450.0)
+    flipping = MountConfig(geometry="azel", az_min_deg=0.0, az_max_deg=450.0, el_max_deg=180.0)
+    assert wrap_turns(upright, az, el) == []
+    assert wrap_turns(flipping, az, el) == [(0, True)]
+    assert turn_az(322.0, [(0, True)]) == pytest.approx(142.0)
+    # Where an upright side holds a pass, it is taken, flipping or not.
+    assert turn_az(30.0, wrap_turns(flipping, az[3:] * 0 + 30.0, el[3:])) == 30.0
+    # A rotator that does not reach 180 - El of the pass's lowest point cannot flip it.
+    short = MountConfig(geometry="azel", az_min_deg=0.0, az_max_deg=450.0, el_max_deg=150.0)
+    assert wrap_turns(short, az, el) == []

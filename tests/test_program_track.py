@@ -162,18 +162,23 @@ def test_a_move_is_timed_on_the_cable_wraps_turn_the_dish_is_on():
     assert lead.servo_s(here, there, near=(440.0, 30.0)) == pytest.approx(311.0 / 6.0, rel=1e-6)
 
 
-@pytest.mark.slow
-def test_a_pass_that_must_unwrap_the_cable_is_followed_on_after_the_unwrap():
-    # The same ISS-class orbit from 34 S, a pass through the north (azimuth 322 -> 45 -> 129) on a
-    # 0-450 deg wrap: no turn holds it (beamlock passes says "unwrap needed"), so mid-pass the dish
-    # swings 360 deg back.  Before, the lagging dish dragged the offset and `program` stayed ~30 deg
-    # off for the rest of the pass (one max_step_deg a step back).
+def _southern_pass(**mount):
+    # The same ISS-class orbit from 34 S, a pass through the north (azimuth 322 -> 45 -> 129).
     import datetime as dt
 
     base = load_scenario(SCENARIOS / "leo-azel.toml")
     site = dataclasses.replace(base.config.site, name="capetown", lat_deg=-33.92, lon_deg=18.42, height_m=10.0)
     t0 = dt.datetime(2026, 3, 16, 0, 52, tzinfo=dt.timezone.utc).timestamp()
-    sc = dataclasses.replace(base, config=dataclasses.replace(base.config, site=site), t_start=t0, t_end=t0 + 600)
+    config = dataclasses.replace(base.config, site=site, mount=dataclasses.replace(base.config.mount, **mount))
+    return dataclasses.replace(base, config=config, t_start=t0, t_end=t0 + 600)
+
+
+@pytest.mark.slow
+def test_a_pass_that_must_unwrap_the_cable_is_followed_on_after_the_unwrap():
+    # On a 0-450 deg wrap no turn holds the southern pass (beamlock passes says "unwrap needed"), so
+    # mid-pass the dish swings 360 deg back.  Before, the lagging dish dragged the offset and
+    # `program` stayed ~30 deg off for the rest of the pass (one max_step_deg a step back).
+    sc = _southern_pass()
     conscan = run_inprocess(sc, "conscan", 1)
     assert conscan["phase"] == "DONE" and conscan["max_deg"] < 0.5 and conscan["efficiency"] > 0.9
     program = run_inprocess(sc, "program", 1)
@@ -213,3 +218,23 @@ def test_program_track_runs_with_a_pointing_model(tmp_path):
     r = run_inprocess(sc, "conscan", 1, sessions=tmp_path)
     assert r["phase"] == "DONE" and r["scored_steps"] >= 20 and r["efficiency"] > 0.85
     assert (tmp_path / "leo-test").exists() and " samples from 1 session(s)" in r["pointing_model"]  # and it learnt
+
+
+@pytest.mark.slow
+def test_a_rotator_with_180_deg_of_elevation_takes_that_pass_over_the_top_without_an_unwrap(monkeypatch):
+    # With el_max_deg = 180 the pass is met flipped (azimuth 142 -> 309, elevation 180 - El), the
+    # side of the wrap that holds it (beamlock passes: "wrap flip"); upright, program's dwell taken
+    # during the unwrap was 81.7 deg off and conscan's worst 0.19 deg.
+    from mount_svc.core import MountCore
+
+    sent, queue = [], MountCore._queue_motion
+    monkeypatch.setattr(MountCore, "_queue_motion", lambda self, cmd_id, axes, final, why, *a: (
+        sent.append((why, axes)), queue(self, cmd_id, axes, final, why, *a))[1])
+    sc = _southern_pass(el_max_deg=180.0)
+    for policy, max_deg in (("conscan", 0.1), ("program", 0.4)):
+        sent.clear()
+        r = run_inprocess(sc, policy, 1)
+        assert r["phase"] == "DONE" and r["max_deg"] < max_deg and r["scored_steps"] >= 40, (policy, r["max_deg"])
+        tracked = [axes for why, axes in sent if why == "goto"]
+        assert all(135.0 < az < 315.0 and 100.0 < el < 175.0 for az, el in tracked)  # over the top, all along
+        assert max(abs(np.diff([az for az, _ in tracked]))) < 20.0

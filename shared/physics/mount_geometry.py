@@ -15,6 +15,12 @@ angles the hardware may take:
   never unwinds through the cable while tracking.  Near the zenith an Az/El
   mount must turn its azimuth at 1/cos(El) times the sky rate: the keyhole
   (``keyhole_deg`` around the zenith) is refused, as the elevation limits are.
+  A rotator whose elevation runs past 90 deg (``el_max_deg`` up to 180, as
+  Yaesu's G-5400/5600 and most satellite rotators) also reaches a direction
+  "flipped", over the top: azimuth + 180 deg and elevation 180 - El.  The
+  solution nearest the dish on both axes is taken, so a pass near the zenith
+  is followed over the top on the elevation axis instead of swinging the
+  azimuth half a turn: Gpredict's flip mode, chosen move by move.
 
 Pure functions of the configuration: the mount service checks every command
 with them and the simulator moves its axes with them.
@@ -65,18 +71,32 @@ class AzElGeometry:
     name: str = "azel"
 
     def to_axes(self, x_deg: float, y_deg: float, near: AxisPair | None = None) -> AxisPair:
-        """Az/El that point at X/Y: the azimuth within the wrap nearest `near`'s (or the lowest)."""
+        """Az/El axes that point at X/Y: of the solutions within the limits (the wrap's turns, and
+        flipped over the top where el_max_deg allows), the one nearest `near` on both axes (on the
+        azimuth alone where near's elevation is NaN: a turn of the wrap asked for), else the
+        lowest azimuth, unflipped."""
         az, el = coords.xy_to_azel(x_deg, y_deg)
         az, el = float(az), float(el)
         if el > 90.0 - self.keyhole_deg:
             raise OutOfReach(f"elevation {el:.3f} deg is in the zenith keyhole (above {90.0 - self.keyhole_deg:g} deg)")
         if not self.el_min_deg <= el <= self.el_max_deg:
             raise OutOfReach(f"elevation {el:.3f} deg is outside the limits [{self.el_min_deg}, {self.el_max_deg}]")
-        choices = [az + 360.0 * k for k in range(-2, 3) if self.az_min_deg <= az + 360.0 * k <= self.az_max_deg]
+        choices = self._solutions(az, el)
         if not choices:
             raise OutOfReach(f"azimuth {az:.3f} deg is outside the cable limits [{self.az_min_deg}, {self.az_max_deg}]")
-        ref = near[0] if near is not None and math.isfinite(near[0]) else -math.inf
-        return min(choices, key=lambda a: (abs(a - ref), a)), el
+        if near is None or not math.isfinite(near[0]):
+            return min(choices, key=lambda c: (c[1] > 90.0, c[0]))
+        ref_el = near[1] if math.isfinite(near[1]) else None
+        return min(choices, key=lambda c: (max(abs(c[0] - near[0]), abs(c[1] - ref_el) if ref_el is not None else 0.0),
+                                           abs(c[0] - near[0]), c[1] > 90.0, c[0]))
+
+    def _solutions(self, az: float, el: float) -> list[AxisPair]:
+        """Every (azimuth, elevation) of the axes that points at az/el within the limits."""
+        out = [(az + 360.0 * k, el) for k in range(-2, 3) if self.az_min_deg <= az + 360.0 * k <= self.az_max_deg]
+        if 180.0 - el <= self.el_max_deg and el < 90.0:  # over the top
+            out += [(az + 180.0 + 360.0 * k, 180.0 - el) for k in range(-2, 2)
+                    if self.az_min_deg <= az + 180.0 + 360.0 * k <= self.az_max_deg]
+        return out
 
     def to_sky(self, a_deg, b_deg):
         return coords.azel_to_xy(a_deg, b_deg)

@@ -42,7 +42,8 @@ class Pass:
     # The mount's side; None where no mount was given.
     keyhole_s: float | None = None  # Az/El: seconds in the keyhole or needing more azimuth rate than the axis has
     wrap: str | None = None         # Az/El: "az" or "az+360" (the wrap side that needs no unwrap), or "unwrap"
-    wrap_turns: tuple[int, ...] | None = None  # Az/El: every such side k, the path's azimuth + k x 360 deg
+    wrap_turns: tuple[tuple[int, bool], ...] | None = None  # Az/El: every such side (k, flipped): azimuth + k x 360 deg
+    # (+ 180 over the top)
     out_of_reach_s: float | None = None  # seconds the path is outside the mount's limits (X/Y or Az/El)
     keyhole_spans: tuple[tuple[float, float], ...] = ()  # Az/El: the (start, end) of each part of the keyhole gap
     # Az/El: the shortest time the dish must leave the path to get across each span at its axis rates
@@ -169,32 +170,50 @@ def _on_mount(mount, t: np.ndarray, az_path: np.ndarray, el: np.ndarray, az_rate
         return dict(out_of_reach_s=mid(outside))
     in_keyhole = el > 90.0 - mount.keyhole_deg
     too_fast = np.zeros_like(in_keyhole)
-    too_fast[1:] |= az_rate > mount.rate_az_deg_s
+    too_fast[1:] |= az_rate > mount.rate_az_deg_s  # over the top or not, the azimuth turns as the target's does
     outside = (el < mount.el_min_deg) | (el > mount.el_max_deg)
-    turns = wrap_turns(mount, az_path)
-    wrap = next((name for name, turn in (("az", 0), ("az+360", 1), ("az-360", -1)) if turn in turns), "unwrap")
+    turns = wrap_turns(mount, az_path, el)
+    wrap = next((WRAP_NAMES[side] for side in sorted(turns, key=lambda s: (s[1], abs(s[0]), -s[0]))), "unwrap")
     return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, wrap_turns=tuple(turns), out_of_reach_s=mid(outside),
                 keyhole_spans=_spans(t, in_keyhole | too_fast))
 
 
-def wrap_turns(mount, az_deg: np.ndarray) -> list[int]:
-    """The turns k of the cable wrap (the path's azimuths, read from [0, 360) at its start, plus k x
-    360 deg) that hold the whole azimuth path az_deg (sampled in time order, any turn) without an
-    unwrap."""
+Side = tuple[int, bool]  # a turn k of the cable wrap, and whether over the top (flipped)
+WRAP_NAMES = {(0, False): "az", (1, False): "az+360", (-1, False): "az-360", (2, False): "az+720",
+              (-2, False): "az-720", (0, True): "flip", (1, True): "flip+360", (-1, True): "flip-360",
+              (2, True): "flip+720", (-2, True): "flip-720"}
+
+
+def wrap_turns(mount, az_deg: np.ndarray, el_deg: np.ndarray | None = None) -> list[Side]:
+    """The sides of the cable wrap that hold the whole path (az_deg, el_deg: sampled in time order,
+    any turn) without an unwrap: each a turn k (the path's azimuths, read from [0, 360) at its
+    start, plus k x 360 deg) and, on a rotator whose elevation runs past 90 deg, whether over the top
+    (azimuth + 180 deg, elevation 180 - El: Gpredict's flip mode, which takes a pass through the
+    wrap's stop round the other way)."""
     path = np.degrees(np.unwrap(np.radians(np.asarray(az_deg, dtype=float))))  # continuous through north
-    base = path - 360.0 * math.floor(path[0] / 360.0)  # starts in [0, 360)
-    low, high = float(base.min()), float(base.max())
-    return [k for k in range(-2, 3) if mount.az_min_deg <= low + 360.0 * k and high + 360.0 * k <= mount.az_max_deg]
+    flips = [False]
+    if el_deg is not None and mount.el_max_deg > 90.0 and 180.0 - float(np.min(el_deg)) <= mount.el_max_deg:
+        flips.append(True)
+    sides = []
+    for flip in flips:
+        side_path = path + (180.0 if flip else 0.0)
+        base = side_path - 360.0 * math.floor(side_path[0] / 360.0)  # starts in [0, 360)
+        low, high = float(base.min()), float(base.max())
+        sides += [(k, flip) for k in range(-2, 3) if mount.az_min_deg <= low + 360.0 * k and high + 360.0 * k <= mount.az_max_deg]
+    return sides
 
 
-def turn_az(az_deg: float, turns, near_az_deg: float | None = None) -> float | None:
-    """The mount azimuth of az_deg on one of the wrap's turns (wrap_turns): of two, the one nearer
-    near_az_deg (the shorter slew); None where there is none (no turn holds the path: the mount
-    then takes the turn nearest the dish, and unwraps on the way)."""
-    if not turns:
+def turn_az(az_deg: float, sides, near_az_deg: float | None = None) -> float | None:
+    """The mount azimuth of az_deg on one of the wrap's sides (wrap_turns): not over the top where
+    one such side holds the path, and of two, the one nearer near_az_deg (the shorter slew); None
+    where there is none (no side holds the path: the mount then takes the turn nearest the dish,
+    and unwraps on the way).  The azimuth names the side: over the top it is 180 deg round."""
+    if not sides:
         return None
+    upright = [s for s in sides if not s[1]] or list(sides)
     ref = near_az_deg if near_az_deg is not None and math.isfinite(near_az_deg) else -math.inf
-    return min((az_deg % 360.0 + 360.0 * k for k in turns), key=lambda a: (abs(a - ref), a))
+    return min(((az_deg + (180.0 if flip else 0.0)) % 360.0 + 360.0 * k for k, flip in upright),
+               key=lambda a: (abs(a - ref), a))
 
 
 def _spans(t: np.ndarray, flagged: np.ndarray) -> tuple[tuple[float, float], ...]:
