@@ -43,8 +43,9 @@ class MountLink(Protocol):
     def limits(self) -> dict[str, float]:
         """min_az, max_az, min_el, max_el."""
 
-    def goto(self, az_deg: float, el_deg: float) -> str | None:
-        """Send a goto; None when accepted, else the mount's reason."""
+    def goto(self, az_deg: float, el_deg: float, near_az_deg: float | None = None) -> str | None:
+        """Send a goto (the sky's azimuth and elevation; near_az_deg: the mount's azimuth asked for,
+        which names the wrap's turn and side); None when accepted, else the mount's reason."""
 
     def stop(self) -> str | None: ...
 
@@ -118,7 +119,13 @@ class RotctlProtocol:
             return self._reply(cmd, extended, error=EINVAL)
         if not (math.isfinite(az) and math.isfinite(el)):
             return self._reply(cmd, extended, error=EINVAL)
-        return self._outcome(cmd, extended, self.link.goto(az, el), f"goto {az:.2f} {el:.2f}")
+        if 90.0 < el <= 180.0:
+            # Over the top, as a client in flip mode (Gpredict) sends to a rotator with 180 deg of
+            # elevation: the direction az + 180, 180 - el, on that side of the mount where it has one.
+            refused = self.link.goto((az + 180.0) % 360.0, 180.0 - el, az)
+        else:
+            refused = self.link.goto(az, el)
+        return self._outcome(cmd, extended, refused, f"goto {az:.2f} {el:.2f}")
 
     def _stop(self, cmd, extended, args) -> str:
         return self._outcome(cmd, extended, self.link.stop(), "stop")
@@ -222,12 +229,12 @@ class BusMountLink:
             return reply.reason
         return None
 
-    def goto(self, az_deg: float, el_deg: float) -> str | None:
+    def goto(self, az_deg: float, el_deg: float, near_az_deg: float | None = None) -> str | None:
         from shared.protocol.messages import MountGoto
         from shared.protocol.schema import SchemaError
 
         try:
-            msg = MountGoto(commander=self.bus.src, az_deg=az_deg, el_deg=el_deg, track=False)
+            msg = MountGoto(commander=self.bus.src, az_deg=az_deg, el_deg=el_deg, track=False, near_az_deg=near_az_deg)
         except (SchemaError, ValueError) as exc:
             return str(exc)
         return self._command("goto", msg)

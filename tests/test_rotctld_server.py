@@ -24,8 +24,8 @@ class FakeLink:
     def limits(self):
         return {"min_az": 0.0, "max_az": 450.0, "min_el": 10.0, "max_el": 90.0}
 
-    def goto(self, az, el):
-        self.sent.append(("goto", az, el))
+    def goto(self, az, el, near_az_deg=None):
+        self.sent.append(("goto", az, el) if near_az_deg is None else ("goto", az, el, near_az_deg))
         return self.refuse
 
     def stop(self):
@@ -43,6 +43,9 @@ def test_the_protocol_in_plain_and_extended_form():
     assert proto.handle("\\get_pos") == ("123.46\n45.50\n", False)
     assert proto.handle("P 10.5 20") == ("RPRT 0\n", False) and link.sent[-1] == ("goto", 10.5, 20.0)
     assert proto.handle("+\\set_pos 11 21") == ("set_pos:\nRPRT 0\n", False)
+    # Over the top (a client in flip mode): the same direction, on the mount's flipped side.
+    assert proto.handle("P 322 150") == ("RPRT 0\n", False) and link.sent[-1] == ("goto", 142.0, 30.0, 322.0)
+    assert proto.handle("P 10 181") == ("RPRT 0\n", False) and link.sent[-1] == ("goto", 10.0, 181.0)  # the mount's to refuse
     assert proto.handle("S") == ("RPRT 0\n", False) and link.sent[-1] == ("stop",)
     assert proto.handle("K") == ("RPRT 0\n", False) and link.sent[-1] == ("park",)
     assert proto.handle("_") == ("beamlock mount at x\n", False)
