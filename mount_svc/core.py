@@ -64,6 +64,7 @@ class MountCore:
         self._generation = 0  # bumped by stop: queued or running motions of older generations are void
         self._in_motion = False
         self._drifting = False  # the last motion moves on at its drift (a dwell on the move)
+        self._last_report = -math.inf  # when the encoders were last read and published during a drift
         self.tracking = False
         self.last_heard = clock()
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
@@ -220,6 +221,7 @@ class MountCore:
             self._in_motion = False
             stale = gen != self._generation or pose.stopped
             self._drifting = drift is not None and not stale
+            self._last_report = self.clock()
         if stale:
             self._set(state="IDLE", reason=self.snap.reason if gen != self._generation else "stopped",
                       commanded=self._sky(pose), arrived=False, **self._reading(pose))
@@ -291,6 +293,23 @@ class MountCore:
         if self.tracking and self.clock() - self.last_heard > self.mount.watchdog_s:
             self.halt(f"watchdog: commander {self.snap.commander} silent for more than "
                       f"{self.mount.watchdog_s:g} s")
+
+    def report_drift(self) -> None:
+        """While the dish moves on at a goto's rate (a dwell on the move), read its encoders and
+        publish them every [mount] drift_report_s, so that its telemetry (the viewer, `beamlock
+        rotctld`'s p, a sky that follows the mount) moves with it between commands, as it does
+        through a slew.  Called by the service's ticker; a reading that a command overtook is dropped."""
+        with self._lock:
+            if not self._drifting or self._in_motion or self.clock() - self._last_report < self.mount.drift_report_s:
+                return
+            gen, self._last_report = self._generation, self.clock()
+        try:
+            pose = self.driver.read()
+        except DriverError:
+            return  # the next command meets the driver's trouble and says why
+        with self._lock:
+            if gen == self._generation and self._drifting and not self._in_motion:
+                self._set(**self._reading(pose))
 
     def _retry_due(self) -> bool:
         """At most one try a second at reaching a driver that did not answer."""

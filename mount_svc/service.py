@@ -36,6 +36,7 @@ class MountService:
     def _tick(self) -> None:
         while not self._stop.wait(0.1):
             self.rt.worker.submit(self.core.watchdog_check)
+            self.rt.worker.submit(self.core.report_drift)
 
     def state(self) -> dict:
         return self.core.state() | {"mount": to_dict(self.core.mount), "site": to_dict(self.core.site)}

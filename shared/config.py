@@ -80,6 +80,7 @@ class MountConfig:
     rate_y_deg_s: real(1e-4, 10.0) = 0.1
     deadband_deg: real(0.0, 1.0) = 0.0005  # no drive below this (encoder resolution)
     watchdog_s: real(0.1, 600.0) = 3.0  # wall seconds of commander silence before a stop
+    drift_report_s: real(0.1, 60.0) = 0.5  # a dwell on the move: the encoders are read and published this often
     stow_x_deg: real(-90.0, 90.0) = 0.0
     stow_y_deg: real(-90.0, 90.0) = 0.0
     # An Az/El mount (geometry = "azel"): the cable wrap, the elevation range, the zenith keyhole.

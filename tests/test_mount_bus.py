@@ -141,3 +141,35 @@ def test_watchdog_stops_the_dish_when_the_commander_goes_silent(memory, tmp_path
     other = memory.bus("next-commander")
     assert other.request(KEYS.cmd("mount", "goto"), MountGoto(commander=other.src, x_deg=6.0, y_deg=10.0)).accepted
     states.close()
+
+
+def test_a_dish_moving_on_at_a_gotos_rate_has_its_encoders_published_between_commands(memory, tmp_path):
+    # Program track's dwell on the move, on a sim paced at real time: after the goto arrives the
+    # telemetry follows the dish through the dwells (every [mount] drift_report_s, 0.5 s), with the
+    # goto's cmd_id; a stop ends it.  Before, mount/tm/state kept the arrival's reading until the
+    # next command.
+    from shared.protocol.messages import DwellRequest
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-22T03:00:00+07:00"})
+    memory.service("sim", "--speed", "1", "--scenario", str(path), "--config", str(path))
+    memory.service("mount", "--config", str(path))
+    memory.service("sdr", "--config", str(path))
+    bus = memory.bus("drift-test")
+    states = Collector(bus.transport, KEYS.tm("mount", "state"))
+    r = bus.request(KEYS.cmd("mount", "goto"), MountGoto(commander=bus.src, x_deg=0.05, y_deg=0.05, track=False,
+                                                          rate_x_deg_s=0.02, rate_y_deg_s=0.0))
+    assert r.accepted
+    arrival = states.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived, what="arrival")
+    for _ in range(3):  # the sim's clock runs through its dwells, as a session's does
+        bus.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=10)
+    later = states.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived and m.hw_t >= arrival.hw_t + 1.5,
+                            timeout=10, what="readings through the dwells")
+    assert later.measured_x_deg - arrival.measured_x_deg == pytest.approx(0.02 * (later.hw_t - arrival.hw_t), abs=2e-3)
+    assert later.measured_y_deg == pytest.approx(arrival.measured_y_deg, abs=1e-3)
+    assert bus.request(KEYS.cmd("mount", "stop"), Command(commander=bus.src)).accepted
+    stopped = states.wait_for(lambda m: m.state == "IDLE" and m.cmd_id != r.cmd_id, what="the stop")
+    n = len(states.items)
+    time.sleep(1.2)  # what must not happen in it: a reading after the stop
+    assert states.items[n:] == []
+    states.close()
+    bus.close()

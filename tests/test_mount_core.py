@@ -10,6 +10,7 @@ import threading
 
 import pytest
 
+from services.bus import InlineWorker
 from mount_svc.core import MountCore
 from mount_svc.drivers.base import DriverError, DriverPose
 from shared.config import Config
@@ -320,6 +321,33 @@ def test_a_goto_with_a_sky_rate_drives_on_at_the_axes_rate_where_the_driver_can(
         assert len([k for k in drv.calls if k[0] == "goto"]) == 2
     finally:
         c.close()
+
+
+def test_the_encoders_of_a_dish_moving_on_are_published_every_drift_report_s():
+    # A dwell on the move: between commands the dish follows the goto's rate, and its telemetry with it
+    # (before, mount/tm/state kept the arrival's reading until the next command).
+    drv, clock, published = DriftingDriver(), Clock(), []
+    c = MountCore(drv, Config(), published.append, clock=clock, motion=InlineWorker())
+    assert c.mount.drift_report_s == 0.5
+    c.report_drift()
+    assert published == []  # nothing moving on: nothing read
+    c.handle("goto", MountGoto(commander="a", x_deg=10.0, y_deg=20.0, rate_x_deg_s=0.5, rate_y_deg_s=-0.2), "a")
+    n, arrival = len(published), published[-1]
+    clock.t += 0.4
+    c.report_drift()
+    assert len(published) == n  # not yet
+    clock.t += 0.2
+    drv.pose = DriverPose(drv.pose.t + 0.6, 10.3, 19.88)  # where the encoders have gone
+    c.report_drift()
+    st = published[-1]
+    assert len(published) == n + 1 and (st.measured_x_deg, st.measured_y_deg) == (10.3, 19.88)
+    assert st.cmd_id == arrival.cmd_id and st.arrived and st.state == arrival.state  # the same command's
+    c.handle("stop", Command(commander="a"), "a")
+    clock.t += 1.0
+    n = len(published)
+    c.report_drift()
+    assert len(published) == n  # a stop ended the drift
+    c.close()
 
 
 def test_a_driver_that_cannot_follow_a_rate_is_asked_to_move_as_before(core):

@@ -264,7 +264,8 @@ SUBJECTS: tuple[Subject, ...] = (
                     "`beamlock echo`",
             rate="on change: once at start, then at every change. An accepted goto gives 3 (the new "
                  "commanded position, `SLEWING`, arrival), a goto within the deadband 1, a stop 1, a stow or "
-                 "home 4; one more when a stop, stow or home cuts a motion"),
+                 "home 4; one more when a stop, stow or home cuts a motion; and while the dish moves on at a "
+                 "goto's rate (program track), its encoders every `[mount] drift_report_s` (0.5 s, wall clock)"),
     # --- SDR ---
     Subject("sdr/cmd/dwell", payload=(DwellRequest,), replies=(SnrMeasurement,), **_SDR_CMD,
             answer_note=" (also published on `sdr/tm/snr`)",
