@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import logging
+import time
 from collections import OrderedDict
+from typing import Callable
 
 import numpy as np
 
@@ -15,46 +18,65 @@ from shared.protocol.messages import Position, PositionQuery, Reply
 from shared.physics.targets import TargetSpecError, TargetTrack, make_track
 
 log = logging.getLogger(__name__)
+# A query's times within this of the service's clock: an observation plans and replays years, not
+# centuries, and a time far out is a mistake or an attack (its grid alone would cost minutes).
+WINDOW_S = 10 * 365.25 * 86400.0
 
 
 class Ephemeris:
     """The network-free core: target spec + times -> positions (tracks cached by spec)."""
 
-    def __init__(self, site: SiteConfig, cache_size: int = 32):
+    def __init__(self, site: SiteConfig, cache_size: int = 32, clock: Callable[[], float] = time.time):
         self.site = site
+        self.clock = clock
         self._cache: OrderedDict[str, TargetTrack] = OrderedDict()
         self.cache_size = cache_size
         self.queries = 0
         self.warnings: list[str] = []  # stale TLE elements, once per track: logged and in the state
         self._warned: set[tuple] = set()  # (name, epoch) of the element sets warned about
 
-    def track(self, spec: dict, site: SiteConfig) -> TargetTrack:
+    def track(self, spec: dict, site: SiteConfig) -> tuple[str, TargetTrack]:
+        """The cached track of spec at site (its cache key too), or a new one, not cached yet: the
+        caller stores it (keep) once its query has been answered."""
         key = json.dumps([spec, site.__dict__], sort_keys=True, default=str)
         tr = self._cache.get(key)
-        if tr is None:
-            tr = make_track(spec, site)
-            self._cache[key] = tr
-            while len(self._cache) > self.cache_size:
-                self._cache.popitem(last=False)
+        return key, tr if tr is not None else make_track(spec, site)
+
+    def keep(self, key: str, tr: TargetTrack) -> None:
+        self._cache[key] = tr
         self._cache.move_to_end(key)
-        return tr
+        while len(self._cache) > self.cache_size:
+            self._cache.popitem(last=False)
+
+    def check_times(self, t: np.ndarray) -> None:
+        now = self.clock()
+        lo, hi = float(t.min()), float(t.max())
+        if lo < now - WINDOW_S or hi > now + WINDOW_S:
+            bad = lo if lo < now - WINDOW_S else hi
+            raise TargetSpecError(f"time {bad!r} ({_utc(bad)}) is more than {WINDOW_S / (365.25 * 86400):g} years from "
+                                  f"this service's clock ({_utc(now)}): it answers for times between {_utc(now - WINDOW_S)} and "
+                                  f"{_utc(now + WINDOW_S)}")
 
     def position(self, q: PositionQuery) -> Position:
+        """The answer, computed before anything is kept: a refused or failed query changes no cache."""
         site = build(SiteConfig, q.site, "site") if q.site else self.site
-        tr = self.track(q.target, site)
         t = np.asarray(q.times, dtype=float)
+        self.check_times(t)
+        key, tr = self.track(q.target, site)
         enu = tr.enu(t)
         x, y = coords.enu_to_xy(enu)
         az, el = coords.enu_to_azel(enu)
         ra_dec = tr.ra_dec
+        answer = Position(target=tr.name, times=t.tolist(),
+                          ra_deg=[ra_dec[0]] * len(t) if ra_dec else None,
+                          dec_deg=[ra_dec[1]] * len(t) if ra_dec else None,
+                          az_deg=az.tolist(), el_deg=el.tolist(), x_deg=x.tolist(), y_deg=y.tolist(),
+                          above_limit=(el >= site.elevation_limit_deg).tolist(),
+                          el_limit_deg=site.elevation_limit_deg)
+        self.keep(key, tr)
         self.queries += 1
-        self._warn_once(tr, float(t.min()) if t.size else None)
-        return Position(target=tr.name, times=t.tolist(),
-                        ra_deg=[ra_dec[0]] * len(t) if ra_dec else None,
-                        dec_deg=[ra_dec[1]] * len(t) if ra_dec else None,
-                        az_deg=az.tolist(), el_deg=el.tolist(), x_deg=x.tolist(), y_deg=y.tolist(),
-                        above_limit=(el >= site.elevation_limit_deg).tolist(),
-                        el_limit_deg=site.elevation_limit_deg)
+        self._warn_once(tr, float(t.min()))
+        return answer
 
     def _warn_once(self, tr: TargetTrack, t: float | None) -> None:
         key = (tr.name, tr.tle_epoch)
@@ -84,6 +106,13 @@ class EphemerisService:
 
     def close(self) -> None:
         pass
+
+
+def _utc(t: float) -> str:
+    try:
+        return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    except (OverflowError, OSError, ValueError):
+        return "beyond the calendar"
 
 
 def build_service(rt: ServiceRuntime, config) -> EphemerisService:

@@ -78,6 +78,11 @@ def mapping(max_bytes: int = MAX_MAP_BYTES) -> Any:
 Str = text()
 Finite = real()
 Int = integer()
+# A time asked about (a query's, not a report's): 1900-01-01 to 2200-01-01 UTC, unix seconds.  Beyond,
+# astronomy's time scales have no data and a float's second is coarse; services bound their own
+# window tighter (the ephemeris: years around its clock).
+TIME_MIN_S, TIME_MAX_S = -2208988800.0, 7258118400.0
+UnixTime = real(TIME_MIN_S, TIME_MAX_S)
 
 
 # --------------------------------------------------------------------------- the checks msgspec has not

@@ -10,6 +10,7 @@ import numpy as np
 from services.bus import Worker
 from services.runtime import ServiceRuntime
 from shared.config import ConfigError
+from shared.physics.targets import TargetSpecError
 from shared.protocol.messages import (HwEmpty, HwGoto, HwIq, HwIqRequest, HwPose, MountState, Reply, SimLoad,
                                       SimLoaded, TruthQuery)
 from shared.scenario import from_dict, load_scenario
@@ -66,7 +67,10 @@ class SimService:
                     carrier_bin=block.carrier_bin, iq=np.ascontiguousarray(block.iq, "<c8").tobytes())
 
     def on_truth(self, parts, env, msg: TruthQuery):
-        return self.world.truth(msg.t)
+        try:
+            return self.world.truth(msg.t)
+        except TargetSpecError as exc:  # far from the sim's clock: refused, and the world as it was
+            return Reply(accepted=False, reason=str(exc))
 
     def on_load(self, parts, env, msg: SimLoad):
         try:

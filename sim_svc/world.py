@@ -23,8 +23,10 @@ from shared.physics.noise import NoiseModel
 from shared.physics.pointing_model import PointingModel
 from shared.scenario import Scenario
 from shared.physics.servo import AxisRates, TimingModel, position_at
-from shared.physics.targets import make_track
+from shared.physics.targets import TargetSpecError, make_track
 from sim_svc.homing import SIM_AXES, home_axis
+
+TRUTH_WINDOW_S = 10 * 365.25 * 86400.0  # a truth query's time within this of the sim's clock
 
 
 @dataclass(frozen=True)
@@ -283,6 +285,11 @@ class World:
 
     # --- truth (simulation only) ---------------------------------------------------------
     def truth(self, t: float) -> Truth:
+        """What the simulator knows at t: where the target and the beam are.  TargetSpecError for a
+        time more than TRUTH_WINDOW_S from the sim's clock (a session asks of its own dwells)."""
+        if not abs(t - self.t) <= TRUTH_WINDOW_S:
+            raise TargetSpecError(f"truth at {t!r}: more than {TRUTH_WINDOW_S / (365.25 * 86400):g} years from the "
+                                  f"sim's clock ({self.t!r})")
         with self._lock:
             bx, by = self.beam_xy(self.true_pose_at(t))
             tx, ty = self.target.xy_at(t)

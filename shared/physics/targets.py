@@ -113,6 +113,7 @@ class TargetTrack:
         old = self._times
         if old is None or start > old[-1] + 86400.0 or end < old[0] - 86400.0:
             grid = np.arange(start, end + step, step)
+            self._check_grid(grid, lo, hi)
             self._set_grid(grid, self._grid_builder(grid))
             return
         before = np.arange(start, old[0], step) if start < old[0] else np.empty(0)
@@ -124,7 +125,18 @@ class TargetTrack:
         if after.size:
             parts_t.append(after)
             parts_enu.append(self._grid_builder(after))
-        self._set_grid(np.concatenate(parts_t), np.concatenate(parts_enu))
+        grid = np.concatenate(parts_t)
+        self._check_grid(grid, lo, hi)
+        self._set_grid(grid, np.concatenate(parts_enu))
+
+    def _check_grid(self, grid: np.ndarray, lo: float, hi: float) -> None:
+        """A grid about to be stored must cover [lo, hi] at its step: far out, float seconds are too
+        coarse for one (np.arange gives nothing), and a grid stored broken would fail every later
+        query of this track.  Checked before anything is stored, so a refused query changes nothing."""
+        ok = grid.size >= 2 and grid[0] <= lo and hi <= grid[-1] and bool(np.all(np.diff(grid) > 0))
+        if not ok:
+            raise TargetSpecError(f"target {self.name!r}: times {lo!r} to {hi!r} are beyond what its "
+                                  f"{self.grid_s:g} s grid can hold")
 
     def xy(self, times) -> tuple[np.ndarray, np.ndarray]:
         return coords.enu_to_xy(self.enu(times))

@@ -13,7 +13,7 @@ import msgspec
 
 from shared.protocol.policies import TRAINABLE
 from shared.protocol.states import ENDED, JobState, MountFault, MountStatus, SessionPhase
-from shared.fields import MAX_MAP_BYTES, Finite, Int, SchemaError, Str, blob, integer, listing, mapping, real, text
+from shared.fields import MAX_MAP_BYTES, Finite, Int, SchemaError, Str, UnixTime, blob, integer, listing, mapping, real, text
 from shared.protocol.schema import MAX_PAYLOAD_BYTES, MAX_SRC_LEN, Message, message
 
 ANGLE = 360.0
@@ -232,7 +232,7 @@ class PositionQuery(Message):
     """Where is `target` at `times`?  The target is a target spec map (see shared.physics.targets)."""
 
     target: mapping(INPUT_MAP_BYTES)
-    times: listing(Finite, TIMES_LEN)
+    times: listing(UnixTime, TIMES_LEN)  # 1900-2200; the service asks them within years of its clock
     site: mapping(INPUT_MAP_BYTES) | None = None  # a [site] table; default: the service's own site
 
     def check(self) -> None:
@@ -310,7 +310,7 @@ class SimLoad(Message):
 
 @message("sim.truth_query")
 class TruthQuery(Message):
-    t: Finite
+    t: UnixTime  # and within years of the sim's clock (sim_svc/world.py)
 
 
 @message("sim.truth")
