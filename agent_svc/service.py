@@ -244,6 +244,7 @@ class AgentService:
             if record_iq:
                 self._end_iq_recording(sid)
         result.outages = list(tel.outages)
+        result.ignored_reports = tel.ignored_reports
         summary = result.summary(scenario, policy.name, seed, time.perf_counter() - wall0)
         summary["record"] = str(path)
         summary["session_id"] = sid

@@ -112,6 +112,7 @@ class SessionResult:
     acquire_steps: int = 0
     steps_lost: int = 0                                       # abandoned (and redone) for an outage
     outages: list[dict] = field(default_factory=list)        # what was away, and for how long
+    ignored_reports: int = 0                                  # mount telemetry the mount's own state contradicted
     gains: list[float] = field(default_factory=list)         # the true beam gain of every scan and aim dwell
     wait_s: float = 0.0                                       # time in WAIT: the aim out of the mount's reach
     waits: list[dict] = field(default_factory=list)          # each wait: when it began, how long, why
@@ -128,7 +129,8 @@ class SessionResult:
                 "steps": len(self.steps), "scored_steps": stats["n"], "sim_s": sim_s, "wall_s": wall_s,
                 "policy": policy, "scenario": scenario.name, "seed": seed, "phase": self.phase,
                 "rise_t": self.rise_t, "message": self.message, "steps_lost": self.steps_lost,
-                "outages": list(self.outages), "wait_s": self.wait_s, "waits": list(self.waits),
+                "outages": list(self.outages), "ignored_reports": self.ignored_reports,
+                "wait_s": self.wait_s, "waits": list(self.waits),
                 **keyhole_summary(self.passes, self.steps, scored, self.crossings)}
 
 

@@ -45,8 +45,16 @@ class BusTelescope:
         self.outage_budget_s = outage_budget_s
         self.outages: list[dict] = []  # {"what", "wall_s"} of each outage waited out
         self._cond = threading.Condition()
-        self._states: dict[int, MountState] = {}
+        self._states: dict[int, MountState] = {}  # the mount's reports, as its state queryable gave them
         self._latest: MountState | None = None
+        # Telemetry is a hint, not a report: anyone who may publish on mount/tm/state can say anything
+        # there (one forged IDLE with a huge cmd_id ended sessions), so each one wakes the wait, which
+        # asks the state of the mount that answered the session's commands (its replier id, which the
+        # network states) and takes that.
+        self._hints = 0
+        self._pending: list[tuple[str, MountState]] = []  # the hints since the mount was last asked (at most 64)
+        self._mount_id: str | None = None  # the replier id of the mount's last answer to a command
+        self.ignored_reports = 0  # telemetry the mount's own state contradicted
         self._mount_left = 0  # bumped when a mount's liveliness token goes (it was killed or cut off)
         self._sim_truth = True
         self._pointing: dict = {}  # the last goto and its arrival, sent with each dwell
@@ -59,7 +67,26 @@ class BusTelescope:
 
     def _on_state(self, key, env, st: MountState) -> None:
         with self._cond:
-            self._on_state_locked(st)
+            self._hints += 1
+            self._pending = (self._pending + [(getattr(env, "src", "?"), st)])[-64:]
+            self._cond.notify_all()
+
+    def _check_hints(self, trusted: MountState) -> None:
+        """Each hint since the mount was last asked that claimed a command the mount has not given, or
+        a later state of this one than the mount's own, was not the mount's: counted, and logged (the
+        first, then every 100th)."""
+        pending, self._pending = self._pending, []
+        for src, hint in pending:
+            forged = hint.cmd_id > trusted.cmd_id or (
+                hint.cmd_id == trusted.cmd_id and (hint.state, hint.arrived) != (trusted.state, trusted.arrived)
+                and hint.hw_t > trusted.hw_t)
+            if not forged:
+                continue
+            self.ignored_reports += 1
+            if self.ignored_reports % 100 == 1:
+                log.warning("ignored a mount report from %s (%s, cmd %d) that the mount's own state (%s, cmd %d) "
+                            "contradicts; %d so far", src, hint.state, hint.cmd_id, trusted.state, trusted.cmd_id,
+                            self.ignored_reports)
 
     def _on_state_locked(self, st: MountState) -> None:
         if self._latest is not None and st.cmd_id < self._latest.cmd_id:
@@ -72,9 +99,10 @@ class BusTelescope:
         self._cond.notify_all()
 
     def _poll_mount(self) -> MountState | None:
-        """The mount's current report, from its state queryable; None if it does not answer."""
+        """The mount's current report, from its state queryable (from the mount that answered the
+        session's commands, where one has); None if it does not answer."""
         try:
-            st = self.bus.request(self.k.state("mount"), timeout=STATE_POLL_S)
+            st = self.bus.request(self.k.state("mount"), timeout=STATE_POLL_S, replier=self._mount_id)
         except BusError as exc:
             log.info("mount state poll: %s", exc)
             return None
@@ -124,7 +152,9 @@ class BusTelescope:
 
     # --- mount -----------------------------------------------------------------------------
     def _command(self, verb: str, msg) -> Reply:
-        reply = self.bus.request(self.k.cmd("mount", verb), msg, timeout=10.0)
+        reply, who = self.bus.ask(self.k.cmd("mount", verb), msg, timeout=10.0)
+        if isinstance(reply, Reply) and reply.accepted:
+            self._mount_id = who
         if not isinstance(reply, Reply) or not reply.accepted:
             reason = getattr(reply, "reason", reply)
             if isinstance(getattr(reply, "data", None), MountFaulted):  # its driver may be back in a moment: wait it out
@@ -147,12 +177,17 @@ class BusTelescope:
 
         deadline = time.monotonic() + self.timeout
         with self._cond:
+            seen = self._hints
             # A stop ends the wait too (the session's end then stops the mount): a long slew, or a
             # link that went with no word, would otherwise hold the session until the timeout.
-            while not self._cond.wait_for(lambda: done() is not None or self._mount_left != left
-                                          or self.stop_event.is_set(), timeout=STATE_POLL_S):
-                # No word for a while: telemetry may have been lost on a cut link, so ask the mount's
-                # state (what a late joiner does) and take that as its report.
+            while done() is None and self._mount_left == left and not self.stop_event.is_set():
+                # Telemetry came (a hint), or no word for a while (telemetry may be lost on a cut link):
+                # ask the mount's state, from the mount, and take that as its report.
+                self._cond.wait_for(lambda: self._hints != seen or self._mount_left != left
+                                    or self.stop_event.is_set(), timeout=STATE_POLL_S)
+                seen = self._hints
+                if self._mount_left != left or self.stop_event.is_set():
+                    break
                 if time.monotonic() > deadline:
                     raise TrackingStopped(f"mount did not report arrival of command {cmd_id} within "
                                           f"{self.timeout:g} s")
@@ -165,6 +200,7 @@ class BusTelescope:
                     log.debug("mount state poll during command %d: %s cmd %d (%s)", cmd_id, polled.state,
                              polled.cmd_id, polled.reason)
                     self._on_state_locked(polled)
+                    self._check_hints(polled)
             if done() is None:
                 if self.stop_event.is_set():
                     raise TrackingStopped("stopped by command")

@@ -107,3 +107,41 @@ def test_hostile_queries_leave_a_running_session_done_and_the_next_one_normal(me
     first, second = (s["summary"] for s in summaries)
     assert first["steps"] == second["steps"] and first["mae_deg"] == second["mae_deg"]  # before and after, alike
     bus.close()
+
+
+def test_a_forged_mount_report_leaves_the_session_done_and_is_counted(memory, tmp_path):
+    # One mount.state published by someone else, IDLE with a huge cmd_id (src mount/forged): before,
+    # the agent kept the highest cmd_id seen, dropped every genuine report after it, and the session
+    # ended at once, "mount stopped: IDLE (forged)".  Now telemetry only wakes the wait, which asks
+    # the state of the mount that answered its commands.
+    from services.control import follow_session, start_track
+    from shared.protocol.messages import MountState
+    from shared.protocol.schema import encode
+    from shared.protocol.subjects import TELEMETRY
+    from shared.scenario import load_scenario
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"})
+    memory.service("sim", "--speed", "1000", "--scenario", str(path), "--config", str(path))
+    for name in ("mount", "sdr", "ephemeris", "agent"):
+        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
+    scenario = load_scenario(path)
+    bus, keys = memory.bus("forge-test"), Keys(SITE)
+    forger = memory.transport()
+    forged = MountState(state="IDLE", reason="forged", commanded_x_deg=0.0, commanded_y_deg=0.0, measured_x_deg=0.0,
+                        measured_y_deg=0.0, measured_az_deg=0.0, measured_el_deg=90.0, arrived=False,
+                        cmd_id=2 ** 62, commander="", hw_t=0.0)
+    from conftest import Collector
+
+    steps = Collector(bus.transport, keys.tm("agent", "step"))
+    agent_id = start_track(bus, scenario, "fit", 1, "forged-1")
+    steps.wait_for(lambda m: m.step >= 3, timeout=60, what="the session under way")
+    for _ in range(5):
+        forger.put(keys.tm("mount", "state"), encode(forged, src="mount/forged", seq=1, t=time.time()), TELEMETRY)
+    done = follow_session(bus, agent_id, "forged-1", threading.Event(), timeout_s=120)
+    assert done["phase"] == "DONE", done
+    summary = done["summary"]
+    assert summary["steps_lost"] == 0 and summary["ignored_reports"] >= 1, summary
+    again = follow_session(bus, start_track(bus, scenario, "fit", 1, "forged-2"), "forged-2", threading.Event(), 120)
+    assert again["phase"] == "DONE" and again["summary"]["steps"] == summary["steps"], again
+    steps.close()
+    bus.close()

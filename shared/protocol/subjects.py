@@ -259,7 +259,8 @@ SUBJECTS: tuple[Subject, ...] = (
                     "with raw Zenoh gets through the same router, to time the round trip against them)",
             rate="1 Hz wall clock, during a session"),
     Subject("mount/tm/state", "telemetry", qos=TELEMETRY, payload=(MountState,), owner="mount",
-            used_by="agent (waits on arrivals by `cmd_id`); viewer (the dish pose and readouts); sim with "
+            used_by="agent (a hint only: each sample makes it ask the state of the mount that answered its "
+                    "commands, and it waits on that by `cmd_id`); viewer (the dish pose and readouts); sim with "
                     "`dish = \"telemetry\"` (where a real dish points); `beamlock rotctld` (`p`); "
                     "`beamlock echo`",
             rate="on change: once at start, then at every change. An accepted goto gives 3 (the new "
@@ -416,8 +417,11 @@ SUBJECTS: tuple[Subject, ...] = (
                     "configuration with the scenario's (section 7); the CLI (`follow_session`) asks "
                     "`agent/state` of the agent that accepted its session, every second and on each ended "
                     "status; viewer: `agent/state` at start, before a Start, and every 0.1 s while Stop or "
-                    "Stow waits for a session to end",
-            rate="on demand; 2 per session start, 1 a second while the CLI follows a session"),
+                    "Stow waits for a session to end; the agent (`BusTelescope`) asks `mount/state` of the mount "
+                    "that answered its last command, on each `mount/tm/state` sample while it waits for a move "
+                    "and after a second without one",
+            rate="on demand; 2 per session start, 1 a second while the CLI follows a session, and about 2 "
+                 "per move of a session (its telemetry's samples)"),
     Subject("alive/<service>/<instance>", "liveliness",
             owner="each service, declared once it is up (`ServiceRuntime.announce`)",
             used_by="mount (a DELETE from its current commander halts the dish); viewer (the services it "
