@@ -27,6 +27,18 @@ from shared.physics.targets import TargetSpecError, make_track
 from sim_svc.homing import SIM_AXES, home_axis
 
 TRUTH_WINDOW_S = 10 * 365.25 * 86400.0  # a truth query's time within this of the sim's clock
+# The axes' limit switches, this far beyond the mount's soft limits (the mount service never sends the
+# dish past those; the hardware link can be asked anything): an axis driven there stops at the switch.
+HARD_MARGIN_DEG = 2.0
+
+
+def hard_limits(geometry) -> tuple[np.ndarray, np.ndarray]:
+    """The lowest and highest true axis angles the simulated hardware reaches."""
+    if geometry.name == "azel":
+        lo, hi = (geometry.az_min_deg, geometry.el_min_deg), (geometry.az_max_deg, geometry.el_max_deg)
+    else:
+        lo, hi = (geometry.x_min_deg, geometry.y_min_deg), (geometry.x_max_deg, geometry.y_max_deg)
+    return np.asarray(lo, dtype=float) - HARD_MARGIN_DEG, np.asarray(hi, dtype=float) + HARD_MARGIN_DEG
 
 
 @dataclass(frozen=True)
@@ -41,11 +53,15 @@ class Segment:
     end: tuple[float, float]
     rates: AxisRates
     drift: tuple[float, float] | None = None
+    limits: tuple[np.ndarray, np.ndarray] | None = None  # a drift stops at the limit switches
 
     def after(self, t: float) -> np.ndarray:
         """Where the axes are at t >= t1."""
         end = np.asarray(self.end)
-        return end if self.drift is None else end + np.asarray(self.drift) * (t - self.t1)
+        if self.drift is None:
+            return end
+        here = end + np.asarray(self.drift) * (t - self.t1)
+        return here if self.limits is None else np.clip(here, *self.limits)
 
 
 @dataclass(frozen=True)
@@ -85,6 +101,7 @@ class World:
             self.timing = TimingModel(self.cfg)
             self.target = make_track(scenario.target, scenario.config.site)
             self.geometry = geometry_of(scenario.config.mount)
+            self.hard = hard_limits(self.geometry)
             # dish = "telemetry": the dish is real (a rotator), so its direction comes from the mount's
             # telemetry, and the sky runs on the wall clock; the sim is only the sky and the receiver.
             self.from_telemetry = self.cfg.dish == "telemetry"
@@ -132,7 +149,8 @@ class World:
             self._stop.clear()
             rates = AxisRates(rate1, rate2).limit(self.timing.servo_rates)
             start = self._axes_now()
-            goal = self.noise.true_position(np.array([axis1_deg, axis2_deg], dtype=float) - self.enc_offset)
+            asked = self.noise.true_position(np.array([axis1_deg, axis2_deg], dtype=float) - self.enc_offset)
+            goal = np.clip(asked, *self.hard)  # beyond a limit switch the axis stops at it
             duration = self.timing.move_duration(start, goal, rates)
             t0 = self.t
             passed = self._pass_time(duration)
@@ -144,6 +162,7 @@ class World:
                 end = position_at(start, goal, frac_rates, passed)
             else:
                 end = goal
+                stopped = bool(np.any(goal != asked))
             return self._arrive(t0, start, end, stopped, drift=None if stopped else drift)
 
     def _drifting(self) -> Segment | None:
@@ -164,7 +183,7 @@ class World:
         drift = (float(drift[0]), float(drift[1])) if moving_on else None
         self.segments.append(Segment(t0, self.t, tuple(start), tuple(end),
                                      AxisRates(*(np.maximum(np.abs(end - start), 1e-12) / max(self.t - t0, 1e-9))),
-                                     drift))
+                                     drift, self.hard))
         self.true_axes = end
         self.enc_axes = self.noise.encoder_reading(end) + self.enc_offset
         self.moves += 1

@@ -275,6 +275,21 @@ def test_a_goto_with_drift_moves_on_after_arriving_until_the_next_motion_or_a_st
     assert w.true_pose_at(w.t) == pytest.approx(w.true_pose_at(t1), abs=1e-12)
 
 
+def test_the_hardware_stops_at_its_limit_switches_beyond_the_soft_limits(scenario):
+    # The mount never sends the dish past its soft limits (+-85 deg here); the hardware link can be
+    # asked anything (before, sim/hw/mount/goto took axis 2 to 89 deg): it stops at the switch, 2 deg on.
+    from sim_svc.world import HARD_MARGIN_DEG
+
+    w = World(scenario, seed=3)
+    pose = w.goto(10.0, 89.0, 5.0, 5.0)
+    assert pose.stopped and w.true_axes[1] == pytest.approx(85.0 + HARD_MARGIN_DEG)
+    assert w.true_axes[0] == pytest.approx(10.0, abs=0.05)
+    w.goto(10.0, 80.0, 5.0, 5.0, drift=(0.0, 1.0))  # and a drift runs into it as well
+    w.iq(30.0)
+    assert w.true_pose_at(w.t)[1] == pytest.approx(85.0 + HARD_MARGIN_DEG)
+    assert not w.goto(10.0, 84.0, 5.0, 5.0).stopped  # within the limits, as ever
+
+
 def test_a_dwell_on_the_move_keeps_more_of_a_moving_targets_signal():
     # The ISS-class pass of leo-xy.toml at culmination, 0.9 deg/s, without its pointing-model error:
     # a dish that arrives on the target and holds loses it across a 1 s dwell; one that follows keeps it.

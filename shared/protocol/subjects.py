@@ -318,7 +318,8 @@ SUBJECTS: tuple[Subject, ...] = (
             rate="per scan and aim dwell (at its mid-time: the true error, and the gain of the signal kept)"),
     Subject("sim/hw/mount/goto", "command", payload=(HwGoto,), replies=(HwPose,),
             owner="sim (on its motion worker, so that a stop reaches a paced slew)", used_by="mount `sim` driver",
-            answer_note=" when the motion ends (timeout 3600 s)",
+            answer_note=" when the motion ends (timeout 3600 s); an axis sent beyond its limit switches (2 deg past "
+                        "the mount's soft limits: `sim_svc/world.py` `hard_limits`) stops at them, `stopped`",
             rate="per move that leaves the deadband"),
     Subject("sim/hw/mount/stop", "command", payload_optional=True, replies=(HwEmpty,), **_SIM_HW,
             rate="per mount halt (stop, stow, home, watchdog)"),
