@@ -95,12 +95,15 @@ def viewer_url(session, site: str, timeout_s: float = 10.0) -> str:
     raise ClientError(f"the viewer did not report its address within {timeout_s:g} s")
 
 
-def format_status_line(st: AgentStatus, utc_offset_h: float) -> str:
-    t = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(st.t + utc_offset_h * 3600))
-    err = f"{st.error_deg:.4f} deg" if st.error_deg is not None else "-"
-    snr = f"{st.snr_db:5.1f} dB" if st.snr_db is not None else "-"
+def format_status_line(st: AgentStatus | dict, utc_offset_h: float) -> str:
+    """One line of a session's status: an agent.status, or the agent's state of the session (a dict)."""
+    get = st.get if isinstance(st, dict) else lambda k, default=None: getattr(st, k, default)
+    t = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(float(get("t", 0.0)) + utc_offset_h * 3600))
+    err = f"{get('error_deg'):.4f} deg" if get("error_deg") is not None else "-"
+    snr = f"{get('snr_db'):5.1f} dB" if get("snr_db") is not None else "-"
     sign = "+" if utc_offset_h >= 0 else "-"
-    return f"{t} UTC{sign}{abs(utc_offset_h):g}  {st.phase:<8} step {st.step:>5}  error {err:>12}  SNR {snr}"
+    return (f"{t} UTC{sign}{abs(utc_offset_h):g}  {get('phase', '?'):<8} step {int(get('step', 0)):>5}  "
+            f"error {err:>12}  SNR {snr}")
 
 
 def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_status: bool = True,
@@ -117,22 +120,25 @@ def run_track(session, scenario: Scenario, policy: str, seed: int, *, show_statu
     last_print = [0.0]
 
     def on_status(key, env, st: AgentStatus) -> None:
-        if st.session_id != sid:
-            return
-        if show_status:
-            now = time.monotonic()
-            if tty or now - last_print[0] > 5.0 or st.phase in AGENT_ENDED:
-                last_print[0] = now
-                line = format_status_line(st, site.utc_offset_hours)
-                print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
-        if st.phase in AGENT_ENDED:
+        # A published status is a hint only (anyone who may publish there can say anything): it makes
+        # follow_session ask the agent that runs the session, whose answer the live line shows.
+        if st.session_id == sid:
             hint.set()
+
+    def show(body: dict) -> None:
+        if not show_status:
+            return
+        now = time.monotonic()
+        if tty or now - last_print[0] > 5.0 or body.get("phase") in AGENT_ENDED:
+            last_print[0] = now
+            line = format_status_line(body, site.utc_offset_hours)
+            print(("\r" + line + "   ") if tty else line, end="" if tty else "\n", file=sys.stderr, flush=True)
 
     bus.subscribe(keys.tm("agent", "status"), on_status, worker)
     wall0 = time.perf_counter()
     try:
         agent_id = start_track(bus, scenario, policy, seed, sid, model)
-        body = follow_session(bus, agent_id, sid, hint, timeout_s, silence_s)
+        body = follow_session(bus, agent_id, sid, hint, timeout_s, silence_s, on_state=show)
         final = dict(body.get("summary") or {"phase": body.get("phase"), "message": body.get("message", "")})
     except KeyboardInterrupt:
         try:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import Callable
 
 from services.bus import Bus, BusError
 from shared.protocol.messages import AGENT_ENDED, AgentStart, Reply, ServiceState
@@ -51,7 +52,7 @@ def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id
 
 
 def follow_session(bus: Bus, agent_id: str, session_id: str, hint: threading.Event, timeout_s: float,
-                   silence_s: float = AGENT_SILENCE_S) -> dict:
+                   silence_s: float = AGENT_SILENCE_S, on_state: Callable[[dict], None] | None = None) -> dict:
     """Wait until the agent `agent_id` reports `session_id` ended; returns its last status body.
 
     `hint` is set by anything that suggests the end (a published status): the agent is then asked
@@ -76,6 +77,8 @@ def follow_session(bus: Bus, agent_id: str, session_id: str, hint: threading.Eve
             if body is None:
                 raise ClientError(f"the agent does not know session {session_id} (it reports "
                                   f"{state.get('session_id') or 'none'}); its outcome is unknown")
+            if on_state is not None:  # what the agent itself says of the session: a live line shows this
+                on_state(body)
             if body.get("phase") in AGENT_ENDED:
                 return body
         if time.monotonic() - t0 > timeout_s:

@@ -1,7 +1,11 @@
-"""Bounded inputs (issue 24): a time far out is refused with its bound in the reason, and a refused
-query changes nothing.  Before, one `PositionQuery(times=[1e308])` stored an empty interpolation
-grid in the ephemeris service's track, and every later query of that target failed with an
-IndexError until the service restarted (a `TruthQuery(t=1e308)` did the same to the simulator)."""
+"""Hostile input (issue 24): what one well-formed message from someone who may publish or query on
+the bus could do, and no longer does.
+
+Bounded inputs: a time far out is refused with its bound in the reason, and a refused query changes
+nothing.  Before, one `PositionQuery(times=[1e308])` stored an empty interpolation grid in the
+ephemeris service's track, and every later query of that target failed with an IndexError until the
+service restarted (a `TruthQuery(t=1e308)` did the same to the simulator).  Telemetry is a hint,
+not a report: a forged `mount.state` or `agent.status` is not believed."""
 
 from __future__ import annotations
 
@@ -145,3 +149,43 @@ def test_a_forged_mount_report_leaves_the_session_done_and_is_counted(memory, tm
     assert again["phase"] == "DONE" and again["summary"]["steps"] == summary["steps"], again
     steps.close()
     bus.close()
+
+
+def test_a_forged_agent_status_is_not_shown_on_the_live_line(memory, tmp_path, capsys, monkeypatch):
+    # Before, run_track printed every agent.status with the session's id (`up`'s and `track`'s live
+    # line), whoever published it.  Now the line shows what the agent that runs the session says.
+    from beamlock.client import run_track
+    from shared.protocol.messages import AgentStatus
+    from shared.protocol.schema import encode
+    from shared.protocol.subjects import TELEMETRY
+    from shared.scenario import load_scenario
+    from conftest import Collector
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:20:00+07:00"})
+    memory.service("sim", "--speed", "600", "--scenario", str(path), "--config", str(path))
+    for name in ("mount", "sdr", "ephemeris", "agent"):
+        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
+    keys, forger = Keys(SITE), memory.transport()
+    statuses = Collector(memory.transport(), keys.tm("agent", "status"))
+    forged_sent = threading.Event()
+
+    def forge():
+        st = statuses.wait_for(lambda m: m.phase in ("ACQUIRE", "TRACK"), timeout=60, what="the session under way")
+        fake = AgentStatus(session_id=st.session_id, phase="TRACK", policy="fit", t=st.t, step=98765,
+                           error_deg=42.0, snr_db=-99.0)
+        for _ in range(20):
+            forger.put(keys.tm("agent", "status"), encode(fake, src="agent/forged", seq=1, t=time.time()), TELEMETRY)
+            time.sleep(0.05)
+        forged_sent.set()
+
+    import sys
+
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # a terminal: the line is redrawn for every status
+    t = threading.Thread(target=forge, daemon=True)
+    t.start()
+    final = run_track(memory.transport(), load_scenario(path), "fit", 1, show_status=True, timeout_s=120)
+    t.join(10)
+    assert forged_sent.is_set() and final["phase"] == "DONE", final
+    err = capsys.readouterr().err
+    assert "step" in err and "98765" not in err and "42.0000" not in err, err
+    statuses.close()
