@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import faulthandler
+import gc
 import importlib
 import logging
 import os
@@ -182,6 +183,10 @@ def run_service(service: str, description: str, build: Callable[[ServiceRuntime,
         stop.wait()
     finally:
         running.stop()
+        # What is left is the interpreter's exit, whose collections go over every object still alive
+        # again and again (after a training job, torch's and SB3's: about 2 s).  Those objects are freed
+        # with their modules all the same; only unreachable cycles are left to the OS.
+        gc.freeze()
     return 0
 
 

@@ -42,11 +42,12 @@ def test_a_study_on_two_workers_survives_a_killed_worker(two_workers, tmp_path):
     trials = Collector(bus.transport, KEYS.tm("trainer", "progress"))
     env = dict(os.environ, BEAMLOCK_RUNS=str(tmp_path / "runs"))
     cli = subprocess.Popen([sys.executable, "-m", "beamlock", "tune", "--remote", "--workers", "2", "--policy", "rl",
-                            "--trials", str(TRIALS), "--timesteps", "16384", "--study", "farm", "--json", "--quiet",
+                            "--trials", str(TRIALS), "--timesteps", "8192", "--study", "farm", "--json", "--quiet",
                             "--connect", bench.endpoint, "--site", SITE, "--proxy-host", "127.0.0.1"],
                            cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        # The first evaluation of a trial on t1: it is mid-trial (a trial is 16384 steps, evaluated every 4096).
+        # The first evaluation of a trial on t1: it is mid-trial (a trial is 8192 steps, one rollout of rl,
+        # evaluated every 2048).
         first = trials.wait_for(lambda m: m.worker == "t1" and m.run.startswith("tune-farm-"), 180,
                                 "a trial running on t1")
         workers["t1"].stop(signal.SIGKILL)

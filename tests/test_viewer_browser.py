@@ -32,6 +32,10 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-background-networking", "--disable-c
                  "--no-first-run", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
 ARTIFACTS = os.environ.get("BEAMLOCK_ARTIFACTS")  # where to keep the screenshot (default: the test's tmp_path)
 SPEED = "40"  # sim seconds per wall second: a step every ~0.35 s, the session outlasts the module
+# The dish slews at 5 deg/s an axis (the xy-leo servo; a step's moves are paper-timed all the same):
+# at the paper's 0.1 deg/s each session's acquisition slew from stow, and the stow, took 10-20 s of
+# the wall clock, and nothing here is about how fast the dish slews.
+FAST_SLEWS = {"mount": {"rate_x_deg_s": 5.0, "rate_y_deg_s": 5.0}, "sim": {"servo": "xy-leo"}}
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +43,7 @@ def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viewer")
     # M33 from just after it rises until it is high: the whole window is a track.
     path = str(scenario_file(tmp, scenario={"start": "2025-08-21T22:20:00+07:00",
-                                            "end": "2025-08-22T00:00:00+07:00"}))
+                                            "end": "2025-08-22T00:00:00+07:00"}, **FAST_SLEWS))
     b = Bench(tmp)
     b.router()
     b.service("sim", "--scenario", path, "--speed", SPEED, "--config", path)
@@ -228,7 +232,7 @@ def test_a_refused_start_is_reported_with_the_stacks_reason(stack, tmp_path):
     from viewer_svc.control import Controller
 
     b, session, url = stack
-    other = load_scenario(scenario_file(tmp_path, site={"elevation_limit_deg": 5.0}))
+    other = load_scenario(scenario_file(tmp_path, site={"elevation_limit_deg": 5.0}, **FAST_SLEWS))
     seen = []
     bus = Bus(session, Keys(SITE), "viewer", "refusal-test")
     ctl = Controller(bus, other, lambda text, ok: seen.append((text, ok)))
@@ -273,6 +277,11 @@ def test_the_snr_map_image_a_learning_curve_and_a_model_put_on_the_session(stack
 
     b, session, url = stack
     bus = Bus(session, Keys(SITE), "cli", "page-training-test")
+    # A job on the worker, for its learning curve on the page and its model in the dropdown: it trains
+    # while the session below starts and draws its SNR map.  One rollout of rl, evaluated twice: a curve
+    # of two points (4096 steps, evaluated every 2048, were the same rollout evaluated four times).
+    wait_until(lambda: [w.worker for w in training.workers(bus, 0.5)] == ["page-worker"], 60, "the worker")
+    job_id, _ = training.submit(bus, TrainJob(policy="rl", timesteps=8192, eval_every=4096, name="page-rl"))
     # The SNR map as an image: drawn from the session's dwells once it tracks (the start shows axes only).
     status = Collector(session, Keys(SITE).tm("agent", "status"))
     try:
@@ -285,9 +294,7 @@ def test_the_snr_map_image_a_learning_curve_and_a_model_put_on_the_session(stack
         status.close()
     page.get_by_text("SNR over the X-Y offsets from the target").first.wait_for(timeout=10_000)
     wait_until(lambda: _coloured(_image(page, _largest_image(page))) > 5_000, 30, "the SNR map image's colours")
-    # A job on the worker: its learning curve on the page, and its model in the dropdown.
-    wait_until(lambda: [w.worker for w in training.workers(bus, 0.5)] == ["page-worker"], 60, "the worker")
-    job_id, _ = training.submit(bus, TrainJob(policy="rl", timesteps=4096, eval_every=2048, name="page-rl"))
+    # The job's learning curve on the page, and its model in the dropdown.
     end = training.follow_job(bus, job_id, timeout_s=180)
     assert end.state == "done", end
     page.get_by_text(f"job {job_id}", exact=False).first.wait_for(timeout=20_000)

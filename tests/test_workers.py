@@ -155,7 +155,9 @@ def board(memory, tmp_path):
 @pytest.mark.slow
 def test_a_job_runs_on_one_worker_and_its_model_is_registered(board):
     memory, bus, models = board
-    job_id, worker = training.submit(bus, job(timesteps=2048, eval_every=1024, name="tiny"))
+    # One rollout of rl (32 envs x 256 steps), evaluated twice (SB3 trains whole rollouts: 2048 steps
+    # asked for were 8192 trained, and evaluated eight times at every 1024).
+    job_id, worker = training.submit(bus, job(timesteps=8192, eval_every=4096, name="tiny"))
     assert worker in ("w1", "w2")
     states = {w.worker: w for w in training.workers(bus, 0.5)}
     assert states[worker].busy and states[worker].job_id == job_id
@@ -168,7 +170,7 @@ def test_a_job_runs_on_one_worker_and_its_model_is_registered(board):
         training.submit(bus, job(name="tiny"))
     end = training.follow_job(bus, job_id, timeout_s=120)
     assert end.state == "done", end
-    assert end.model == "tiny" and end.curve and end.curve[-1].mae_deg > 0
+    assert end.model == "tiny" and len(end.curve) >= 2 and end.curve[-1].mae_deg > 0
     card = training.models(bus)
     assert "tiny" in {m["name"] for m in card}
     assert (models / "tiny" / "policy.pt").is_file()
@@ -197,7 +199,8 @@ def test_reports_from_anyone_but_the_jobs_worker_are_refused(board):
 @pytest.mark.slow
 def test_a_worker_shutting_down_leaves_its_job_to_be_resumed_not_cancelled(board):
     memory, bus, _ = board
-    job_id, worker = training.submit(bus, job(timesteps=8 * 8192, eval_every=8192))
+    # Three rollouts of rl, checkpointed after each: the worker stops after the first, two are left.
+    job_id, worker = training.submit(bus, job(timesteps=3 * 8192, eval_every=8192))
     wait_until(lambda: training.job(bus, job_id).checkpoint_timesteps > 0, 120, "a first checkpoint")
     memory.stop(worker)  # SIGTERM's path: the core closes, then its token goes
     end = training.follow_job(bus, job_id, timeout_s=180)

@@ -25,6 +25,10 @@ from trainer_svc.registry import MODELS
 pytestmark = pytest.mark.e2e
 KEYS = Keys(SITE)
 LOST: set[str] = set()  # workers a test has killed or hung
+# A lost worker's job: three rollouts of rl (8192 steps each), checkpointed after each.  The worker is
+# lost after the first; the job is then resumed for the other two, and a hung worker, woken, reaches
+# its next checkpoint (the second) before the job's end, finds the job moved on and stops.
+LOST_JOB_STEPS = 3 * 8192
 
 
 @pytest.fixture(scope="module")
@@ -65,7 +69,10 @@ def test_a_job_from_the_cli_runs_streams_registers_and_reaches_a_running_session
     assert {w["worker"]: w["busy"] for w in json.loads(listed.stdout)} == {"w1": False, "w2": False}
 
     t0 = time.monotonic()
-    p = beamlock(b, "train", "--remote", "--policy", "rl", "--timesteps", "4096", "--eval-every", "2048",
+    # One rollout of rl (32 envs x 256 steps), evaluated twice on held-out seeds: each evaluation
+    # costs about as much as the rollout, so not four times (SB3 trains whole rollouts: 4096 steps
+    # asked for were 8192 trained, evaluated at every 2048).
+    p = beamlock(b, "train", "--remote", "--policy", "rl", "--timesteps", "8192", "--eval-every", "4096",
                  "--name", "farm-rl")
     wall = time.monotonic() - t0
     assert p.returncode == 0, p.stdout + p.stderr
@@ -77,7 +84,7 @@ def test_a_job_from_the_cli_runs_streams_registers_and_reaches_a_running_session
     assert mine and len({m.worker for m in mine}) == 1 and mine[0].worker in ("w1", "w2")
     evals = [m for m in mine if m.mae_deg is not None]
     assert evals and all(m.efficiency is not None and m.steps_per_s > 0 for m in evals)
-    assert mine[-1].done and mine[-1].timesteps >= 4096
+    assert len(evals) >= 2 and mine[-1].done and mine[-1].timesteps >= 8192
     card = json.loads((models / "farm-rl" / "card.json").read_text())
     assert card["job"]["job_id"] == job_id and card["job"]["worker"] == mine[0].worker
     assert card["env"]["mode"] == "scheduled" and card["eval"]["mae_deg"] > 0
@@ -123,10 +130,10 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
     wait_until(lambda: len(bus.request(KEYS.state("trainer")).state["workers"]) >= 2, 60, "two workers")
     wait_until(lambda: all(not w.busy for w in training.workers(bus, 0.5)), 60, "idle workers")
     name = f"farm-resumed-{sig.name.lower()}"
-    job_id, victim = training.submit(bus, TrainJob(policy="rl", timesteps=8 * 8192, eval_every=8192, name=name))
+    job_id, victim = training.submit(bus, TrainJob(policy="rl", timesteps=LOST_JOB_STEPS, eval_every=8192, name=name))
     wait_until(lambda: training.job(bus, job_id).checkpoint_timesteps >= 8192, 120, "a first checkpoint")
     at_kill = training.job(bus, job_id)
-    assert at_kill.state == "running" and at_kill.timesteps < 8 * 8192
+    assert at_kill.state == "running" and at_kill.timesteps < LOST_JOB_STEPS
     killed = time.time()  # the board's events carry its wall clock (the same machine's)
     LOST.add(victim)
     if sig == signal.SIGKILL:
@@ -144,10 +151,10 @@ def test_a_lost_workers_job_is_reported_and_resumed_on_another(farm, sig):
     end = training.follow_job(bus, job_id, timeout_s=300)
     assert end.state == "done", end
     assert end.worker != victim and end.attempt == 2
-    assert len(end.resumed_from) == 1 and at_kill.checkpoint_timesteps <= end.resumed_from[0] < 8 * 8192
+    assert len(end.resumed_from) == 1 and at_kill.checkpoint_timesteps <= end.resumed_from[0] < LOST_JOB_STEPS
     card = json.loads((models / name / "card.json").read_text())
     assert card["resumed_from"] == end.resumed_from[0] and card["job"]["attempts"] == 2
-    assert card["timesteps_done"] >= 8 * 8192
+    assert card["timesteps_done"] >= LOST_JOB_STEPS
     print(f"\nworker {victim} {'killed' if sig == signal.SIGKILL else 'hung'}: its job reported lost after "
           f"{noticed:.1f} s, resumed on {end.worker} from {end.resumed_from[0]} steps")
     if sig != signal.SIGKILL:
