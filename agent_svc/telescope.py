@@ -71,11 +71,10 @@ class BusTelescope:
             self._pending = (self._pending + [(getattr(env, "src", "?"), st)])[-64:]
             self._cond.notify_all()
 
-    def _check_hints(self, trusted: MountState) -> None:
-        """Each hint since the mount was last asked that claimed a command the mount has not given, or
-        a later state of this one than the mount's own, was not the mount's: counted, and logged (the
-        first, then every 100th)."""
-        pending, self._pending = self._pending, []
+    def _check_hints(self, pending: list[tuple[str, MountState]], trusted: MountState) -> None:
+        """Each hint that came before the mount was asked (pending) and claimed a command the mount
+        has not given, or a later state of this one than the mount's own, was not the mount's: counted,
+        and logged (the first, then every 100th).  Hints that came while it was asked wait for the next."""
         for src, hint in pending:
             forged = hint.cmd_id > trusted.cmd_id or (
                 hint.cmd_id == trusted.cmd_id and (hint.state, hint.arrived) != (trusted.state, trusted.arrived)
@@ -164,7 +163,9 @@ class BusTelescope:
             raise TrackingStopped(f"mount rejected {verb}: {reason}")
         return reply
 
-    def _wait_arrival(self, cmd_id: int, left: int) -> MountState:
+    def _wait_arrival(self, cmd_id: int, left: int, hints: int) -> MountState:
+        """The mount's report that ends command cmd_id; `hints`: the telemetry count when it was sent,
+        so that telemetry which came before this wait began (a quick arrival) is asked about at once."""
         def done():
             st = self._states.get(cmd_id)
             if st is not None and (st.arrived or st.state in ("IDLE", "FAULT")):
@@ -177,7 +178,7 @@ class BusTelescope:
 
         deadline = time.monotonic() + self.timeout
         with self._cond:
-            seen = self._hints
+            seen = hints
             # A stop ends the wait too (the session's end then stops the mount): a long slew, or a
             # link that went with no word, would otherwise hold the session until the timeout.
             while done() is None and self._mount_left == left and not self.stop_event.is_set():
@@ -185,7 +186,8 @@ class BusTelescope:
                 # ask the mount's state, from the mount, and take that as its report.
                 self._cond.wait_for(lambda: self._hints != seen or self._mount_left != left
                                     or self.stop_event.is_set(), timeout=STATE_POLL_S)
-                seen = self._hints
+                seen, asked = self._hints, self._pending
+                self._pending = []
                 if self._mount_left != left or self.stop_event.is_set():
                     break
                 if time.monotonic() > deadline:
@@ -200,7 +202,7 @@ class BusTelescope:
                     log.debug("mount state poll during command %d: %s cmd %d (%s)", cmd_id, polled.state,
                              polled.cmd_id, polled.reason)
                     self._on_state_locked(polled)
-                    self._check_hints(polled)
+                    self._check_hints(asked, polled)
             if done() is None:
                 if self.stop_event.is_set():
                     raise TrackingStopped("stopped by command")
@@ -213,8 +215,8 @@ class BusTelescope:
         return st
 
     def _move(self, verb: str, msg) -> MountState:
-        left = self._mount_left
-        return self._wait_arrival(self._command(verb, msg).cmd_id, left)
+        left, hints = self._mount_left, self._hints
+        return self._wait_arrival(self._command(verb, msg).cmd_id, left, hints)
 
     def goto(self, x_deg: float, y_deg: float, rate: tuple[float, float] | None = None,
              near_az_deg: float | None = None) -> Arrival:

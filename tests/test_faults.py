@@ -142,7 +142,7 @@ def test_a_halt_whose_report_was_lost_after_the_slew_began_ends_the_wait(memory)
         tel._poll_mount = lambda: state("IDLE", 42, "watchdog: commander agent/x silent for more than 3 s")
         t0 = time.monotonic()
         with pytest.raises(_Outage, match="halted on its watchdog"):
-            tel._wait_arrival(41, tel._mount_left)
+            tel._wait_arrival(41, tel._mount_left, 0)
         assert time.monotonic() - t0 < 5.0
     finally:
         tel.close()
