@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import logging
 import time
@@ -15,12 +14,10 @@ from services.runtime import ServiceRuntime
 from shared.physics import coords
 from shared.config import ConfigError, SiteConfig, build
 from shared.protocol.messages import Position, PositionQuery, Reply
-from shared.physics.targets import TargetSpecError, TargetTrack, make_track
+from shared.fields import QUERY_WINDOW_S, QUERY_WINDOW_YEARS
+from shared.physics.targets import TargetSpecError, TargetTrack, make_track, utc_minute
 
 log = logging.getLogger(__name__)
-# A query's times within this of the service's clock: an observation plans and replays years, not
-# centuries, and a time far out is a mistake or an attack (its grid alone would cost minutes).
-WINDOW_S = 10 * 365.25 * 86400.0
 
 
 class Ephemeris:
@@ -51,11 +48,11 @@ class Ephemeris:
     def check_times(self, t: np.ndarray) -> None:
         now = self.clock()
         lo, hi = float(t.min()), float(t.max())
-        if lo < now - WINDOW_S or hi > now + WINDOW_S:
-            bad = lo if lo < now - WINDOW_S else hi
-            raise TargetSpecError(f"time {bad!r} ({_utc(bad)}) is more than {WINDOW_S / (365.25 * 86400):g} years from "
-                                  f"this service's clock ({_utc(now)}): it answers for times between {_utc(now - WINDOW_S)} and "
-                                  f"{_utc(now + WINDOW_S)}")
+        if lo < now - QUERY_WINDOW_S or hi > now + QUERY_WINDOW_S:
+            bad = lo if lo < now - QUERY_WINDOW_S else hi
+            raise TargetSpecError(f"time {bad!r} ({utc_minute(bad)}) is more than {QUERY_WINDOW_YEARS} years from "
+                                  f"this service's clock ({utc_minute(now)}): it answers for times between "
+                                  f"{utc_minute(now - QUERY_WINDOW_S)} and {utc_minute(now + QUERY_WINDOW_S)}")
 
     def position(self, q: PositionQuery) -> Position:
         """The answer, computed before anything is kept: a refused or failed query changes no cache."""
@@ -106,13 +103,6 @@ class EphemerisService:
 
     def close(self) -> None:
         pass
-
-
-def _utc(t: float) -> str:
-    try:
-        return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    except (OverflowError, OSError, ValueError):
-        return "beyond the calendar"
 
 
 def build_service(rt: ServiceRuntime, config) -> EphemerisService:

@@ -56,7 +56,8 @@ def check_axes(axes: AxisPair, geometry: Geometry) -> AxisPair:
     try:
         # The keyhole guards tracking through the zenith; a stow may park there.
         if geometry.name == "azel":
-            if not (geometry.az_min_deg <= a <= geometry.az_max_deg and geometry.el_min_deg <= b <= geometry.el_max_deg):
+            (a_min, b_min), (a_max, b_max) = geometry.axis_limits
+            if not (a_min <= a <= a_max and b_min <= b <= b_max):
                 raise OutOfReach(f"stow ({a}, {b}) is outside the axis limits")
         else:
             geometry.to_axes(float(x), float(y))

@@ -83,6 +83,10 @@ Int = integer()
 # window tighter (the ephemeris: years around its clock).
 TIME_MIN_S, TIME_MAX_S = -2208988800.0, 7258118400.0
 UnixTime = real(TIME_MIN_S, TIME_MAX_S)
+# What a service answers a time about: within this of its own clock (an observation plans and replays
+# years, not centuries; a time far out is a mistake or an attack, and its grid alone would cost minutes).
+QUERY_WINDOW_YEARS = 10
+QUERY_WINDOW_S = QUERY_WINDOW_YEARS * 365.25 * 86400.0
 
 
 # --------------------------------------------------------------------------- the checks msgspec has not

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from shared.fields import QUERY_WINDOW_S, QUERY_WINDOW_YEARS
 from shared.physics import beam, coords
 from shared.protocol.messages import Truth
 from shared.physics.mount_geometry import geometry_of
@@ -26,7 +27,6 @@ from shared.physics.servo import AxisRates, TimingModel, position_at
 from shared.physics.targets import TargetSpecError, make_track
 from sim_svc.homing import SIM_AXES, home_axis
 
-TRUTH_WINDOW_S = 10 * 365.25 * 86400.0  # a truth query's time within this of the sim's clock
 # The axes' limit switches, this far beyond the mount's soft limits (the mount service never sends the
 # dish past those; the hardware link can be asked anything): an axis driven there stops at the switch.
 HARD_MARGIN_DEG = 2.0
@@ -34,10 +34,7 @@ HARD_MARGIN_DEG = 2.0
 
 def hard_limits(geometry) -> tuple[np.ndarray, np.ndarray]:
     """The lowest and highest true axis angles the simulated hardware reaches."""
-    if geometry.name == "azel":
-        lo, hi = (geometry.az_min_deg, geometry.el_min_deg), (geometry.az_max_deg, geometry.el_max_deg)
-    else:
-        lo, hi = (geometry.x_min_deg, geometry.y_min_deg), (geometry.x_max_deg, geometry.y_max_deg)
+    lo, hi = geometry.axis_limits
     return np.asarray(lo, dtype=float) - HARD_MARGIN_DEG, np.asarray(hi, dtype=float) + HARD_MARGIN_DEG
 
 
@@ -305,9 +302,9 @@ class World:
     # --- truth (simulation only) ---------------------------------------------------------
     def truth(self, t: float) -> Truth:
         """What the simulator knows at t: where the target and the beam are.  TargetSpecError for a
-        time more than TRUTH_WINDOW_S from the sim's clock (a session asks of its own dwells)."""
-        if not abs(t - self.t) <= TRUTH_WINDOW_S:
-            raise TargetSpecError(f"truth at {t!r}: more than {TRUTH_WINDOW_S / (365.25 * 86400):g} years from the "
+        time more than QUERY_WINDOW_S from the sim's clock (a session asks of its own dwells)."""
+        if not abs(t - self.t) <= QUERY_WINDOW_S:
+            raise TargetSpecError(f"truth at {t!r}: more than {QUERY_WINDOW_YEARS} years from the "
                                   f"sim's clock ({self.t!r})")
         with self._lock:
             bx, by = self.beam_xy(self.true_pose_at(t))

@@ -1111,9 +1111,9 @@ def sim_on_valid(verb: str):
             again = answer(h.t, h.key, pack(env("sim.load", {"scenario": FIXED_SCENARIO, "seed": 1})))
             assert isinstance(again, M.Reply) and again.accepted, again
         elif verb == "truth":
-            from sim_svc.world import TRUTH_WINDOW_S
+            from shared.fields import QUERY_WINDOW_S
 
-            if abs(msg.t - state_of(h.t, "sim")["t"]) > TRUTH_WINDOW_S:  # years from the sim's clock
+            if abs(msg.t - state_of(h.t, "sim")["t"]) > QUERY_WINDOW_S:  # years from the sim's clock
                 assert_rejected(reply, where, "years from the sim's clock")
                 return
             assert isinstance(reply, M.Truth) and reply.t == msg.t, f"{where}: {reply!r:.300}"

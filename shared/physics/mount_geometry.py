@@ -56,6 +56,11 @@ class XYGeometry:
             raise OutOfReach(f"y = {y_deg:.4f} deg is outside the soft limits [{self.y_min_deg}, {self.y_max_deg}]")
         return x_deg, y_deg
 
+    @property
+    def axis_limits(self) -> tuple[AxisPair, AxisPair]:
+        """The lowest and the highest angle of each axis."""
+        return (self.x_min_deg, self.y_min_deg), (self.x_max_deg, self.y_max_deg)
+
     def to_sky(self, a_deg, b_deg):
         """X/Y of axis angles (numpy arrays too)."""
         return a_deg, b_deg
@@ -97,6 +102,11 @@ class AzElGeometry:
             out += [(az + 180.0 + 360.0 * k, 180.0 - el) for k in range(-2, 2)
                     if self.az_min_deg <= az + 180.0 + 360.0 * k <= self.az_max_deg]
         return out
+
+    @property
+    def axis_limits(self) -> tuple[AxisPair, AxisPair]:
+        """The lowest and the highest angle of each axis: the cable wrap's, and the elevation's."""
+        return (self.az_min_deg, self.el_min_deg), (self.az_max_deg, self.el_max_deg)
 
     def to_sky(self, a_deg, b_deg):
         return coords.azel_to_xy(a_deg, b_deg)

@@ -80,8 +80,8 @@ class TargetTrack:
         if abs(age) <= self.max_age_days:
             return None
         when = "old" if age > 0 else "ahead of the time they are used"
-        return (f"TLE {self.name!r}: elements of {_day(self.tle_epoch)} are {abs(age):.1f} days {when} at "
-                f"{_day(t)} (max_age_days {self.max_age_days:g}); expect pointing errors, get newer elements")
+        return (f"TLE {self.name!r}: elements of {utc_minute(self.tle_epoch)} are {abs(age):.1f} days {when} at "
+                f"{utc_minute(t)} (max_age_days {self.max_age_days:g}); expect pointing errors, get newer elements")
 
     def enu(self, times) -> np.ndarray:
         t = np.atleast_1d(np.asarray(times, dtype=float))
@@ -158,10 +158,14 @@ def direct_azel(spec: dict, site: SiteConfig):
     return lambda times: coords.enu_to_azel(track._grid_builder(np.asarray(times, dtype=float)))
 
 
-def _day(t: float) -> str:
+def utc_minute(t: float) -> str:
+    """A unix time as 'YYYY-MM-DD HH:MM UTC', for messages (one far beyond the calendar says so)."""
     import datetime as dt
 
-    return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    try:
+        return dt.datetime.fromtimestamp(t, dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    except (OverflowError, OSError, ValueError):
+        return "beyond the calendar"
 
 
 def tle_from_sets(spec: dict, sets, source: str) -> dict:
