@@ -173,15 +173,17 @@ def _on_mount(mount, t: np.ndarray, az_path: np.ndarray, el: np.ndarray, az_rate
     too_fast[1:] |= az_rate > mount.rate_az_deg_s  # over the top or not, the azimuth turns as the target's does
     outside = (el < mount.el_min_deg) | (el > mount.el_max_deg)
     turns = wrap_turns(mount, az_path, el)
-    wrap = next((WRAP_NAMES[side] for side in sorted(turns, key=lambda s: (s[1], abs(s[0]), -s[0]))), "unwrap")
+    wrap = next((wrap_name(*side) for side in sorted(turns, key=lambda s: (s[1], abs(s[0]), -s[0]))), "unwrap")
     return dict(keyhole_s=mid(in_keyhole | too_fast), wrap=wrap, wrap_turns=tuple(turns), out_of_reach_s=mid(outside),
                 keyhole_spans=_spans(t, in_keyhole | too_fast))
 
 
 Side = tuple[int, bool]  # a turn k of the cable wrap, and whether over the top (flipped)
-WRAP_NAMES = {(0, False): "az", (1, False): "az+360", (-1, False): "az-360", (2, False): "az+720",
-              (-2, False): "az-720", (0, True): "flip", (1, True): "flip+360", (-1, True): "flip-360",
-              (2, True): "flip+720", (-2, True): "flip-720"}
+
+
+def wrap_name(k: int, flip: bool) -> str:
+    """A side's name, as `beamlock passes` shows it: "az", "az+360", "flip-360", ..."""
+    return ("flip" if flip else "az") + (f"{360 * k:+d}" if k else "")
 
 
 def wrap_turns(mount, az_deg: np.ndarray, el_deg: np.ndarray | None = None) -> list[Side]:
