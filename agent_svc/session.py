@@ -208,7 +208,6 @@ class TrackingSession:
         self.wrap = WrapPlan(scenario)  # Az/El: the turn of the cable wrap each meeting with the pass takes
         self._meeting = False  # the next move meets the pass again (after a wait): its turn is planned
         self._wait_until: float | None = None  # program track: when the target is back in reach (agent_svc/reach.py)
-        self._waits_parked = 0  # the waits that have had their parking move
 
     # --- helpers ---------------------------------------------------------------------
     def _enter(self, phase: SessionPhase) -> None:
@@ -255,10 +254,7 @@ class TrackingSession:
         near_az = None
         if meet_t is not None:
             near_az = self.wrap.az_for(meet_t, self._here_axes[0] if self._here_axes is not None else None)
-        if near_az is not None:
-            arr = self.tel.goto(x, y, rate, near_az)
-        else:
-            arr = self.tel.goto(x, y, rate) if rate is not None else self.tel.goto(x, y)
+        arr = self.tel.goto(x, y, rate, near_az)
         self.t = max(self.t, arr.t)
         self._here, self._here_axes = (arr.x_deg, arr.y_deg), arr.axes
         self._following = (arr.t, rate) if rate is not None else None
@@ -380,12 +376,12 @@ class TrackingSession:
         the move to the waiting point with it, goes in the summary."""
         last = self.result.waits[-1] if self.result.waits else None
         t0 = self.t
-        if last is None or last["steps"] != len(self.result.steps):  # a step since the last: a new wait
+        new = last is None or last["steps"] != len(self.result.steps)  # a step since the last: a new wait
+        if new:
             self.result.waits.append({"t": self.t, "seconds": 0.0, "why": why, "steps": len(self.result.steps)})
         if self.phase != "WAIT":
             self._enter(SessionPhase.WAIT)
-        if len(self.result.waits) != self._waits_parked:  # once a wait: where to wait for it
-            self._waits_parked = len(self.result.waits)
+        if new:  # once a wait: where to wait for it
             self._wait_until = self._park_for_wait()
         self._meeting = True
         hold = paper_step_s(self.cfg.sim)
