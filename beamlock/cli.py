@@ -42,10 +42,24 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str,
         service_args["sim"].extend(["--speed", str(args.speed)])
     sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
                      service_args=service_args, log_dir=Path(args.log_dir), services=services,
-                     workers=getattr(args, "workers", 0) or 0)
+                     workers=getattr(args, "workers", 0) or 0, secrets=_secure_logins(args))
     sup.start()
     sup.watch(lambda event: print(f"beamlock: {event}", file=sys.stderr))
     return sup
+
+
+def _secure_logins(args) -> Path | None:
+    """`up --secure`: fresh logins for every role in the log folder (beamlock.passwords), and this
+    process (the CLI: its session, and each command it sends) logged in as the operator."""
+    if not getattr(args, "secure", False):
+        return None
+    from beamlock.passwords import make_passwords
+
+    secrets = Path(args.log_dir) / "secrets"
+    make_passwords(secrets, force=True)
+    os.environ.update(BEAMLOCK_USER="operator", BEAMLOCK_PASSWORD_FILE=str(secrets / "operator.password"))
+    os.environ.pop("BEAMLOCK_PASSWORD", None)
+    return secrets
 
 
 def _wait_stack(session, site: str, timeout_s: float, need: tuple[str, ...] = TRACKING) -> None:
@@ -80,6 +94,10 @@ def cmd_up(args) -> int:
     print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}"
           + (f", {args.workers} training worker(s)" if args.workers else "") + f"; logs in {args.log_dir}/",
           file=sys.stderr)
+    if sup.secrets is not None:
+        print(f"beamlock: secured router: every service logs in as itself; logins in {sup.secrets}/ (another shell: "
+              f"BEAMLOCK_USER=operator BEAMLOCK_PASSWORD_FILE={sup.secrets}/operator.password beamlock status); "
+              "the page is read only (its login is the viewer's)", file=sys.stderr)
     session = None
     try:
         session = client.connect(endpoint)
@@ -468,6 +486,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
     up.add_argument("--log-dir", default=str(logs_dir()), help="service logs (default $BEAMLOCK_LOGS or .beamlock/logs)")
     up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
+    up.add_argument("--secure", action="store_true",
+                    help="a router with logins and access control (deploy/router-secure.json5): fresh passwords "
+                         "in LOG_DIR/secrets, each service logged in as itself, this CLI as the operator")
     up.add_argument("--workers", type=int, default=0, metavar="N",
                     help="also start N training workers here (beamlock train --remote, tune --remote)")
     up.add_argument("--viewer-host", default=DEFAULT_HOST, help="address of the 3D page (0.0.0.0 to expose it)")

@@ -67,6 +67,7 @@ class MountCore:
         self._last_report = -math.inf  # when the encoders were last read and published during a drift
         self.tracking = False
         self.last_heard = clock()
+        self._commander_login = ""  # the login of the commander (snap.commander is its src)
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
         # run passes an InlineWorker, which runs each motion before the command returns.
         self.motion = motion or Worker("mount-motion")
@@ -126,25 +127,33 @@ class MountCore:
         return self.message().to_body() | {"tracking": self.tracking}
 
     # --- commands (called on the service's command worker) ---------------------------
-    def handle(self, verb: str, msg, sender: str) -> Reply:
+    def handle(self, verb: str, msg, sender: str, login: str = "") -> Reply:
+        """One command: `sender` is the envelope's src (what the sender says), `login` the one its key
+        is signed with (by/<login>, which a secured router vouches for); a tracking session is its
+        commander's by both, so another login claiming the commander's src is not it."""
         if verb not in VERBS:
             return Reply(accepted=False, reason=f"unknown verb {verb!r}; known: {', '.join(VERBS)}")
         try:
             if verb == "goto":
                 if not isinstance(msg, MountGoto):
                     raise Rejected("goto needs a mount.goto message")
-                return self._goto(msg, sender)
+                return self._goto(msg, sender, login)
             if not isinstance(msg, Command):
                 raise Rejected(f"{verb} needs a command message")
+            if verb == "heartbeat":
+                return self._heartbeat(msg, sender, login)
             return getattr(self, f"_{verb}")(msg, sender)
         except Rejected as exc:
             return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0, data=exc.data)
 
-    def _heard(self, sender: str) -> None:
-        if sender == self.snap.commander:
+    def _is_commander(self, sender: str, login: str) -> bool:
+        return sender == self.snap.commander and login == self._commander_login
+
+    def _heard(self, sender: str, login: str) -> None:
+        if self._is_commander(sender, login):
             self.last_heard = self.clock()
 
-    def _goto(self, cmd: MountGoto, sender: str) -> Reply:
+    def _goto(self, cmd: MountGoto, sender: str, login: str = "") -> Reply:
         x, y = resolve_target(cmd)
         with self._lock:
             # The cable wrap's turn: the one the goto asks for (a pass planned on one turn), else the
@@ -154,10 +163,12 @@ class MountCore:
             if self.snap.state == "FAULT":
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",
                                MountFaulted(fault=self.snap.fault))
-            if self.tracking and sender != self.snap.commander:
-                raise Rejected(f"mount is tracking for {self.snap.commander}; stop that session first")
+            if self.tracking and not self._is_commander(sender, login):
+                raise Rejected(f"mount is tracking for {self.snap.commander} (login {self._commander_login or '-'});"
+                               f" a goto from {sender} (login {login or '-'}) is refused: stop that session first")
             cmd_id = next(self._ids)
-            self._heard(sender)
+            self._heard(sender, login)
+            self._commander_login = login
             if cmd.track:
                 if not self.tracking:
                     log.info("mount tracking for %s", sender)
@@ -279,8 +290,8 @@ class MountCore:
             self._queue_motion(cmd_id, axes, final, why)
         return Reply(accepted=True, cmd_id=cmd_id)
 
-    def _heartbeat(self, cmd: Command, sender: str) -> Reply:
-        self._heard(sender)
+    def _heartbeat(self, cmd: Command, sender: str, login: str = "") -> Reply:
+        self._heard(sender, login)
         return Reply(accepted=True, reason="tracking" if self.tracking else "not tracking")
 
     # --- watchdog ------------------------------------------------------------------------

@@ -26,8 +26,9 @@ class MountService:
         self.core._set()  # publish the initial state
 
     def _verb(self, verb: str):
-        # The bus has checked the payload against the verb's subject (every mount command needs one).
-        return lambda env, msg: self.core.handle(verb, msg, env.src)
+        # The bus has checked the payload against the verb's subject (every mount command needs one)
+        # and set the envelope's login from the key's by/<login>.
+        return lambda env, msg: self.core.handle(verb, msg, env.src, env.login)
 
     def _on_liveliness(self, parts, alive: bool) -> None:
         if not alive:

@@ -13,8 +13,10 @@ needs no locks of its own.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import logging
+import os
 import queue
 import threading
 import time
@@ -81,6 +83,12 @@ class InlineWorker:
         pass
 
 
+def _is_command(key: str) -> bool:
+    """Whether a key (or a pattern such as cmd/**) is a command's: beamlock/<site>/<service>/cmd/..."""
+    segs = key.split("/")
+    return len(segs) > 4 and segs[3] == "cmd"
+
+
 Handler = Callable[[keymod.KeyParts, Envelope | None, Message | None], Message]
 # A command's handler: the request's envelope and its message, of the type the subject registry
 # gives that verb (the bus has checked it), to the reply.
@@ -92,12 +100,15 @@ class Bus:
     zenoh session is wrapped in a ZenohTransport."""
 
     def __init__(self, link, keys: keymod.Keys, service: str, instance: str,
-                 clock: Callable[[], float] = time.time):
+                 clock: Callable[[], float] = time.time, login: str | None = None):
         self.transport: Transport = as_transport(link)
         self.keys = keys
         self.service = service
         self.instance = instance
         self.src = f"{service}/{instance}"
+        # The login this process's session opened with (its commands are signed by/<login>); on a
+        # router without logins, the service's name.
+        self.login = login or os.environ.get("BEAMLOCK_USER") or service
         self.clock = clock
         self._seq = itertools.count(1)
         self._handles: list = []
@@ -119,6 +130,7 @@ class Bus:
 
         def run(sample_key: str, payload: bytes) -> None:
             try:
+                subjects.check_size(sample_key, len(payload))
                 env, msg = decode(payload, subjects.telemetry_type(sample_key))
             except SchemaError as exc:
                 log.warning("dropped a bad sample on %s: %s", sample_key, exc)
@@ -141,15 +153,23 @@ class Bus:
         happens.
         """
 
-        concrete = "*" not in key
+        command = _is_command(key)
+        declared = keymod.command_queryable(key) if command else key
+        concrete = "*" not in declared
 
         def run(query: IncomingQuery) -> None:
             # Answer on our own key (a wildcard query then gets one reply per service), or, for a
-            # wildcard queryable such as cmd/*, on the concrete key that was asked.
+            # wildcard queryable such as cmd/**, on the concrete key that was asked.
             qkey = key if concrete else query.key
             try:
                 parts = keymod.parse(qkey)
+                if command and not parts.by:
+                    raise ValueError(f"a command names its sender's login: send it on {qkey}/{keymod.BY}/<login>")
+                if query.payload is not None:
+                    subjects.check_size(qkey, len(query.payload))  # before anything unpacks it
                 env, msg = (None, None) if query.payload is None else decode(query.payload)
+                if env is not None and parts.by:
+                    env = dataclasses.replace(env, login=parts.by)
                 subject = subjects.subject_for(qkey)
                 if subject is not None:
                     subject.check_request(msg, qkey)
@@ -164,7 +184,7 @@ class Bus:
             finally:
                 query.drop()
 
-        qable = self.transport.serve(key, lambda q: worker.submit(lambda: run(q)))
+        qable = self.transport.serve(declared, lambda q: worker.submit(lambda: run(q)))
         self._handles.append(qable)
         return qable
 
@@ -214,7 +234,12 @@ class Bus:
         """Every good answer, with who gave it, once each replier is done (or timeout passed)."""
         return list(self._answers(key, msg, timeout, []))
 
+    def sign(self, key: str) -> str:
+        """A command key as this login sends it (by/<login>); any other key as it is."""
+        return keymod.signed(key, self.login) if _is_command(key) and f"/{keymod.BY}/" not in key else key
+
     def _answers(self, key: str, msg: Message | None, timeout: float, errors: list[str]):
+        key = self.sign(key)
         subject = subjects.subject_for(key)
         if subject is not None:
             subject.check_request(msg, key)  # a wrong payload is this caller's bug: never sent

@@ -66,6 +66,8 @@ class Supervisor:
     services: tuple[str, ...] = STACK
     workers: int = 0  # training workers (python -m trainer_svc.worker), named local-worker-1, -2, ...
     worker_runs: Path | None = None  # where their jobs' runs go (default: theirs, runs/ or $BEAMLOCK_RUNS)
+    # A secured router: the logins' directory (beamlock.passwords); every child logs in as itself.
+    secrets: Path | None = None
     children: list[Child] = field(default_factory=list)
     stopping: bool = False
 
@@ -86,7 +88,7 @@ class Supervisor:
         if port_open(host, port):
             raise RuntimeError(f"{self.endpoint} is already in use (another stack running? try --port)")
         py = sys.executable
-        router = Child("router", [py, "-m", "services.router", "--listen", self.endpoint])
+        router = Child("router", [py, "-m", "services.router", "--listen", self.endpoint, *self._router_config()])
         self.children = [router]
         self._spawn(router)
         deadline = time.monotonic() + timeout_s
@@ -98,15 +100,31 @@ class Supervisor:
             time.sleep(0.05)
         common = ["--connect", self.endpoint, "--site", self.site] + (["--config", self.config] if self.config else [])
         for name in self.services:
-            child = Child(name, [py, "-m", f"{name}_svc", *common, *self.service_args.get(name, [])])
+            child = Child(name, [py, "-m", f"{name}_svc", *common, *self._login(name), *self.service_args.get(name, [])])
             self.children.append(child)
             self._spawn(child)
         for i in range(1, self.workers + 1):
             name = f"local-worker-{i}"
             runs = ["--runs", str(self.worker_runs / name)] if self.worker_runs else []
-            child = Child(name, [py, "-m", "trainer_svc.worker", *common, "--instance", name, *runs])
+            child = Child(name, [py, "-m", "trainer_svc.worker", *common, *self._login("worker"), "--instance", name,
+                                 *runs])
             self.children.append(child)
             self._spawn(child)
+
+    def _router_config(self) -> list[str]:
+        if self.secrets is None:
+            return []
+        from services.router_acl import local_router_config
+
+        path = self.secrets / "router-secure.json5"
+        path.write_text(local_router_config(self.secrets), encoding="utf-8")
+        return ["--zenoh-config", str(path)]
+
+    def _login(self, service: str) -> list[str]:
+        """A child's own login on a secured router (its service's name): nothing on an open one."""
+        if self.secrets is None:
+            return []
+        return ["--user", service, "--password-file", str(self.secrets / f"{service}.password")]
 
     def poll(self) -> list[str]:
         """Restart children that died (with back-off); returns what happened, for the console."""

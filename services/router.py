@@ -8,7 +8,7 @@ import signal
 import sys
 import threading
 
-from services.zenoh_conf import DEFAULT_ENDPOINT, make_config
+from services.zenoh_conf import DEFAULT_ENDPOINT, add_limits, make_config
 
 
 def router_settings(listen: list[str] | None, config_file: str | None = None) -> dict:
@@ -18,6 +18,7 @@ def router_settings(listen: list[str] | None, config_file: str | None = None) ->
         s["listen"] = {"endpoints": listen or [DEFAULT_ENDPOINT]}
     if config_file:
         s["__file__"] = config_file
+    add_limits(s)
     return s
 
 

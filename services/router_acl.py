@@ -11,15 +11,22 @@ TLS settings.  Edit this module, not the files, then:
 
 What the registry gives:
 
-- the owner's side of every subject: the login its owner runs with (``agent`` for the agent,
-  ``services`` for every other service process) serves its requests (on `declared_on` where the
-  queryable is declared on a wildcard), publishes its telemetry and declares its liveliness tokens;
+- one login per service process, named as the service (``mount``, ``sdr``, ``agent``, ...): the
+  owner's side of every subject, so each serves its own requests (on `declared_on` where the
+  queryable is declared on a wildcard; a command's with any ``by/<login>`` after it), publishes its
+  own telemetry and declares its own liveliness token, and nothing of another service's;
 - everyone's reads: the telemetry, state queries and liveliness of the registry (every role
   has them, the observer nothing else);
-- the operator: every message on ``beamlock/**``.
+- the operator: every request of the registry (a command only signed ``by/operator``) and every
+  other message on ``beamlock/**``.
 
-What it does not (its `used_by` is prose): which requests a role may send besides the
-operator.  That is :data:`ASKS`, the policy, with every key checked against the registry.
+A command's key ends in ``by/<login>`` (shared/protocol/keys.py), and a login may send a command
+signed only with its own name: so the server of a command knows, vouched for by the router, which
+login sent it (the mount's tracking session belongs to its commander's login, and an operator
+cannot pass for the agent).
+
+What the registry does not say (its `used_by` is prose): which requests a service sends.  That
+is :data:`ASKS`, the policy, with every key checked against the registry.
 """
 
 from __future__ import annotations
@@ -30,29 +37,34 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
+from services.zenoh_conf import MAX_MESSAGE_BYTES
 from shared.protocol import keys as keymod
 from shared.protocol.subjects import PLACEHOLDERS, SERVICE_PROCESSES, SUBJECTS, Subject
 
-ROLES = ("operator", "agent", "services", "observer")
+# One login per service process (named as the service), the operator and the observer.
+SERVICE_ROLES = SERVICE_PROCESSES
+ROLES = ("operator", *SERVICE_ROLES, "observer")
 ANY_SITE = f"{keymod.ROOT}/*"
 COMMAND = "python -m services.router_acl --write"
+DICTIONARY_PATH = "/etc/zenoh/beamlock/passwords"  # where the configurations read it (compose mounts it there)
 DEPLOY = Path(__file__).resolve().parent.parent / "deploy"
 
-# The requests each role sends, besides the operator (who may send anything) and everyone's reads (state,
-# liveliness).  Keys as in shared/protocol/subjects.py; the owner of each serves it.  A role not here sends none.
+# The requests each service's login sends, besides everyone's reads (state, liveliness); the operator may send
+# every request.  Keys as in shared/protocol/subjects.py; the owner of each serves it.  A login not here sends none.
 ASKS: dict[str, tuple[str, ...]] = {
     # the scan/track loop, the session's preparation and recording, the registry's models
     "agent": ("mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/heartbeat",
               "sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop",
               "ephemeris/query/position", "sim/cmd/load", "sim/query/truth",
               "trainer/query/models", "trainer/query/model", "trainer/query/jobs"),
-    # the mount's and SDR's `sim` drivers; the viewer's predicted track; the job board handing jobs to its
-    # workers, and a worker's reports to the board.  No command of the mount, the SDR or the agent, nor a job's
-    # submission or cancellation.
-    "services": ("sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read",
-                 "sim/hw/sdr/iq", "ephemeris/query/position",
-                 "worker/at/<instance>/run", "worker/at/<instance>/cancel", "worker/at/<instance>/state",
-                 "trainer/cmd/checkpoint", "trainer/cmd/job_end"),
+    # the `sim` drivers: each its own hardware, and nobody else's (only the sim and the mount move the dish)
+    "mount": ("sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read"),
+    "sdr": ("sim/hw/sdr/iq",),
+    # the viewer's predicted track (its buttons need an operator's login: docs/SECURITY.md)
+    "viewer": ("ephemeris/query/position",),
+    # the job board handing jobs to its workers; a worker's reports to the board (not a job's submission)
+    "trainer": ("worker/at/<instance>/run", "worker/at/<instance>/cancel", "worker/at/<instance>/state"),
+    "worker": ("trainer/cmd/checkpoint", "trainer/cmd/job_end"),
 }
 
 # Everyone's reads, after beamlock/*/: patterns wide enough for a subscription or get on a wildcard
@@ -70,8 +82,10 @@ class AclError(ValueError):
 
 
 def role_of(service: str) -> str:
-    """The login a service process runs with."""
-    return "agent" if service == "agent" else "services"
+    """The login a service process runs with: its own name."""
+    if service not in SERVICE_ROLES:
+        raise AclError(f"{service!r} is not a service process: {', '.join(SERVICE_ROLES)}")
+    return service
 
 
 def _owners(s: Subject) -> tuple[str, ...]:
@@ -83,8 +97,20 @@ def _owners(s: Subject) -> tuple[str, ...]:
 
 def _pattern(key: str, service: str = "") -> str:
     """A key after beamlock/*/ with its placeholders filled: `<service>` with `service`, the others `*`."""
-    segs = [service if seg == "<service>" else "*" if seg in PLACEHOLDERS else seg for seg in key.split("/")]
+    segs = [(service or "*") if seg == "<service>" else "*" if seg in PLACEHOLDERS else seg for seg in key.split("/")]
     return "/".join(segs)
+
+
+def _serve_pattern(s: Subject, service: str) -> str:
+    """Where the owner declares a subject's queryable: a command's with any by/<login> after it."""
+    p = _pattern(s.declared_on or s.key, service)
+    return keymod.command_queryable(p) if s.kind == "cmd" else p
+
+
+def _ask_pattern(s: Subject, login: str) -> str:
+    """A request as `login` sends it: a command signed by/<login>."""
+    p = _pattern(s.key)
+    return keymod.signed(p, login) if s.kind == "cmd" else p
 
 
 def _full(patterns) -> list[str]:
@@ -113,7 +139,10 @@ class Role:
 def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
     """Each service login's keys, from the registry (owners) and ASKS (requests it sends)."""
     out = {}
-    for role in ("agent", "services"):
+    unknown = set(ASKS) - set(SERVICE_ROLES)
+    if unknown:
+        raise AclError(f"ASKS names {', '.join(sorted(unknown))}, not a service process")
+    for role in SERVICE_ROLES:
         serves, publishes, tokens = [], [], []
         procs = tuple(p for p in SERVICE_PROCESSES if role_of(p) == role)
         for s in subjects:
@@ -121,7 +150,7 @@ def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
                 if role_of(svc) != role:
                     continue
                 if s.is_request:
-                    serves.append(_pattern(s.declared_on or s.key, svc))
+                    serves.append(_serve_pattern(s, svc))
                 elif s.direction == "telemetry":
                     publishes.append(_pattern(s.key, svc))
                 else:
@@ -131,9 +160,15 @@ def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
             s = _subject(key, subjects)
             if not s.is_request:
                 raise AclError(f"ASKS[{role!r}] names {key!r}, which is {s.direction}, not a request")
-            asks.append(_pattern(key))
+            asks.append(_ask_pattern(s, role))
         out[role] = Role(role, *(tuple(dict.fromkeys(x)) for x in (serves, publishes, asks, tokens)), procs)
     return out
+
+
+def operator_asks(subjects: tuple[Subject, ...] = SUBJECTS) -> list[str]:
+    """Every request of the registry as the operator sends it (commands by/operator), and every
+    service's state at once (`beamlock status`)."""
+    return list(dict.fromkeys([ALL_STATES] + [_ask_pattern(s, "operator") for s in subjects if s.is_request]))
 
 
 def _reads(subjects: tuple[Subject, ...]) -> tuple[list[str], list[str], list[str]]:
@@ -193,8 +228,13 @@ def access_control(subjects: tuple[Subject, ...] = SUBJECTS) -> dict:
             mine.append(_rule(f"{n}-alive", ["ingress"], ["liveliness_token"], role.tokens))
         rules += mine
         policies.append({"id": n, "subjects": [n], "rules": [r["id"] for r in mine]})
-    rules.append(_rule("operator-all", ["ingress", "egress"], list(ALL_MESSAGES), ["**"]))
-    policies.append({"id": "operator", "subjects": ["operator"], "rules": ["operator-all"]})
+    # The operator: every request, a command only signed as itself (so it cannot pass for the agent
+    # that owns the mount's session), and every other message anywhere.
+    op = [_rule("operator-ask", ["ingress"], ["query"], operator_asks(subjects)),
+          _rule("operator-in", ["ingress"], [m for m in ALL_MESSAGES if m != "query"], ["**"]),
+          _rule("operator-out", ["egress"], list(ALL_MESSAGES), ["**"])]
+    rules += op
+    policies.append({"id": "operator", "subjects": ["operator"], "rules": [r["id"] for r in op]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": [{"id": r, "usernames": [r]} for r in ROLES], "policies": policies}
 
@@ -238,10 +278,13 @@ def _comment(text: str, indent: str = "") -> list[str]:
 def _role_summary(roles: dict[str, Role]) -> str:
     def keys(ps) -> str:
         return ", ".join(ps) if ps else "nothing"
-    out = ["Roles (the `subjects` below; one user name each in the example dictionary; add more names to a",
-           "subject's `usernames` to give more people or hosts the same role).  Keys after beamlock/*/:",
-           "  operator  every message on beamlock/** (the CLI: track, echo, bench, train --connect; the viewer",
-           "            when its buttons must work)"]
+    out = ["Roles (the `subjects` below), one per service process and its user name the service's, so each",
+           "serves, publishes and declares only its own keys.  A command's key ends in by/<login> and a",
+           "login sends only its own: the mount knows which login commands it, vouched for by the router.",
+           "More user names in a subject's `usernames` get the same role, but a command only signed with",
+           "the role's own name.  Keys after beamlock/*/:",
+           "  operator  every request (a command signed by/operator) and every other message on beamlock/**",
+           "            (the CLI: track, echo, bench, train --connect; the viewer when its buttons must work)"]
     for r in roles.values():
         out.append(f"  {r.name:<9} the {', '.join(r.services)} process{'es' if len(r.services) > 1 else ''}:")
         for what, ps in (("serves", r.serves), ("publishes", r.publishes), ("asks", r.asks),
@@ -290,10 +333,18 @@ Checked on this machine (tests/test_secure_e2e.py):
 DICTIONARY = """
 Lines `user:password` (the password is everything after the first
 ':'); no comments, blank lines are fine.  A session that is not in it
-cannot open.  compose mounts $BEAMLOCK_PASSWORDS here
-(deploy/compose.secure.yaml).  The shipped deploy/passwords.example
+cannot open.  compose mounts $BEAMLOCK_SECRETS/passwords here
+(deploy/compose.secure.yaml).  The shipped deploy/secrets.example
 has example passwords that everybody knows: a deployment MUST
-replace it with its own file (readable by the router alone).
+make its own (`python -m beamlock.passwords --out DIR`).
+"""
+
+LIMITS = """
+No shared memory between processes on one host: zenoh 1.10 keeps every
+sender's 16 MiB pool mapped for good, so each client session that sent large
+messages cost the router and its peers 16 MiB more (docs/SECURITY.md section
+10).  No message over the largest payload beamlock sends (16 MiB, and 1 MiB
+of headroom); each key's own limit is the services' (shared/protocol/subjects.py).
 """
 
 CERTS = """
@@ -392,29 +443,64 @@ def render(f: RouterFile, subjects: tuple[Subject, ...] = SUBJECTS) -> str:
     lines += ["    // TLS only, on every interface of the container."] if f.tls else []
     lines += [f"    endpoints: [{json.dumps(endpoint)}],", "  },",
               "  scouting: {", "    multicast: { enabled: false },", "  },", "  transport: {"]
+    lines += _comment(LIMITS, " " * 4)
+    lines += ["    shared_memory: { enabled: false },", "    link: {",
+              f"      rx: {{ max_message_size: {MAX_MESSAGE_BYTES} }},"]
     if f.tls:
         ca = "(mutual TLS)." if f.mtls else ": used only with enable_mtls."
-        lines += ["    link: {", "      tls: {",
+        lines += ["      tls: {",
                   '        listen_certificate: "/etc/zenoh/beamlock/certs/router.pem",',
                   '        listen_private_key: "/etc/zenoh/beamlock/certs/router-key.pem",',
                   f"        // The CA that signs the clients' certificates{' ' if f.mtls else ''}{ca}",
                   '        root_ca_certificate: "/etc/zenoh/beamlock/certs/ca.pem",',
-                  f"        enable_mtls: {'true' if f.mtls else 'false'},", "      },", "    },"]
+                  f"        enable_mtls: {'true' if f.mtls else 'false'},", "      },"]
+    lines += ["    },"]
     lines += ["    auth: {", "      usrpwd: {"]
     lines += _comment(DICTIONARY if not f.tls else
                       "As in deploy/router-secure.json5: lines `user:password`, no comments.\n"
-                      "deploy/passwords.example is an example everybody knows: a deployment\n"
-                      "MUST replace it with its own file.", " " * 8)
-    lines += ['        dictionary_file: "/etc/zenoh/beamlock/passwords",', "      },", "    },", "  },"]
+                      "deploy/secrets.example/passwords is an example everybody knows: a\n"
+                      "deployment MUST make its own (python -m beamlock.passwords).", " " * 8)
+    lines += [f'        dictionary_file: {json.dumps(DICTIONARY_PATH)},', "      },", "    },", "  },"]
     if f.tls:
         lines.append("  // --- the access control of deploy/router-secure.json5 (generated: the three are equal) ---")
     lines += _acl_text(ac) + ["}"]
     return "\n".join(lines) + "\n"
 
 
+# --- the example logins -----------------------------------------------------------------------
+
+DICTIONARY_FILE = "passwords"  # the router's user:password file in a secrets directory
+
+
+def local_router_config(secrets_dir: Path) -> str:
+    """deploy/router-secure.json5 reading its dictionary from `secrets_dir` (`beamlock up --secure`,
+    which gives its own --listen)."""
+    text = render(FILES[0])
+    return text.replace(json.dumps(DICTIONARY_PATH), json.dumps(str(Path(secrets_dir) / DICTIONARY_FILE)))
+SECRETS_EXAMPLE = DEPLOY / "secrets.example"
+
+
+def secret_files(passwords: dict[str, str]) -> dict[str, str]:
+    """File name -> text of a secrets directory (beamlock.passwords makes one): the router's dictionary
+    and each login's password file."""
+    out = {DICTIONARY_FILE: "".join(f"{login}:{pw}\n" for login, pw in passwords.items())}
+    out.update({f"{login}.password": pw + "\n" for login, pw in passwords.items()})
+    return out
+
+
+def example_secrets() -> dict[Path, str]:
+    """deploy/secrets.example: every role's login with a password everybody knows (the compose default)."""
+    texts = secret_files({r: f"example-{r}-password-change-me" for r in ROLES})
+    return {SECRETS_EXAMPLE / name: text for name, text in texts.items()}
+
+
+def _texts(files=FILES) -> dict[Path, str]:
+    return {f.path: render(f) for f in files} | example_secrets()
+
+
 def stale(files=FILES) -> list[Path]:
     """The files whose text differs from what the registry gives (or that are missing)."""
-    return [f.path for f in files if not f.path.is_file() or f.path.read_text(encoding="utf-8") != render(f)]
+    return [p for p, text in _texts(files).items() if not p.is_file() or p.read_text(encoding="utf-8") != text]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -438,10 +524,11 @@ def main(argv: list[str] | None = None) -> int:
         for p in old:
             print(f"{p}: out of date with shared/protocol/subjects.py; run `{COMMAND}`", file=sys.stderr)
         return 1 if old else 0
-    for f in FILES:
-        if f.path in old:
-            f.path.write_text(render(f), encoding="utf-8")
-            print(f"{f.path}: rewritten", file=sys.stderr)
+    for path, text in _texts().items():
+        if path in old:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
+            print(f"{path}: rewritten", file=sys.stderr)
     return 0
 
 

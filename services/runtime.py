@@ -72,7 +72,8 @@ class ServiceRuntime:
         self.keys = Keys(args.site)
         self.started_t = time.time()
         self.transport = transport or ZenohTransport(open_session(args))
-        self.bus = Bus(self.transport, self.keys, service, self.instance)
+        # Its commands are signed with the login it opened with (--user, else $BEAMLOCK_USER).
+        self.bus = Bus(self.transport, self.keys, service, self.instance, login=getattr(args, "user", None))
         self.worker = Worker(f"{service}-worker")
         self._token = None
         self._state_fn: Callable[[], dict] = dict

@@ -36,7 +36,13 @@ import os
 import socket
 from pathlib import Path
 
+from shared.protocol.schema import MAX_PAYLOAD_BYTES
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+# The largest message a session or router takes (transport/link/rx/max_message_size): beamlock's largest
+# payload and headroom for zenoh's own framing.  A bigger one is dropped by the receiver (a query then
+# gets one error reply, `Timeout`, once its timeout has passed; a put vanishes).
+MAX_MESSAGE_BYTES = MAX_PAYLOAD_BYTES + 1024 * 1024
 
 
 class _Secret(str):
@@ -161,6 +167,7 @@ def zenoh_settings(args: argparse.Namespace | None = None, *, mode: str | None =
         if listen:
             settings["listen"] = {"endpoints": listen}
         _add_security(settings, login, tls)
+        add_limits(settings)
         return settings
     settings = {"mode": mode, "scouting": {"multicast": {"enabled": False}}}
     if connect or mode == "client":
@@ -175,7 +182,17 @@ def zenoh_settings(args: argparse.Namespace | None = None, *, mode: str | None =
     # A short lease so a hung process's liveliness token goes within 2 s.
     settings["transport"] = {"link": {"tx": {"lease": lease_ms}}}
     _add_security(settings, login, tls)
+    add_limits(settings)
     return settings
+
+
+def add_limits(settings: dict) -> None:
+    """Every session's and router's own bounds: no shared memory (zenoh 1.10 keeps each sender's 16 MiB
+    pool mapped for good: a client sending large messages grew its peers by 16 MiB a session) and no
+    message larger than beamlock's largest payload (docs/SECURITY.md section 10)."""
+    transport = settings.setdefault("transport", {})
+    transport["shared_memory"] = {"enabled": False}
+    transport.setdefault("link", {}).setdefault("rx", {})["max_message_size"] = MAX_MESSAGE_BYTES
 
 
 def _add_security(settings: dict, login: dict | None, tls: dict | None) -> None:

@@ -377,6 +377,12 @@ def test_secured_router_configs_load_and_share_one_access_control(acl):
         assert _conf_json(path, "access_control") == acl, f"{name}: its access control is not the others'"
         assert _conf_json(path, "transport/auth/usrpwd/dictionary_file") == "/etc/zenoh/beamlock/passwords"
     assert _conf_json(SECURE_CONFS["router-secure"], "listen/endpoints") == ["tcp/[::]:7447"]
+    # Every router bounds its messages and shares no memory with its clients (docs/SECURITY.md section 10).
+    from services.zenoh_conf import MAX_MESSAGE_BYTES
+
+    for path in (*SECURE_CONFS.values(), ROOT / "deploy" / "router.json5"):
+        assert _conf_json(path, "transport/shared_memory/enabled") is False, path
+        assert _conf_json(path, "transport/link/rx/max_message_size") == MAX_MESSAGE_BYTES, path
     for name, mtls in (("router-tls", False), ("router-mtls", True)):
         path = SECURE_CONFS[name]
         assert _conf_json(path, "listen/endpoints") == ["tls/[::]:7447"]
@@ -387,15 +393,33 @@ def test_secured_router_configs_load_and_share_one_access_control(acl):
 
 
 def test_example_credentials(acl):
-    lines = (ROOT / "deploy" / "passwords.example").read_text().splitlines()
+    ex = ROOT / "deploy" / "secrets.example"
+    lines = (ex / "passwords").read_text().splitlines()
     # zenoh reads user:password lines and refuses a dictionary with anything else (a comment line too).
     pairs = dict(line.split(":", 1) for line in lines if line)
     assert all(":" in line for line in lines if line)
     assert set(pairs) == set(ACL_ROLES) == {u for s in acl["subjects"] for u in s["usernames"]}
     assert all("example" in p and "change-me" in p for p in pairs.values())
-    for role in ("services", "agent"):
-        secret = (ROOT / "deploy" / "secrets" / f"{role}.password.example").read_text().splitlines()[0]
-        assert secret == pairs[role], role
+    for role in ACL_ROLES:
+        assert (ex / f"{role}.password").read_text().splitlines() == [pairs[role]], role
+
+
+def test_beamlock_passwords_makes_every_login_and_overwrites_nothing(tmp_path, capsys):
+    from beamlock.passwords import main
+
+    out = tmp_path / "secrets"
+    assert main(["--out", str(out)]) == 0
+    pairs = dict(line.split(":", 1) for line in (out / "passwords").read_text().splitlines())
+    assert set(pairs) == set(ACL_ROLES)
+    assert len(set(pairs.values())) == len(pairs) and all(len(p) >= 32 for p in pairs.values())
+    for role, pw in pairs.items():
+        f = out / f"{role}.password"
+        assert f.read_text() == pw + "\n" and f.stat().st_mode & 0o777 == 0o600
+    assert (out / "passwords").stat().st_mode & 0o777 == 0o600 and out.stat().st_mode & 0o777 == 0o700
+    before = (out / "passwords").read_text()
+    assert main(["--out", str(out)]) == 2
+    assert "already there" in capsys.readouterr().err and (out / "passwords").read_text() == before
+    assert main(["--out", str(out), "--force"]) == 0 and (out / "passwords").read_text() != before
 
 
 def _allowed(acl: dict, role: str, message: str, flow: str, key: str) -> bool:
@@ -415,14 +439,15 @@ def _allowed(acl: dict, role: str, message: str, flow: str, key: str) -> bool:
 
 
 def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
-    """Each key of shared/protocol/subjects.py: its owner's role may publish, serve or declare it, the operator may use
+    """Each key of shared/protocol/subjects.py: its owner's login may publish, serve or declare it, the operator may use
     it, and an observer may read telemetry, state and liveliness.  A new key without rules fails here."""
-    from shared.protocol.subjects import SUBJECTS
+    from shared.protocol import keys as keymod
+    from shared.protocol.subjects import SERVICE_PROCESSES, SUBJECTS
 
     def owner_roles(service: str, key: str) -> tuple[str, ...]:
         if key.endswith("/trainer/tm/progress"):
-            return ("operator", "services")  # `beamlock train`/`tune`, and the workers (services)
-        return ("agent",) if service == "agent" else ("services",)
+            return ("trainer", "operator")  # the board, and `beamlock train`/`tune`
+        return (service,)
 
     problems = []
 
@@ -443,10 +468,12 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
                     need(reader, "declare_subscriber", "ingress", key)
                     need(reader, "put", "egress", key)
             elif s.is_request:
+                # A command is sent signed by/<login>: the operator's, and (served) anyone's.
+                asked = keymod.signed(key, "operator") if s.kind == "cmd" else key
                 for message, flow in (("declare_queryable", "ingress"), ("query", "egress"), ("reply", "ingress")):
-                    need(role, message, flow, key)
-                need("operator", "query", "ingress", key)
-                need("operator", "reply", "egress", key)
+                    need(role, message, flow, asked)
+                need("operator", "query", "ingress", asked)
+                need("operator", "reply", "egress", asked)
                 if s.direction == "query" and key.endswith("/state"):
                     need("observer", "query", "ingress", key)
                     need("observer", "reply", "egress", key)
@@ -455,26 +482,56 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
                 need("observer", "liveliness_token", "egress", key)
             # A request the registry says the agent sends (its `used_by` starts with the agent): the agent may.
             if s.is_request and s.used_by.startswith("agent"):
-                need("agent", "query", "ingress", key)
-                need("agent", "reply", "egress", key)
+                asked = keymod.signed(key, "agent") if s.kind == "cmd" else key
+                need("agent", "query", "ingress", asked)
+                need("agent", "reply", "egress", asked)
     assert not problems, "\n".join(problems)
-    # And what no one but the operator (and the agent, for its verbs) may do.
+
+    # What each login may do with another's keys: nothing.  No service but the owner serves, publishes or
+    # declares a token on a key, and the requests a service sends are those router_acl.ASKS gives it.
     k = "beamlock/kmitl"
-    for role in ("observer", "services"):
+    for s in SUBJECTS:
+        for key in s.examples():
+            owner = key.split("/")[3] if s.direction == "liveliness" else key.split("/")[2]
+            for role in SERVICE_PROCESSES:
+                if role == owner:
+                    continue
+                if s.direction == "telemetry":
+                    assert not _allowed(acl, role, "put", "ingress", key), (role, key)
+                elif s.direction == "liveliness":
+                    assert not _allowed(acl, role, "liveliness_token", "ingress", key), (role, key)
+                else:
+                    asked = keymod.signed(key, role) if s.kind == "cmd" else key
+                    assert not _allowed(acl, role, "declare_queryable", "ingress", asked), (role, key)
+                    assert not _allowed(acl, role, "reply", "ingress", asked), (role, key)
+                    listed = s.key in router_acl.ASKS.get(role, ())
+                    is_state = s.direction == "query" and key.endswith("/state")
+                    assert _allowed(acl, role, "query", "ingress", asked) == (listed or is_state), (role, key)
+    # A command signed with another login is nobody's to send: not the operator's as the agent, not the agent's
+    # as the operator; and an unsigned one is no one's.
+    for role in ACL_ROLES:
         for verb in ("goto", "stop", "stow", "home", "heartbeat"):
-            assert not _allowed(acl, role, "query", "ingress", f"{k}/mount/cmd/{verb}"), (role, verb)
-        for verb in ("start", "stop", "model"):
-            assert not _allowed(acl, role, "query", "ingress", f"{k}/agent/cmd/{verb}"), (role, verb)
+            cmd = f"{k}/mount/cmd/{verb}"
+            assert not _allowed(acl, role, "query", "ingress", cmd), (role, verb)
+            for other in ACL_ROLES:
+                if other != role:
+                    assert not _allowed(acl, role, "query", "ingress", f"{cmd}/by/{other}"), (role, other, verb)
+    # Only the sim and the mount move the simulated dish; only the sdr reads its IQ (and the operator, everything).
+    for verb in ("goto", "stop", "home", "read"):
+        assert {r for r in ACL_ROLES if _allowed(acl, r, "query", "ingress", f"{k}/sim/hw/mount/{verb}")} \
+            == {"operator", "mount"}, verb
+    assert {r for r in ACL_ROLES if _allowed(acl, r, "query", "ingress", f"{k}/sim/hw/sdr/iq")} == {"operator", "sdr"}
     # The board hands jobs to workers, and workers report to the board; submitting and cancelling are the
     # operator's.
-    for key in (f"{k}/worker/at/w1/run", f"{k}/worker/at/w1/cancel", f"{k}/worker/at/w1/state",
-                f"{k}/trainer/cmd/checkpoint", f"{k}/trainer/cmd/job_end"):
-        assert _allowed(acl, "services", "query", "ingress", key) and _allowed(acl, "services", "reply", "egress", key)
-    for role in ("observer", "services", "agent"):
+    for key, role in ((f"{k}/worker/at/w1/run", "trainer"), (f"{k}/worker/at/w1/cancel", "trainer"),
+                      (f"{k}/worker/at/w1/state", "trainer"), (f"{k}/trainer/cmd/checkpoint/by/worker", "worker"),
+                      (f"{k}/trainer/cmd/job_end/by/worker", "worker")):
+        assert _allowed(acl, role, "query", "ingress", key) and _allowed(acl, role, "reply", "egress", key)
+    for role in ACL_ROLES:
         for verb in ("submit", "cancel"):
-            assert not _allowed(acl, role, "query", "ingress", f"{k}/trainer/cmd/{verb}"), (role, verb)
-    assert not _allowed(acl, "agent", "query", "ingress", f"{k}/mount/cmd/home")
-    assert not _allowed(acl, "agent", "query", "ingress", f"{k}/agent/cmd/start")
+            assert _allowed(acl, role, "query", "ingress", f"{k}/trainer/cmd/{verb}/by/{role}") == (role == "operator")
+    # The agent records IQ on the secured router.
+    assert _allowed(acl, "agent", "query", "ingress", f"{k}/sdr/cmd/record/by/agent")
     assert not any(_allowed(acl, "observer", m, "ingress", f"{k}/mount/tm/state")
                    for m in ("put", "delete", "declare_queryable", "liveliness_token"))
 
@@ -489,7 +546,7 @@ def test_compose_secure_override(compose):
                        if v.startswith("./deploy/router.json5:"))
     mounts = {v.split(":")[1]: v.split(":")[0] for v in interpolate(override["services"]["router"]["volumes"], {})}
     assert mounts[base_target] == "./deploy/router-secure.json5"
-    assert mounts["/etc/zenoh/beamlock/passwords"] == "./deploy/passwords.example"
+    assert mounts["/etc/zenoh/beamlock/passwords"] == "./deploy/secrets.example/passwords"
     assert "/etc/zenoh/beamlock/certs" in mounts
     for source in (mounts[base_target], mounts["/etc/zenoh/beamlock/passwords"]):
         assert (ROOT / source).is_file(), source
@@ -497,14 +554,20 @@ def test_compose_secure_override(compose):
     tls = {v.split(":")[1]: v.split(":")[0] for v in interpolate(
         override["services"]["router"]["volumes"], {"BEAMLOCK_ROUTER_CONFIG": "./deploy/router-tls.json5"})}
     assert tls[base_target] == "./deploy/router-tls.json5"
-    # Each service logs in: a user, and a secret mounted where compose.yaml's BEAMLOCK_PASSWORD_FILE points.
+    # Each service logs in as itself: a user, and its own secret mounted where compose.yaml's
+    # BEAMLOCK_PASSWORD_FILE points, from the example logins (or $BEAMLOCK_SECRETS).
     base_env = interpolate(compose["x-beamlock"]["environment"], {})
     assert base_env["BEAMLOCK_USER"] == "" and base_env["BEAMLOCK_PASSWORD_FILE"] == "/run/secrets/beamlock_password"
-    users = {}
+    users, files = {}, {}
     for service in SERVICES:
         svc = interpolate(override["services"][service], {})
         users[service] = svc["environment"]["BEAMLOCK_USER"]
         assert [s["target"] for s in svc["secrets"]] == ["beamlock_password"], service
-        secret = override["secrets"][svc["secrets"][0]["source"]]
-        assert (ROOT / interpolate(secret["file"], {})).is_file(), secret
-    assert users == {s: ("agent" if s == "agent" else "services") for s in SERVICES}
+        files[service] = interpolate(override["secrets"][svc["secrets"][0]["source"]]["file"], {})
+        assert (ROOT / files[service]).is_file(), files[service]
+    assert users == {s: s for s in SERVICES}
+    assert files == {s: f"./deploy/secrets.example/{s}.password" for s in SERVICES}
+    viewer = interpolate(override, {"BEAMLOCK_VIEWER_USER": "operator", "BEAMLOCK_SECRETS": "./mine"})
+    assert viewer["services"]["viewer"]["environment"]["BEAMLOCK_USER"] == "operator"
+    assert viewer["secrets"]["beamlock_viewer_password"]["file"] == "./mine/operator.password"
+    assert "./mine/passwords:/etc/zenoh/beamlock/passwords:ro" in viewer["services"]["router"]["volumes"]

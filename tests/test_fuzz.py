@@ -63,12 +63,23 @@ from shared.protocol.keys import Keys
 from shared.protocol.policies import CLASSICAL, NAMES
 from shared.scenario import AgentConfig, ScenarioMeta, from_dict, load_scenario
 from shared.protocol.schema import MESSAGES, SCHEMA_VERSION, SchemaError, decode
-from shared.protocol.subjects import SUBJECTS, subject_for
+from shared.protocol.subjects import SUBJECTS, check_size, subject_for
 from trainer_svc.registry import ModelRegistry
 
 pytestmark = pytest.mark.slow  # the fuzzer: a minute and more of hypothesis cases through the services
 
-KEYS = Keys(SITE)
+LOGIN = "fuzz"  # the login every command here is signed with (by/fuzz), as a bus signs its own
+
+
+@dataclasses.dataclass(frozen=True)
+class _SignedKeys(Keys):
+    """Keys whose commands are signed by LOGIN: the raw requests below are sent as a bus sends them."""
+
+    def cmd(self, service: str, verb: str, by: str | None = LOGIN) -> str:
+        return super().cmd(service, verb, by)
+
+
+KEYS = _SignedKeys(SITE)
 SRC = "cli/fuzz"
 TIMEOUT = 10.0
 MIN_CASES = 10_000
@@ -430,10 +441,29 @@ def _show(payload) -> str:
     return text if len(text) < 300 else f"{text[:300]}... ({len(payload)} bytes)"
 
 
+def too_big(key: str, payload: bytes) -> bool:
+    try:
+        check_size(key, len(payload))
+    except SchemaError:
+        return True
+    return False
+
+
 def expect(key: str, payload: bytes | None):
     """What the bus makes of a request before any handler (the schema's and the subject's word):
     the message (None: no payload), or the SchemaError refusing it."""
     try:
+        msg = None if payload is None else decode(payload)[1]
+        # A payload the schema and the subject take is never over the subject's size bound (else the
+        # bound is wrong and refuses valid requests).
+        subject = subject_for(key)
+        assert msg is None or subject is None or not subject.accepts(msg) or not too_big(key, payload), \
+            f"{key}: a valid {msg.TYPE} of {len(payload)} bytes is over the subject's bound {subject.max_bytes}"
+    except SchemaError:
+        pass
+    try:
+        if payload is not None:
+            check_size(key, len(payload))
         msg = None if payload is None else decode(payload)[1]
         subject = subject_for(key)
         if subject is not None:
@@ -480,6 +510,8 @@ class Handler:
         CASES[self.label] += len(batch)
         bad, good = [], []
         for p, why in batch:
+            if why is not None and p is not None and too_big(self.key, p):
+                why = "takes at most"  # the bus refuses it on its size before any field's reason
             if why is None:  # judged here as the bus will: the schema's reason, or the message
                 why = expect(self.key, p)
                 if not isinstance(why, SchemaError):
@@ -696,7 +728,7 @@ VERB = st.text(st.characters(codec="utf-8", exclude_characters="/"), min_size=0,
 def unknown_verb(draw, service: str, known: tuple[str, ...]) -> tuple[str, list]:
     verb = draw(VERB.filter(lambda v: v not in known))
     cls = draw(st.sampled_from([M.Command, M.MountGoto, M.AgentStart, M.DwellRequest, None]))
-    return f"{KEYS.prefix}/{service}/cmd/{verb}", draw(requests(cls, optional=True))
+    return f"{KEYS.prefix}/{service}/cmd/{verb}/by/{LOGIN}", draw(requests(cls, optional=True))
 
 
 @fuzz(35)  # (31 gave 9,854 requests in one whole-suite run: the batches' sizes vary with the drawn types)
@@ -1182,7 +1214,7 @@ def test_unknown_sim_commands_get_no_answer_and_change_nothing(sim_stack):
     # The sim's queryables are declared on their exact keys (docs/PROTOCOL.md section 3).
     before = state_of(sim_stack.t, "sim")
     for verb in ("warp", "loadx", "Load"):
-        assert list(sim_stack.t.get(f"{KEYS.prefix}/sim/cmd/{verb}", pack(env("command", {"commander": "x"})), 0.2)) == []
+        assert list(sim_stack.t.get(KEYS.cmd("sim", verb), pack(env("command", {"commander": "x"})), 0.2)) == []
     assert state_of(sim_stack.t, "sim") == before
 
 
@@ -1474,8 +1506,8 @@ def fuzzed_keys() -> list[tuple[str, str]]:
         if s.is_request:
             for service in (STACK_OF if s.service == "<service>" else (s.service,)):
                 if service in STACK_OF:
-                    key = s.key.replace("<service>", service).replace("<instance>", WORKER_INSTANCE)
-                    out.append((service, f"{KEYS.prefix}/{key}"))
+                    key = f"{KEYS.prefix}/" + s.key.replace("<service>", service).replace("<instance>", WORKER_INSTANCE)
+                    out.append((service, f"{key}/by/{LOGIN}" if s.kind == "cmd" else key))
     return out
 
 
@@ -1487,7 +1519,8 @@ def test_a_payload_over_the_size_limit_is_refused_by_every_handler(request, moun
     moves = state_of(mount_stack.t, "sim")["moves"]
     for service, key in keys:
         stack = request.getfixturevalue(STACK_OF[service])
-        assert_rejected(answer(stack.t, key, payload), key, f"the limit is {schema.MAX_PAYLOAD_BYTES} bytes")
+        # Refused before it is unpacked: more than the subject's largest valid payload.
+        assert_rejected(answer(stack.t, key, payload), key, f"takes at most {subject_for(key).max_bytes} bytes")
     assert state_of(mount_stack.t, "sim")["moves"] == moves
 
 
@@ -1497,10 +1530,14 @@ def test_a_megabyte_commander_is_refused_and_never_reaches_the_state(mount_stack
     for verb, body in (("goto", {"commander": HUGE_STR, "x_deg": 5.0, "y_deg": 10.0}),
                        ("stop", {"commander": HUGE_STR}), ("heartbeat", {"commander": "x", "reason": HUGE_STR})):
         reply = answer(t, KEYS.cmd("mount", verb), pack(env("mount.goto" if verb == "goto" else "command", body)))
-        assert_rejected(reply, verb, "characters long; the limit is")
+        # Refused on its size before it is unpacked (a command is a few KiB), in a reason of one line.
+        assert_rejected(reply, verb, f"takes at most {subject_for(KEYS.cmd('mount', verb)).max_bytes} bytes")
         assert len(reply.reason) < 200
     big_src = pack(env("command", {"commander": "x"}, src=HUGE_STR))
-    assert_rejected(answer(t, KEYS.cmd("mount", "stop"), big_src), "stop", "field 'src' is 1000000 characters long")
+    assert_rejected(answer(t, KEYS.cmd("mount", "stop"), big_src), "stop", "takes at most")
+    # Under the size limit, the field's own: a src of 1000 characters where 128 is the limit.
+    long_src = pack(env("command", {"commander": "x"}, src="s" * 1000))
+    assert_rejected(answer(t, KEYS.cmd("mount", "stop"), long_src), "stop", "field 'src' is 1000 characters long")
     assert mount_observe(mount_stack)() == before
 
 
@@ -1622,7 +1659,7 @@ def test_no_service_died(mount_stack, sim_stack, sdr_stack, eph_stack, agent_sta
 # Every request of the subject registry, and each wildcard queryable's unknown verbs ("mount/cmd/*": an
 # unknown verb gets a clear reply): the handlers that must each get MIN_CASES requests.
 HANDLERS = [s.key for s in SUBJECTS if s.is_request] + sorted(
-    {s.declared_on.replace("*", "<unknown>") for s in SUBJECTS if s.declared_on})
+    {s.declared_on.replace("**", "<unknown>") for s in SUBJECTS if s.declared_on})
 
 
 def test_every_handler_saw_enough_cases(request):

@@ -16,6 +16,7 @@ from services.runtime import ServiceRuntime
 from shared.protocol.keys import Keys, intersects
 from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply, ServiceState
 from shared.protocol.schema import SchemaError, decode
+from shared.protocol.subjects import subject_for
 
 KEYS = Keys(SITE)
 
@@ -64,6 +65,19 @@ def test_published_telemetry_reaches_each_matching_subscriber_in_order(hub):
     worker.close()
 
 
+def test_a_sample_larger_than_its_subject_takes_is_dropped_before_it_is_unpacked(hub, caplog):
+    pub, sub = bus(hub, "pub"), bus(hub, "sub")
+    worker = Worker("test-big")
+    got = []
+    sub.subscribe(KEYS.tm("mount", "state"), lambda k, env, m: got.append(m.cmd_id), worker)
+    limit = subject_for(KEYS.tm("mount", "state")).max_bytes
+    pub.transport.put(KEYS.tm("mount", "state"), b"\x00" * (limit + 1))
+    pub.publish(KEYS.tm("mount", "state"), state(7))
+    wait_until(lambda: got, 5, "the valid sample")
+    assert got == [7] and f"takes at most {limit} bytes" in caplog.text
+    worker.close()
+
+
 def test_the_registry_decides_what_a_key_carries(hub):
     b = bus(hub, "typed")
     with pytest.raises(SchemaError, match="publishes mount.state"):
@@ -90,10 +104,16 @@ def test_a_queryable_gets_checked_payloads_and_answers_every_request(hub):
     server.serve(KEYS.cmd_all("mount"), handler, worker)
     r = client.request(KEYS.cmd("mount", "goto"), MountGoto(commander="c", x_deg=1.0, y_deg=20.0))
     assert r.accepted and r.cmd_id == 7
-    # A command on goto is refused by the registry before the handler sees it...
+    # The bus signed it with its login (by/<login>), which the handler's envelope carries.
+    assert client.sign(KEYS.cmd("mount", "goto")) == KEYS.cmd("mount", "goto", client.login)
+    # A command on goto is refused by the registry before the handler sees it, and an unsigned one
+    # (no by/<login>) before that...
     raw = client.encode(Command(commander="c"))
-    answers = [r.payload for r in client.transport.get(KEYS.cmd("mount", "goto"), raw, 2.0)]
+    answers = [r.payload for r in client.transport.get(KEYS.cmd("mount", "goto", "cli"), raw, 2.0)]
     assert len(answers) == 1 and "needs a mount.goto" in client_decode(answers[0]).reason
+    raw = client.encode(MountGoto(commander="c", x_deg=1.0, y_deg=20.0))
+    answers = [r.payload for r in client.transport.get(KEYS.cmd("mount", "goto"), raw, 2.0)]
+    assert len(answers) == 1 and "names its sender's login" in client_decode(answers[0]).reason
     # ...a verb the registry does not know reaches it, and a bug is still answered.
     assert "unknown verb 'warp'" in client.request(KEYS.cmd("mount", "warp"), Command(commander="c")).reason
     assert "internal error: RuntimeError: bug" in client.request(KEYS.cmd("mount", "boom"), Command(commander="c")).reason
@@ -112,7 +132,7 @@ def test_a_request_nobody_answers_fails_within_its_bound(hub):
         client.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=0.2)
     assert time.monotonic() - t0 < 0.5
     # A queryable that never answers: the wait is bounded by the timeout, not by the queryable.
-    hub.transport().serve(KEYS.cmd("sdr", "dwell"), lambda q: None)
+    hub.transport().serve(KEYS.cmd("sdr", "dwell", client.login), lambda q: None)
     t0 = time.monotonic()
     with pytest.raises(BusError, match="after 0.[3-9] s .waited the whole 0.3 s"):
         client.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=0.3)

@@ -11,6 +11,7 @@ import msgpack
 import pytest
 
 from conftest import SITE, Collector, scenario_file, wait_until
+from shared.protocol import keys as keymod
 from shared.protocol.keys import Keys
 from shared.protocol.messages import Command, MountGoto, Reply, ServiceState
 from shared.scenario import load_scenario
@@ -54,6 +55,8 @@ BAD = [
     ("goto", None, "payload is required"),
     ("warp", envelope({"commander": "t"}, "command"), "unknown verb"),
     ("goto", msgpack.packb({"v": 99, "type": "mount.goto", "t": 0.0, "src": "x", "seq": 1, "body": {}}), "version"),
+    # a valid goto on the key without by/<login>: who sends it is not said
+    ("goto/unsigned", envelope({"commander": "t", "x_deg": 5.0, "y_deg": 10.0}), "names its sender's login"),
 ]
 
 
@@ -61,7 +64,8 @@ BAD = [
 def test_rejected_commands_do_not_move_the_dish(mount_stack, verb, payload, reason):
     t = mount_stack.transport()
     moves = sim_moves(t)
-    reply = raw_query(t, KEYS.cmd("mount", verb), payload)
+    key = KEYS.cmd("mount", verb.removesuffix("/unsigned"))
+    reply = raw_query(t, key if verb.endswith("/unsigned") else keymod.signed(key, "cli"), payload)
     assert isinstance(reply, Reply) and not reply.accepted
     assert reason in reply.reason
     st = raw_query(t, KEYS.state("mount"), None).state

@@ -152,6 +152,26 @@ def test_tracking_session_belongs_to_its_commander(core):
     assert not core.tracking and core.published[-1].state == "IDLE"
 
 
+def test_a_session_is_its_commanders_login_and_src_together(core):
+    """The login a command is signed with (by/<login>, vouched for by a secured router) and the src it
+    claims: another login under the commander's src neither steers the session nor feeds its watchdog."""
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a", "agent").accepted
+    wait_motion(core)
+    moves = len(gotos(core))
+    r = core.handle("goto", MountGoto(commander="agent/a", x_deg=3.0, y_deg=20.0), "agent/a", "operator")
+    assert not r.accepted and "login agent" in r.reason and "login operator" in r.reason, r.reason
+    wait_motion(core)
+    assert len(gotos(core)) == moves and core.snap.commanded == (10.0, 20.0)
+    core.test_clock.t += 2.5
+    assert core.handle("heartbeat", Command(commander="agent/a"), "agent/a", "operator").accepted
+    core.test_clock.t += 1.0
+    core.watchdog_check()  # 3.5 s since the agent's own goto: the operator's heartbeat did not count
+    assert not core.tracking and "watchdog" in core.published[-1].reason
+    # The agent, signed as itself, is the commander again after the stop; its own next goto is taken.
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=11.0, y_deg=20.0), "agent/a", "agent").accepted
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=11.5, y_deg=20.0), "agent/a", "agent").accepted
+
+
 def test_watchdog_stops_a_silent_commander(core):
     core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a")
     wait_motion(core)

@@ -51,8 +51,18 @@ def test_every_service_has_parseable_keys(keys, service):
     assert parse(keys.alive(service, "i")).kind == "alive"
 
 
+def test_a_command_key_names_its_senders_login(keys):
+    key = keys.cmd("mount", "goto", "agent")
+    assert key == f"beamlock/{SITE}/mount/cmd/goto/by/agent" == K.signed(keys.cmd("mount", "goto"), "agent")
+    assert parse(key) == K.KeyParts(SITE, "mount", "cmd", "goto", "agent")
+    assert parse(keys.cmd("mount", "goto")).by == ""
+    assert K.command_queryable(keys.cmd("sim", "load")) == f"beamlock/{SITE}/sim/cmd/load/**"
+    assert K.command_queryable(keys.cmd_all("mount")) == keys.cmd_all("mount")
+    assert K.intersects(keys.cmd_all("mount"), key) and K.intersects(keys.cmd_all("mount"), keys.cmd("mount", "goto"))
+
+
 def test_wildcards_are_scoped_by_site(keys):
-    assert keys.cmd_all("mount") == f"beamlock/{SITE}/mount/cmd/*"
+    assert keys.cmd_all("mount") == f"beamlock/{SITE}/mount/cmd/**"  # every verb, each by/<login>
     assert keys.query_all("sdr") == f"beamlock/{SITE}/sdr/query/*"
     assert keys.hw_all() == f"beamlock/{SITE}/sim/hw/**"
     assert keys.alive_all() == f"beamlock/{SITE}/alive/**"
@@ -110,6 +120,10 @@ def test_unknown_service_is_rejected(keys, service):
     ("beamlock/kmitl/mount/bogus/x", "unknown key kind"),
     ("beamlock/kmitl/mount/cmd", "exactly one name"),
     ("beamlock/kmitl/mount/cmd/a/b", "exactly one name"),
+    ("beamlock/kmitl/mount/cmd/goto/by", "by/<login>"),
+    ("beamlock/kmitl/mount/cmd/goto/from/agent", "by/<login>"),
+    ("beamlock/kmitl/mount/cmd/goto/by/a b", "login"),
+    ("beamlock/kmitl/mount/query/position/by/agent", "exactly one name"),
     ("beamlock/kmitl/mount/cmd/go to", "cmd"),
     ("beamlock/kmitl/mount/cmd/*", "cmd"),
     ("beamlock/kmitl/mount/state/extra", "no suffix"),
@@ -527,3 +541,62 @@ def test_a_message_read_from_a_service_state_keeps_its_own_fields_and_is_checked
         MountState.from_state(state | {"state": "FLYING"})
     with pytest.raises(SchemaError, match="a state must be a map"):
         MountState.from_state([1, 2])
+
+
+def _biggest(t):
+    """A value of msgspec type `t` at every limit: strings of 4-byte characters, lists full, numbers
+    at their bound (what shared.protocol.schema.max_payload_bytes must hold)."""
+    import msgspec
+    import msgspec.inspect as mi
+
+    if isinstance(t, mi.Metadata):
+        return {"k": "x" * (t.extra["max_bytes"] - 16)} if "max_bytes" in (t.extra or {}) else _biggest(t.type)
+    if isinstance(t, mi.StructType):
+        return {f.encode_name: _biggest(f.type) for f in t.fields}
+    if isinstance(t, mi.UnionType):
+        vals = [_biggest(x) for x in t.types if not isinstance(x, mi.NoneType)]
+        return max(vals, key=lambda v: len(msgspec.msgpack.encode(v))) if vals else None
+    if isinstance(t, mi.FloatType):
+        hi = t.le if t.le is not None else t.lt
+        lo = t.ge if t.ge is not None else t.gt
+        return float(hi) * 0.999 if hi is not None else float(lo) + 1.5 if lo is not None else 1.5e300
+    if isinstance(t, mi.IntType):
+        return t.le if t.le is not None else t.lt - 1 if t.lt is not None else 2**62
+    if isinstance(t, mi.StrType):
+        return "\U0001F4E1" * t.max_length
+    if isinstance(t, mi.BytesType):
+        return b"\xff" * t.max_length
+    if isinstance(t, (mi.ListType, mi.VarTupleType)):
+        return [_biggest(t.item_type)] * t.max_length
+    if isinstance(t, mi.LiteralType):
+        return max(t.values, key=lambda v: len(str(v)))
+    if isinstance(t, mi.EnumType):
+        return max((m.value for m in t.cls), key=lambda v: len(str(v)))
+    return True if isinstance(t, mi.BoolType) else None
+
+
+def test_a_message_at_every_limit_fits_its_size_bound():
+    """max_payload_bytes is an upper bound: each message built at all its limits (strings of 4-byte characters,
+    lists full) encodes within it, envelope at its limits included.  A request is refused beyond it before it
+    is unpacked, so a bound too tight would refuse a valid message."""
+    import msgspec.inspect as mi
+
+    from shared.protocol.schema import MAX_PAYLOAD_BYTES, MESSAGES, max_payload_bytes
+
+    checked = []
+    for name, cls in sorted(MESSAGES.items()):
+        bound = max_payload_bytes(cls)
+        if bound >= MAX_PAYLOAD_BYTES:
+            continue  # weights and checkpoints: bounded by the whole payload's limit alone
+        body = _biggest(mi.type_info(cls))
+        if name == "mount.goto":
+            body.pop("az_deg"), body.pop("el_deg")  # one of the two frames
+        try:
+            msg = cls.from_body(body)
+        except SchemaError:
+            continue  # fields that must agree with each other (a reply's tagged data, a tune job's fields)
+        data = encode(msg, src="\U0001F4E1" * 128, seq=2**62, t=1.5e300)
+        assert len(data) <= bound, (name, len(data), bound)
+        assert decode(data)[1] == msg
+        checked.append(name)
+    assert len(checked) >= 20 and {"command", "mount.goto", "sdr.dwell", "sim.load"} <= set(checked), checked

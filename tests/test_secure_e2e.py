@@ -5,8 +5,10 @@ password dictionary, client passwords and certificates made under tmp_path.
 - a session without credentials, with a wrong password or as an unknown user cannot open, and
   `beamlock status` says why in one line with exit status 2;
 - every role's allowed and denied messages, with raw zenoh sessions (the role table);
-- the real mount and sim processes logged in as `services`: an observer's goto never arrives
-  (nothing moves), an operator's or the agent's does, and the observer reads the mount's telemetry;
+- the real mount and sim processes logged in as themselves: an observer's or another service's goto
+  never arrives (nothing moves), an operator's or the agent's does, and the observer reads the
+  mount's telemetry; no login but the mount's moves the simulated dish; an operator cannot steer a
+  session the agent's login owns, even under the agent's `src`;
 - over TLS: a client with the test CA drives the mount end to end, one without it cannot connect;
   with mutual TLS a client without a certificate is refused.
 """
@@ -27,10 +29,11 @@ import pytest
 from conftest import ROOT, SITE, Collector, wait_until
 from beamlock.certs import main as certs_main, make_certs
 from services.bus import Bus, BusError
+from services.router_acl import ROLES
 from services.launcher import free_port, port_open
 from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
-from shared.protocol.keys import SERVICES, Keys
-from shared.protocol.messages import Command, MountGoto, MountState, Reply
+from shared.protocol.keys import SERVICES, Keys, signed
+from shared.protocol.messages import Command, HwGoto, MountGoto, MountState, Reply
 from shared.protocol.schema import decode
 from shared.protocol.subjects import EXAMPLE_CHUNK, SERVICE_PROCESSES, SUBJECTS
 
@@ -39,7 +42,6 @@ pytestmark = pytest.mark.e2e
 KEYS = Keys(SITE)
 P = KEYS.prefix
 DEPLOY = ROOT / "deploy"
-ROLES = ("operator", "agent", "services", "observer")
 CRED_VARS = ("BEAMLOCK_USER", "BEAMLOCK_PASSWORD", "BEAMLOCK_PASSWORD_FILE", "BEAMLOCK_TLS_ROOT_CA",
              "BEAMLOCK_TLS_CERT", "BEAMLOCK_TLS_KEY", "BEAMLOCK_ZENOH_CONFIG", "BEAMLOCK_CONNECT", "BEAMLOCK_MODE")
 # Where the shipped configurations expect their files (compose mounts them there).
@@ -161,10 +163,11 @@ def wait_mount_ready(session) -> None:
     wait_until(lambda: raw_state(session, "mount")["state"] != "FAULT", 10, "the mount's driver reaching the sim")
 
 
-def spawn_service(bench, sec: Secrets, name: str, endpoint: str, *args: str, user: str = "services",
+def spawn_service(bench, sec: Secrets, name: str, endpoint: str, *args: str, user: str | None = None,
                   via_env: bool = False, tls_env: dict[str, str] | None = None):
-    """A service process logged in as `user`: by flags, or by $BEAMLOCK_USER/$BEAMLOCK_PASSWORD_FILE
-    (set only while it is spawned: it inherits them)."""
+    """A service process logged in as `user` (its own login: the service's name): by flags, or by
+    $BEAMLOCK_USER/$BEAMLOCK_PASSWORD_FILE (set only while it is spawned: it inherits them)."""
+    user = user or name
     argv = [sys.executable, "-m", f"{name}_svc", "--connect", endpoint, "--site", SITE, *args]
     env = dict(tls_env or {})
     if via_env:
@@ -182,7 +185,7 @@ def goto(x: float, y: float, bus: Bus) -> MountGoto:
 
 
 # --------------------------------------------------------------------------
-# The stack behind the secured router: mount and sim processes with the `services` role
+# The stack behind the secured router: mount and sim processes, each with its own login
 
 
 @dataclass
@@ -256,39 +259,51 @@ def test_beamlock_status_on_the_secured_router(sec, secure_stack):
 def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_stack):
     ep, op = secure_stack.endpoint, secure_stack.op
     ob = open_as(module_bench, sec, ep, "observer")
-    sv = open_as(module_bench, sec, ep, "services")
+    sv = open_as(module_bench, sec, ep, "sdr")  # a service's login: not the mount's commander
     ag = open_as(module_bench, sec, ep, "agent")
-    op_bus, ob_bus, sv_bus, ag_bus = (Bus(s, KEYS, "cli", f"sec-{n}") for s, n in
-                                      ((op, "op"), (ob, "ob"), (sv, "sv"), (ag, "ag")))
+    op_bus, ob_bus, sv_bus, ag_bus = (Bus(s, KEYS, "cli", f"sec-{n}", login=n) for s, n in
+                                      ((op, "operator"), (ob, "observer"), (sv, "sdr"), (ag, "agent")))
     seen_by_observer = Collector(ob, KEYS.tm("mount", "state"))  # an exact key: a wildcard would be denied
     puts_on_cmd = []
-    spy = op.declare_subscriber(f"{P}/mount/cmd/*", lambda s: puts_on_cmd.append(str(s.key_expr)))
+    spy = op.declare_subscriber(f"{P}/mount/cmd/**", lambda s: puts_on_cmd.append(str(s.key_expr)))
     time.sleep(0.3)  # the subscriptions reach the router (nothing below waits on them otherwise)
 
     moves0 = raw_state(op, "sim")["moves"]
     mount0 = raw_state(op, "mount")
     n_tm = len(seen_by_observer.items)
 
-    # Observer and services: no command of the mount or the agent arrives (no reply at all).
+    # Observer and a service: no command of the mount or the agent arrives (no reply at all), signed with their
+    # own login or another's.
     t0 = time.monotonic()
     for bus in (ob_bus, sv_bus):
         for key, msg in ((KEYS.cmd("mount", "goto"), goto(6.0, 11.0, bus)),
+                         (KEYS.cmd("mount", "goto", "agent"), goto(6.0, 11.0, bus)),
+                         (KEYS.cmd("mount", "goto", "operator"), goto(6.0, 11.0, bus)),
                          (KEYS.cmd("mount", "stow"), Command(commander=bus.src)),
                          (KEYS.cmd("mount", "stop"), Command(commander=bus.src)),
                          (KEYS.cmd("agent", "stop"), Command(commander=bus.src))):
             with pytest.raises(BusError, match="no answer"):
                 bus.request(key, msg, timeout=3.0)
-    # The agent may goto, stop, stow and heartbeat; never home.
+    # The agent may goto, stop, stow and heartbeat; never home, nor anything as the operator.
     with pytest.raises(BusError, match="no answer"):
         ag_bus.request(KEYS.cmd("mount", "home"), Command(commander=ag_bus.src), timeout=3.0)
-    assert time.monotonic() - t0 < 5.0, "a denied request gets no reply and no wait: no route to a queryable"
+    with pytest.raises(BusError, match="no answer"):
+        ag_bus.request(KEYS.cmd("mount", "goto", "operator"), goto(6.0, 11.0, ag_bus), timeout=3.0)
+    assert time.monotonic() - t0 < 6.0, "a denied request gets no reply and no wait: no route to a queryable"
     # A put on a command key is dropped as silently; the operator's own arrives.
-    ob.put(KEYS.cmd("mount", "goto"), b"observer")
-    sv.put(KEYS.cmd("mount", "goto"), b"services")
+    ob.put(signed(KEYS.cmd("mount", "goto"), "observer"), b"observer")
+    sv.put(signed(KEYS.cmd("mount", "goto"), "sdr"), b"services")
     op.put(KEYS.cmd("mount", "stop"), b"operator")
     wait_until(lambda: puts_on_cmd, 5, "the operator's put")
     time.sleep(0.2)
     assert puts_on_cmd == [KEYS.cmd("mount", "stop")]
+
+    # No login but the mount's (and the operator's) reaches the simulated hardware: a service's goto there
+    # gets no answer.
+    hw_goto = HwGoto(axis1_deg=20.0, axis2_deg=20.0, rate1_deg_s=1.0, rate2_deg_s=1.0)
+    for bus in (sv_bus, ag_bus, ob_bus):
+        with pytest.raises(BusError, match="no answer"):
+            bus.request(KEYS.hw("mount", "goto"), hw_goto, timeout=2.0)
 
     # Nothing moved: the sim made no move, the mount's state is what it was, no telemetry followed.
     assert raw_state(op, "sim")["moves"] == moves0
@@ -302,11 +317,27 @@ def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_sta
                                         what="the operator's goto arriving, seen by the observer")
     assert (arrived.measured_x_deg, arrived.measured_y_deg) == pytest.approx((5.0, 10.0), abs=0.05)
     assert raw_state(op, "sim")["moves"] == moves0 + 1
-    # The agent's goto arrives too.
-    r = ag_bus.request(KEYS.cmd("mount", "goto"), goto(7.0, 12.0, ag_bus), timeout=10.0)
+    # The agent's goto arrives too: a tracking one, which makes the session the agent login's.
+    agent_goto = MountGoto(commander=ag_bus.src, x_deg=7.0, y_deg=12.0, track=True)
+    r = ag_bus.request(KEYS.cmd("mount", "goto"), agent_goto, timeout=10.0)
     assert r.accepted, r
     seen_by_observer.wait_for(lambda m: m.cmd_id == r.cmd_id and m.arrived, what="the agent's goto arriving")
     assert raw_state(op, "sim")["moves"] == moves0 + 2
+    # The operator cannot steer it, not even under the agent's src (before, the mount went by src alone).
+    forged = MountGoto(commander=ag_bus.src, x_deg=3.0, y_deg=20.0, track=True)
+    impostor = Bus(op, KEYS, "cli", "sec-op2", login="operator")
+    impostor.src = ag_bus.src
+    r = impostor.request(KEYS.cmd("mount", "goto"), forged, timeout=10.0)
+    assert not r.accepted and "login agent" in r.reason and "login operator" in r.reason, r
+    st = raw_state(op, "mount")
+    assert st["tracking"] and st["commander"] == ag_bus.src and st["commanded_x_deg"] == pytest.approx(7.0)
+    assert raw_state(op, "sim")["moves"] == moves0 + 2
+    # The agent goes on; its stop ends the session, and the operator's stop would have too (a stop is safety).
+    r = ag_bus.request(KEYS.cmd("mount", "goto"), MountGoto(commander=ag_bus.src, x_deg=7.5, y_deg=12.0, track=True),
+                       timeout=10.0)
+    assert r.accepted, r
+    r = op_bus.request(KEYS.cmd("mount", "stop"), Command(commander=op_bus.src, reason="test over"), timeout=10.0)
+    assert r.accepted and not raw_state(op, "mount")["tracking"]
     spy.undeclare()
     seen_by_observer.close()
 
@@ -315,38 +346,56 @@ def test_only_allowed_roles_command_the_real_mount(module_bench, sec, secure_sta
 # Every role, message by message, with raw sessions on a router of its own (nothing else on it)
 
 # Every telemetry and request key of shared/protocol/subjects.py (after beamlock/<site>/; a worker is w1, each service
-# process's state); who may do what with them is written out below, not derived.
+# process's state); who may do what with them is written out below, not derived.  A command is asked signed with the
+# asker's own login (by/<login>, as its bus sends it) and served with any signature after it (cmd/<verb>/**).
 TM = tuple(s.key for s in SUBJECTS if s.direction == "telemetry")
 REQUESTS = tuple(dict.fromkeys(k.split("/", 2)[2].replace(EXAMPLE_CHUNK, "w1")
                                for s in SUBJECTS if s.is_request for k in s.examples()))
 STATES = tuple(k for k in REQUESTS if k.endswith("/state"))
-SERVICES_SERVE = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
-                  "sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop", "sim/cmd/load",
-                  "sim/query/truth", "ephemeris/query/position", "trainer/query/models", "trainer/query/model",
-                  "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read", "sim/hw/sdr/iq",
-                  *(s for s in STATES if s != "agent/state"),
-                  # the trainer's job board, and a worker's own requests
-                  "trainer/cmd/submit", "trainer/cmd/cancel", "trainer/query/jobs", "trainer/cmd/checkpoint",
-                  "trainer/cmd/job_end", "worker/at/w1/run", "worker/at/w1/cancel"}
 AGENT_ASKS = {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/heartbeat", "sdr/cmd/dwell",
               "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop", "sim/cmd/load", "sim/query/truth",
-              "ephemeris/query/position", "trainer/query/models", "trainer/query/model", "trainer/query/jobs", *STATES}
+              "ephemeris/query/position", "trainer/query/models", "trainer/query/model", "trainer/query/jobs"}
 TOKEN_SERVICES = SERVICES  # the CLI's too: no role but the operator's may declare it
+EVERYONE_ASKS = {*STATES, "*/state"}
+NOBODY = {"observer": set()}
 
 EXPECTED = {
-    "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"},
-                "services": {"mount/tm/state", "sdr/tm/snr", "trainer/tm/progress"}, "observer": set()},
-    "ask": {"operator": set(REQUESTS) | {"*/state"}, "agent": AGENT_ASKS | {"*/state"},
-            "services": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read",
-                         "sim/hw/sdr/iq",
-                         "ephemeris/query/position", *STATES, "*/state",
-                         # the board to its workers, a worker's reports to the board: not submit or cancel
-                         "worker/at/w1/run", "worker/at/w1/cancel", "trainer/cmd/checkpoint", "trainer/cmd/job_end"},
-            "observer": {*STATES, "*/state"}},
-    "serve": {"agent": {"agent/cmd/start", "agent/cmd/stop", "agent/cmd/model", "agent/state"},
-              "services": SERVICES_SERVE, "observer": set()},
-    "token": {"agent": {"agent"}, "services": set(SERVICE_PROCESSES) - {"agent"}, "observer": set()},
+    "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"}, "mount": {"mount/tm/state"},
+                "sdr": {"sdr/tm/snr"}, "trainer": {"trainer/tm/progress"},
+                **{r: set() for r in ("ephemeris", "sim", "worker", "study", "viewer", "observer")}},
+    "ask": {r: EVERYONE_ASKS | more for r, more in {
+        "operator": set(REQUESTS), "agent": AGENT_ASKS,
+        # each `sim` driver its own hardware: only the mount moves the simulated dish
+        "mount": {"sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home", "sim/hw/mount/read"},
+        "sdr": {"sim/hw/sdr/iq"}, "viewer": {"ephemeris/query/position"},
+        # the board to its workers, a worker's reports to the board: not submit or cancel
+        "trainer": {"worker/at/w1/run", "worker/at/w1/cancel"},
+        "worker": {"trainer/cmd/checkpoint", "trainer/cmd/job_end"},
+        "ephemeris": set(), "sim": set(), "study": set(), "observer": set()}.items()},
+    "serve": {"mount": {"mount/cmd/goto", "mount/cmd/stop", "mount/cmd/stow", "mount/cmd/home", "mount/cmd/heartbeat",
+                        "mount/state"},
+              "sdr": {"sdr/cmd/dwell", "sdr/cmd/reset", "sdr/cmd/record", "sdr/cmd/record_stop", "sdr/state"},
+              "ephemeris": {"ephemeris/query/position", "ephemeris/state"},
+              "sim": {"sim/cmd/load", "sim/query/truth", "sim/hw/mount/goto", "sim/hw/mount/stop", "sim/hw/mount/home",
+                      "sim/hw/mount/read", "sim/hw/sdr/iq", "sim/state"},
+              "agent": {"agent/cmd/start", "agent/cmd/stop", "agent/cmd/model", "agent/state"},
+              "trainer": {"trainer/query/models", "trainer/query/model", "trainer/query/jobs", "trainer/cmd/submit",
+                          "trainer/cmd/cancel", "trainer/cmd/checkpoint", "trainer/cmd/job_end", "trainer/state"},
+              "worker": {"worker/at/w1/run", "worker/at/w1/cancel", "worker/at/w1/state", "worker/state"},
+              "study": {"study/state"}, "viewer": {"viewer/state"}, **NOBODY},
+    "token": {**{svc: {svc} for svc in SERVICE_PROCESSES}, **NOBODY},
 }
+
+
+def _asked(key: str, login: str) -> str:
+    """A request's key as `login`'s bus sends it: a command signed by/<login>."""
+    return signed(f"{P}/{key}", login) if "/cmd/" in key else f"{P}/{key}"
+
+
+def _served(key: str) -> str:
+    """What a request's owner declares its queryable on: a command's with any signature after it."""
+    return f"{P}/{key}/**" if "/cmd/" in key else f"{P}/{key}"
+
 
 
 GRACE_S = 0.3  # how long a denied message is given to turn up anyway, once the allowed ones have
@@ -392,14 +441,23 @@ def _role_matrix(sessions: dict) -> dict:
     for sub in subs:
         sub.undeclare()
 
-    def answered(s, key) -> set:
-        return {tail(r.ok.key_expr) for r in s.get(f"{P}/{key}", timeout=2.0) if r.ok is not None}
+    def unsigned(key) -> str:
+        head, by, _ = tail(key).rpartition("/by/")
+        return head if by else tail(key)
+
+    def answered(s, key, login) -> set:
+        return {unsigned(r.ok.key_expr) for r in s.get(_asked(key, login), timeout=2.0) if r.ok is not None}
+
+    def serve(s, keys, body):
+        # A command is answered on the key asked (its signature included), anything else on its own key.
+        return [s.declare_queryable(_served(k), lambda q, k=k: q.reply(q.key_expr if "/cmd/" in k else f"{P}/{k}",
+                                                                      body)) for k in keys]
 
     # Who may ask: the operator serves every request key and answers on it.
-    qs = [op.declare_queryable(f"{P}/{k}", lambda q, k=k: q.reply(f"{P}/{k}", b"op")) for k in REQUESTS]
+    qs = serve(op, REQUESTS, b"op")
     control = _last_allowed(REQUESTS, EXPECTED["ask"]["observer"])
-    _settle(lambda: answered(sessions["observer"], control), 10)
-    out["ask"] = {u: {k for k in (*REQUESTS, "*/state") if answered(s, k)} for u, s in sessions.items()}
+    _settle(lambda: answered(sessions["observer"], control, "observer"), 10)
+    out["ask"] = {u: {k for k in (*REQUESTS, "*/state") if answered(s, k, u)} for u, s in sessions.items()}
     for q in qs:
         q.undeclare()
 
@@ -408,14 +466,14 @@ def _role_matrix(sessions: dict) -> dict:
     for user, s in sessions.items():
         if user == "operator":
             continue
-        qs = [s.declare_queryable(f"{P}/{k}", lambda q, k=k: q.reply(f"{P}/{k}", b"x")) for k in REQUESTS]
+        qs = serve(s, REQUESTS, b"x")
         control = _last_allowed(REQUESTS, EXPECTED["serve"][user])
-        _settle(lambda: control is None or answered(op, control), 10)
-        out["serve"][user] = {k for k in REQUESTS if answered(op, k)}
-        out["serve_all_states"][user] = answered(op, "*/state")
+        _settle(lambda: control is None or answered(op, control, "operator"), 10)
+        out["serve"][user] = {k for k in REQUESTS if answered(op, k, "operator")}
+        out["serve_all_states"][user] = answered(op, "*/state", "operator")
         for q in qs:
             q.undeclare()
-        _settle(lambda: not answered(op, "*/state"), 5)  # gone before the next role declares its own
+        _settle(lambda: not answered(op, "*/state", "operator"), 5)  # gone before the next role declares its own
 
     # Liveliness: who may declare which service's token (the operator watches), and who sees one.
     seen: set = set()
@@ -449,8 +507,7 @@ def test_every_role_message_by_message(module_bench, sec):
         assert result[section] == expected, (section, result[section])
     # `beamlock status`'s wildcard get reaches each service that serves its state (the rule that lets the
     # query out to them includes beamlock/*/*/state), and the agent's state only from the agent.
-    assert result["serve_all_states"] == {"agent": {"agent/state"}, "observer": set(),
-                                          "services": {s for s in STATES if s != "agent/state" and "/at/" not in s}}
+    assert result["serve_all_states"] == {**{svc: {f"{svc}/state"} for svc in SERVICE_PROCESSES}, "observer": set()}
     assert result["watch"] == set(ROLES)
 
     # Subscriptions, one per session: exact keys and beamlock/<site>/*/tm/* for everyone; beamlock/<site>/**
@@ -484,7 +541,7 @@ def test_tls_router_end_to_end(module_bench, sec):
     op = open_as(module_bench, sec, endpoint, "operator", tls="ca")
     wait_services(op, "sim", "mount", procs=(sim, mount))
     wait_mount_ready(op)
-    bus = Bus(op, KEYS, "cli", "tls-op")
+    bus = Bus(op, KEYS, "cli", "tls-op", login="operator")
     states = Collector(op, KEYS.tm("mount", "state"))
     moves0 = raw_state(op, "sim")["moves"]
     r = bus.request(KEYS.cmd("mount", "goto"), goto(4.0, 9.0, bus), timeout=10.0)
@@ -600,3 +657,51 @@ def test_certs_command(tmp_path, capsys):
     assert "--force" in capsys.readouterr().err
     assert certs_main(["--out", str(out), "--force"]) == 0
     assert certs_main(["--out", str(tmp_path / "d"), "--ip", "router"]) == 2
+
+
+# --------------------------------------------------------------------------
+# `beamlock up --secure`: the whole stack on the secured router, each service logged in as itself
+
+
+def test_up_secure_runs_the_stack_with_a_login_per_service_and_records_iq(tmp_path):
+    from conftest import scenario_file
+
+    scenario = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:30:00+07:00"})
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    logs = tmp_path / "logs"
+    env = {k: v for k, v in os.environ.items() if k not in CRED_VARS}
+    env.update(BEAMLOCK_SITE=SITE, BEAMLOCK_SESSIONS=str(tmp_path / "sessions"))
+    out = (tmp_path / "up.log").open("w")
+    up = subprocess.Popen([sys.executable, "-m", "beamlock", "up", "--secure", "--no-track", "--no-viewer",
+                           "--port", str(port), "--scenario", str(scenario), "--log-dir", str(logs)],
+                          cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
+    try:
+        wait_until(lambda: "all services alive" in (tmp_path / "up.log").read_text() or up.poll() is not None, 60,
+                   "the secured stack")
+        assert up.poll() is None, (tmp_path / "up.log").read_text()
+        secrets_dir = logs / "secrets"
+        pairs = dict(line.split(":", 1) for line in (secrets_dir / "passwords").read_text().splitlines())
+        assert set(pairs) == set(ROLES)
+        # Each service runs with its own login (its command line says so; the router's config is the generated one).
+        children = subprocess.run(["pgrep", "-P", str(up.pid)], capture_output=True, text=True).stdout.split()
+        argv = {c: Path(f"/proc/{c}/cmdline").read_text().replace("\0", " ") for c in children}
+        for svc in ("sim", "mount", "sdr", "ephemeris", "agent", "trainer"):
+            assert any(f"-m {svc}_svc" in a and f"--user {svc} " in a for a in argv.values()), (svc, argv)
+        assert any("services.router" in a and "router-secure.json5" in a for a in argv.values()), argv
+        # Without a login nothing opens; as the operator, a session with IQ recording runs to its end.
+        assert _beamlock("status", "--connect", endpoint, "--site", SITE, **{"BEAMLOCK_USER": ""}).returncode == 2
+        op = dict(BEAMLOCK_USER="operator", BEAMLOCK_PASSWORD_FILE=str(secrets_dir / "operator.password"))
+        iq = tmp_path / "iq"
+        r = subprocess.run([sys.executable, "-m", "beamlock", "track", "--connect", endpoint, "--scenario",
+                            str(scenario), "--policy", "conscan", "--json", "--quiet", "--record-iq", str(iq)],
+                           cwd=ROOT, env=dict(env, **op), capture_output=True, text=True, timeout=180)
+        assert r.returncode == 0, r.stderr[-3000:]
+        summary = json.loads(r.stdout)
+        assert summary["phase"] == "DONE" and summary["steps"] > 30, summary
+        data = list(iq.glob("*.sigmf-data"))
+        assert len(data) == 1 and data[0].stat().st_size > 0 and data[0].with_suffix(".sigmf-meta").is_file()
+    finally:
+        up.send_signal(subprocess.signal.SIGINT)
+        up.wait(30)
+        out.close()

@@ -177,8 +177,8 @@ def test_every_wildcard_command_queryable_is_declared_in_the_registry():
     assert wild, "the scan found no cmd_all(...) queryable"
     declared = {s.declared_on for s in S.SUBJECTS}
     for service, where in wild.items():
-        assert f"{service}/cmd/*" in declared, (service, where)
-        assert any(s.declared_on == f"{service}/cmd/*" for s in S.SUBJECTS if s.service == service)
+        assert f"{service}/cmd/**" in declared, (service, where)
+        assert any(s.declared_on == f"{service}/cmd/**" for s in S.SUBJECTS if s.service == service)
 
 
 def test_every_registered_message_type_travels_on_some_key():

@@ -2,7 +2,11 @@
 
 Nothing else in the code base writes a key as a literal string.  The layout:
 
-    beamlock/<site>/<service>/cmd/<verb>      requests that change things (queryables)
+    beamlock/<site>/<service>/cmd/<verb>/by/<login>
+                                              requests that change things (queryables), named by
+                                              the sender's login: a secured router lets a login send
+                                              only its own (services/router_acl.py), so the server
+                                              knows who commands (the mount's session owner)
     beamlock/<site>/<service>/query/<name>    requests that only read (queryables)
     beamlock/<site>/<service>/tm/<topic>      telemetry (published)
     beamlock/<site>/<service>/state           the service's current state (queryable)
@@ -25,6 +29,7 @@ from dataclasses import dataclass
 ROOT = "beamlock"
 SERVICES = ("mount", "sdr", "ephemeris", "agent", "sim", "trainer", "worker", "study", "viewer", "cli")
 KINDS = ("cmd", "query", "tm", "state", "hw", "at")
+BY = "by"  # a command's key ends in by/<login>: who sends it
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.-]+$")
 
@@ -52,6 +57,7 @@ class KeyParts:
     kind: str  # one of KINDS, or "alive"
     name: str  # verb, topic or query name; "" for state; "<dev>/<verb>" for hw; "<instance>/<name>" for at;
     # instance for alive
+    by: str = ""  # a command's sender's login (the key's by/<login>); "" for every other kind
 
 
 @dataclass(frozen=True)
@@ -70,12 +76,15 @@ class Keys:
     def _svc(self, service: str) -> str:
         return f"{self.prefix}/{_check_service(service)}"
 
-    def cmd(self, service: str, verb: str) -> str:
-        return f"{self._svc(service)}/cmd/{_check_chunk('verb', verb)}"
+    def cmd(self, service: str, verb: str, by: str | None = None) -> str:
+        """A command's key; with `by`, as sent by that login (the bus adds its own: Bus.sign)."""
+        key = f"{self._svc(service)}/cmd/{_check_chunk('verb', verb)}"
+        return key if by is None else signed(key, by)
 
     def cmd_all(self, service: str) -> str:
-        """Wildcard a service declares its command queryable on (unknown verbs get a clear reply)."""
-        return f"{self._svc(service)}/cmd/*"
+        """Wildcard a service declares its command queryable on (unknown verbs get a clear reply):
+        every verb, signed by any login (and unsigned, to refuse it with a reason)."""
+        return f"{self._svc(service)}/cmd/**"
 
     def query(self, service: str, name: str) -> str:
         return f"{self._svc(service)}/query/{_check_chunk('query', name)}"
@@ -122,6 +131,17 @@ class Keys:
         return f"{self.prefix}/**"
 
 
+def signed(key: str, login: str) -> str:
+    """A command key as sent by `login` (key/by/<login>)."""
+    return f"{key}/{BY}/{_check_chunk('login', login)}"
+
+
+def command_queryable(key: str) -> str:
+    """What a queryable for a command key is declared on: the key with any signature after it
+    (`**` also holds the unsigned key, which the server refuses naming the form)."""
+    return key if key.endswith("/**") else f"{key.removesuffix('/*')}/**"
+
+
 def all_sites() -> str:
     return f"{ROOT}/**"
 
@@ -160,9 +180,12 @@ def _parse(key: str) -> KeyParts:
         if len(rest) != 2:
             raise KeyError_(f"at key must be .../at/<instance>/<name>: {key!r}")
         return KeyParts(site, service, kind, "/".join(_check_chunk("at", r) for r in rest))
+    if kind == "cmd" and len(rest) == 3 and rest[1] == BY:
+        return KeyParts(site, service, kind, _check_chunk(kind, rest[0]), _check_chunk("login", rest[2]))
     if kind in ("cmd", "query", "tm"):
         if len(rest) != 1:
-            raise KeyError_(f"{kind} key must end in exactly one name: {key!r}")
+            raise KeyError_(f"{kind} key must end in exactly one name"
+                            + (f" (and {BY}/<login>)" if kind == "cmd" else "") + f": {key!r}")
         return KeyParts(site, service, kind, _check_chunk(kind, rest[0]))
     raise KeyError_(f"unknown key kind {kind!r} in {key!r}; known: {', '.join(KINDS)}")
 

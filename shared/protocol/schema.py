@@ -19,6 +19,7 @@ hold, repeat or walk an unbounded value.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
@@ -105,9 +106,12 @@ def message(type_name: str):
 class Envelope:
     type: str
     t: float
-    src: str
+    src: str  # what the sender says it is: nothing vouches for it
     seq: int
     v: int = SCHEMA_VERSION
+    # Not on the wire: a command's login, from its key's by/<login> (the bus that serves it sets it).
+    # A secured router lets each login send only its own, so this one is vouched for, where src is not.
+    login: str = ""
 
 
 def encode(msg: Message, *, src: str, seq: int, t: float) -> bytes:
@@ -153,6 +157,53 @@ def decode_raw(payload: bytes | bytearray | memoryview) -> tuple[Envelope, dict]
     if not math.isfinite(obj["t"]):
         raise SchemaError("envelope: field 't' must be a finite time")
     return Envelope(obj["type"], float(obj["t"]), obj["src"], obj["seq"], obj["v"]), obj["body"]
+
+
+# --- the largest payload a type can be -----------------------------------------------------------
+
+_HEAD = 5  # the most msgpack spends on a string's, bytes', list's or map's length (and on a number: 9)
+
+
+def _max_bytes_of(t: Any) -> int:
+    """The most bytes a value of msgspec type `t` encodes to in msgpack, from its limits (a string's
+    characters at 4 bytes each in UTF-8); unbounded where the type is (raises: every field here has a
+    limit, shared/fields.py)."""
+    import msgspec.inspect as mi
+
+    if isinstance(t, mi.Metadata):
+        extra = t.extra or {}
+        return _HEAD + extra["max_bytes"] if "max_bytes" in extra else _max_bytes_of(t.type)
+    if isinstance(t, mi.StructType):
+        return _HEAD + sum(_HEAD + 4 * len(f.encode_name) + _max_bytes_of(f.type) for f in t.fields)
+    if isinstance(t, mi.UnionType):
+        return max(_max_bytes_of(x) for x in t.types)
+    if isinstance(t, (mi.FloatType, mi.IntType, mi.BoolType, mi.NoneType)):
+        return 9
+    if isinstance(t, mi.LiteralType):
+        return max(_HEAD + 4 * len(str(v)) for v in t.values)
+    if isinstance(t, mi.EnumType):
+        return max(_HEAD + 4 * len(str(m.value)) for m in t.cls)
+    n = getattr(t, "max_length", None)
+    if n is None:
+        raise TypeError(f"{t} has no length limit: its largest payload is unbounded")
+    if isinstance(t, mi.StrType):
+        return _HEAD + 4 * n
+    if isinstance(t, (mi.BytesType, mi.DictType)):
+        return _HEAD + n
+    if isinstance(t, (mi.ListType, mi.VarTupleType)):
+        return _HEAD + n * _max_bytes_of(t.item_type)
+    raise TypeError(f"no size bound for {t}")
+
+
+@functools.lru_cache(maxsize=None)  # one per message type, asked on every request
+def max_payload_bytes(cls: type[Message]) -> int:
+    """The most bytes a valid message of type `cls` can take on the wire, envelope included, and never
+    more than MAX_PAYLOAD_BYTES: what a receiver refuses beyond before it unpacks anything."""
+    import msgspec.inspect as mi
+
+    envelope = _HEAD + sum(_HEAD + len(k) for k in _ENVELOPE_FIELDS) + 3 * 9 + 2 * _HEAD + 4 * (len(cls.TYPE)
+                                                                                              + MAX_SRC_LEN)
+    return min(MAX_PAYLOAD_BYTES, envelope + _max_bytes_of(mi.type_info(cls)))
 
 
 def decode(payload: bytes | bytearray | memoryview, expect: type[M] | None = None) -> tuple[Envelope, Message]:

@@ -39,7 +39,7 @@ from shared.protocol.messages import (AgentModel, AgentStart, AgentStatus, Agent
                              ModelBlob, ModelList, ModelQuery, MountGoto, MountState, Position, PositionQuery, Reply,
                              ServiceState, SimLoad, SnrMeasurement, TrainingProgress, TrainJob, Truth, TruthQuery,
                              WorkerRun, WorkerState)
-from shared.protocol.schema import MESSAGES, Message, SchemaError
+from shared.protocol.schema import MESSAGES, Message, SchemaError, max_payload_bytes
 
 DIRECTIONS = ("telemetry", "command", "query", "liveliness")
 CONGESTION = ("block", "drop")
@@ -52,6 +52,10 @@ PRIORITIES = ("real_time", "interactive_high", "interactive_low", "data_high", "
 SERVICE_PROCESSES = tuple(s for s in keymod.SERVICES if s != "cli")
 PLACEHOLDERS: dict[str, tuple[str, ...] | None] = {"<service>": SERVICE_PROCESSES, "<instance>": None}
 EXAMPLE_CHUNK = "example-1"  # what a free placeholder becomes in an example key
+# The most a request may carry where it takes no payload, or on a key the registry does not know (an
+# unknown verb on a wildcard queryable): enough for any message's envelope and a short body, refused
+# by its type's check after; a megabyte is refused before it is unpacked.
+NO_PAYLOAD_BYTES = 4096
 
 # The tables of docs/PROTOCOL.md section 4, in order: title, and the first segment of the keys it holds.
 GROUPS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -107,7 +111,7 @@ class Subject:
     owner: str = ""  # who publishes or serves it
     used_by: str = ""  # prose: who sends to it or listens
     rate: str = ""  # prose: how often
-    declared_on: str = ""  # the key expression the queryable is declared on, when not `key` ("mount/cmd/*")
+    declared_on: str = ""  # the key expression the queryable is declared on, when not `key` ("mount/cmd/**")
     payload_note: str = ""  # prose after the payload in the doc table
     answer_note: str = ""  # prose after the typed answer
     reject_note: str = ""  # why the handler itself rejects, after "or a rejected `reply`" (when `reply` is
@@ -151,10 +155,11 @@ class Subject:
     def matches(self, key: str) -> bool:
         """Whether a concrete key "beamlock/<site>/..." is this subject's."""
         try:
-            keymod.parse(key)
+            parts = keymod.parse(key)
         except keymod.KeyError_:
             return False
-        return self.matches_tail(str(key).split("/")[2:])
+        segs = str(key).split("/")[2:]
+        return self.matches_tail(segs[:-2] if parts.by else segs)
 
     def examples(self, site: str = "kmitl") -> tuple[str, ...]:
         """Concrete keys of this subject, built with shared.protocol.keys (one per value of a `<service>`)."""
@@ -188,6 +193,12 @@ class Subject:
             raise SchemaError(f"{where} takes no payload, got a {msg.TYPE}")
         raise SchemaError(f"{where} needs a {_names(self.payload)} message"
                           + (" or none" if self.payload_optional else "") + f", got a {msg.TYPE}")
+
+    @property
+    def max_bytes(self) -> int:
+        """The largest payload a request (or a sample) on this key can validly be: its largest type's bound
+        (shared.protocol.schema.max_payload_bytes), NO_PAYLOAD_BYTES for a request that carries none."""
+        return max((max_payload_bytes(t) for t in self.payload), default=NO_PAYLOAD_BYTES)
 
     def answer_types(self) -> tuple[type[Message], ...]:
         """Every type a request may be answered with: the typed answers and `reply`."""
@@ -226,9 +237,9 @@ def _build(k: keymod.Keys, segs: list[str]) -> str:
 # session record is the agent's own file.
 TELEMETRY = QoS(congestion="drop")
 
-_MOUNT_CMD = dict(direction="command", owner="mount", declared_on="mount/cmd/*")
-_SDR_CMD = dict(direction="command", owner="sdr", declared_on="sdr/cmd/*")
-_AGENT_CMD = dict(direction="command", owner="agent", declared_on="agent/cmd/*")
+_MOUNT_CMD = dict(direction="command", owner="mount", declared_on="mount/cmd/**")
+_SDR_CMD = dict(direction="command", owner="sdr", declared_on="sdr/cmd/**")
+_AGENT_CMD = dict(direction="command", owner="agent", declared_on="agent/cmd/**")
 _SIM_HW = dict(owner="sim", used_by="mount `sim` driver")
 
 SUBJECTS: tuple[Subject, ...] = (
@@ -488,6 +499,8 @@ def _check_one(s: Subject) -> list[str]:
         if not s.is_request:
             p.append(f"{s.key}: only a queryable has declared_on")
         decl = s.declared_on.split("/")
+        if decl[-1] == "**" and s.kind == "cmd":  # every verb, and each one's by/<login>
+            decl = decl[:-1] + ["*"]
         if len(decl) != len(s.segments) or any(d not in ("*", k) for d, k in zip(decl, s.segments)):
             p.append(f"{s.key}: declared_on {s.declared_on!r} does not cover the key")
     q = s.qos
@@ -539,10 +552,12 @@ def subject_for(key: str) -> Subject | None:
     """The subject of a concrete key "beamlock/<site>/..."; None if the table has none, or the key is
     not a concrete beamlock key (a wildcard, a typo: shared.protocol.keys.parse refuses it)."""
     try:
-        keymod.parse(key)
+        parts = keymod.parse(key)
     except keymod.KeyError_:
         return None
     segs = str(key).split("/")[2:]
+    if parts.by:  # a command's signature (by/<login>) is not part of its subject
+        segs = segs[:-2]
     s = _EXACT.get("/".join(segs))
     if s is not None:
         return s
@@ -550,6 +565,17 @@ def subject_for(key: str) -> Subject | None:
         if s.matches_tail(segs):
             return s
     return None
+
+
+def check_size(key: str, size: int) -> None:
+    """Raise SchemaError when a payload of `size` bytes on `key` is more than any valid one can be (the
+    subject's max_bytes), before anything unpacks it: a command is a few KiB, an IQ block or a model's
+    weights megabytes."""
+    s = subject_for(key)
+    limit = s.max_bytes if s is not None else NO_PAYLOAD_BYTES
+    if size > limit:
+        what = s.key if s is not None else "a key the subject registry does not know"
+        raise SchemaError(f"payload is {size} bytes long; {what} takes at most {limit} bytes")
 
 
 def request_types(key: str) -> tuple[type[Message], ...] | None:
@@ -617,6 +643,14 @@ def _payload_cell(s: Subject) -> str:
     return f"{sent}{s.payload_note} -> {answer}"
 
 
+def _size_cell(s: Subject) -> str:
+    """The largest payload the key takes (check_size), in the unit that reads best."""
+    if s.direction == "liveliness":
+        return "-"
+    n = s.max_bytes
+    return f"{n} B" if n < 10 * 1024 else f"{n / 1024:.0f} KiB" if n < 10 * 1024 * 1024 else f"{n / 2**20:.0f} MiB"
+
+
 def group_of(s: Subject) -> str:
     for title, heads in GROUPS:
         if s.segments[0] in heads:
@@ -629,10 +663,10 @@ def table(group: str, subjects: tuple[Subject, ...] | None = None) -> str:
     subjects = SUBJECTS if subjects is None else subjects
     if group not in dict(GROUPS):
         raise SubjectError(f"unknown table {group!r}; known: {', '.join(t for t, _ in GROUPS)}")
-    lines = ["| key | kind | owner | used by | payload -> answer | rate |", "|---|---|---|---|---|---|"]
+    lines = ["| key | kind | owner | used by | payload -> answer | at most | rate |", "|---|---|---|---|---|---|---|"]
     for s in subjects:
         if group_of(s) == group:
-            cells = (_code(f"<p>/{s.key}"), _kind_cell(s), s.owner, s.used_by, _payload_cell(s), s.rate)
+            cells = (_code(f"<p>/{s.key}"), _kind_cell(s), s.owner, s.used_by, _payload_cell(s), _size_cell(s), s.rate)
             lines.append("| " + " | ".join(_cell(c) for c in cells) + " |")
     return "\n".join(lines) + "\n"
 
