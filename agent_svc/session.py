@@ -448,6 +448,7 @@ class TrackingSession:
 
     def _step(self, step_no: int, eph: Ephemeris, prev_aims: list[Dwell]) -> tuple[AgentStep, list[Dwell]]:
         plan = self.policy.scan_plan(self.t + self.aim_lead_s / 2)
+        gains_from = len(self.result.gains)  # this step's dwells' true gains, where the truth is known
         scans: list[Dwell] = []
         scans_sky: list[tuple[float, float]] = []  # where the encoders were, for the record
         for x, y in self._scan_points(plan):
@@ -500,7 +501,8 @@ class TrackingSession:
             true_x_deg=truth[0] if truth else None, true_y_deg=truth[1] if truth else None,
             # The pointing error of the step's dwells on the estimate: the aim's, or their mean.
             error_deg=sum(t[2] for t in known) / len(known) if len(known) == len(truths) else None,
-            scored=self.scenario.meta.score_from == "rise" or self.phase == "TRACK")
+            scored=self.scenario.meta.score_from == "rise" or self.phase == "TRACK",
+            kept=on_source_efficiency(self.result.gains[gains_from:]) if len(known) == len(truths) else None)
         self.result.steps.append(rec)
         self.on_step(rec)
         return rec, aims

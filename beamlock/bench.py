@@ -200,9 +200,9 @@ def bench(scenarios=PUBLIC_SCENARIOS, policies=POLICIES, seeds: int = 1, stack: 
 
         loaded = {name: replace_receiver(sc, peak_snr_db=float(peak_snr_db)) for name, sc in loaded.items()}
     runs: list[Run] = []
-    from tqdm import tqdm
+    from beamlock.progress import progress_bar
 
-    bar = tqdm(total=len(loaded) * len(policies) * seeds, desc="bench", unit="run", disable=not progress)
+    bar = progress_bar(len(loaded) * len(policies) * seeds, "bench", "run", enabled=progress)
     # Through the stack: one stack for the scenarios whose [site], [mount] and [receiver] it can serve
     # (agent_svc/stack.py refuses the others), started here for each group in turn; a stack named by
     # --connect serves them all.

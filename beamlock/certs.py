@@ -32,6 +32,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from services.flags import FlagParser, integer
+
 FILES = ("ca.pem", "ca-key.pem", "router.pem", "router-key.pem", "client.pem", "client-key.pem")
 DEFAULT_IPS = ("127.0.0.1",)
 DEFAULT_DNS = ("localhost",)
@@ -106,7 +108,7 @@ def make_certs(out: Path | str, ips: tuple[str, ...] | list[str] = DEFAULT_IPS,
 
 
 def build_parser(prog: str = "python -m beamlock.certs") -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=prog, description="Make a test CA and leaf certificates for the router's "
+    p = FlagParser(prog=prog, description="Make a test CA and leaf certificates for the router's "
                                                        "TLS and clients' mutual TLS (needs the system's openssl).")
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write the PEM files into")
     p.add_argument("--ip", action="append", default=None, metavar="ADDR",
@@ -116,7 +118,7 @@ def build_parser(prog: str = "python -m beamlock.certs") -> argparse.ArgumentPar
                    help="a host name clients connect to (e.g. `router` in compose); repeatable "
                         f"(default {', '.join(DEFAULT_DNS)} when neither --ip nor --dns is given)")
     p.add_argument("--client-name", default="client", help="common name of the client certificate (default client)")
-    p.add_argument("--days", type=int, default=825, help="validity in days (default 825)")
+    p.add_argument("--days", type=integer(1, 36_500), default=825, help="validity in days (default 825)")
     p.add_argument("--force", action="store_true", help="replace existing files in DIR")
     return p
 

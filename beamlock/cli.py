@@ -14,6 +14,7 @@ import threading
 import time
 from pathlib import Path
 
+from services.flags import FlagParser, endpoint, integer, port, real
 from services.launcher import HEADLESS, STACK, TRACKING, Supervisor, free_port, parse_endpoint, port_open
 from services.zenoh_conf import DEFAULT_ENDPOINT as ZENOH_DEFAULT_ENDPOINT
 from shared.config import DEFAULT_SITE, NOISE_PROFILES, TIMING_MODELS, ConfigError
@@ -42,24 +43,13 @@ def _start_stack(args, endpoint: str, scenario_path: str, site: str,
         service_args["sim"].extend(["--speed", str(args.speed)])
     sup = Supervisor(endpoint=endpoint, site=site, config=getattr(args, "config", None) or scenario_path,
                      service_args=service_args, log_dir=Path(args.log_dir), services=services,
-                     workers=getattr(args, "workers", 0) or 0, secrets=_secure_logins(args))
+                     workers=getattr(args, "workers", 0) or 0, secure=getattr(args, "secure", False))
     sup.start()
+    if sup.secure:  # this process (its session, and each command it sends) logs in as the operator
+        os.environ.update(BEAMLOCK_USER="operator", BEAMLOCK_PASSWORD_FILE=str(sup.secrets / "operator.password"))
+        os.environ.pop("BEAMLOCK_PASSWORD", None)
     sup.watch(lambda event: print(f"beamlock: {event}", file=sys.stderr))
     return sup
-
-
-def _secure_logins(args) -> Path | None:
-    """`up --secure`: fresh logins for every role in the log folder (beamlock.passwords), and this
-    process (the CLI: its session, and each command it sends) logged in as the operator."""
-    if not getattr(args, "secure", False):
-        return None
-    from beamlock.passwords import make_passwords
-
-    secrets = Path(args.log_dir) / "secrets"
-    make_passwords(secrets, force=True)
-    os.environ.update(BEAMLOCK_USER="operator", BEAMLOCK_PASSWORD_FILE=str(secrets / "operator.password"))
-    os.environ.pop("BEAMLOCK_PASSWORD", None)
-    return secrets
 
 
 def _wait_stack(session, site: str, timeout_s: float, need: tuple[str, ...] = TRACKING) -> None:
@@ -92,7 +82,7 @@ def cmd_up(args) -> int:
     services = tuple(s for s in (HEADLESS if args.no_viewer else STACK) if s != "sim" or config.needs_simulator)
     sup = _start_stack(args, endpoint, args.scenario, site, services)
     print(f"beamlock: router on {endpoint}; site {site}; services: {', '.join(services)}"
-          + (f", {args.workers} training worker(s)" if args.workers else "") + f"; logs in {args.log_dir}/",
+          + (f", {args.workers} training worker(s)" if args.workers else "") + f"; logs in {sup.folder}/",
           file=sys.stderr)
     if sup.secrets is not None:
         print(f"beamlock: secured router: every service logs in as itself; logins in {sup.secrets}/ (another shell: "
@@ -324,7 +314,9 @@ class _ProgressPublisher:
         self.bus.publish(self.bus.keys.tm("trainer", "progress"),
                          TrainingProgress(run=run, policy=self.policy, timesteps=steps, total=total,
                                           mae_deg=r.get("mae_deg"), max_deg=r.get("max_deg"),
-                                          mean_reward=r.get("mean_reward"), done=done))
+                                          mean_reward=r.get("mean_reward"), done=done,
+                                          median_mae_deg=r.get("median_mae_deg"), lost=r.get("lost"),
+                                          episodes=r.get("episodes")))
 
     def close(self) -> None:
         if self.session is not None:
@@ -352,10 +344,12 @@ def cmd_train(args) -> int:
         pub(f"train-{args.policy}-s{args.seed}", args.timesteps, args.timesteps, card["eval"], done=True)
     finally:
         pub.close()
+    from services.training import held_out
+
     e = card["eval"]
-    print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out MAE "
-          f"{e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward {e['mean_reward']:.1f}"
-          + (f"; {e['lost']} of {e['episodes']} episodes lost their target" if "lost" in e else ""))
+    print(f"trained {card['policy']}: {card['timesteps']} steps in {card['wall_s']:.0f} s; held-out evaluation: "
+          f"{held_out(e)}, mean MAE {e['mae_deg']:.4f} deg, max {e['max_deg']:.3f} deg, mean reward "
+          f"{e['mean_reward']:.1f}")
     return 0
 
 
@@ -449,8 +443,11 @@ def cmd_tune(args) -> int:
     storage = args.storage or tune.default_storage(args.study)
     if args.train_best:
         card = tune.train_best(args.policy, storage, args.study, args.timesteps, args.train_best)
-        print(f"trained the best trial of {args.study} as models/{args.train_best}: held-out MAE "
-              f"{card['eval']['mae_deg']:.4f} deg")
+        from services.training import held_out
+        from shared.paths import models_dir
+
+        print(f"trained the best trial of {args.study} as {models_dir() / args.train_best}: held-out "
+              f"{held_out(card['eval'])}")
         return 0
     pub = _ProgressPublisher(args, args.policy)
     try:
@@ -460,39 +457,44 @@ def cmd_tune(args) -> int:
         pub.close()
     print(json.dumps(out) if args.json else
           f"study {out['study']} ({storage}): {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
-          f"pruned; best MAE {out['best_mae_deg']} deg with {out['best_params']}")
+          f"pruned; best (mean held-out) MAE {out['best_mae_deg']} deg with {out['best_params']}")
     return 0
 
 
+SEED = integer(0, 2**32 - 1)  # numpy's seeds
+SPEED = real(0.0, 10_000.0)  # x real time; 0: as fast as it goes
+WAIT_S = real(0.0, 3600.0, open_lo=True)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
+    p = FlagParser(prog="beamlock", description="beamlock: closed-loop radio telescope tracking")
     sub = p.add_subparsers(dest="verb", required=True)
 
     def common(sp, connect=True):
         sp.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
         if connect:
-            sp.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+            sp.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", type=endpoint(),
                             help=f"router endpoint (default {DEFAULT_ENDPOINT})")
 
     up = sub.add_parser("up", help="start the whole stack in simulation and track the default scenario")
-    up.add_argument("--port", type=int, default=parse_endpoint(DEFAULT_ENDPOINT)[1])
+    up.add_argument("--port", type=port(allow_zero=False), default=parse_endpoint(DEFAULT_ENDPOINT)[1])
     up.add_argument("--config", default=None,
                     help="configuration TOML for every service (default: the scenario file's sections)")
     up.add_argument("--scenario", default=str(DEFAULT_SCENARIO))
     up.add_argument("--policy", default="fit", choices=POLICIES)
-    up.add_argument("--seed", type=int, default=None)
-    up.add_argument("--speed", type=float, default=None, help="pace the sim clock at N x real time")
+    up.add_argument("--seed", type=SEED, default=None)
+    up.add_argument("--speed", type=SPEED, default=None, help="pace the sim clock at N x real time (0: as fast as it goes)")
     up.add_argument("--no-track", action="store_true", help="start the services only")
     up.add_argument("--once", action="store_true", help="exit after the session instead of staying up")
     up.add_argument("--log-dir", default=str(logs_dir()), help="service logs (default $BEAMLOCK_LOGS or .beamlock/logs)")
     up.add_argument("--no-viewer", action="store_true", help="do not start the 3D page")
     up.add_argument("--secure", action="store_true",
                     help="a router with logins and access control (deploy/router-secure.json5): fresh passwords "
-                         "in LOG_DIR/secrets, each service logged in as itself, this CLI as the operator")
-    up.add_argument("--workers", type=int, default=0, metavar="N",
+                         "in LOG_DIR/stack-PORT/secrets, each service logged in as itself, this CLI as the operator")
+    up.add_argument("--workers", type=integer(0, 64), default=0, metavar="N",
                     help="also start N training workers here (beamlock train --remote, tune --remote)")
     up.add_argument("--viewer-host", default=DEFAULT_HOST, help="address of the 3D page (0.0.0.0 to expose it)")
-    up.add_argument("--viewer-port", type=int, default=DEFAULT_PORT, help="port of the 3D page (0: a free one)")
+    up.add_argument("--viewer-port", type=port(), default=DEFAULT_PORT, help="port of the 3D page (0: a free one)")
     up.set_defaults(fn=cmd_up)
 
     vw = sub.add_parser("viewer", help="the 3D page (viser) of a running stack, here or elsewhere")
@@ -501,16 +503,16 @@ def build_parser() -> argparse.ArgumentParser:
     vw.set_defaults(fn=cmd_viewer)
 
     tr = sub.add_parser("track", help="run a scenario through the distributed stack (starting one if needed)")
-    tr.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+    tr.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", type=endpoint(),
                     help=f"router endpoint (default {DEFAULT_ENDPOINT})")
     tr.add_argument("--scenario", required=True)
     tr.add_argument("--policy", required=True, choices=POLICIES)
-    tr.add_argument("--seed", type=int, default=None)
+    tr.add_argument("--seed", type=SEED, default=None)
     tr.add_argument("--json", action="store_true", help="print one JSON object with the figures on stdout")
     tr.add_argument("--model", default="", help="learned policies: a model file/dir or registry:NAME "
                                                 "(default: the shipped models/<policy>)")
     tr.add_argument("--quiet", "-q", action="store_true", help="no live status line")
-    tr.add_argument("--speed", type=float, default=None)
+    tr.add_argument("--speed", type=SPEED, default=None, help="pace the sim clock at N x real time (0: as fast as it goes)")
     tr.add_argument("--record-iq", default="", metavar="DIR",
                     help="record every dwell's IQ as SigMF in DIR/<session>.sigmf-{data,meta}, on the SDR "
                          "service's host (default: the scenario's [agent] record_iq)")
@@ -519,16 +521,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     tn = sub.add_parser("train", help="train a learned policy with PPO (progress bar, evaluation, checkpoints)")
     tn.add_argument("--policy", choices=TRAINABLE, default="rl")
-    tn.add_argument("--timesteps", type=int, default=200_000)
-    tn.add_argument("--seed", type=int, default=0)
+    tn.add_argument("--timesteps", type=integer(1), default=200_000)
+    tn.add_argument("--seed", type=SEED, default=0)
     tn.add_argument("--device", choices=("cpu", "cuda"), default="cpu")
-    tn.add_argument("--eval-every", type=int, default=20_000, help="steps between held-out evaluations")
+    tn.add_argument("--eval-every", type=integer(1), default=20_000, help="steps between held-out evaluations")
     tn.add_argument("--out", default=None, help="where to save the model (default: runs/<run>/model; runs/ is $BEAMLOCK_RUNS if set)")
     tn.add_argument("--quiet", "-q", action="store_true", help="no progress bar")
     tn.add_argument("--env", action="append", type=_env_setting, default=[], metavar="KEY=VALUE",
                     help="an environment setting over hyperparams.yaml's (trainer_svc/env.py EnvConfig), e.g. "
                          "servo_fraction=0.3; repeatable")
-    tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+    tn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", type=endpoint(),
                     help="publish progress on this router; with --remote, the router of the workers "
                          f"(default {DEFAULT_ENDPOINT})")
     tn.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
@@ -544,25 +546,25 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--study", default="beamlock")
     tu.add_argument("--storage", default=None,
                     help="journal:PATH (default runs/tune/<study>.journal; runs/ is $BEAMLOCK_RUNS if set), an RDB URL, or grpc://HOST:PORT")
-    tu.add_argument("--trials", type=int, default=20, help="trials this worker runs")
-    tu.add_argument("--timesteps", type=int, default=50_000, help="training steps per trial")
-    tu.add_argument("--prune-above", type=float, default=None, metavar="DEG",
+    tu.add_argument("--trials", type=integer(1, 100_000), default=20, help="trials this worker runs")
+    tu.add_argument("--timesteps", type=integer(1), default=50_000, help="training steps per trial")
+    tu.add_argument("--prune-above", type=real(0.0, open_lo=True), default=None, metavar="DEG",
                     help="also prune trials whose evaluation MAE exceeds this")
-    tu.add_argument("--seed", type=int, default=None, help="the sampler's seed")
+    tu.add_argument("--seed", type=SEED, default=None, help="the sampler's seed")
     tu.add_argument("--train-best", default=None, metavar="NAME",
                     help="train the best trial's config for --timesteps and register it as models/NAME")
     tu.add_argument("--json", action="store_true")
-    tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT",
+    tu.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", type=endpoint(),
                     help="publish progress on this router; with --remote, the workers' router")
     tu.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE", DEFAULT_SITE))
     tu.add_argument("--remote", action="store_true",
                     help="run the study on idle workers through Optuna's gRPC storage proxy (started here "
                          "unless --storage grpc://... names one); --trials is then the study's complete trials")
-    tu.add_argument("--workers", type=int, default=None, metavar="N", help="with --remote: this many workers (default all idle)")
+    tu.add_argument("--workers", type=integer(1, 1024), default=None, metavar="N", help="with --remote: this many workers (default all idle)")
     tu.add_argument("--proxy-host", default="127.0.0.1",
                     help="with --remote: the address the study server listens on, and the workers reach it at")
-    tu.add_argument("--proxy-port", type=int, default=0, help="with --remote: its port (default a free one)")
-    tu.add_argument("--best-timesteps", type=int, default=200_000,
+    tu.add_argument("--proxy-port", type=port(), default=0, help="with --remote: its port (default a free one)")
+    tu.add_argument("--best-timesteps", type=integer(1), default=200_000,
                     help="with --remote --train-best: training steps for the best trial's model")
     tu.add_argument("--quiet", "-q", action="store_true", help="with --remote: print only the jobs' changes of state")
     tu.set_defaults(fn=cmd_tune)
@@ -570,11 +572,11 @@ def build_parser() -> argparse.ArgumentParser:
     bn = sub.add_parser("bench", help="every policy on every public scenario, same seeds, beside the paper")
     bn.add_argument("--scenarios", default=None, help="comma-separated names or files (default: the public set)")
     bn.add_argument("--policies", default=None, help=f"comma-separated (default: {','.join(POLICIES)})")
-    bn.add_argument("--seeds", type=int, default=1, help="seeds 1..N for every row")
+    bn.add_argument("--seeds", type=integer(1, 1000), default=1, help="seeds 1..N for every row")
     mode = bn.add_mutually_exclusive_group()
     mode.add_argument("--inprocess", action="store_true", help="run each session in this process (default)")
     mode.add_argument("--stack", action="store_true", help="run each session through the distributed stack")
-    bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", help="with --stack: a running stack")
+    bn.add_argument("--connect", "-e", default=None, metavar="ENDPOINT", type=endpoint(), help="with --stack: a running stack")
     bn.add_argument("--json", default=None, metavar="FILE", help="write every figure as JSON")
     bn.add_argument("--plots", default=None, metavar="DIR", help="write the PNG plots here")
     bn.add_argument("--noise-profile", default=None, choices=NOISE_PROFILES,
@@ -590,7 +592,7 @@ def build_parser() -> argparse.ArgumentParser:
     bn.add_argument("--farm", action="store_true",
                     help="the training farm's figures: jobs per minute, job end to a usable model, the time to notice "
                          "a lost worker (starts its own router, trainer and two workers)")
-    bn.add_argument("--farm-jobs", type=int, default=8, help="with --farm: the jobs timed for jobs per minute")
+    bn.add_argument("--farm-jobs", type=integer(1, 1000), default=8, help="with --farm: the jobs timed for jobs per minute")
     bn.set_defaults(fn=cmd_bench)
 
     pf = sub.add_parser("perf", help="policy decision latency and training-env throughput, against their targets")
@@ -605,14 +607,14 @@ def build_parser() -> argparse.ArgumentParser:
                                         "protocol (`rotctl -m 2 -r HOST:4533 p`)")
     common(rc)
     rc.add_argument("--host", default="127.0.0.1", help="address to listen on (0.0.0.0 to expose it)")
-    rc.add_argument("--port", type=int, default=4533, help="TCP port (Hamlib's default 4533; 0: a free one)")
+    rc.add_argument("--port", type=port(), default=4533, help="TCP port (Hamlib's default 4533; 0: a free one)")
     rc.add_argument("--allow-commands", action="store_true",
                     help="let clients command the mount (P, S, K), through its safety checks; default read-only")
     rc.set_defaults(fn=cmd_rotctld)
 
     st = sub.add_parser("status", help="which services are alive, where, since when")
     common(st)
-    st.add_argument("--wait", type=float, default=1.0, help="seconds to collect liveliness tokens")
+    st.add_argument("--wait", type=WAIT_S, default=1.0, help="seconds to collect liveliness tokens")
     st.add_argument("--json", action="store_true")
     st.add_argument("--service", default=None, help="exit 1 unless this service is alive (a health check)")
     st.set_defaults(fn=cmd_status)
@@ -633,20 +635,25 @@ def build_parser() -> argparse.ArgumentParser:
     ec = sub.add_parser("echo", help="print live messages on a key expression as JSON lines")
     common(ec)
     ec.add_argument("keyexpr", help="e.g. 'beamlock/**' or 'beamlock/kmitl/mount/tm/state'")
-    ec.add_argument("--count", "-n", type=int, default=0, help="exit after N messages")
+    ec.add_argument("--count", "-n", type=integer(0), default=0, help="exit after N messages")
     ec.set_defaults(fn=cmd_echo)
     return p
 
 
+# Each ends a verb as Ctrl-C does: SIGHUP too (the terminal `up` ran in closed), which before killed it
+# with status 129 and no "stopping" line, leaving the stack's stop to PR_SET_PDEATHSIG.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
 def _stop_on_signals() -> None:
-    """SIGINT and SIGTERM both end a verb as Ctrl-C does (KeyboardInterrupt), whatever the shell
+    """SIGINT, SIGTERM and SIGHUP all end a verb as Ctrl-C does (KeyboardInterrupt), whatever the shell
     set before: a `beamlock up &` in a script inherits SIGINT ignored, and SIGTERM would kill it
     before it stopped its stack."""
     def stop(signum, _frame):
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
-    signal.signal(signal.SIGINT, stop)
-    signal.signal(signal.SIGTERM, stop)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, stop)
     faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1`: every thread's stack on stderr
 
 
@@ -655,8 +662,8 @@ def _ignore_stop_signals(why: str) -> None:
     def note(signum, _frame):
         print(f"beamlock: {why} ({signal.Signals(signum).name} ignored)", file=sys.stderr)
 
-    signal.signal(signal.SIGINT, note)
-    signal.signal(signal.SIGTERM, note)
+    for sig in STOP_SIGNALS:
+        signal.signal(sig, note)
 
 
 def main(argv=None) -> int:

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from shared.config import ConfigError, MountConfig, SiteConfig
+from services.flags import real
 from shared.paths import VIEWER_TARGETS
 from shared.physics import passes as pass_search
 from shared.target_spec import TargetSpecError
@@ -32,13 +33,13 @@ def add_parser(sub) -> None:
                     help="where from (default: the scenario's site, else KMITL)")
     ps.add_argument("--start", default=None,
                     help="ISO date-time with offset, or 'now' (default: a scenario's start, else now)")
-    ps.add_argument("--hours", type=float, default=None,
+    ps.add_argument("--hours", type=real(0.0, MAX_HOURS, open_lo=True), default=None,
                     help=f"how far ahead to look (default: a scenario's window, else 24; at most {MAX_HOURS:g})")
-    ps.add_argument("--min-el", type=float, default=None,
+    ps.add_argument("--min-el", type=real(-90.0, 90.0), default=None,
                     help="the elevation a pass is above (default: the site's elevation_limit_deg, 10)")
     ps.add_argument("--geometry", choices=("xy", "azel"), default=None,
                     help="the mount's axes (default: the scenario's [mount], else azel, as a rotator is)")
-    ps.add_argument("--step", type=float, default=None,
+    ps.add_argument("--step", type=real(0.0, 3600.0, open_lo=True), default=None,
                     help="seconds between the search's samples (default 10 for a satellite, 60 otherwise)")
     ps.add_argument("--json", action="store_true", help="one JSON object: the site, the window and the passes")
     # A southern or western site starts with a minus: `--site -33.92,18.42` is a value, not an option

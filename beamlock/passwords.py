@@ -19,37 +19,15 @@ $BEAMLOCK_SECRETS at it (docs/SECURITY.md).
 
 from __future__ import annotations
 
-import argparse
-import os
-import secrets
 import sys
 from pathlib import Path
 
-from services.router_acl import DICTIONARY_FILE, ROLES, secret_files
-
-
-def make_passwords(out: Path, logins: tuple[str, ...] = ROLES, force: bool = False) -> dict[str, str]:
-    """Write a secrets directory with random passwords; returns login -> password.  Refuses (and
-    writes nothing) when a file is there already and not `force`."""
-    passwords = {login: secrets.token_urlsafe(24) for login in logins}
-    texts = secret_files(passwords)
-    out = Path(out)
-    there = [name for name in texts if (out / name).exists()]
-    if there and not force:
-        raise FileExistsError(f"{out}: {', '.join(there)} already there (give --force to replace them)")
-    out.mkdir(parents=True, exist_ok=True)
-    os.chmod(out, 0o700)
-    for name, text in texts.items():
-        path = out / name
-        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.chmod(path, 0o600)  # an existing file (--force) keeps its mode otherwise
-    return passwords
+from services.router_acl import DICTIONARY_FILE, make_passwords
+from services.flags import FlagParser
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m beamlock.passwords",
+    ap = FlagParser(prog="python -m beamlock.passwords",
                                  description="Random passwords for every login of the secured router: its "
                                              "dictionary and one password file per login.")
     ap.add_argument("--out", required=True, type=Path, help="directory to write (made if needed)")

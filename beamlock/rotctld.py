@@ -4,7 +4,10 @@ A client that drives a rotator through Hamlib's network rotator (model 2,
 "NET rotctl", e.g. `rotctl -m 2 -r HOST:4533`) sees the mount as one:
 
     \\dump_state      the limits (asked first by every Hamlib client)
-    p, \\get_pos      the mount's measured azimuth and elevation (its telemetry)
+    p, \\get_pos      the mount's measured azimuth and elevation (its telemetry), or RPRT -5 (Hamlib's
+                     timeout, as from a rotator that does not answer) when the mount is not live: its
+                     liveliness token gone, or its state unanswered once its telemetry is older than
+                     BusMountLink.FRESH_S; the log says why
     P az el          a goto, when the server runs with --allow-commands: it goes through the
                      mount's safety checks like every other commander's, and a refusal is
                      RPRT -9 (Hamlib's "command rejected") with the reason in the log
@@ -23,6 +26,7 @@ import logging
 import math
 import socketserver
 import threading
+import time
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -38,7 +42,10 @@ EINVAL, ENIMPL, ETIMEOUT, ERJCTED = 1, 4, 5, 9
 
 class MountLink(Protocol):
     def position(self) -> tuple[float, float] | None:
-        """Measured (azimuth, elevation), or None when the mount has not been heard."""
+        """Measured (azimuth, elevation), or None when the mount is not live (problem() says why)."""
+
+    def problem(self) -> str | None:
+        """Why the mount is not live now (gone from the bus, not answering), or None."""
 
     def limits(self) -> dict[str, float]:
         """min_az, max_az, min_el, max_el."""
@@ -140,9 +147,15 @@ class RotctlProtocol:
         return self._reply(cmd, extended)
 
     def _get_info(self, cmd, extended, args) -> str:
-        return self._reply(cmd, extended, [("Info", self.info)])
+        why = self.link.problem()
+        if why:
+            log.warning("%s asked: the mount is not live: %s", cmd.long, why)
+        return self._reply(cmd, extended, [("Info", self.info + (f" (not live: {why})" if why else ""))])
 
     def _dump_state(self, cmd, extended, args) -> str:
+        why = self.link.problem()
+        if why:
+            log.warning("%s asked: the mount is not live (its last limits are sent): %s", cmd.long, why)
         lim = self.link.limits()
         # The form rotctld sends and Hamlib's network rotator (model 2) reads: protocol version 1,
         # the model, then the limits.
@@ -160,46 +173,83 @@ class BusMountLink:
 
     STATE_TIMEOUT_S = 3.0
     COMMAND_TIMEOUT_S = 5.0
+    # Telemetry younger than this is the mount's position as it is; older (the mount publishes on change
+    # only), the mount is asked, and a mount that does not answer is not live.  Hamlib clients poll `p`
+    # every second or so: a dead mount fails within FRESH_S + the ask's timeout.
+    FRESH_S = 2.0
+    ASK_TIMEOUT_S = 1.0
 
-    def __init__(self, bus):
+    def __init__(self, bus, clock=time.monotonic):
         from services.bus import Worker
 
         self.bus = bus
+        self.clock = clock
         self._latest = None
+        self._heard = -math.inf  # when the mount last said where it is (telemetry, or its state)
+        self._mounts: set[str] = set()  # the mounts' liveliness tokens now
+        self._ever_alive = False
+        self._said: str | None = None  # the last problem logged (each change is logged once)
         self._mount_cfg: dict = {}
         self._site_cfg: dict = {}
         self._lock = threading.Lock()
         self._worker = Worker("rotctld-telemetry")
         bus.subscribe(bus.keys.tm("mount", "state"), self._on_state, self._worker)
-        self._fetch_state()
+        bus.watch_liveliness(bus.keys.alive_of("mount"), self._on_alive, self._worker, history=True)
+        self._fetch_state(self.STATE_TIMEOUT_S)
 
     def _on_state(self, parts, env, msg) -> None:
         with self._lock:
-            self._latest = msg
+            self._latest, self._heard = msg, self.clock()
 
-    def _fetch_state(self) -> None:
-        """The mount publishes on change only: ask it once for where it is now, and its limits."""
+    def _on_alive(self, parts, alive: bool) -> None:
+        with self._lock:
+            if alive:
+                self._mounts.add(parts.name)
+                self._ever_alive = True
+            else:
+                self._mounts.discard(parts.name)
+
+    def _fetch_state(self, timeout: float) -> str | None:
+        """Ask the mount where it is now, and its limits (it publishes on change only); why not, or None."""
         from services.bus import BusError
         from shared.protocol.messages import MountState, ServiceState
 
         try:
-            st = self.bus.request(self.bus.keys.state("mount"), timeout=self.STATE_TIMEOUT_S)
+            st = self.bus.request(self.bus.keys.state("mount"), timeout=timeout)
         except BusError as exc:
-            log.warning("mount not heard yet (%s): `p` answers RPRT -5 until it is", exc)
-            return
-        if isinstance(st, ServiceState):
-            body = dict(st.state)
+            return str(exc)
+        if not isinstance(st, ServiceState):
+            return f"the mount's state is a {st.TYPE}"
+        body = dict(st.state)
+        try:
+            msg = MountState.from_state(body)
+        except ValueError as exc:  # SchemaError: not a mount's state
+            return f"not a mount's state: {exc}"
+        with self._lock:
             self._mount_cfg, self._site_cfg = body.get("mount", {}), body.get("site", {})
-            try:
-                msg = MountState.from_state(body)
-            except ValueError:  # SchemaError: not a mount's state
-                return
-            with self._lock:
-                self._latest = self._latest or msg
+            if self._latest is None or self.clock() - self._heard > self.FRESH_S:
+                self._latest = msg
+            self._heard = self.clock()
+        return None
+
+    def problem(self) -> str | None:
+        with self._lock:
+            gone = self._ever_alive and not self._mounts
+            stale = self.clock() - self._heard > self.FRESH_S
+        if gone:
+            why = "the mount left the bus (its liveliness token is gone)"
+        elif stale and (err := self._fetch_state(self.ASK_TIMEOUT_S)) is not None:
+            why = f"the mount does not answer ({err})"
+        else:
+            why = None
+        if why != self._said:
+            (log.warning if why else log.info)("mount %s", f"not live: {why}" if why else "live again")
+            self._said = why
+        return why
 
     def position(self) -> tuple[float, float] | None:
-        if self._latest is None:
-            self._fetch_state()
+        if self.problem() is not None:
+            return None
         with self._lock:
             st = self._latest
         if st is None:
@@ -209,7 +259,7 @@ class BusMountLink:
 
     def limits(self) -> dict[str, float]:
         if not self._mount_cfg:
-            self._fetch_state()
+            self._fetch_state(self.STATE_TIMEOUT_S)
         m, s = self._mount_cfg, self._site_cfg
         if m.get("geometry") == "azel":
             return {"min_az": m["az_min_deg"], "max_az": m["az_max_deg"],

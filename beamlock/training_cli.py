@@ -12,6 +12,7 @@ from contextlib import contextmanager
 import msgspec
 
 from shared.protocol.messages import JobSummary
+from services.flags import real
 
 
 @contextmanager
@@ -54,11 +55,23 @@ def cmd_workers(args) -> int:
     return 0
 
 
+def _median_lost(e) -> tuple[str, str]:
+    """The held-out evaluation's two columns: median MAE over its episodes, and episodes lost (of all)."""
+    get = e.get if isinstance(e, dict) else lambda k, d=None: getattr(e, k, d)
+    median, lost, episodes = get("median_mae_deg"), get("lost"), get("episodes")
+    return (f"{median:.4f}" if median is not None else "-",
+            f"{lost}/{episodes}" if lost is not None and episodes is not None else "-")
+
+
+# What the held-out evaluation's columns are, in every table (jobs, model list).
+EVAL_COLUMNS = ("median MAE deg", "lost", "eff")
+
+
 def _job_row(j: JobSummary) -> tuple:
     last = j.curve[-1] if j.curve else None
-    mae = f"{last.mae_deg:.4f}" if last is not None else "-"
+    median, lost = _median_lost(last) if last is not None else ("-", "-")
     eff = f"{last.efficiency:.3f}" if last is not None and last.efficiency is not None else "-"
-    return (j.job_id, j.policy, j.state, j.worker, j.attempt, f"{j.timesteps}/{j.total}", mae,
+    return (j.job_id, j.policy, j.state, j.worker, j.attempt, f"{j.timesteps}/{j.total}", median, lost,
             eff, j.name, j.reason)
 
 
@@ -76,7 +89,7 @@ def cmd_jobs(args) -> int:
     if not listing:
         print("no jobs")
         return 0
-    _table(("job", "policy", "state", "worker", "try", "steps", "MAE", "eff", "model", "note"),
+    _table(("job", "policy", "state", "worker", "try", "steps", *EVAL_COLUMNS, "model", "note"),
            [_job_row(j) for j in listing])
     return 0
 
@@ -102,7 +115,7 @@ def cmd_train_remote(args) -> int:
             bits = [f"{time.monotonic() - t0:6.1f} s", entry.state, f"on {entry.worker}",
                     f"{entry.timesteps}/{entry.total} steps"]
             if last is not None:
-                bits.append(f"MAE {last.mae_deg:.4f} deg, efficiency {last.efficiency or 0:.3f}, "
+                bits.append(f"held-out {training.held_out(last)}, efficiency {last.efficiency or 0:.3f}, "
                             f"{last.steps_per_s or 0:.0f} steps/s")
             if entry.reason:
                 bits.append(entry.reason)
@@ -134,18 +147,19 @@ def cmd_model(args) -> int:
     if args.json:
         print(json.dumps(listing))
         return 0
-    _table(("model", "policy", "timesteps", "MAE", "eff", "bytes"),
-           [(m["name"], m["policy"], m.get("timesteps") or "-",
-             f"{m['eval']['mae_deg']:.4f}" if m.get("eval", {}).get("mae_deg") is not None else "-",
+    _table(("model", "policy", "timesteps", *EVAL_COLUMNS, "bytes"),
+           [(m["name"], m["policy"], m.get("timesteps") or "-", *_median_lost(m.get("eval", {})),
              f"{m['eval']['efficiency']:.3f}" if m.get("eval", {}).get("efficiency") is not None else "-",
              m["bytes"]) for m in listing])
+    print("(the held-out evaluation of the training environment: the median over its episodes of each one's "
+          "MAE, and the episodes that lost their target)")
     return 0
 
 
 def add_parsers(sub, common) -> None:
     wk = sub.add_parser("workers", help="the training workers: device, cores, idle or busy, the job they run")
     common(wk)
-    wk.add_argument("--wait", type=float, default=2.0, help="seconds to collect the workers' answers")
+    wk.add_argument("--wait", type=real(0.0, 3600.0, open_lo=True), default=2.0, help="seconds to collect the workers' answers")
     wk.add_argument("--json", action="store_true")
     wk.set_defaults(fn=cmd_workers)
 
@@ -201,7 +215,7 @@ def cmd_tune_remote(args) -> int:
                 print(json.dumps(out | {"jobs": {e.job_id: e.state for e in ends}}))
             else:
                 print(f"study {out['study']}: {out['trials']} trials, {out['complete']} complete, {out['pruned']} "
-                      f"pruned, {out['failed']} failed; best MAE {out['best_mae_deg']} deg with {out['best_params']} "
+                      f"pruned, {out['failed']} failed; best (mean held-out) MAE {out['best_mae_deg']} deg with {out['best_params']} "
                       f"({time.monotonic() - t0:.0f} s)")
             if any(e.state != "done" for e in ends):
                 print("jobs not done: " + "; ".join(f"{e.job_id} {e.state}: {e.reason}" for e in ends

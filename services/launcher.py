@@ -66,13 +66,25 @@ class Supervisor:
     services: tuple[str, ...] = STACK
     workers: int = 0  # training workers (python -m trainer_svc.worker), named local-worker-1, -2, ...
     worker_runs: Path | None = None  # where their jobs' runs go (default: theirs, runs/ or $BEAMLOCK_RUNS)
-    # A secured router: the logins' directory (beamlock.passwords); every child logs in as itself.
-    secrets: Path | None = None
+    # A secured router (deploy/router-secure.json5): fresh logins for every role in folder/secrets, and
+    # every child logged in as itself.
+    secure: bool = False
     children: list[Child] = field(default_factory=list)
     stopping: bool = False
 
+    @property
+    def folder(self) -> Path:
+        """This stack's own folder under log_dir, named by its port: two stacks from one checkout never
+        write the same logs."""
+        return self.log_dir / f"stack-{parse_endpoint(self.endpoint)[1]}"
+
+    @property
+    def secrets(self) -> Path | None:
+        """The logins' folder of a secured stack (services.router_acl.make_passwords)."""
+        return self.folder / "secrets" if self.secure else None
+
     def _spawn(self, child: Child) -> None:
-        child.log_path = self.log_dir / f"{child.name}.log"
+        child.log_path = self.folder / f"{child.name}.log"
         log = child.log_path.open("a")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         # Each child in its own process group: a Ctrl-C at the terminal reaches the launcher alone,
@@ -83,10 +95,14 @@ class Supervisor:
         child.started = time.monotonic()
 
     def start(self, timeout_s: float = 20.0) -> None:
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         host, port = parse_endpoint(self.endpoint)
         if port_open(host, port):
             raise RuntimeError(f"{self.endpoint} is already in use (another stack running? try --port)")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        if self.secure:
+            from services.router_acl import make_passwords
+
+            make_passwords(self.secrets, force=True)
         py = sys.executable
         router = Child("router", [py, "-m", "services.router", "--listen", self.endpoint, *self._router_config()])
         self.children = [router]

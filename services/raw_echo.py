@@ -25,6 +25,7 @@ import time
 
 from services.zenoh_conf import add_zenoh_args, make_config, zenoh_settings
 from shared.protocol.keys import Keys
+from services.flags import FlagParser, integer
 
 
 ECHO_ROOT = "zenoh-raw"
@@ -77,10 +78,10 @@ def wait_ready(session, key: str, timeout_s: float = 20.0, each_s: float = 0.5) 
 def main(argv=None) -> int:
     import zenoh
 
-    p = argparse.ArgumentParser(prog="python -m services.raw_echo", description=__doc__,
+    p = FlagParser(prog="python -m services.raw_echo", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--site", required=True, help="the site whose echo key to serve")
-    p.add_argument("--reply-bytes", type=int, default=64, help="size of the reply payload (default 64)")
+    p.add_argument("--reply-bytes", type=integer(0, 1 << 20), default=64, help="size of the reply payload (default 64)")
     add_zenoh_args(p)
     args = p.parse_args(argv)
     stop = threading.Event()

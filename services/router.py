@@ -9,6 +9,7 @@ import sys
 import threading
 
 from services.zenoh_conf import DEFAULT_ENDPOINT, add_limits, make_config
+from services.flags import FlagParser, endpoint
 
 
 def router_settings(listen: list[str] | None, config_file: str | None = None) -> dict:
@@ -26,8 +27,8 @@ def main(argv=None) -> int:
     import zenoh
 
 
-    p = argparse.ArgumentParser(prog="python -m services.router", description=__doc__)
-    p.add_argument("--listen", "-l", action="append", default=None, help=f"endpoint (default {DEFAULT_ENDPOINT})")
+    p = FlagParser(prog="python -m services.router", description=__doc__)
+    p.add_argument("--listen", "-l", action="append", default=None, type=endpoint(listen=True), help=f"endpoint (default {DEFAULT_ENDPOINT})")
     p.add_argument("--zenoh-config", default=None, help="a router JSON5 config (auth, ACL, TLS)")
     args = p.parse_args(argv)
     stop = threading.Event()

@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import secrets
 import sys
 from dataclasses import dataclass
 from pathlib import Path
@@ -486,6 +488,26 @@ def secret_files(passwords: dict[str, str]) -> dict[str, str]:
     out = {DICTIONARY_FILE: "".join(f"{login}:{pw}\n" for login, pw in passwords.items())}
     out.update({f"{login}.password": pw + "\n" for login, pw in passwords.items()})
     return out
+
+
+def make_passwords(out: Path, logins: tuple[str, ...] = ROLES, force: bool = False) -> dict[str, str]:
+    """Write a secrets directory with random passwords; returns login -> password.  Refuses (and
+    writes nothing) when a file is there already and not `force`."""
+    passwords = {login: secrets.token_urlsafe(24) for login in logins}
+    texts = secret_files(passwords)
+    out = Path(out)
+    there = [name for name in texts if (out / name).exists()]
+    if there and not force:
+        raise FileExistsError(f"{out}: {', '.join(there)} already there (give --force to replace them)")
+    out.mkdir(parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    for name, text in texts.items():
+        path = out / name
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.chmod(path, 0o600)  # an existing file (--force) keeps its mode otherwise
+    return passwords
 
 
 def example_secrets() -> dict[Path, str]:

@@ -30,6 +30,7 @@ from services.zenoh_conf import add_zenoh_args, make_config, zenoh_settings
 from shared.config import Config, ConfigError, load_config
 from shared.protocol.keys import Keys
 from shared.protocol.messages import ServiceState
+from services.flags import FlagParser
 
 log = logging.getLogger("beamlock")
 
@@ -40,7 +41,7 @@ class Core(Protocol):
 
 
 def base_parser(service: str, description: str) -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=f"python -m {service}_svc", description=description)
+    p = FlagParser(prog=f"python -m {service}_svc", description=description)
     p.add_argument("--site", default=os.environ.get("BEAMLOCK_SITE") or None,
                    help="site name scoping every key (default: the config's [site] name, kmitl; or $BEAMLOCK_SITE)")
     p.add_argument("--instance", default=None, help="instance name (default <host>-<pid>)")

@@ -41,6 +41,17 @@ def _ask(bus: Bus, key: str, msg, answer: type, who: str, timeout: float = ASK_T
     return r
 
 
+def held_out(e) -> str:
+    """A held-out evaluation (a card's `eval`, a progress report, a job's curve point) as every command
+    shows it: the median over its episodes of each one's MAE, and how many of its episodes lost their
+    target.  The mean over every step (mae_deg) is not it: one lost episode can be most of that."""
+    get = e.get if isinstance(e, dict) else lambda k, d=None: getattr(e, k, d)
+    median, lost, episodes = get("median_mae_deg"), get("lost"), get("episodes")
+    if median is None:  # an evaluation from before the median was kept: its mean, said as such
+        return f"mean MAE {get('mae_deg'):.4f} deg" if get("mae_deg") is not None else "-"
+    return f"median MAE {median:.4f} deg, {lost}/{episodes} episodes lost"
+
+
 def jobs(bus: Bus) -> list[JobSummary]:
     return _ask(bus, bus.keys.query("trainer", "jobs"), None, JobList, "the trainer's job board").jobs
 
@@ -108,4 +119,4 @@ def use_model(bus: Bus, name: str) -> str:
     """Put registry model NAME on the running session, between steps; the agent checks it against
     the policy it replaces and refuses a mismatch, saying why (ClientError)."""
     return _ask(bus, bus.keys.cmd("agent", "model"), AgentModel(model=f"registry:{name}"), Reply, "agent",
-                MODEL_TIMEOUT_S, "model not used:").reason
+                MODEL_TIMEOUT_S).reason  # refused: "agent: model not switched: <why>"

@@ -121,7 +121,11 @@ class ZenohTransport(Transport):
         return self.session.declare_queryable(key, lambda q: on_query(_ZenohQuery(q)))
 
     def get(self, key, payload, timeout):
-        for r in self.session.get(key, payload=payload, timeout=timeout):
+        import zenoh
+
+        # Every reply, not the latest per key: two instances that answer on one key (each worker's
+        # `worker/state`) are two answers (zenoh's default consolidation kept one of them).
+        for r in self.session.get(key, payload=payload, timeout=timeout, consolidation=zenoh.ConsolidationMode.NONE):
             replier = str(r.replier_id.zid) if r.replier_id is not None else ""
             if r.ok is None:
                 yield ReplyItem(None, r.err.payload.to_bytes().decode(errors="replace"), replier)

@@ -36,6 +36,7 @@ import os
 import socket
 from pathlib import Path
 
+from services.flags import endpoint
 from shared.protocol.schema import MAX_PAYLOAD_BYTES
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -56,9 +57,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("zenoh")
     g.add_argument("--mode", choices=("client", "peer", "router"), default=None,
                    help="zenoh session mode (default client, or $BEAMLOCK_MODE)")
-    g.add_argument("--connect", "-e", action="append", default=None, metavar="ENDPOINT",
+    g.add_argument("--connect", "-e", action="append", default=None, metavar="ENDPOINT", type=endpoint(),
                    help=f"endpoint to connect to, repeatable (default {DEFAULT_ENDPOINT}, or $BEAMLOCK_CONNECT)")
-    g.add_argument("--listen", "-l", action="append", default=None, metavar="ENDPOINT",
+    g.add_argument("--listen", "-l", action="append", default=None, metavar="ENDPOINT", type=endpoint(listen=True),
                    help="endpoint to listen on, repeatable (or $BEAMLOCK_LISTEN)")
     g.add_argument("--zenoh-config", default=None, metavar="FILE",
                    help="a zenoh JSON5 config file (or $BEAMLOCK_ZENOH_CONFIG)")
@@ -75,8 +76,16 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
 
 
 def _env_list(name: str) -> list[str] | None:
+    """Endpoints from a variable, comma-separated; each checked as the flags are (ValueError naming it)."""
     raw = os.environ.get(name, "").strip()
-    return [e.strip() for e in raw.split(",") if e.strip()] or None
+    out = [e.strip() for e in raw.split(",") if e.strip()] or None
+    check = endpoint(listen=name.endswith("LISTEN"))
+    for e in out or ():
+        try:
+            check(e)
+        except argparse.ArgumentTypeError as exc:
+            raise ValueError(f"${name}: {exc}") from None
+    return out
 
 
 def _env(name: str) -> str | None:

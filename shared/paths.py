@@ -8,7 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
 DEFAULT_SCENARIO = SCENARIOS / "paper-m33.toml"
-MODELS = ROOT / "models"             # the shipped models and the registry's default root
+MODELS = ROOT / "models"             # the shipped models (tracked; the registry reads them, never writes there)
 RUNS = ROOT / "runs"                 # training and tuning runs (configs, checkpoints, TensorBoard)
 VIEWER_TARGETS = ROOT / "targets" / "satellites.toml"  # the viewer's extra targets (TLEs and others)
 
@@ -18,6 +18,12 @@ VIEWER_TARGETS = ROOT / "targets" / "satellites.toml"  # the viewer's extra targ
 def sessions_dir() -> Path:
     """The agent's session records: $BEAMLOCK_SESSIONS, else sessions/ (agent_svc --sessions wins)."""
     return Path(os.environ.get("BEAMLOCK_SESSIONS") or ROOT / "sessions")
+
+
+def models_dir() -> Path:
+    """The models the registry registers (training jobs, tune --train-best): $BEAMLOCK_MODELS, else
+    .beamlock/models/ (ignored by git: the shipped models/ stays as shipped)."""
+    return Path(os.environ.get("BEAMLOCK_MODELS") or ROOT / ".beamlock" / "models")
 
 
 def runs_dir() -> Path:

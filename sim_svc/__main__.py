@@ -4,11 +4,12 @@ import sys
 
 from services.runtime import ServiceSpec
 from shared.paths import DEFAULT_SCENARIO
+from services.flags import real
 
 
 def _args(p):
     p.add_argument("--scenario", default=str(DEFAULT_SCENARIO), help="scenario TOML loaded at start")
-    p.add_argument("--speed", type=float, default=None,
+    p.add_argument("--speed", type=real(0.0, 10_000.0), default=None,
                    help="pace the sim clock at N x real time (default: the scenario's; 0 = as fast as possible)")
 
 

@@ -179,7 +179,7 @@ def writes_under_tmp(tmp_path_factory):
     (stable_baselines3.common.logger.configure), in the system's temp folder without it."""
     base = tmp_path_factory.mktemp("written")
     mp = pytest.MonkeyPatch()
-    for var in ("BEAMLOCK_SESSIONS", "BEAMLOCK_RUNS", "BEAMLOCK_LOGS"):
+    for var in ("BEAMLOCK_SESSIONS", "BEAMLOCK_RUNS", "BEAMLOCK_LOGS", "BEAMLOCK_MODELS"):
         mp.setenv(var, str(base / var.split("_")[1].lower()))
     mp.setenv("SB3_LOGDIR", str(base / "sb3"))
     yield base

@@ -96,14 +96,25 @@ def bench_stack(module_bench):
 def test_plots_are_written_as_png(short, tmp_path):
     from beamlock import plots
 
-    runs = [bench.run_inprocess(short, p, 1) for p in ("fit", "program")]
+    import warnings
+
+    runs = [bench.run_inprocess(short, p, 1) for p in ("fit", "program", "steptrack")]
     rows = bench.aggregate(runs)
-    files = plots.write_all(runs, rows, {short.name: short}, tmp_path / "plots")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # matplotlib's "Tight layout not applied" and the like fail it
+        files = plots.write_all(runs, rows, {short.name: short}, tmp_path / "plots")
     assert {f.name for f in files} == {"summary-mae.png", "efficiency-mae.png", f"{short.name}-trajectory.png",
-                                       f"{short.name}-error.png", f"{short.name}-snr.png"}
+                                       f"{short.name}-error.png", f"{short.name}-signal.png"}
     for f in files:
         data = f.read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    # Every policy that ran has a panel of its own, titled with its figures (none hides under another).
+    fig, panels = plots._panels(runs, short.name)
+    assert [r.policy for r, _ in panels] == ["fit", "program", "steptrack"]
+    # Each step records the signal it kept, whose mean is the session's efficiency.
+    kept = [s.kept for s in runs[0].steps]
+    assert all(0.0 <= k <= 1.0 for k in kept)
+    assert sum(kept) / len(kept) == pytest.approx(runs[0].summary["efficiency"], abs=0.02)
 
 
 @pytest.mark.process

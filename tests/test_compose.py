@@ -536,6 +536,31 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
                    for m in ("put", "delete", "declare_queryable", "liveliness_token"))
 
 
+def test_every_rule_of_the_access_control_names_keys_of_the_registry(acl):
+    """No rule allows a key the registry does not have: each key expression of each rule meets a key of
+    shared/protocol/subjects.py (a command's with a signature), and only the operator's and the declarations'
+    rules (no data) span beamlock/**."""
+    from shared.protocol import keys as keymod
+    from shared.protocol.subjects import SUBJECTS
+
+    examples = []
+    for s in SUBJECTS:
+        for key in s.examples():
+            examples += [keymod.signed(key, r) for r in ACL_ROLES] if s.kind == "cmd" else [key]
+    for rule in acl["rules"]:
+        for k in rule["key_exprs"]:
+            if k == "beamlock/**":
+                assert rule["id"] in ("operator-in", "operator-out", "declarations-out"), rule["id"]
+                continue
+            assert any(keymod.intersects(k, e) for e in examples), (rule["id"], k)
+    # And a command's rule for a login allows it signed as that login alone.
+    for rule in acl["rules"]:
+        for k in rule["key_exprs"]:
+            if "/cmd/" in k and rule["flows"] == ["ingress"] and rule["messages"] == ["query"]:
+                login = rule["id"].removesuffix("-ask-in").removesuffix("-ask")
+                assert k.endswith(f"/by/{login}"), (rule["id"], k)
+
+
 def test_compose_secure_override(compose):
     override = yaml.safe_load(SECURE_OVERRIDE.read_text())
     interpolate(override, {})  # every variable has a default

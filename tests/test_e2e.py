@@ -122,6 +122,11 @@ def test_up_status_echo_restart_and_clean_stop(up, short_scenario):
     url = wait_until(lambda: re.search(r"viewer on (http://127\.0\.0\.1:\d+/)", (tmp_path / "up.log").read_text()),
                      30, "the viewer's address").group(1)
     assert "<html" in urllib.request.urlopen(url, timeout=10).read(2000).decode(errors="replace").lower()
+    # The logs are the stack's own folder (named by its port, printed by up); viser's banner is not in them.
+    folder = tmp_path / "logs" / f"stack-{endpoint.rsplit(':', 1)[1]}"
+    assert f"logs in {folder}/" in (tmp_path / "up.log").read_text()
+    viewer_log = (folder / "viewer.log").read_text()
+    assert "viewer on http://" in viewer_log and "Websocket" not in viewer_log and "\u256d" not in viewer_log
 
     # echo shows live, decoded messages while a session runs.
     echo = subprocess.Popen([sys.executable, "-m", "beamlock", "echo", f"beamlock/{SITE}/**", "--connect", endpoint,
@@ -173,7 +178,7 @@ def test_killed_launcher_leaves_no_orphans(up):
         wait_until(lambda: not os.path.exists(f"/proc/{pid}"), 15, f"orphan {pid} to exit")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP], ids=["SIGINT", "SIGTERM", "SIGHUP"])
 def test_up_started_with_sigint_ignored_stops_cleanly(tmp_path, short_scenario, sig):
     """As `beamlock up &` in a script (or a CI runner) starts it: SIGINT ignored on entry.  up sets
     its own handlers, so either signal stops the whole tree within 10 s and leaves no process."""
@@ -190,6 +195,7 @@ def test_up_started_with_sigint_ignored_stops_cleanly(tmp_path, short_scenario, 
         t0 = time.monotonic()
         proc.send_signal(sig)
         assert proc.wait(10) == 0, (tmp_path / "up.log").read_text()
+        assert "beamlock: stopping" in (tmp_path / "up.log").read_text()
         for pid in children:
             wait_until(lambda: not os.path.exists(f"/proc/{pid}"), 10 - (time.monotonic() - t0), f"child {pid} to exit")
         assert time.monotonic() - t0 < 10
@@ -215,3 +221,23 @@ def test_a_satellite_pass_on_program_track_through_the_stack_is_what_it_is_in_pr
     assert stack["phase"] == local["phase"] == "DONE" and stack["steps"] == local["steps"] >= 20
     for key in ("mae_deg", "max_deg", "efficiency", "mean_snr_db"):
         assert stack[key] == pytest.approx(local[key], abs=1e-9), key
+
+
+def test_two_stacks_from_one_checkout_log_to_their_own_folders(tmp_path):
+    """Before, two stacks wrote the same .beamlock/logs/*.log, interleaved."""
+    from services.launcher import Supervisor
+
+    sups = [Supervisor(endpoint=f"tcp/127.0.0.1:{free_port()}", site=SITE, services=("ephemeris",),
+                       log_dir=tmp_path / "logs") for _ in range(2)]
+    try:
+        for s in sups:
+            s.start()
+        for s in sups:
+            wait_until(lambda s=s: (s.folder / "ephemeris.log").is_file() and (s.folder / "router.log").is_file(), 30,
+                       "the stack's logs")
+        assert sups[0].folder != sups[1].folder and sups[0].folder.parent == sups[1].folder.parent == tmp_path / "logs"
+        assert {c.log_path.parent for c in sups[0].children} == {sups[0].folder}
+        assert {c.log_path.parent for c in sups[1].children} == {sups[1].folder}
+    finally:
+        for s in sups:
+            s.stop()

@@ -169,14 +169,18 @@ def test_the_cli_says_what_is_wrong_with_its_input(tmp_path, capfd):
              (["--target", str(tmp_path / "missing.tle")], "no such file"),
              (["--target", str(two)], "pick one with --name"),
              (["--target", str(two), "--name", "C"], "no set named 'C'"),
-             (["--target", "moon", "--hours", "0"], "--hours must be in"),
-             (["--target", "moon", "--hours", "nan"], "--hours must be in"),
-             (["--target", "moon", "--min-el", "95"], "--min-el must be in"),
+             (["--target", "moon", "--hours", "0"], "argument --hours: must be a number more than 0 and at most"),
+             (["--target", "moon", "--hours", "nan"], "argument --hours: must be"),
+             (["--target", "moon", "--min-el", "95"], "argument --min-el: must be a number -90 or more and at most 90"),
              (["--target", "moon", "--start", "yesterday"], "is not an ISO date-time"),
              (["--target", "moon", "--start", "2026-03-15T12:00:00"], "needs a UTC offset"),
              (["--target", "moon", "--site", "13.7"], "give LAT,LON")]
     for argv, said in cases:
-        assert main(["passes", *argv]) == 2, argv
+        try:
+            rc = main(["passes", *argv])
+        except SystemExit as exc:  # a flag's range: argparse's own exit
+            rc = exc.code
+        assert rc == 2, argv
         assert said in capfd.readouterr().err, argv
 
 

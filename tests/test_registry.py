@@ -10,6 +10,7 @@ from services.control import start_track
 from shared.protocol.keys import Keys
 from shared.protocol.messages import AgentModel, Command, ModelBlob, ModelList, ModelQuery, Reply
 from shared.scenario import load_scenario
+from shared.paths import models_dir
 from trainer_svc.registry import MODELS, ModelRegistry, RegistryError
 
 KEYS = Keys(SITE)
@@ -106,3 +107,48 @@ def test_registry_models_are_cached_in_the_agents_folder_once(stack, tmp_path):
     with pytest.raises(Exception, match="is not a model name"):
         start_track(bus, sc, "rl", 1, "bad-name", model="registry:../rl", preempt=True)
     bus.close()
+
+
+def test_a_registered_model_goes_to_the_registrys_folder_never_into_the_shipped_models(tmp_path):
+    """Before, the farm's models landed in the repository's models/ as untracked folders."""
+    own = tmp_path / "registry"
+    reg = ModelRegistry(own)
+    shipped_before = sorted(p.name for p in MODELS.iterdir())
+    path = reg.register("farm-1", {"policy": "rl", "timesteps": 8}, b"weights")
+    assert path == own / "farm-1" and (own / "farm-1" / "policy.pt").read_bytes() == b"weights"
+    assert sorted(p.name for p in MODELS.iterdir()) == shipped_before
+    # One name space: the shipped and the registered are listed together, and a shipped name is not taken.
+    assert {"rl", "rl-paper", "farm-1"} <= set(reg.names())
+    assert reg.weights("farm-1") == b"weights" and reg.weights("rl") == (MODELS / "rl" / "policy.pt").read_bytes()
+    with pytest.raises(RegistryError, match="'rl' is already registered .a shipped model"):
+        reg.register("rl", {"policy": "rl"}, b"x")
+    assert not (own / "rl").exists()
+    # The default folder is $BEAMLOCK_MODELS (tests/conftest.py points it under tmp_path).
+    assert ModelRegistry().root == models_dir() and models_dir() != MODELS
+
+
+def test_a_refused_model_switch_says_so_once(memory):
+    """Before: "model not used: model not switched: ..."; now who refused, and why, once."""
+    from services.control import ClientError
+    from services.training import use_model
+
+    memory.service("agent")
+    with pytest.raises(ClientError) as info:
+        use_model(memory.bus("cli"), "rl")
+    assert str(info.value) == "agent: no session running"
+
+
+def test_the_shipped_models_show_their_held_out_median_and_lost_episodes():
+    """`model list` showed rl at 3.6241 (the mean over 16 held-out episodes, one of which lost its target)
+    where `jobs` showed 0.03: now each table shows the median over the episodes and the episodes lost."""
+    from beamlock.training_cli import EVAL_COLUMNS, _median_lost
+    from services.training import held_out
+
+    rows = {r["name"]: r for r in ModelRegistry().list()}
+    rl = rows["rl"]["eval"]
+    assert rl["lost"] == 1 and rl["episodes"] == 16 and rl["median_mae_deg"] < 0.05 < rl["mae_deg"]
+    assert _median_lost(rl) == (f"{rl['median_mae_deg']:.4f}", "1/16") and EVAL_COLUMNS[0] == "median MAE deg"
+    assert held_out(rl) == f"median MAE {rl['median_mae_deg']:.4f} deg, 1/16 episodes lost"
+    assert held_out({"mae_deg": 0.5}) == "mean MAE 0.5000 deg"  # a card from before the median: said as a mean
+    for name in ("rl-fit", "rl-paper"):
+        assert rows[name]["eval"]["median_mae_deg"] > 0 and rows[name]["eval"]["episodes"] == 16

@@ -17,9 +17,13 @@ class FakeLink:
         self.pos = (123.456, 45.5)
         self.sent = []
         self.refuse = None
+        self.why = None
 
     def position(self):
-        return self.pos
+        return None if self.why else self.pos
+
+    def problem(self):
+        return self.why
 
     def limits(self):
         return {"min_az": 0.0, "max_az": 450.0, "min_el": 10.0, "max_el": 90.0}
@@ -52,6 +56,58 @@ def test_the_protocol_in_plain_and_extended_form():
     dump, _ = proto.handle("\\dump_state")
     assert dump.startswith("1\n2\nmin_az=0.000000\nmax_az=450.000000\nmin_el=10.000000") and dump.endswith("done\n")
     assert proto.handle("q") == ("", True)
+
+
+def test_a_mount_that_is_not_live_is_a_rotator_that_does_not_answer(caplog):
+    link = FakeLink()
+    proto = RotctlProtocol(link, allow_commands=False)
+    link.why = "the mount left the bus (its liveliness token is gone)"
+    assert proto.handle("p") == ("RPRT -5\n", False)
+    assert proto.handle("+p")[0].endswith("RPRT -5\n")
+    info = proto.handle("_")[0]
+    assert "not live: the mount left the bus" in info
+    assert "1\n2\n" in proto.handle("\\dump_state")[0]  # the limits still: a client asks them to connect
+    assert caplog.text.count("the mount left the bus") >= 2  # get_info and dump_state said why in the log
+
+
+def test_the_bus_link_fails_p_once_the_mount_is_gone_or_silent(memory, caplog):
+    """Before, `p` answered the last position with RPRT 0 after the mount (or the whole stack) was gone."""
+    memory.service("sim")
+    memory.service("mount")
+    now = [100.0]
+    link = BusMountLink(memory.bus("rotctld"), clock=lambda: now[0])
+    try:
+        proto = RotctlProtocol(link, allow_commands=False)
+        az, el = (float(v) for v in proto.handle("p")[0].split())
+        assert link.problem() is None
+        # Telemetry older than FRESH_S: the mount is asked, answers, and `p` goes on.
+        now[0] += 10.0
+        assert proto.handle("p")[0].count("\n") == 2
+        # The mount goes: its token goes with it, and `p` fails at once, saying why in the log.
+        memory.stop("mount")
+        wait_until(lambda: link.problem() is not None, 5, "the mount's token going")
+        assert proto.handle("p") == ("RPRT -5\n", False)
+        assert "the mount left the bus" in caplog.text
+    finally:
+        link.close()
+
+
+def test_the_bus_link_fails_p_when_the_mount_does_not_answer(memory):
+    """A mount whose token is still there (a hung process, within its lease) but which answers nothing."""
+    memory.service("sim")
+    memory.service("mount")
+    now = [100.0]
+    link = BusMountLink(memory.bus("rotctld"), clock=lambda: now[0])
+    try:
+        assert link.position() is not None
+        link.ASK_TIMEOUT_S = 0.2
+        link._ever_alive = False  # as if its token were never seen: the answer alone decides
+        memory.stop("mount")
+        assert link.position() is not None  # its last telemetry is fresh: within FRESH_S it is taken
+        now[0] += link.FRESH_S + 0.1
+        assert link.position() is None and "does not answer" in link.problem()
+    finally:
+        link.close()
 
 
 def test_bad_lines_get_hamlib_errors_and_send_nothing():

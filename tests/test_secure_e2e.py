@@ -680,7 +680,7 @@ def test_up_secure_runs_the_stack_with_a_login_per_service_and_records_iq(tmp_pa
         wait_until(lambda: "all services alive" in (tmp_path / "up.log").read_text() or up.poll() is not None, 60,
                    "the secured stack")
         assert up.poll() is None, (tmp_path / "up.log").read_text()
-        secrets_dir = logs / "secrets"
+        secrets_dir = logs / f"stack-{port}" / "secrets"
         pairs = dict(line.split(":", 1) for line in (secrets_dir / "passwords").read_text().splitlines())
         assert set(pairs) == set(ROLES)
         # Each service runs with its own login (its command line says so; the router's config is the generated one).

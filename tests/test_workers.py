@@ -171,8 +171,17 @@ def test_a_job_runs_on_one_worker_and_its_model_is_registered(board):
     end = training.follow_job(bus, job_id, timeout_s=120)
     assert end.state == "done", end
     assert end.model == "tiny" and len(end.curve) >= 2 and end.curve[-1].mae_deg > 0
+    # The held-out figure every command shows: the median over the episodes, and the episodes lost.
+    last = end.curve[-1]
+    assert last.episodes == 8 and 0 <= last.lost <= 8 and 0 < last.median_mae_deg <= last.max_deg
+    from beamlock.training_cli import _job_row, _median_lost
+
+    assert _job_row(end)[6:8] == (f"{last.median_mae_deg:.4f}", f"{last.lost}/8")
+    assert training.held_out(last) == f"median MAE {last.median_mae_deg:.4f} deg, {last.lost}/8 episodes lost"
     card = training.models(bus)
     assert "tiny" in {m["name"] for m in card}
+    tiny = next(m for m in card if m["name"] == "tiny")["eval"]
+    assert tiny["episodes"] == 16 and _median_lost(tiny) == (f"{tiny['median_mae_deg']:.4f}", f"{tiny['lost']}/16")
     assert (models / "tiny" / "policy.pt").is_file()
     assert [j.job_id for j in training.jobs(bus)] == [job_id]
 

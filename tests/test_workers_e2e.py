@@ -179,6 +179,14 @@ def test_the_launcher_starts_training_workers_with_the_stack(tmp_path):
         bus = Bus(session, KEYS, "cli", "launcher-test")
         wait_until(lambda: _known(bus) == ["local-worker-1", "local-worker-2"], 60, "the board to know both workers")
         assert sorted(w.worker for w in training.workers(bus, 1.0)) == ["local-worker-1", "local-worker-2"]
+        # `beamlock status` lists both workers with their own state (before: both answer on worker/state,
+        # zenoh kept one reply, and the other was a row of `?`).
+        r = subprocess.run([sys.executable, "-m", "beamlock", "status", "--connect", sup.endpoint, "--site", SITE,
+                            "--json"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+        rows = [row for row in json.loads(r.stdout) if row["service"] == "worker"]
+        assert sorted(row["instance"] for row in rows) == ["local-worker-1", "local-worker-2"], r.stdout
+        pids = {c.name: c.proc.pid for c in sup.children}
+        assert all(row["pid"] == str(pids[row["instance"]]) and row["host"] != "?" for row in rows), rows
         bus.close()
         session.close()
     finally:

@@ -6,7 +6,9 @@ from services.runtime import ServiceSpec
 
 
 def _args(p):
-    p.add_argument("--models", default=None, help="registry directory (default: the repository's models/)")
+    p.add_argument("--models", default=None,
+                   help="where jobs' models are registered (default $BEAMLOCK_MODELS, else .beamlock/models/); "
+                        "the shipped models/ are listed too, and never written")
 
 
 SERVICE = ServiceSpec("trainer", "beamlock trainer service: model registry", "trainer_svc.service:build", _args)

@@ -1,4 +1,7 @@
-"""The model registry: trained policies as directories `models/<name>/{policy.pt, card.json}`."""
+"""The model registry: trained policies as directories `<name>/{policy.pt, card.json}`, in two places:
+the shipped models (the repository's models/, read only) and the registry's own, where jobs register
+theirs (shared.paths.models_dir(): $BEAMLOCK_MODELS, else .beamlock/models/).  One name space: a name
+is in one place or the other, never both."""
 
 from __future__ import annotations
 
@@ -8,7 +11,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from shared.paths import MODELS
+from shared.paths import MODELS, models_dir
+
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
 
 
@@ -17,13 +21,15 @@ class RegistryError(ValueError):
 
 
 class ModelRegistry:
-    def __init__(self, root: Path = MODELS):
-        self.root = Path(root)
+    def __init__(self, root: Path | None = None, shipped: Path = MODELS):
+        self.root = Path(root) if root is not None else models_dir()  # where models are registered
+        self.shipped = Path(shipped)
+
+    def _names_in(self, root: Path) -> set[str]:
+        return {p.name for p in root.iterdir() if (p / "policy.pt").is_file()} if root.is_dir() else set()
 
     def names(self) -> list[str]:
-        if not self.root.is_dir():
-            return []
-        return sorted(p.name for p in self.root.iterdir() if (p / "policy.pt").is_file())
+        return sorted(self._names_in(self.shipped) | self._names_in(self.root))
 
     def card(self, name: str) -> dict:
         path = self._dir(name) / "card.json"
@@ -40,7 +46,7 @@ class ModelRegistry:
         for n in self.names():
             card = self.card(n)
             out.append({"name": n, "policy": card.get("policy", n), "timesteps": card.get("timesteps"),
-                        "eval": card.get("eval", {}), "bytes": (self.root / n / "policy.pt").stat().st_size})
+                        "eval": card.get("eval", {}), "bytes": (self._dir(n) / "policy.pt").stat().st_size})
         return out
 
     def register(self, name: str, card: dict, weights: bytes) -> Path:
@@ -54,8 +60,9 @@ class ModelRegistry:
         if not weights:
             raise RegistryError(f"model {name!r} has no weights")
         target = self.root / name
-        if target.exists():
-            raise RegistryError(f"model {name!r} is already registered")
+        if target.exists() or (self.shipped / name).exists():
+            raise RegistryError(f"model {name!r} is already registered"
+                                + (" (a shipped model)" if (self.shipped / name).exists() else ""))
         self.root.mkdir(parents=True, exist_ok=True)
         tmp = Path(tempfile.mkdtemp(prefix=f".{name}.", dir=self.root))
         try:
@@ -68,6 +75,8 @@ class ModelRegistry:
         return target
 
     def _dir(self, name: str) -> Path:
-        if not isinstance(name, str) or not _NAME.match(name) or not (self.root / name / "policy.pt").is_file():
-            raise RegistryError(f"unknown model {name!r}; known: {', '.join(self.names()) or 'none'}")
-        return self.root / name
+        if isinstance(name, str) and _NAME.match(name):
+            for root in (self.shipped, self.root):
+                if (root / name / "policy.pt").is_file():
+                    return root / name
+        raise RegistryError(f"unknown model {name!r}; known: {', '.join(self.names()) or 'none'}")

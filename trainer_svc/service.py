@@ -137,7 +137,8 @@ class TrainerService:
         point = None
         if p.mae_deg is not None:
             point = {"timesteps": p.timesteps, "mae_deg": p.mae_deg, "max_deg": p.max_deg,
-                     "efficiency": p.efficiency, "steps_per_s": p.steps_per_s}
+                     "efficiency": p.efficiency, "steps_per_s": p.steps_per_s, "median_mae_deg": p.median_mae_deg,
+                     "lost": p.lost, "episodes": p.episodes}
         self.board.progress(p.job_id, p.worker, p.timesteps, point)
 
     def on_checkpoint(self, parts, env, c: JobCheckpoint) -> Reply:

@@ -44,7 +44,8 @@ def load_hyperparams(policy: str) -> dict:
 def evaluate(policy, n_envs: int = 8, episodes: int = 1, seed: int = EVAL_SEED, config=None) -> dict:
     """Deterministic episodes on held-out seeds: MAE and max pointing error in degrees, the signal kept
     (mean true gain of every dwell), mean reward, and how many of the episodes lost their target (ended
-    more than a beamwidth off it: one such episode can be most of the MAE)."""
+    more than a beamwidth off it: one such episode can be most of the MAE, so the median over the
+    episodes of each one's MAE, median_mae_deg, is the figure the CLI shows beside `lost`)."""
     from trainer_svc.gym_env import TrackVecEnv
 
     env = TrackVecEnv(n_envs, config, seed=seed)
@@ -59,7 +60,9 @@ def evaluate(policy, n_envs: int = 8, episodes: int = 1, seed: int = EVAL_SEED, 
             rewards.append(reward)
     e = np.asarray(errors)
     ends = e[env.batch.cfg.episode_steps - 1::env.batch.cfg.episode_steps]   # (episodes, n_envs)
-    return {"mae_deg": float(e.mean()), "max_deg": float(e.max()), "efficiency": float(np.mean(gains)),
+    per_episode = e.reshape(episodes, env.batch.cfg.episode_steps, -1).mean(axis=1)  # (episodes, n_envs)
+    return {"mae_deg": float(e.mean()), "median_mae_deg": float(np.median(per_episode)),
+            "max_deg": float(e.max()), "efficiency": float(np.mean(gains)),
             "mean_reward": float(np.mean(rewards)),
             "lost": int((ends > env.batch.cfg.sim.beamwidth_deg).sum()), "episodes": int(ends.size)}
 

@@ -17,7 +17,7 @@ import os
 import socket
 from pathlib import Path
 
-from shared.paths import MODELS, runs_dir
+from shared.paths import models_dir, runs_dir
 from trainer_svc.train import load_hyperparams, train
 
 
@@ -136,7 +136,7 @@ def train_best(policy: str, storage: str, study_name: str, timesteps: int, name:
 
     study = optuna.load_study(study_name=study_name, storage=make_storage(storage))
     params = study.best_trial.user_attrs["params"]
-    return train(policy, timesteps=timesteps, overrides=params, out=MODELS / name, progress=True)
+    return train(policy, timesteps=timesteps, overrides=params, out=models_dir() / name, progress=True)
 
 
 def default_storage(study_name: str) -> str:

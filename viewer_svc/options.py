@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 
 from shared.paths import DEFAULT_SCENARIO, VIEWER_TARGETS
+from services.flags import port, real
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
@@ -22,9 +23,9 @@ def add_page_args(p: argparse.ArgumentParser, port_flag: str = "--http-port") ->
     p.add_argument("--targets", default=str(VIEWER_TARGETS),
                    help="TOML of extra targets (TLEs, RA/Dec...) listed after the catalogue; '' for none")
     p.add_argument("--host", default=DEFAULT_HOST, help="address the page is served on (0.0.0.0 to expose it)")
-    p.add_argument(port_flag, dest="http_port", metavar="PORT", type=int, default=DEFAULT_PORT,
+    p.add_argument(port_flag, dest="http_port", metavar="PORT", type=port(), default=DEFAULT_PORT,
                    help="port of the page (0: a free one)")
-    p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, help="page updates per second")
+    p.add_argument("--rate", type=real(0.0, 60.0, open_lo=True), default=DEFAULT_RATE_HZ, help="page updates per second")
 
 
 def page_argv(args: argparse.Namespace) -> list[str]:

@@ -4,6 +4,8 @@ on a viser page at a fixed rate."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import threading
 import time
@@ -30,6 +32,13 @@ TRACK_RETRY_S = 10.0  # after the ephemeris failed to answer, wait this long (wa
 TRAINING_POLL_S = 2.0  # how often the page asks the board, the workers and the registry
 
 
+
+@contextlib.contextmanager
+def _quiet():
+    """What viser prints on stdout (rich panels: its address, its stop), kept out of the service's log."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
 class ViewerService:
     def __init__(self, rt: ServiceRuntime, config, scenario_path: str, host: str, port: int, rate_hz: float,
                  environment_map: bool = False, targets_path: str | None = None):
@@ -40,7 +49,8 @@ class ViewerService:
         extra = load_targets(targets_path, self.base.config.site) if targets_path else {}
         self.model = ViewerModel()
         self.period = 1.0 / max(rate_hz, 0.1)
-        self.server = viser.ViserServer(host=host, port=port, label="beamlock", verbose=False)
+        with _quiet():  # viser 1.1 prints its own address panel whatever `verbose` says; ours is logged below
+            self.server = viser.ViserServer(host=host, port=port, label="beamlock", verbose=False)
         self.host = host
         self.port = self.server.get_port()
         # The default environment map costs software renderers seconds per frame; plain lights do not.
@@ -163,7 +173,8 @@ class ViewerService:
         self._training_thread.join(2.0)
         self.controller.close()
         self.eph_worker.close()
-        self.server.stop()
+        with _quiet():  # and "(viser) Server stopped"
+            self.server.stop()
 
 
 def build(rt: ServiceRuntime, config) -> ViewerService:

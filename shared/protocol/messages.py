@@ -378,6 +378,11 @@ class TrainingProgress(Message):
     worker: Str = ""
     efficiency: real() | None = None  # the held-out evaluation's signal kept
     steps_per_s: real() | None = None  # training steps a second since the run (or attempt) began
+    # The held-out evaluation's median over its episodes of each one's MAE, and how many of its episodes
+    # lost their target (one lost episode can be most of mae_deg, the mean over every step).
+    median_mae_deg: Finite | None = None
+    lost: integer(0, None) | None = None
+    episodes: integer(0, None) | None = None
 
 
 # --- training workers and their jobs ----------------------------------------------------
@@ -435,6 +440,9 @@ class CurvePoint(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     max_deg: real(finite=False) | None = None
     efficiency: real(finite=False) | None = None
     steps_per_s: real(finite=False) | None = None
+    median_mae_deg: real(finite=False) | None = None  # as trainer.progress's
+    lost: integer(0, None) | None = None
+    episodes: integer(0, None) | None = None
 
 
 class JobEvent(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -546,6 +554,9 @@ class AgentStep(Message):
     error_deg: real() | None = None  # at the aim dwell; the mean over the step's dwells on the estimate
     scored: bool = False
     aim_dwells: integer(1, 16) = 1  # the step's dwells on the estimate: the aim, and those not scanned
+    # The signal the step kept: the mean true beam gain over its scan and aim dwells (the session's
+    # efficiency, step by step), where the truth is known.
+    kept: real(0.0, 1.0) | None = None
 
 
 @message("agent.status")

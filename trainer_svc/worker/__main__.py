@@ -3,12 +3,13 @@
 import sys
 
 from services.runtime import ServiceSpec
+from services.flags import integer
 
 
 def _args(p):
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                    help="where torch trains (cuda: refused at start if torch sees no GPU)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads for a job (default 1)")
+    p.add_argument("--threads", type=integer(1, 256), default=1, help="torch threads for a job (default 1)")
     p.add_argument("--runs", default=None, help="where jobs keep their runs (default: runs/, or $BEAMLOCK_RUNS)")
 
 

@@ -122,7 +122,8 @@ class WorkerService:
             self.rt.bus.publish(self.rt.keys.tm("trainer", "progress"), TrainingProgress(
                 run=run, policy=j.job.policy, timesteps=timesteps, total=j.job.timesteps,
                 mae_deg=r.get("mae_deg"), max_deg=r.get("max_deg"), mean_reward=r.get("mean_reward"),
-                efficiency=r.get("efficiency"), steps_per_s=rate, done=done, job_id=j.job_id, worker=self.name))
+                efficiency=r.get("efficiency"), steps_per_s=rate, done=done, job_id=j.job_id, worker=self.name,
+                median_mae_deg=r.get("median_mae_deg"), lost=r.get("lost"), episodes=r.get("episodes")))
 
         def checkpoint(timesteps: int, path: Path) -> None:
             r = self._report("checkpoint", JobCheckpoint(job_id=j.job_id, attempt=j.attempt, timesteps=timesteps,
