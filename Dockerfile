@@ -14,7 +14,15 @@
 # There is deliberately no ENTRYPOINT: compose.yaml's commands start with
 # "python", which an ENTRYPOINT would prefix.
 
-FROM python:3.11-slim
+# The base: Python 3.11 with pip.  Where no registry answers, build one from Debian's packages
+# (deploy/podman/base-image.sh) and name it: --build-arg BASE_IMAGE=localhost/beamlock-base:bookworm.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+# Where pip finds packages besides its index: a local wheels folder and local indexes (torch's CPU
+# wheel here; mount them read-only into the build: deploy/podman/build-image.sh).  Empty: the index.
+ARG PIP_FIND_LINKS=""
+ARG PIP_EXTRA_INDEX_URL=""
 
 ENV PYTHONUNBUFFERED=1 \
     PYTHONDONTWRITEBYTECODE=1 \
@@ -55,11 +63,12 @@ RUN pip install --no-deps -e . \
 
 # A non-root user.  The code stays root-owned (read-only to the services);
 # only what the services write is theirs: sessions/ (the agent's recordings;
-# compose mounts a volume there), .beamlock/ (logs of `beamlock up`) and $HOME
+# compose mounts a volume there), registry/ (the models the trainer registers;
+# a volume too), .beamlock/ (logs of `beamlock up`) and $HOME
 # (astropy's cache and configuration directories).
 RUN useradd --system --uid 10001 --user-group --create-home --home-dir /home/beamlock beamlock \
-    && mkdir -p /app/sessions /app/.beamlock \
-    && chown beamlock:beamlock /app/sessions /app/.beamlock
+    && mkdir -p /app/sessions /app/.beamlock /app/registry \
+    && chown beamlock:beamlock /app/sessions /app/.beamlock /app/registry
 USER beamlock
 
 # The router the services connect to when neither --connect nor

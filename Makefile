@@ -4,10 +4,12 @@ PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 # The viewer's browser tests drive Debian's chromium (never a browser download); the hardware
-# tests run Hamlib's real rotctld/rotctl, and the receivers load libiio and librtlsdr.
+# tests run Hamlib's real rotctld/rotctl, the receivers load libiio and librtlsdr, and the compose
+# test builds the image and runs compose.yaml with podman (runc, and debootstrap for its base image).
 CHROMIUM ?= /usr/bin/chromium
-DEBIAN_PACKAGES := chromium libhamlib-utils libiio0 librtlsdr0
+DEBIAN_PACKAGES := chromium libhamlib-utils libiio0 librtlsdr0 podman runc debootstrap
 DEBIAN_STAMP := /usr/bin/rotctld
+PODMAN := /usr/bin/podman
 SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 
 .PHONY: run test test-fast clean
@@ -15,7 +17,7 @@ SUDO := $(if $(filter 0,$(shell id -u)),,sudo)
 run: $(VENV)/.installed
 	$(BIN)/beamlock up
 
-test: $(VENV)/.installed $(CHROMIUM) $(DEBIAN_STAMP)
+test: $(VENV)/.installed $(CHROMIUM) $(DEBIAN_STAMP) $(PODMAN)
 	$(BIN)/python -m pytest -q -p no:cacheprovider
 
 # The tests that need only Python: no Debian package, no network (`unshare -n make test-fast`
@@ -32,7 +34,7 @@ $(VENV)/.installed: pyproject.toml
 	$(BIN)/pip install -q -e '.[test]'
 	touch $@
 
-$(CHROMIUM) $(DEBIAN_STAMP):
+$(CHROMIUM) $(DEBIAN_STAMP) $(PODMAN):
 	@command -v apt-get >/dev/null || { echo "the tests need Debian's $(DEBIAN_PACKAGES) (apt-get install $(DEBIAN_PACKAGES))"; exit 1; }
 	$(SUDO) apt-get update -qq
 	$(SUDO) env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(DEBIAN_PACKAGES)

@@ -207,12 +207,13 @@ services:
     # The model registry and the training workers' job board.
     <<: *beamlock
     profiles: [control, all]
-    command: ["python", "-m", "trainer_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}"]
+    command: ["python", "-m", "trainer_svc", "--connect", "${BEAMLOCK_ROUTER:-tcp/router:7447}", "--site", "${BEAMLOCK_SITE:-kmitl}",
+              "--models", "/app/registry"]
     healthcheck:
       <<: *healthcheck_timing
       test: ["CMD", "python", "-c", *alive_check, "${BEAMLOCK_ROUTER:-tcp/router:7447}", "${BEAMLOCK_SITE:-kmitl}", "trainer"]
     volumes:
-      - models:/app/models        # the registry: the image's shipped models on first start, then every job's
+      - models:/app/registry      # the models jobs register (the image's shipped /app/models are served beside them)
 
   study:
     # The Optuna study server (gRPC storage proxy) that `beamlock tune --remote --storage

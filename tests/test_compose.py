@@ -163,6 +163,10 @@ def test_service_definition(compose, service):
         assert svc["command"][7:] == ["--host", "${BEAMLOCK_VIEWER_HOST:-0.0.0.0}", "--http-port",
                                       "${BEAMLOCK_VIEWER_PORT:-8080}"]
         assert svc["ports"] == ["${BEAMLOCK_VIEWER_PORT:-8080}:${BEAMLOCK_VIEWER_PORT:-8080}/tcp"]
+    elif service == "trainer":  # the models its jobs register in a volume the image made its own
+        assert svc["command"][7:] == ["--models", "/app/registry"]
+        assert svc["volumes"] == ["models:/app/registry"]
+        assert "/app/registry" in DOCKERFILE.read_text()
     else:
         assert len(svc["command"]) == 7
     test = svc["healthcheck"]["test"]
@@ -200,7 +204,11 @@ def test_dockerfile():
     lines = [ln.strip() for ln in re.sub(r"\\\n", " ", text).splitlines() if ln.strip() and not ln.strip().startswith("#")]
     instr = [(ln.split(None, 1)[0].upper(), ln.split(None, 1)[1] if " " in ln else "") for ln in lines]
     froms = [a for i, a in instr if i == "FROM"]
-    assert froms == ["python:3.11-slim"], froms
+    args = dict(a.split("=", 1) for i, a in instr if i == "ARG" and "=" in a)
+    # One base, python:3.11-slim unless a build names another (podman without a registry: Debian's own).
+    assert froms == ["${BASE_IMAGE}"] and args["BASE_IMAGE"] == "python:3.11-slim", (froms, args)
+    assert args["PIP_FIND_LINKS"] == '""' and args["PIP_EXTRA_INDEX_URL"] == '""'
+    assert text.index("ARG BASE_IMAGE") < text.index("FROM ${BASE_IMAGE}") < text.index("ARG PIP_FIND_LINKS")
     # compose's commands start with "python": an ENTRYPOINT would prefix them.
     assert not [a for i, a in instr if i == "ENTRYPOINT"]
     users = [a for i, a in instr if i == "USER"]
@@ -596,3 +604,19 @@ def test_compose_secure_override(compose):
     assert viewer["services"]["viewer"]["environment"]["BEAMLOCK_USER"] == "operator"
     assert viewer["secrets"]["beamlock_viewer_password"]["file"] == "./mine/operator.password"
     assert "./mine/passwords:/etc/zenoh/beamlock/passwords:ro" in viewer["services"]["router"]["volumes"]
+
+
+def test_the_local_router_override_runs_the_projects_router_on_the_same_config(compose):
+    """deploy/compose.local-router.yaml (podman, no registry): the router from the project's image, reading
+    whichever configuration compose.yaml (or deploy/compose.secure.yaml) mounts at /etc/zenoh/router.json5."""
+    override = interpolate(yaml.safe_load((ROOT / "deploy" / "compose.local-router.yaml").read_text()), {})
+    router = override["services"]["router"]
+    assert set(override["services"]) == {"router"}
+    assert router["image"] == interpolate(compose["x-beamlock"]["image"], {}) == "beamlock:latest"
+    assert router["command"][:3] == ["python", "-m", "services.router"]
+    conf = router["command"][router["command"].index("--zenoh-config") + 1]
+    mounted = [v.split(":")[1] for v in compose["services"]["router"]["volumes"]]
+    assert conf == "/etc/zenoh/router.json5" and conf in mounted
+    secure = yaml.safe_load(SECURE_OVERRIDE.read_text())["services"]["router"]["volumes"]
+    assert any(v.split(":")[1] == conf for v in interpolate(secure, {}))
+    assert "tcp/0.0.0.0:7447" in router["command"] and compose["services"]["router"]["ports"][0].endswith(":7447/tcp")

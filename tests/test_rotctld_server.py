@@ -9,7 +9,7 @@ import threading
 import pytest
 
 from beamlock.rotctld import BusMountLink, RotctlProtocol, serve
-from conftest import scenario_file, wait_until
+from conftest import SITE, scenario_file, wait_until
 
 
 class FakeLink:
@@ -101,11 +101,18 @@ def test_the_bus_link_fails_p_when_the_mount_does_not_answer(memory):
     try:
         assert link.position() is not None
         link.ASK_TIMEOUT_S = 0.2
-        link._ever_alive = False  # as if its token were never seen: the answer alone decides
+        wait_until(lambda: link._mounts, 5, "the mount's token")
+        # A token that stays while nothing answers: a hung mount, within its lease.
+        from shared.protocol.keys import Keys
+
+        hung = memory.transport().declare_token(Keys(SITE).alive("mount", "hung"))
+        wait_until(lambda: "hung" in link._mounts, 5, "the hung mount's token")
         memory.stop("mount")
+        wait_until(lambda: link._mounts == {"hung"}, 5, "the stopped mount's token going")
         assert link.position() is not None  # its last telemetry is fresh: within FRESH_S it is taken
         now[0] += link.FRESH_S + 0.1
         assert link.position() is None and "does not answer" in link.problem()
+        hung.undeclare()
     finally:
         link.close()
 
