@@ -68,6 +68,7 @@ class MountCore:
         self.tracking = False
         self.last_heard = clock()
         self._commander_login = ""  # the login of the commander (snap.commander is its src)
+        self._interrupted: tuple[str, str, str] | None = None  # (src, login, what) of a session someone stopped
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
         # run passes an InlineWorker, which runs each motion before the command returns.
         self.motion = motion or Worker("mount-motion")
@@ -142,9 +143,20 @@ class MountCore:
                 raise Rejected(f"{verb} needs a command message")
             if verb == "heartbeat":
                 return self._heartbeat(msg, sender, login)
+            self._note_interruption(sender, login, verb)
             return getattr(self, f"_{verb}")(msg, sender)
         except Rejected as exc:
             return Reply(accepted=False, reason=str(exc), cmd_id=getattr(msg, "cmd_id", 0) or 0, data=exc.data)
+
+    def _note_interruption(self, sender: str, login: str, verb: str) -> None:
+        """A stop, stow or home.  From someone else while a session tracks (a person at Gpredict, the
+        operator): remembered, so that the commander's next tracking goto is refused saying who stopped
+        it, where before the session took the dish back at its next step as if nothing had happened.
+        From the commander itself (a new session starts with one): forgotten."""
+        if self.tracking and not self._is_commander(sender, login):
+            self._interrupted = (self.snap.commander, self._commander_login, f"{verb} from {sender}")
+        elif self._interrupted is not None and (sender, login) == self._interrupted[:2]:
+            self._interrupted = None
 
     def _is_commander(self, sender: str, login: str) -> bool:
         return sender == self.snap.commander and login == self._commander_login
@@ -163,6 +175,9 @@ class MountCore:
             if self.snap.state == "FAULT":
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",
                                MountFaulted(fault=self.snap.fault))
+            if cmd.track and self._interrupted is not None and (sender, login) == self._interrupted[:2]:
+                raise Rejected(f"the tracking session was stopped by {self._interrupted[2].split(' from ', 1)[1]} "
+                               f"({self._interrupted[2]}); a new session starts with a stop")
             if self.tracking and not self._is_commander(sender, login):
                 raise Rejected(f"mount is tracking for {self.snap.commander} (login {self._commander_login or '-'});"
                                f" a goto from {sender} (login {login or '-'}) is refused: stop that session first")

@@ -189,3 +189,33 @@ def test_a_forged_agent_status_is_not_shown_on_the_live_line(memory, tmp_path, c
     err = capsys.readouterr().err
     assert "step" in err and "98765" not in err and "42.0000" not in err, err
     statuses.close()
+
+
+def test_a_session_stopped_by_someone_else_ends_saying_who(memory, tmp_path):
+    """A stop from another commander (a person's rotctl S through beamlock rotctld) mid-session: before, the
+    session's next goto took the dish back and it ran on to DONE as if nothing had happened; now it ends
+    STOPPED, and its message names who stopped it."""
+    from services.control import follow_session, start_track
+    from shared.protocol.messages import Command
+    from shared.scenario import load_scenario
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"})
+    memory.service("sim", "--speed", "1000", "--scenario", str(path), "--config", str(path))
+    for name in ("mount", "sdr", "ephemeris", "agent"):
+        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
+    scenario = load_scenario(path)
+    bus, keys = memory.bus("stop-test"), Keys(SITE)
+    from conftest import Collector
+
+    steps = Collector(bus.transport, keys.tm("agent", "step"))
+    agent_id = start_track(bus, scenario, "fit", 1, "stopped-1")
+    steps.wait_for(lambda m: m.step >= 3, timeout=60, what="the session under way")
+    person = memory.bus("gpredict")
+    assert person.request(keys.cmd("mount", "stop"), Command(commander=person.src, reason="rotctld client")).accepted
+    done = follow_session(bus, agent_id, "stopped-1", threading.Event(), timeout_s=120)
+    assert done["phase"] == "STOPPED" and f"stopped by {person.src}" in done["message"], done
+    # The next session starts with its own stop, and runs.
+    again = follow_session(bus, start_track(bus, scenario, "fit", 1, "stopped-2"), "stopped-2", threading.Event(), 120)
+    assert again["phase"] == "DONE", again
+    steps.close()
+    bus.close()

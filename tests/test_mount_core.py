@@ -388,3 +388,21 @@ def test_a_goto_rate_that_does_not_hold_together_is_a_schema_error(body, why):
     payload = msgpack.packb({"v": SCHEMA_VERSION, "type": "mount.goto", "t": 0.0, "src": "a", "seq": 1, "body": body})
     with pytest.raises(SchemaError, match=why):
         decode(payload)
+
+
+def test_a_session_someone_else_stopped_is_not_resumed_by_its_next_goto(core):
+    """Before, a stop from a person (rotctl S through beamlock rotctld) halted the dish and the session's next
+    tracking goto took it back as if nothing had happened; now that goto is refused, saying who stopped it."""
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=10.0, y_deg=20.0), "agent/a", "agent").accepted
+    wait_motion(core)
+    assert core.handle("stop", Command(commander="rotctld/x", reason="rotctld client"), "rotctld/x", "operator").accepted
+    assert not core.tracking
+    r = core.handle("goto", MountGoto(commander="agent/a", x_deg=10.5, y_deg=20.0), "agent/a", "agent")
+    assert not r.accepted and "stopped by rotctld/x" in r.reason and "stop from rotctld/x" in r.reason, r.reason
+    # Anyone else may command the idle dish; the commander's own stop (a new session) clears it.
+    assert core.handle("goto", MountGoto(commander="op", x_deg=1.0, y_deg=2.0, track=False), "cli/op", "operator").accepted
+    assert core.handle("stop", Command(commander="agent/a", reason="new session"), "agent/a", "agent").accepted
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=10.5, y_deg=20.0), "agent/a", "agent").accepted
+    # The commander's own stop during its session interrupts nothing.
+    assert core.handle("stop", Command(commander="agent/a"), "agent/a", "agent").accepted
+    assert core.handle("goto", MountGoto(commander="agent/a", x_deg=11.0, y_deg=20.0), "agent/a", "agent").accepted
