@@ -113,6 +113,17 @@ def test_hostile_queries_leave_a_running_session_done_and_the_next_one_normal(me
     bus.close()
 
 
+def _session_stack(memory, tmp_path):
+    """The five services a session needs on the memory bus, the sim unpaced x1000; the 40-minute scenario."""
+    from shared.scenario import load_scenario
+
+    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"})
+    memory.service("sim", "--speed", "1000", "--scenario", str(path), "--config", str(path))
+    for name in ("mount", "sdr", "ephemeris", "agent"):
+        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
+    return load_scenario(path)
+
+
 def test_a_forged_mount_report_leaves_the_session_done_and_is_counted(memory, tmp_path):
     # One mount.state published by someone else, IDLE with a huge cmd_id (src mount/forged): before,
     # the agent kept the highest cmd_id seen, dropped every genuine report after it, and the session
@@ -122,13 +133,8 @@ def test_a_forged_mount_report_leaves_the_session_done_and_is_counted(memory, tm
     from shared.protocol.messages import MountState
     from shared.protocol.schema import encode
     from shared.protocol.subjects import TELEMETRY
-    from shared.scenario import load_scenario
 
-    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"})
-    memory.service("sim", "--speed", "1000", "--scenario", str(path), "--config", str(path))
-    for name in ("mount", "sdr", "ephemeris", "agent"):
-        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
-    scenario = load_scenario(path)
+    scenario = _session_stack(memory, tmp_path)
     bus, keys = memory.bus("forge-test"), Keys(SITE)
     forger = memory.transport()
     forged = MountState(state="IDLE", reason="forged", commanded_x_deg=0.0, commanded_y_deg=0.0, measured_x_deg=0.0,
@@ -197,13 +203,8 @@ def test_a_session_stopped_by_someone_else_ends_saying_who(memory, tmp_path):
     STOPPED, and its message names who stopped it."""
     from services.control import follow_session, start_track
     from shared.protocol.messages import Command
-    from shared.scenario import load_scenario
 
-    path = scenario_file(tmp_path, scenario={"start": "2025-08-21T23:00:00+07:00", "end": "2025-08-21T23:40:00+07:00"})
-    memory.service("sim", "--speed", "1000", "--scenario", str(path), "--config", str(path))
-    for name in ("mount", "sdr", "ephemeris", "agent"):
-        memory.service(name, "--config", str(path), *(["--sessions", str(tmp_path)] if name == "agent" else []))
-    scenario = load_scenario(path)
+    scenario = _session_stack(memory, tmp_path)
     bus, keys = memory.bus("stop-test"), Keys(SITE)
     from conftest import Collector
 
