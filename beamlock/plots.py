@@ -44,11 +44,11 @@ def _panels(runs, scenario: str, *, height: float = 2.3, width: float = 4.2, sha
     return fig, list(zip(mine, flat))
 
 
-def _title(ax, r, what: str) -> None:
+def _title(ax, r) -> None:
     s = r.summary
     bits = [f"MAE {s['mae_deg']:.4f} deg" if s.get("mae_deg") is not None else "",
             f"efficiency {s['efficiency']:.3f}" if s.get("efficiency") is not None else ""]
-    ax.set_title(f"{r.policy}: " + ", ".join(b for b in bits if b) + what, fontsize=9)
+    ax.set_title(f"{r.policy}: " + ", ".join(b for b in bits if b), fontsize=9)
 
 
 def trajectory(runs, scenario: str, path: Path) -> Path:
@@ -79,7 +79,7 @@ def trajectory(runs, scenario: str, path: Path) -> Path:
         ax.set_xlabel("aim - true X (mdeg)", fontsize=8)
         ax.set_ylabel("aim - true Y (mdeg)", fontsize=8)
         ax.tick_params(labelsize=7)
-        _title(ax, r, "")
+        _title(ax, r)
     for _, ax in panels[:1]:
         ax.legend(fontsize=6, markerscale=3, loc="upper right")
     fig.suptitle(f"{scenario}: where each policy aimed, from the true target (each panel its own scale, "
@@ -97,7 +97,7 @@ def error_over_time(runs, scenario: str, t0: float, path: Path) -> Path:
         ax.grid(alpha=0.3, which="both")
         ax.set_xlabel("time since the scenario's start (h)", fontsize=8)
         ax.set_ylabel("pointing error (deg)", fontsize=8)
-        _title(ax, r, "")
+        _title(ax, r)
     fig.suptitle(f"{scenario}: pointing error at each step")
     return _save(fig, path)
 
@@ -122,7 +122,7 @@ def signal_over_time(runs, scenario: str, t0: float, path: Path) -> Path:
         ax.set_xlabel("time since the scenario's start (h)", fontsize=8)
         ax.set_ylabel("signal kept (fraction)", fontsize=8)
         ax.legend(fontsize=7, loc="lower right")
-        _title(ax, r, "")
+        _title(ax, r)
     fig.suptitle(f"{scenario}: the signal each step kept, its scan dwells and its aim (1 = on axis)")
     return _save(fig, path)
 

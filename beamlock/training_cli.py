@@ -57,8 +57,9 @@ def cmd_workers(args) -> int:
 
 def _median_lost(e) -> tuple[str, str]:
     """The held-out evaluation's two columns: median MAE over its episodes, and episodes lost (of all)."""
-    get = e.get if isinstance(e, dict) else lambda k, d=None: getattr(e, k, d)
-    median, lost, episodes = get("median_mae_deg"), get("lost"), get("episodes")
+    from services.training import evaluation
+
+    median, lost, episodes, _ = evaluation(e)
     return (f"{median:.4f}" if median is not None else "-",
             f"{lost}/{episodes}" if lost is not None and episodes is not None else "-")
 

@@ -68,7 +68,7 @@ class MountCore:
         self.tracking = False
         self.last_heard = clock()
         self._commander_login = ""  # the login of the commander (snap.commander is its src)
-        self._interrupted: tuple[str, str, str] | None = None  # (src, login, what) of a session someone stopped
+        self._interrupted: tuple[str, str, str, str] | None = None  # (src, login, verb, by whom) of a stopped session
         # Motions run on their own worker so a stop reaches the driver mid-slew; an in-process
         # run passes an InlineWorker, which runs each motion before the command returns.
         self.motion = motion or Worker("mount-motion")
@@ -154,7 +154,7 @@ class MountCore:
         it, where before the session took the dish back at its next step as if nothing had happened.
         From the commander itself (a new session starts with one): forgotten."""
         if self.tracking and not self._is_commander(sender, login):
-            self._interrupted = (self.snap.commander, self._commander_login, f"{verb} from {sender}")
+            self._interrupted = (self.snap.commander, self._commander_login, verb, sender)
         elif self._interrupted is not None and (sender, login) == self._interrupted[:2]:
             self._interrupted = None
 
@@ -176,8 +176,9 @@ class MountCore:
                 raise Rejected(f"mount is in FAULT ({self.snap.reason}); send stop or home to clear it",
                                MountFaulted(fault=self.snap.fault))
             if cmd.track and self._interrupted is not None and (sender, login) == self._interrupted[:2]:
-                raise Rejected(f"the tracking session was stopped by {self._interrupted[2].split(' from ', 1)[1]} "
-                               f"({self._interrupted[2]}); a new session starts with a stop")
+                _, _, verb, who = self._interrupted
+                raise Rejected(f"the tracking session was stopped by {who} ({verb} from {who}); "
+                               "a new session starts with a stop")
             if self.tracking and not self._is_commander(sender, login):
                 raise Rejected(f"mount is tracking for {self.snap.commander} (login {self._commander_login or '-'});"
                                f" a goto from {sender} (login {login or '-'}) is refused: stop that session first")

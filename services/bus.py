@@ -83,12 +83,6 @@ class InlineWorker:
         pass
 
 
-def _is_command(key: str) -> bool:
-    """Whether a key (or a pattern such as cmd/**) is a command's: beamlock/<site>/<service>/cmd/..."""
-    segs = key.split("/")
-    return len(segs) > 4 and segs[3] == "cmd"
-
-
 Handler = Callable[[keymod.KeyParts, Envelope | None, Message | None], Message]
 # A command's handler: the request's envelope and its message, of the type the subject registry
 # gives that verb (the bus has checked it), to the reply.
@@ -153,7 +147,7 @@ class Bus:
         happens.
         """
 
-        command = _is_command(key)
+        command = keymod.is_command(key)
         declared = keymod.command_queryable(key) if command else key
         concrete = "*" not in declared
 
@@ -236,7 +230,7 @@ class Bus:
 
     def sign(self, key: str) -> str:
         """A command key as this login sends it (by/<login>); any other key as it is."""
-        return keymod.signed(key, self.login) if _is_command(key) and f"/{keymod.BY}/" not in key else key
+        return keymod.signed(key, self.login) if keymod.is_command(key) and f"/{keymod.BY}/" not in key else key
 
     def _answers(self, key: str, msg: Message | None, timeout: float, errors: list[str]):
         key = self.sign(key)

@@ -83,13 +83,6 @@ class AclError(ValueError):
     """A registry or policy the access control cannot be built from."""
 
 
-def role_of(service: str) -> str:
-    """The login a service process runs with: its own name."""
-    if service not in SERVICE_ROLES:
-        raise AclError(f"{service!r} is not a service process: {', '.join(SERVICE_ROLES)}")
-    return service
-
-
 def _owners(s: Subject) -> tuple[str, ...]:
     """The services that own a subject (each service for a `<service>` key)."""
     if s.service in PLACEHOLDERS:
@@ -146,10 +139,9 @@ def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
         raise AclError(f"ASKS names {', '.join(sorted(unknown))}, not a service process")
     for role in SERVICE_ROLES:
         serves, publishes, tokens = [], [], []
-        procs = tuple(p for p in SERVICE_PROCESSES if role_of(p) == role)
         for s in subjects:
             for svc in _owners(s):
-                if role_of(svc) != role:
+                if svc != role:  # each service process's login is its own name
                     continue
                 if s.is_request:
                     serves.append(_serve_pattern(s, svc))
@@ -163,7 +155,7 @@ def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
             if not s.is_request:
                 raise AclError(f"ASKS[{role!r}] names {key!r}, which is {s.direction}, not a request")
             asks.append(_ask_pattern(s, role))
-        out[role] = Role(role, *(tuple(dict.fromkeys(x)) for x in (serves, publishes, asks, tokens)), procs)
+        out[role] = Role(role, *(tuple(dict.fromkeys(x)) for x in (serves, publishes, asks, tokens)), (role,))
     return out
 
 

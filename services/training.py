@@ -41,14 +41,20 @@ def _ask(bus: Bus, key: str, msg, answer: type, who: str, timeout: float = ASK_T
     return r
 
 
+def evaluation(e) -> tuple:
+    """(median_mae_deg, lost, episodes, mae_deg) of a held-out evaluation: a card's `eval` (a map), a
+    progress report or a job's curve point (fields); None for each it lacks."""
+    get = e.get if isinstance(e, dict) else lambda k: getattr(e, k, None)
+    return tuple(get(k) for k in ("median_mae_deg", "lost", "episodes", "mae_deg"))
+
+
 def held_out(e) -> str:
-    """A held-out evaluation (a card's `eval`, a progress report, a job's curve point) as every command
-    shows it: the median over its episodes of each one's MAE, and how many of its episodes lost their
-    target.  The mean over every step (mae_deg) is not it: one lost episode can be most of that."""
-    get = e.get if isinstance(e, dict) else lambda k, d=None: getattr(e, k, d)
-    median, lost, episodes = get("median_mae_deg"), get("lost"), get("episodes")
+    """A held-out evaluation as every command shows it: the median over its episodes of each one's
+    MAE, and how many of its episodes lost their target.  The mean over every step (mae_deg) is not
+    it: one lost episode can be most of that."""
+    median, lost, episodes, mean = evaluation(e)
     if median is None:  # an evaluation from before the median was kept: its mean, said as such
-        return f"mean MAE {get('mae_deg'):.4f} deg" if get("mae_deg") is not None else "-"
+        return f"mean MAE {mean:.4f} deg" if mean is not None else "-"
     return f"median MAE {median:.4f} deg, {lost}/{episodes} episodes lost"
 
 

@@ -39,6 +39,7 @@ def _quiet():
     with contextlib.redirect_stdout(io.StringIO()):
         yield
 
+
 class ViewerService:
     def __init__(self, rt: ServiceRuntime, config, scenario_path: str, host: str, port: int, rate_hz: float,
                  environment_map: bool = False, targets_path: str | None = None):

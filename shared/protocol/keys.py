@@ -131,6 +131,12 @@ class Keys:
         return f"{self.prefix}/**"
 
 
+def is_command(key: str) -> bool:
+    """Whether a key (or a pattern such as .../cmd/**) is a command's: beamlock/<site>/<service>/cmd/..."""
+    segs = str(key).split("/")
+    return len(segs) > 4 and segs[3] == "cmd"
+
+
 def signed(key: str, login: str) -> str:
     """A command key as sent by `login` (key/by/<login>)."""
     return f"{key}/{BY}/{_check_chunk('login', login)}"

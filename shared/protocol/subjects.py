@@ -98,6 +98,13 @@ def _names(types: Iterable[type[Message]]) -> str:
     return " or ".join(t.TYPE for t in types)
 
 
+def _subject_tail(key: str, parts: keymod.KeyParts) -> list[str]:
+    """A concrete key's segments after beamlock/<site>/, without a command's signature (by/<login>),
+    which is not part of its subject."""
+    segs = str(key).split("/")[2:]
+    return segs[:-2] if parts.by else segs
+
+
 @dataclass(frozen=True)
 class Subject:
     """One key of the bus and what travels on it."""
@@ -158,8 +165,7 @@ class Subject:
             parts = keymod.parse(key)
         except keymod.KeyError_:
             return False
-        segs = str(key).split("/")[2:]
-        return self.matches_tail(segs[:-2] if parts.by else segs)
+        return self.matches_tail(_subject_tail(key, parts))
 
     def examples(self, site: str = "kmitl") -> tuple[str, ...]:
         """Concrete keys of this subject, built with shared.protocol.keys (one per value of a `<service>`)."""
@@ -555,9 +561,7 @@ def subject_for(key: str) -> Subject | None:
         parts = keymod.parse(key)
     except keymod.KeyError_:
         return None
-    segs = str(key).split("/")[2:]
-    if parts.by:  # a command's signature (by/<login>) is not part of its subject
-        segs = segs[:-2]
+    segs = _subject_tail(key, parts)
     s = _EXACT.get("/".join(segs))
     if s is not None:
         return s
