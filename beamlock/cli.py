@@ -86,7 +86,8 @@ def cmd_up(args) -> int:
           file=sys.stderr)
     if sup.secrets is not None:
         print(f"beamlock: secured router: every service logs in as itself; logins in {sup.secrets}/ (another shell: "
-              f"BEAMLOCK_USER=operator BEAMLOCK_PASSWORD_FILE={sup.secrets}/operator.password beamlock status); "
+              f"BEAMLOCK_USER=operator BEAMLOCK_PASSWORD_FILE={sup.secrets}/operator.password beamlock status "
+              f"--connect {endpoint} --site {site}); "
               "the page is read only (its login is the viewer's)", file=sys.stderr)
     session = None
     try:

@@ -69,6 +69,10 @@ ASKS: dict[str, tuple[str, ...]] = {
     "worker": ("trainer/cmd/checkpoint", "trainer/cmd/job_end"),
 }
 
+# Telemetry a service's login publishes besides its own keys: a worker publishes its jobs' progress under
+# `trainer`, where the board and the viewer listen (docs/PROTOCOL.md).  Keys as in shared/protocol/subjects.py.
+ALSO_PUBLISHES: dict[str, tuple[str, ...]] = {"worker": ("trainer/tm/progress",)}
+
 # Everyone's reads, after beamlock/*/: patterns wide enough for a subscription or get on a wildcard
 # (`beamlock echo` on */tm/*, `beamlock status` on */state, a watcher on alive/**).
 TELEMETRY_READ = "*/tm/*"
@@ -112,11 +116,11 @@ def _full(patterns) -> list[str]:
     return [f"{keymod.ROOT}/**" if p == "**" else f"{ANY_SITE}/{p}" for p in dict.fromkeys(patterns)]
 
 
-def _subject(key: str, subjects: tuple[Subject, ...]) -> Subject:
+def _subject(key: str, subjects: tuple[Subject, ...], table: str = "ASKS") -> Subject:
     for s in subjects:
         if s.key == key:
             return s
-    raise AclError(f"ASKS names {key!r}, which shared/protocol/subjects.py does not declare")
+    raise AclError(f"{table} names {key!r}, which shared/protocol/subjects.py does not declare")
 
 
 @dataclass(frozen=True)
@@ -149,6 +153,11 @@ def service_roles(subjects: tuple[Subject, ...] = SUBJECTS) -> dict[str, Role]:
                     publishes.append(_pattern(s.key, svc))
                 else:
                     tokens.append(_pattern(s.key, svc))
+        for key in ALSO_PUBLISHES.get(role, ()):
+            s = _subject(key, subjects, "ALSO_PUBLISHES")
+            if s.direction != "telemetry":
+                raise AclError(f"ALSO_PUBLISHES[{role!r}] names {key!r}, which is {s.direction}, not telemetry")
+            publishes.append(_pattern(s.key))
         asks = []
         for key in ASKS.get(role, ()):
             s = _subject(key, subjects)

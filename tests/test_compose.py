@@ -454,7 +454,7 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
 
     def owner_roles(service: str, key: str) -> tuple[str, ...]:
         if key.endswith("/trainer/tm/progress"):
-            return ("trainer", "operator")  # the board, and `beamlock train`/`tune`
+            return ("trainer", "worker", "operator")  # the board's key; a worker's jobs, `beamlock train`/`tune`
         return (service,)
 
     problems = []
@@ -505,7 +505,8 @@ def test_every_subject_has_the_rules_its_owner_and_readers_need(acl):
                 if role == owner:
                     continue
                 if s.direction == "telemetry":
-                    assert not _allowed(acl, role, "put", "ingress", key), (role, key)
+                    also = s.key in router_acl.ALSO_PUBLISHES.get(role, ())
+                    assert _allowed(acl, role, "put", "ingress", key) == also, (role, key)
                 elif s.direction == "liveliness":
                     assert not _allowed(acl, role, "liveliness_token", "ingress", key), (role, key)
                 else:

@@ -362,7 +362,8 @@ NOBODY = {"observer": set()}
 EXPECTED = {
     "publish": {"operator": set(TM), "agent": {"agent/tm/status", "agent/tm/step"}, "mount": {"mount/tm/state"},
                 "sdr": {"sdr/tm/snr"}, "trainer": {"trainer/tm/progress"},
-                **{r: set() for r in ("ephemeris", "sim", "worker", "study", "viewer", "observer")}},
+                "worker": {"trainer/tm/progress"},  # its jobs' progress, under the board's key
+                **{r: set() for r in ("ephemeris", "sim", "study", "viewer", "observer")}},
     "ask": {r: EVERYONE_ASKS | more for r, more in {
         "operator": set(REQUESTS), "agent": AGENT_ASKS,
         # each `sim` driver its own hardware: only the mount moves the simulated dish
@@ -674,7 +675,7 @@ def test_up_secure_runs_the_stack_with_a_login_per_service_and_records_iq(tmp_pa
     env.update(BEAMLOCK_SITE=SITE, BEAMLOCK_SESSIONS=str(tmp_path / "sessions"))
     out = (tmp_path / "up.log").open("w")
     up = subprocess.Popen([sys.executable, "-m", "beamlock", "up", "--secure", "--no-track", "--no-viewer",
-                           "--port", str(port), "--scenario", str(scenario), "--log-dir", str(logs)],
+                           "--workers", "1", "--port", str(port), "--scenario", str(scenario), "--log-dir", str(logs)],
                           cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT)
     try:
         wait_until(lambda: "all services alive" in (tmp_path / "up.log").read_text() or up.poll() is not None, 60,
@@ -701,6 +702,17 @@ def test_up_secure_runs_the_stack_with_a_login_per_service_and_records_iq(tmp_pa
         assert summary["phase"] == "DONE" and summary["steps"] > 30, summary
         data = list(iq.glob("*.sigmf-data"))
         assert len(data) == 1 and data[0].stat().st_size > 0 and data[0].with_suffix(".sigmf-meta").is_file()
+        # A training job on the farm, each side with its own login: the board hands it to the worker, the
+        # worker's progress reaches the board (its curve; before, only the trainer's login could publish
+        # trainer/tm/progress and the curve stayed empty) and its model is registered.
+        site = ["--connect", endpoint, "--site", SITE]
+        r = subprocess.run([sys.executable, "-m", "beamlock", "train", "--remote", "--policy", "rl", "--timesteps",
+                            "8192", "--eval-every", "4096", "--name", "sec-tiny", *site], cwd=ROOT,
+                           env=dict(env, **op), capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0 and "registered" in r.stdout, r.stdout[-2000:] + r.stderr[-2000:]
+        jobs = json.loads(subprocess.run([sys.executable, "-m", "beamlock", "jobs", "--json", *site], cwd=ROOT,
+                                         env=dict(env, **op), capture_output=True, text=True, timeout=60).stdout)
+        assert jobs[0]["state"] == "done" and jobs[0]["curve"] and jobs[0]["curve"][-1]["median_mae_deg"] > 0, jobs
     finally:
         up.send_signal(subprocess.signal.SIGINT)
         up.wait(30)
