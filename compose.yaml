@@ -66,6 +66,9 @@
 #     The worker refuses to start with --device cuda where torch sees no GPU.  Its jobs' runs and
 #     checkpoints stay in the `runs` volume; the models go to the trainer's registry.
 #
+#   With podman-compose (1.6), add --no-deps to `up` on every host without the router: it does not
+#   honour `required: false` below (docs/OPERATIONS.md "Compose with podman").
+#
 #   Use the same BEAMLOCK_SITE everywhere.  The services only make outgoing
 #   connections, so only the router host needs an open port.  On hosts without
 #   the router, the `depends_on: router` below is skipped (`required: false`,

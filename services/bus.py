@@ -222,11 +222,21 @@ class Bus:
         why = "; ".join(errors) if errors else (
             f"waited the whole {timeout:g} s" if waited >= 0.95 * timeout else
             f"nothing serves it (timeout {timeout:g} s): is the service running?")
-        raise BusError(f"no answer on {key} after {waited:.1f} s ({why})")
+        raise BusError(f"no answer on {key} after {waited:.1f} s ({why}){self.refusal_hint(key)}")
 
     def answers(self, key: str, msg: Message | None = None, *, timeout: float = 10.0) -> list[tuple[Message, str]]:
         """Every good answer, with who gave it, once each replier is done (or timeout passed)."""
         return list(self._answers(key, msg, timeout, []))
+
+    def refusal_hint(self, key: str) -> str:
+        """What to add to "no answer" when a secured router would have dropped the request (it drops
+        a denied query without a word): this login may not send it there, and who may."""
+        from services.router_acl import logins_that_may_ask, may_ask  # the policy, built on first use
+
+        if may_ask(self.login, key) is not False:
+            return ""
+        who = ", ".join(logins_that_may_ask(key)) or "no login"
+        return f"; on a router with logins, {self.login!r} may not send it ({who} may: docs/SECURITY.md section 2)"
 
     def sign(self, key: str) -> str:
         """A command key as this login sends it (by/<login>); any other key as it is."""

@@ -40,7 +40,8 @@ def start_track(bus: Bus, scenario: Scenario, policy: str, seed: int, session_id
         raise ClientError(f"agent: {exc}") from None
     repliers = sorted({who for _, who in answers})
     if not answers:
-        raise ClientError(f"agent: no answer on {bus.keys.cmd('agent', 'start')} (is the agent running?)")
+        key = bus.keys.cmd("agent", "start")
+        raise ClientError(f"agent: no answer on {key} (is the agent running?){bus.refusal_hint(key)}")
     if len(repliers) > 1:
         # Two services answer as the agent: at most one is, and nothing here can tell which.
         raise ClientError(f"{len(repliers)} services answer as the agent ({', '.join(repliers)}); refusing to "

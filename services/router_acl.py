@@ -32,6 +32,7 @@ is :data:`ASKS`, the policy, with every key checked against the registry.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import secrets
@@ -172,6 +173,31 @@ def operator_asks(subjects: tuple[Subject, ...] = SUBJECTS) -> list[str]:
     """Every request of the registry as the operator sends it (commands by/operator), and every
     service's state at once (`beamlock status`)."""
     return list(dict.fromkeys([ALL_STATES] + [_ask_pattern(s, "operator") for s in subjects if s.is_request]))
+
+
+@functools.lru_cache(maxsize=None)
+def _sendable(login: str) -> tuple[str, ...] | None:
+    if login not in ROLES:
+        return None
+    asks = operator_asks() if login == "operator" else service_roles()[login].asks if login in SERVICE_ROLES else ()
+    return tuple(_full([*asks, *_reads(SUBJECTS)[1]]))
+
+
+def may_ask(login: str, key: str) -> bool | None:
+    """Whether the secured routers let `login` send a request on `key` (a whole key; a command as
+    `login` signs it): what a caller that got no answer tells its user.  None for a login none of
+    ROLES is (a router without logins, where a process's login is its service's name)."""
+    patterns = _sendable(login)
+    if patterns is None:
+        return None
+    if keymod.is_command(key) and f"/{keymod.BY}/" not in key:
+        key = keymod.signed(key, login)
+    return any(keymod.intersects(p, key) for p in patterns)
+
+
+def logins_that_may_ask(key: str) -> list[str]:
+    """The ROLES the secured routers let send a request on `key` (unsigned)."""
+    return [r for r in ROLES if may_ask(r, key)]
 
 
 def _reads(subjects: tuple[Subject, ...]) -> tuple[list[str], list[str], list[str]]:

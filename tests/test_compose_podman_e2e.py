@@ -2,7 +2,10 @@
 Debian's packages, deploy/podman/base-image.sh), every service of `--profile all` up with
 podman-compose (the router from the project's image, deploy/compose.local-router.yaml) on private
 ports, each healthy, a whole paper-m33 session through `exec agent beamlock track` equal to the
-in-process run, a killed service brought back by its restart policy, and `down -v` leaving nothing.
+in-process run, a killed service brought back by its restart policy, and `down -v` leaving nothing;
+then the secured deployment as two "hosts": the control, receiver and sim roles as one compose
+project with deploy/compose.secure.yaml (a login per service), the dish role as a second project that
+reaches the first one's router through its published port, and the operator's session from outside.
 
 podman's storage (images, containers) is under tmp_path (CONTAINERS_STORAGE_CONF), so the test builds
 the base and the image each run (about 2.5 min on 2 cores) and writes nothing outside tmp_path.
@@ -81,32 +84,59 @@ def _wait_healthy(env, containers, within_s: float = HEALTHY_WITHIN_S) -> None:
     assert not left, f"not healthy within {within_s:g} s: {left}"
 
 
-def test_compose_runs_every_service_and_a_session_is_the_in_process_one(podman, tmp_path):
+class Project:
+    """One podman-compose project (a "host"): its files, profiles and environment; `down -v` checked
+    to leave none of its containers, networks or volumes."""
+
+    def __init__(self, env: dict, name: str, files: tuple[str, ...], profiles: tuple[str, ...], up_args=()):
+        self.env, self.name, self.up_args = env, name, tuple(up_args)
+        self.argv = ["podman-compose", "-p", name, *(a for f in files for a in ("-f", f)),
+                     *(a for p in profiles for a in ("--profile", p))]
+
+    def container(self, service: str) -> str:
+        return f"{self.name}_{service}_1"
+
+    def up(self) -> None:
+        _run(self.env, *self.argv, "up", "-d", *self.up_args, timeout=300)
+
+    def down(self) -> None:
+        down = _run(self.env, *self.argv, "down", "-v", timeout=180, check=False)
+        assert down.returncode == 0, down.stderr[-2000:]
+        label = f"label=io.podman.compose.project={self.name}"
+        assert not _run(self.env, "podman", "ps", "-a", "-q", "--filter", label).stdout.strip()
+        assert self.name not in _run(self.env, "podman", "network", "ls", "--format", "{{.Name}}").stdout
+        assert self.name not in _run(self.env, "podman", "volume", "ls", "--format", "{{.Name}}").stdout
+
+
+def _same_as_in_process(remote: dict) -> None:
     from beamlock.inprocess import run_inprocess
     from shared.scenario import load_scenario
 
-    project = f"bltest{free_port()}"
+    local = run_inprocess(load_scenario(ROOT / "scenarios" / "paper-m33.toml"), "fit", 1)
+    assert remote["phase"] == "DONE" and remote["steps"] == local["steps"] > 400
+    for k in ("mae_deg", "max_deg", "rms_deg", "efficiency"):
+        assert abs(remote[k] - local[k]) < 1e-9, (k, remote[k], local[k])
+
+
+TRACK = ("beamlock", "track", "--scenario", "scenarios/paper-m33.toml", "--policy", "fit", "--json", "--quiet")
+
+
+def test_compose_runs_every_service_and_a_session_is_the_in_process_one(podman):
     env = dict(podman, BEAMLOCK_IMAGE=IMAGE, BEAMLOCK_ROUTER_PORT=str(free_port()),
                BEAMLOCK_VIEWER_PORT=str(free_port()), BEAMLOCK_STUDY_PORT=str(free_port()))
-    compose = ["podman-compose", "-p", project, "-f", "compose.yaml", "-f", "deploy/compose.local-router.yaml",
-               "--profile", "all"]
-    names = {s: f"{project}_{s}_1" for s in SERVICES}
+    stack = Project(env, f"bltest{free_port()}", ("compose.yaml", "deploy/compose.local-router.yaml"), ("all",))
+    names = {s: stack.container(s) for s in SERVICES}
     try:
         t0 = time.monotonic()
-        _run(env, *compose, "up", "-d", timeout=300)
+        stack.up()
         _wait_healthy(env, names.values())
         up_s = time.monotonic() - t0
 
         # A whole session through the stack in the containers: the in-process figures, to 1e-9 deg.
         t0 = time.monotonic()
-        r = _run(env, "podman", "exec", names["agent"], "beamlock", "track", "--scenario", "scenarios/paper-m33.toml",
-                 "--policy", "fit", "--json", "--quiet", timeout=300)
+        r = _run(env, "podman", "exec", names["agent"], *TRACK, timeout=300)
         track_s = time.monotonic() - t0
-        remote = json.loads(r.stdout)
-        local = run_inprocess(load_scenario(ROOT / "scenarios" / "paper-m33.toml"), "fit", 1)
-        assert remote["phase"] == "DONE" and remote["steps"] == local["steps"] > 400
-        for k in ("mae_deg", "max_deg", "rms_deg", "efficiency"):
-            assert abs(remote[k] - local[k]) < 1e-9, (k, remote[k], local[k])
+        _same_as_in_process(json.loads(r.stdout))
 
         # A service whose process dies (not `podman kill`, which podman counts as a person's stop) comes
         # back under compose.yaml's `restart: unless-stopped`, and is healthy again.
@@ -122,9 +152,45 @@ def test_compose_runs_every_service_and_a_session_is_the_in_process_one(podman, 
         _wait_healthy(env, [names["mount"]], 60)
         print(f"\nup and healthy in {up_s:.0f} s; paper-m33 through the containers in {track_s:.1f} s")
     finally:
-        down = _run(env, *compose, "down", "-v", timeout=180, check=False)
-    assert down.returncode == 0, down.stderr[-2000:]
-    # Nothing left behind: containers, the project's network, its volumes.
-    assert not _run(env, "podman", "ps", "-a", "-q", "--filter", f"label=io.podman.compose.project={project}").stdout.strip()
-    assert project not in _run(env, "podman", "network", "ls", "--format", "{{.Name}}").stdout
-    assert project not in _run(env, "podman", "volume", "ls", "--format", "{{.Name}}").stdout
+        stack.down()
+
+
+def test_secured_compose_on_two_hosts_with_a_login_per_service(podman, tmp_path):
+    """The control host (router, agent, ephemeris, trainer, study, viewer) with the receiver and the
+    simulator, and the dish host as a second project: its mount reaches the router through the port
+    the first project publishes, as from another machine.  Each service logs in as itself; the
+    operator starts the session from outside the containers."""
+    port = free_port()
+    certs = tmp_path / "certs"  # no TLS here; the override mounts the folder all the same (not ./deploy/certs)
+    certs.mkdir()
+    env = dict(podman, BEAMLOCK_IMAGE=IMAGE, BEAMLOCK_ROUTER_PORT=str(port), BEAMLOCK_VIEWER_PORT=str(free_port()),
+               BEAMLOCK_STUDY_PORT=str(free_port()), BEAMLOCK_CERTS=str(certs))
+    files = ("compose.yaml", "deploy/compose.secure.yaml", "deploy/compose.local-router.yaml")
+    control = Project(env, f"blctl{port}", files, ("control", "receiver", "sim"))
+    # podman's name for the host that publishes the port; on another machine, the control host's address.
+    # --no-deps: podman-compose 1.6 ignores `required: false` and would wait for a router it does not run.
+    dish = Project(dict(env, BEAMLOCK_ROUTER=f"tcp/host.containers.internal:{port}"), f"bldish{port}", files,
+                   ("dish",), up_args=("--no-deps",))
+    outside = {k: v for k, v in env.items() if not k.startswith("BEAMLOCK_")}
+    try:
+        control.up()
+        dish.up()
+        _wait_healthy(env, [*(control.container(s) for s in ("sim", "sdr", "ephemeris", "agent", "trainer", "study",
+                                                             "viewer")), dish.container("mount")])
+        endpoint = f"tcp/127.0.0.1:{port}"
+        anonymous = _run(outside, sys.executable, "-m", "beamlock", "status", "--connect", endpoint, check=False)
+        assert anonymous.returncode != 0 and "refused the session" in anonymous.stderr, anonymous
+
+        def login(user: str) -> dict:
+            return dict(outside, BEAMLOCK_USER=user,
+                        BEAMLOCK_PASSWORD_FILE=str(ROOT / "deploy" / "secrets.example" / f"{user}.password"))
+
+        viewer = _run(login("viewer"), sys.executable, "-m", *TRACK, "--connect", endpoint, check=False)
+        assert viewer.returncode != 0 and "'viewer' may not send it (operator may" in viewer.stderr, viewer
+        r = _run(login("operator"), sys.executable, "-m", *TRACK, "--connect", endpoint, timeout=300)
+        _same_as_in_process(json.loads(r.stdout))
+    finally:
+        try:
+            dish.down()
+        finally:
+            control.down()

@@ -14,7 +14,7 @@ from services.bus import Bus, BusError, Worker
 from services.memory import MemoryHub
 from services.runtime import ServiceRuntime
 from shared.protocol.keys import Keys, intersects
-from shared.protocol.messages import Command, DwellRequest, MountGoto, MountState, Reply, ServiceState
+from shared.protocol.messages import AgentStart, Command, DwellRequest, MountGoto, MountState, Reply, ServiceState
 from shared.protocol.schema import SchemaError, decode
 from shared.protocol.subjects import subject_for
 
@@ -123,6 +123,20 @@ def test_a_queryable_gets_checked_payloads_and_answers_every_request(hub):
 
 def client_decode(payload: bytes):
     return decode(payload)[1]
+
+
+def test_no_answer_names_the_logins_a_secured_router_lets_ask(hub):
+    # A secured router drops a denied query without a word: the caller's error says who may send it.
+    viewer = Bus(hub.transport(), KEYS, "cli", "v", login="viewer")
+    with pytest.raises(BusError, match=r"'viewer' may not send it \(operator may: docs/SECURITY.md"):
+        viewer.request(KEYS.cmd("agent", "start"), AgentStart(scenario={}, policy="fit"), timeout=0.1)
+    agent = Bus(hub.transport(), KEYS, "agent", "a")  # login: its service's name, which may command the mount
+    with pytest.raises(BusError) as err:
+        agent.request(KEYS.cmd("mount", "stop"), Command(commander="c"), timeout=0.1)
+    assert "may not" not in str(err.value)
+    with pytest.raises(BusError) as err:  # a login no policy names: nothing to add
+        bus(hub, "cli").request(KEYS.cmd("mount", "stop"), Command(commander="c"), timeout=0.1)
+    assert "router with logins" not in str(err.value)
 
 
 def test_a_request_nobody_answers_fails_within_its_bound(hub):

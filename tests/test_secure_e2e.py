@@ -29,7 +29,7 @@ import pytest
 from conftest import ROOT, SITE, Collector, wait_until
 from beamlock.certs import main as certs_main, make_certs
 from services.bus import Bus, BusError
-from services.router_acl import ROLES
+from services.router_acl import ROLES, may_ask
 from services.launcher import free_port, port_open
 from services.zenoh_conf import make_config, open_error_reason, zenoh_settings
 from shared.protocol.keys import SERVICES, Keys, signed
@@ -510,6 +510,8 @@ def test_every_role_message_by_message(module_bench, sec):
     # query out to them includes beamlock/*/*/state), and the agent's state only from the agent.
     assert result["serve_all_states"] == {**{svc: {f"{svc}/state"} for svc in SERVICE_PROCESSES}, "observer": set()}
     assert result["watch"] == set(ROLES)
+    # What a caller that got no answer says (Bus.refusal_hint) is what this router did.
+    assert {u: {k for k in (*REQUESTS, "*/state") if may_ask(u, f"{P}/{k}")} for u in ROLES} == result["ask"]
 
     # Subscriptions, one per session: exact keys and beamlock/<site>/*/tm/* for everyone; beamlock/<site>/**
     # is not included in the telemetry rule and is denied to all but the operator.
