@@ -70,7 +70,7 @@ class LocalTelescope:
         self.mount = MountCore(WorldMountDriver(world), scenario.config, self._states.append,
                                motion=InlineWorker())
         r = scenario.config.receiver
-        self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
+        self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells, r.flagging)
         # The hydrogen line's SNR instead of a carrier's, as the SDR service measures it (no FITS here).
         self.line = LineReceiver(r, scenario.config.site) if r.mode == "hi" else None
         self._pointing = DwellRequest(duration_s=1.0)  # the last goto and its arrival, as BusTelescope sends

@@ -9,6 +9,7 @@ import time
 import numpy as np
 
 DECISION_TARGET_MS = 2.0
+FLAG_TARGET_MS = 1.0  # RFI flagging of one 2,048-sample dwell (issue 27)
 ENV_TARGET_STEPS_S = 20_000
 
 
@@ -103,11 +104,36 @@ def message_codec(n: int = 20_000) -> list[dict]:
     return rows
 
 
+def dwell_estimation(n: int = 400, samples: int = 2048) -> list[dict]:
+    """Median milliseconds to estimate one dwell's SNR from its IQ, without and with the RFI flagger
+    (sdr_svc/flagging.py), side by side, on a clean dwell and on one with radar pulses."""
+    from sdr_svc.estimator import SnrEstimator
+    from sdr_svc.flagging import flag_dwell
+    from shared.config import SimRfiConfig
+    from shared.physics.interference import Impairments
+
+    rng = np.random.default_rng(0)
+    k = 256
+    beacon = np.sqrt(1000.0) * np.exp(2j * np.pi * k * np.arange(samples) / samples)
+    noise = (rng.standard_normal(samples) + 1j * rng.standard_normal(samples)) * np.sqrt(0.5)
+    clean = (beacon + noise).astype(np.complex64)
+    pulsed, _ = Impairments(SimRfiConfig(pulse_width_us=20.0, pulse_inr_db=40.0), 1e6, 0.0).apply(beacon, noise, k, 0, 1)
+    rows = []
+    for what, iq in (("clean", clean), ("radar pulses", pulsed)):
+        off, on = SnrEstimator(k, flagging=False), SnrEstimator(k, flagging=True)
+        base = _median_ms(lambda: off(iq), n)
+        flagged = _median_ms(lambda: on(iq), n)
+        alone = _median_ms(lambda: flag_dwell(iq, k), n)
+        rows.append({"what": f"flag a {samples}-sample dwell ({what})", "median_ms": alone, "target_ms": FLAG_TARGET_MS,
+                     "ratio_to_target": alone / FLAG_TARGET_MS, "estimate_ms": base, "estimate_flagged_ms": flagged})
+    return rows
+
+
 def all_env_throughput() -> list[dict]:
     """Decision latency, the env's steps/s in each mode (the scheduled one is the shipped `rl`'s) and
     the message codec's speed."""
     return (decision_latency() + env_throughput() + env_throughput((8, 64), mode="assisted")
-            + env_throughput((8, 64), mode="scheduled") + message_codec())
+            + env_throughput((8, 64), mode="scheduled") + message_codec() + dwell_estimation())
 
 
 def main(quiet: bool = False) -> list[dict]:
@@ -117,6 +143,10 @@ def main(quiet: bool = False) -> list[dict]:
             print(f"{r['what']:<40} {r['error']}")
         elif "decode_us" in r:
             print(f"{r['what']:<40} {r['encode_us']:8.2f} / {r['decode_us']:.2f} us   ({r['bytes']} bytes)")
+        elif "estimate_ms" in r:
+            print(f"{r['what']:<40} {r['median_ms']:8.3f} ms median   target {r['target_ms']} ms   "
+                  f"ratio {r['ratio_to_target']:.2f}; the SNR estimate {r['estimate_ms']:.3f} ms, with flagging "
+                  f"{r['estimate_flagged_ms']:.3f} ms")
         elif "median_ms" in r:
             print(f"{r['what']:<40} {r['median_ms']:8.3f} ms median   target {r['target_ms']} ms   "
                   f"ratio {r['ratio_to_target']:.2f} (lower is better)")

@@ -15,17 +15,25 @@ dwells (0.14 % at 256), as a radiometer calibrates its system temperature;
 then the paper profile's statistics survive the receiver (docs/ARCHITECTURE.md).
 Off the beam the carrier sinks into the noise and the estimate is floored at a
 small positive value rather than going negative.
+
+With flagging on (`[receiver] flagging`, the default), each dwell is first searched for
+interference (sdr_svc/flagging.py).  A clean dwell is estimated as above, to the bit; a flagged one
+without its excised samples and bins: with n_k samples kept, the carrier's amplitude is the least
+squares tone on them, C = |a|^2 - sigma^2 / n_k, and sigma^2 comes from the spectrum of the kept
+samples with the beacon taken out (a gapped beacon's leakage would otherwise raise the floor) and
+the flagged bins left out.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from sdr_svc.flagging import DwellFlags, beacon_tone, flag_dwell
 from shared.physics.snr import SNR_FLOOR
-
 
 
 @dataclass(frozen=True)
@@ -35,6 +43,19 @@ class SnrEstimate:
     carrier_power: float
     noise_power: float
     carrier_bin: int
+    flags: DwellFlags | None = None  # None: flagging off
+
+    @property
+    def flagged(self) -> float:
+        return 0.0 if self.flags is None else self.flags.flagged_fraction
+
+    @property
+    def flagged_bins(self) -> int:
+        return 0 if self.flags is None else self.flags.flagged_bins
+
+    @property
+    def quality(self) -> float:
+        return 1.0 if self.flags is None else self.flags.quality
 
 
 def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_bins: int = 2,
@@ -67,24 +88,60 @@ def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_b
     return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, k)
 
 
+def excised_estimate(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_bins: int = 2,
+                     noise_floor: float | None = None) -> SnrEstimate:
+    """SNR of a block without its flagged samples and bins (module docstring); carrier_bin is the
+    beacon's bin as the clean estimate found it."""
+    x = np.asarray(iq).astype(complex)
+    n = x.size
+    keep = ~flags.time
+    n_kept = int(np.count_nonzero(keep))
+    if n_kept < 16:
+        raise ValueError(f"only {n_kept} of {n} IQ samples are left after the RFI flags")
+    tone = beacon_tone(n, carrier_bin)
+    a = np.vdot(tone[keep], x[keep]) / n_kept
+    residual = np.where(keep, x - a * tone, 0.0)
+    power = np.abs(np.fft.fft(residual)) ** 2
+    use = ~flags.bins
+    use[np.arange(carrier_bin - guard_bins, carrier_bin + guard_bins + 1) % n] = False
+    rest = power[use]
+    typical = float(np.median(rest)) / math.log(2.0) if rest.size else 0.0
+    own_noise = float(np.mean(rest[rest < 20.0 * typical])) / n_kept if typical > 0 else 0.0
+    if not own_noise > 0:
+        raise ValueError("the IQ block has no noise power left after the RFI flags")
+    noise = own_noise if noise_floor is None else noise_floor
+    carrier = float(abs(a) ** 2 - noise / n_kept)
+    snr = max(carrier / noise, SNR_FLOOR)
+    return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, carrier_bin, flags)
+
+
 class SnrEstimator:
     """Dwell SNRs against a noise floor averaged over recent dwells."""
 
-    def __init__(self, carrier_bin: int, search_bins: int = 2, floor_dwells: int = 256):
+    def __init__(self, carrier_bin: int, search_bins: int = 2, floor_dwells: int = 256, flagging: bool = True):
         self.carrier_bin = carrier_bin
         self.search_bins = search_bins
         self.floor_dwells = max(1, floor_dwells)
+        self.flagging = flagging
         self.floor: float | None = None
         self.n = 0
 
     def __call__(self, iq: np.ndarray, carrier_bin: int | None = None) -> SnrEstimate:
         k = self.carrier_bin if carrier_bin is None else carrier_bin
         own = estimate_snr(iq, k, self.search_bins)
+        flags = flag_dwell(iq, own.carrier_bin) if self.flagging else None
+        if flags is not None and flags.any:
+            own = excised_estimate(iq, own.carrier_bin, flags)
         # Running mean for the first dwells, then an exponential average over floor_dwells.
         self.n += 1
         w = 1.0 / min(self.n, self.floor_dwells)
         self.floor = own.noise_power if self.floor is None else (1 - w) * self.floor + w * own.noise_power
-        return estimate_snr(iq, k, self.search_bins, noise_floor=self.floor) if self.floor_dwells > 1 else own
+        if self.floor_dwells <= 1:
+            return own
+        if flags is not None and flags.any:
+            return excised_estimate(iq, own.carrier_bin, flags, noise_floor=self.floor)
+        out = estimate_snr(iq, k, self.search_bins, noise_floor=self.floor)
+        return out if flags is None else dataclasses.replace(out, flags=flags)
 
     def reset(self) -> None:
         self.floor, self.n = None, 0

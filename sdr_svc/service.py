@@ -18,7 +18,7 @@ class SdrService:
         self.source = make_source(config.receiver.source, rt, config.receiver)
         self.recorder = IqRecorder(config.receiver, describe(config.receiver.source, config.receiver))
         r = config.receiver
-        self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells)
+        self.estimator = SnrEstimator(r.carrier_bin, r.search_bins, r.floor_dwells, r.flagging)
         self.line = LineMode(config) if r.mode == "hi" else None  # the hydrogen line's SNR, not a carrier's
         self.dwells = 0
         self.last: dict = {}
@@ -54,7 +54,8 @@ class SdrService:
         m = SnrMeasurement(dwell_id=req.dwell_id or self.dwells, label=req.label, t_start=cap.t_start,
                            t_end=cap.t_end, snr_db=est.snr_db, snr_linear=est.snr_linear,
                            carrier_power=est.carrier_power, noise_power=est.noise_power,
-                           n_samples=int(cap.iq.size))
+                           n_samples=int(cap.iq.size), flagged=getattr(est, "flagged", 0.0),
+                           flagged_bins=getattr(est, "flagged_bins", 0), quality=getattr(est, "quality", 1.0))
         try:
             self.recorder.add(cap, req.label, self._annotation(req, m, cap))
         except RecordingError as exc:  # asked to record, it cannot: the session must not go on unrecorded
@@ -68,7 +69,8 @@ class SdrService:
         """A recorded dwell's beamlock: keys (docs/OPERATIONS.md, Recording IQ)."""
         return {"dwell_id": m.dwell_id, "duration_s": req.duration_s, "t_start": cap.t_start, "t_end": cap.t_end,
                 "carrier_bin": int(cap.carrier_bin), "snr_db": m.snr_db, "snr_linear": m.snr_linear,
-                "noise_power": m.noise_power, "commanded_x_deg": req.commanded_x_deg,
+                "noise_power": m.noise_power, "flagged": m.flagged, "flagged_bins": m.flagged_bins,
+                "quality": m.quality, "commanded_x_deg": req.commanded_x_deg,
                 "commanded_y_deg": req.commanded_y_deg, "measured_x_deg": req.measured_x_deg,
                 "measured_y_deg": req.measured_y_deg}
 

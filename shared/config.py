@@ -128,6 +128,8 @@ class ReceiverConfig:
     carrier_bin: integer(1, 1 << 19) = 256
     search_bins: integer(0, 64) = 2
     floor_dwells: integer(1, 1 << 20) = 256  # dwells the noise floor is averaged over
+    # carrier mode: search each dwell for interference and estimate without it (sdr_svc/flagging.py)
+    flagging: bool = True
     peak_snr_db: real(-30.0, 80.0) = 30.0  # carrier-to-noise on source, on axis
     # The hydrogen line (mode = "hi"; docs/ARCHITECTURE.md "Hydrogen line"): lo_hz tunes the band; the
     # dwell's spectrum has `channels` channels, its baseline fitted outside the line's window (LSRK).
@@ -172,6 +174,38 @@ class SimPointingConfig:
 
 
 @dataclass(frozen=True)
+class SimRfiConfig:
+    """[sim.rfi]: interference and receiver drift in the simulated IQ (shared/physics/interference.py),
+    each off by default.  Each draws from its own generator, seeded by `seed` and its name, so turning
+    one on changes no other draw (and a scenario without them keeps its figures to the bit).  INRs
+    are per sample, over the receiver noise's power."""
+
+    seed: integer(0, 2**32 - 1) = 0
+    # impulsive bursts (radar-like): pulses of pulse_width_us every pulse_period_us, in the dwells a
+    # sweeping radar lights (pulse_dwell_fraction of them); off while pulse_width_us is 0
+    pulse_width_us: real(0.0, 1e6) = 0.0
+    pulse_period_us: real(1.0, 1e7) = 1000.0
+    pulse_inr_db: real(-30.0, 80.0) = 30.0
+    pulse_dwell_fraction: real(0.0, 1.0) = 1.0
+    # a narrowband carrier: carrier_offset_hz from the beacon, drifting, on in carrier_duty of the dwells
+    carrier_duty: real(0.0, 1.0) = 0.0
+    carrier_offset_hz: real(-1e8, 1e8) = 50e3
+    carrier_drift_hz_s: real(-1e6, 1e6) = 0.0
+    carrier_inr_db: real(-60.0, 80.0) = 10.0
+    # broadband steps: extra noise of step_inr_db, on for step_duty of each step_period_s
+    step_duty: real(0.0, 1.0) = 0.0
+    step_period_s: real(1.0, 86400.0) = 600.0
+    step_inr_db: real(-30.0, 30.0) = 0.0
+    # the receiver's gain drift (on the beacon and the noise alike): a ramp and a temperature-like cycle
+    gain_ramp_db_per_h: real(-20.0, 20.0) = 0.0
+    gain_cycle_db: real(0.0, 20.0) = 0.0
+    gain_cycle_period_s: real(1.0, 86400.0) = 3600.0
+    # scintillation of the beacon: intensity fluctuations of index m (sd over mean), correlated over scint_time_s
+    scint_index: real(0.0, 1.0) = 0.0
+    scint_time_s: real(0.01, 3600.0) = 10.0
+
+
+@dataclass(frozen=True)
 class SimConfig:
     noise_profile: Literal[NOISE_PROFILES] = "paper-additive"
     timing: Literal[TIMING_MODELS] = "paper"
@@ -194,6 +228,7 @@ class SimConfig:
     pointing_model_x_deg: real(-10.0, 10.0) = 0.0
     pointing_model_y_deg: real(-10.0, 10.0) = 0.0  # index offset of axis 2 (Y, or El)
     pointing: SimPointingConfig = field(default_factory=SimPointingConfig)  # [sim.pointing]: the other terms
+    rfi: SimRfiConfig = field(default_factory=SimRfiConfig)  # [sim.rfi]: interference and receiver drift
     speed: real(0.0, 1e6) = 0.0  # pace the sim clock at N x real time; 0 = as fast as possible
     # model: the sim moves the dish; telemetry: a real mount does, and the sim reads where from the mount's telemetry
     # (sky and receiver only, on the wall clock)

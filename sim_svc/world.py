@@ -20,6 +20,7 @@ from shared.fields import QUERY_WINDOW_S, QUERY_WINDOW_YEARS
 from shared.physics import beam, coords
 from shared.protocol.messages import Truth
 from shared.physics.mount_geometry import geometry_of
+from shared.physics.interference import Impairments, RfiTruth
 from shared.physics.noise import NoiseModel
 from shared.physics.pointing_model import PointingModel
 from shared.scenario import Scenario
@@ -111,6 +112,9 @@ class World:
             self.segments: deque[Segment] = deque(maxlen=256)
             # Where the beam is off the axes: [sim] index offsets and [sim.pointing] (shared/physics/pointing_model.py).
             self.pointing = PointingModel.from_sim(self.cfg, self.geometry.name)
+            # [sim.rfi]: interference and receiver drift in the IQ, each from its own generator.
+            self.rfi = Impairments(self.cfg.rfi, self.receiver.sample_rate_hz, scenario.t_start)
+            self.last_rfi: RfiTruth | None = None  # where the last dwell's interference is (bench --rfi)
             self.dwells = 0
             self.moves = 0
 
@@ -255,7 +259,8 @@ class World:
 
     def iq(self, duration_s: float) -> IqBlock:
         """Integrate the receiver for a dwell where the dish points: a carrier whose power follows
-        the beam gain times the paper's U(SNR_acc, 1), plus unit-power receiver noise; in the
+        the beam gain times the paper's U(SNR_acc, 1), plus unit-power receiver noise, plus [sim.rfi]'s
+        interference and drift (shared/physics/interference.py); in the
         hydrogen line's mode ([receiver] mode = "hi") receiver noise whose spectrum carries the line."""
         with self._lock:
             t0 = self.t
@@ -273,6 +278,9 @@ class World:
             carrier = np.sqrt(snr) * np.exp(1j * (2 * np.pi * k * np.arange(n) / n + phase))
             noise = (self.rng.standard_normal(n) + 1j * self.rng.standard_normal(n)) * np.sqrt(0.5)
             self.dwells += 1
+            if self.rfi.any:
+                iq, self.last_rfi = self.rfi.apply(carrier, noise, k, t0, t1)
+                return IqBlock(t0, t1, self.receiver.sample_rate_hz, k, iq)
             return IqBlock(t0, t1, self.receiver.sample_rate_hz, k, (carrier + noise).astype(np.complex64))
 
     def _hi_iq(self, g: float, t: float) -> np.ndarray:

@@ -223,6 +223,11 @@ class SnrMeasurement(Message):
     carrier_power: real(finite=False)
     noise_power: real(0.0, None)
     n_samples: integer(1, None)
+    # RFI flagging (sdr_svc/flagging.py): the fraction of the samples excised, the spectral bins left
+    # out of the noise floor, and the dwell's quality (1 clean; 0 interference on the beacon)
+    flagged: real(0.0, 1.0) = 0.0
+    flagged_bins: integer(0, None) = 0
+    quality: real(0.0, 1.0) = 1.0
 
 
 # --- ephemeris -----------------------------------------------------------------------
