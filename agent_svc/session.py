@@ -81,6 +81,7 @@ class Measurement:
     snr_db: float
     t_start: float
     t_end: float
+    quality: float = 1.0  # the receiver's RFI flags' verdict (sdr.snr quality): 1 clean, 0 unusable
 
 
 @dataclass(frozen=True)
@@ -239,7 +240,8 @@ class TrackingSession:
                 started, servo_s = self._pending_move
                 self.move_lead.fold(servo_s, t_mid - started)
                 self._pending_move = None
-        dwell = Dwell(x, y, m.snr_linear, m.snr_db, t_mid)
+        # Without doubt ([agent] doubt = false) the receiver's RFI quality is not heeded.
+        dwell = Dwell(x, y, m.snr_linear, m.snr_db, t_mid, m.quality if self.agent.doubt else 1.0)
         if label in ("scan", "aim"):
             # What the observation collected (where a simulator knows the truth): the signal kept.
             self._last_truth = self.tel.truth(dwell.t)
@@ -502,7 +504,8 @@ class TrackingSession:
             # The pointing error of the step's dwells on the estimate: the aim's, or their mean.
             error_deg=sum(t[2] for t in known) / len(known) if len(known) == len(truths) else None,
             scored=self.scenario.meta.score_from == "rise" or self.phase == "TRACK",
-            kept=on_source_efficiency(self.result.gains[gains_from:]) if len(known) == len(truths) else None)
+            kept=on_source_efficiency(self.result.gains[gains_from:]) if len(known) == len(truths) else None,
+            scan_quality=[d.quality for d in scans], aim_quality=min(d.quality for d in aims))
         self.result.steps.append(rec)
         self.on_step(rec)
         return rec, aims

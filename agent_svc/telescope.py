@@ -249,7 +249,7 @@ class BusTelescope:
 
     def dwell(self, duration_s: float, label: str) -> Measurement:
         m = self._call("sdr dwell", lambda: self._dwell_once(duration_s, label))
-        return Measurement(m.snr_linear, m.snr_db, m.t_start, m.t_end)
+        return Measurement(m.snr_linear, m.snr_db, m.t_start, m.t_end, m.quality)
 
     def _position_once(self, t: float) -> Position:
         p = self.bus.request(self.k.query("ephemeris", "position"),

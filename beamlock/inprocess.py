@@ -103,7 +103,7 @@ class LocalTelescope:
         block = self.world.iq(duration_s)
         est = (self.line(block.iq, block.t_start, block.t_end, block.sample_rate_hz, self._pointing) if self.line
                else self.estimator(block.iq, block.carrier_bin))
-        return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end)
+        return Measurement(est.snr_linear, est.snr_db, block.t_start, block.t_end, getattr(est, "quality", 1.0))
 
     def ephemeris(self, t) -> Ephemeris:
         x, y = self.ephem.xy_at(t)

@@ -106,7 +106,8 @@ def message_codec(n: int = 20_000) -> list[dict]:
 
 def dwell_estimation(n: int = 400, samples: int = 2048) -> list[dict]:
     """Median milliseconds to estimate one dwell's SNR from its IQ, without and with the RFI flagger
-    (sdr_svc/flagging.py), side by side, on a clean dwell and on one with radar pulses."""
+    (sdr_svc/flagging.py), side by side, on a clean dwell, one with radar pulses and one with a
+    carrier 5.3 bins from the beacon (fitted out with it)."""
     from sdr_svc.estimator import SnrEstimator
     from sdr_svc.flagging import flag_dwell
     from shared.config import SimRfiConfig
@@ -118,8 +119,10 @@ def dwell_estimation(n: int = 400, samples: int = 2048) -> list[dict]:
     noise = (rng.standard_normal(samples) + 1j * rng.standard_normal(samples)) * np.sqrt(0.5)
     clean = (beacon + noise).astype(np.complex64)
     pulsed, _ = Impairments(SimRfiConfig(pulse_width_us=20.0, pulse_inr_db=40.0), 1e6, 0.0).apply(beacon, noise, k, 0, 1)
+    carrier, _ = Impairments(SimRfiConfig(carrier_duty=1.0, carrier_offset_hz=5.3e6 / samples, carrier_inr_db=20.0),
+                             1e6, 0.0).apply(beacon, noise, k, 0, 1)
     rows = []
-    for what, iq in (("clean", clean), ("radar pulses", pulsed)):
+    for what, iq in (("clean", clean), ("radar pulses", pulsed), ("a carrier beside the beacon", carrier)):
         off, on = SnrEstimator(k, flagging=False), SnrEstimator(k, flagging=True)
         base = _median_ms(lambda: off(iq), n)
         flagged = _median_ms(lambda: on(iq), n)

@@ -19,9 +19,10 @@ small positive value rather than going negative.
 With flagging on (`[receiver] flagging`, the default), each dwell is first searched for
 interference (sdr_svc/flagging.py).  A clean dwell is estimated as above, to the bit; a flagged one
 without its excised samples and bins: with n_k samples kept, the carrier's amplitude is the least
-squares tone on them, C = |a|^2 - sigma^2 / n_k, and sigma^2 comes from the spectrum of the kept
-samples with the beacon taken out (a gapped beacon's leakage would otherwise raise the floor) and
-the flagged bins left out.
+squares tone on them (fitted together with the carriers the flagger found beside it, whose leakage
+would otherwise sit under it), C = |a|^2 - sigma^2 / n_k, and sigma^2 comes from the spectrum of
+the kept samples with the beacon taken out (a gapped beacon's leakage would otherwise raise the
+floor) and the flagged bins left out.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sdr_svc.flagging import DwellFlags, beacon_tone, flag_dwell
+from sdr_svc.flagging import DwellFlags, flag_dwell, without_beacon
 from shared.physics.snr import SNR_FLOOR
 
 
@@ -92,15 +93,35 @@ def excised_estimate(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_
                      noise_floor: float | None = None) -> SnrEstimate:
     """SNR of a block without its flagged samples and bins (module docstring); carrier_bin is the
     beacon's bin as the clean estimate found it."""
+    return _excised(iq, carrier_bin, flags, guard_bins).at(noise_floor)
+
+
+@dataclass(frozen=True)
+class _Excised:
+    """What an excised estimate is made of, before a noise floor is chosen."""
+
+    amplitude: complex
+    own_noise: float
+    n_kept: int
+    carrier_bin: int
+    flags: DwellFlags
+
+    def at(self, noise_floor: float | None) -> SnrEstimate:
+        noise = self.own_noise if noise_floor is None else noise_floor
+        carrier = float(abs(self.amplitude) ** 2 - noise / self.n_kept)
+        snr = max(carrier / noise, SNR_FLOOR)
+        return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, self.own_noise, self.carrier_bin, self.flags)
+
+
+def _excised(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_bins: int = 2) -> _Excised:
     x = np.asarray(iq).astype(complex)
     n = x.size
     keep = ~flags.time
     n_kept = int(np.count_nonzero(keep))
     if n_kept < 16:
         raise ValueError(f"only {n_kept} of {n} IQ samples are left after the RFI flags")
-    tone = beacon_tone(n, carrier_bin)
-    a = np.vdot(tone[keep], x[keep]) / n_kept
-    residual = np.where(keep, x - a * tone, 0.0)
+    fitted, a = without_beacon(x, carrier_bin, keep, flags.tones)  # and the carriers the flagger fitted
+    residual = np.where(keep, fitted, 0.0)
     power = np.abs(np.fft.fft(residual)) ** 2
     use = ~flags.bins
     use[np.arange(carrier_bin - guard_bins, carrier_bin + guard_bins + 1) % n] = False
@@ -109,10 +130,7 @@ def excised_estimate(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_
     own_noise = float(np.mean(rest[rest < 20.0 * typical])) / n_kept if typical > 0 else 0.0
     if not own_noise > 0:
         raise ValueError("the IQ block has no noise power left after the RFI flags")
-    noise = own_noise if noise_floor is None else noise_floor
-    carrier = float(abs(a) ** 2 - noise / n_kept)
-    snr = max(carrier / noise, SNR_FLOOR)
-    return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, carrier_bin, flags)
+    return _Excised(a, own_noise, n_kept, carrier_bin, flags)
 
 
 class SnrEstimator:
@@ -130,16 +148,17 @@ class SnrEstimator:
         k = self.carrier_bin if carrier_bin is None else carrier_bin
         own = estimate_snr(iq, k, self.search_bins)
         flags = flag_dwell(iq, own.carrier_bin) if self.flagging else None
-        if flags is not None and flags.any:
-            own = excised_estimate(iq, own.carrier_bin, flags)
+        excised = _excised(iq, own.carrier_bin, flags) if flags is not None and flags.any else None
+        if excised is not None:
+            own = excised.at(None)
         # Running mean for the first dwells, then an exponential average over floor_dwells.
         self.n += 1
         w = 1.0 / min(self.n, self.floor_dwells)
         self.floor = own.noise_power if self.floor is None else (1 - w) * self.floor + w * own.noise_power
         if self.floor_dwells <= 1:
-            return own
-        if flags is not None and flags.any:
-            return excised_estimate(iq, own.carrier_bin, flags, noise_floor=self.floor)
+            return own if flags is None or own.flags is not None else dataclasses.replace(own, flags=flags)
+        if excised is not None:
+            return excised.at(self.floor)
         out = estimate_snr(iq, k, self.search_bins, noise_floor=self.floor)
         return out if flags is None else dataclasses.replace(out, flags=flags)
 

@@ -11,8 +11,9 @@ Three looks at the dwell, each at its own resolution (docs/ARCHITECTURE.md "Inte
   excised (zeroed) before the SNR is estimated.
 - **In frequency** (narrowband carriers: a neighbour's transmitter, a harmonic, a drifting
   oscillator): the same SumThreshold along the residual's power spectrum (after the time excision).
-  Flagged bins are left out of the noise floor; a flagged bin next to the beacon's own means the
-  beacon cannot be told from the interference, and the dwell's quality is 0.
+  Flagged bins are left out of the noise floor.  Where flagged bins sit beside the beacon's, the
+  interference under the beacon is about theirs: when it would move the beacon's power by more
+  than CONTAMINATION_MAX, the beacon cannot be told from it, and the dwell's quality is 0.
 - **Spectral kurtosis** (Nita and Gary 2010) over the residual's sub-block spectra:
   SK = ((M+1)/(M-1)) (M S2 / S1^2 - 1) per channel from M sub-blocks is 1 for Gaussian noise with
   variance about 4/M; what is left non-Gaussian after the excision (weak pulses below the time
@@ -42,7 +43,11 @@ SK_MIN_BLOCKS = 8      # fewer sub-blocks than this: no SK (its variance 4/M is 
 # skewed up; at M = 32 (a 2,048-sample dwell) these are its 1e-5 quantiles on noise (Monte Carlo, 192,000 channels).
 SK_LOW, SK_HIGH = 2.2, 11.0
 BIN_DILATION = 0.2      # a flagged run of bins grows by this fraction of its width on each side
-NEAR_BEACON_BINS = 2   # flagged bins this close to the beacon's guard: the beacon is contaminated
+NEAR_BEACON_BINS = 2   # the bins beside the beacon's guard that tell what interference sits under it
+MAX_TONES = 2             # carriers fitted and taken out with the beacon, at most
+MIN_TONE_SEPARATION = 3.0  # bins: a carrier closer to the beacon is not fitted apart from it (at 2.6 the SNR was 5 % off)
+FIT_TONE_ABOVE = 0.001    # interference that may move the beacon's power by more than this: fit the carrier out
+CONTAMINATION_MAX = 0.01  # the beacon's power moved by more than this (1 %, under the paper's 1.4 % noise): quality 0
 
 
 def _gamma_tail(m: int, x: float) -> float:
@@ -110,8 +115,9 @@ class DwellFlags:
     time: np.ndarray         # bool per sample: excised
     bins: np.ndarray         # bool per spectral bin (the dwell's FFT): left out of the noise floor
     sk_out: float            # fraction of the SK channels out of bounds (nan: too few sub-blocks)
-    beacon_hit: bool         # a flagged bin next to the beacon's
+    beacon_hit: bool         # interference under the beacon, enough to move its power (contamination)
     quality: float
+    tones: tuple[float, ...] = ()  # carriers fitted and taken out with the beacon (fractional FFT bins)
 
     @property
     def flagged_fraction(self) -> float:
@@ -134,17 +140,38 @@ def beacon_tone(n: int, k: int) -> np.ndarray:
     return tone
 
 
-def _without_beacon(x: np.ndarray, beacon_bin: int, keep: np.ndarray | None) -> np.ndarray:
-    """The dwell minus its beacon: the tone at `beacon_bin` fitted by least squares to the kept
-    samples (a burst in the fit would leave a tone in the residual everywhere)."""
+def without_beacon(x: np.ndarray, beacon_bin: int, keep: np.ndarray | None,
+                    tones: tuple[float, ...] = ()) -> tuple[np.ndarray, complex]:
+    """The dwell minus its beacon (and the carriers at `tones`, fractional bins), and the beacon's
+    amplitude: the tones fitted together by least squares to the kept samples (a burst in the fit
+    would leave a tone in the residual everywhere; a carrier left in, its leakage under the beacon)."""
     n = x.size
     tone = beacon_tone(n, beacon_bin)
-    if keep is None:
-        a = np.vdot(tone, x) / n
-    else:
-        k = int(np.count_nonzero(keep))
-        a = np.vdot(tone[keep], x[keep]) / k if k else 0.0
-    return x - a * tone
+    if not tones:
+        if keep is None:
+            a = np.vdot(tone, x) / n
+        else:
+            k = int(np.count_nonzero(keep))
+            a = np.vdot(tone[keep], x[keep]) / k if k else 0.0
+        return x - a * tone, complex(a)
+    t = np.arange(n)
+    columns = np.stack([tone, *(np.exp(2j * np.pi * f * t / n) for f in tones)], axis=1)
+    c = columns if keep is None else columns[keep]
+    # The normal equations of a few tones (well conditioned: they are MIN_TONE_SEPARATION bins apart).
+    amps = np.linalg.solve(c.conj().T @ c, c.conj().T @ (x if keep is None else x[keep]))
+    return x - columns @ amps, complex(amps[0])
+
+
+def carrier_frequency(spectrum: np.ndarray, j: int) -> float:
+    """The fractional bin of a tone whose strongest FFT bin is j: Candan's estimator on the bins
+    either side (unbiased for the rectangular window, to a few thousandths of a bin)."""
+    n = spectrum.size
+    a, b, c = spectrum[(j - 1) % n], spectrum[j % n], spectrum[(j + 1) % n]
+    den = 2 * b - a - c
+    if den == 0:
+        return float(j)
+    delta = float(np.real((a - c) / den)) * math.tan(math.pi / n) / (math.pi / n)
+    return j + max(-0.5, min(0.5, delta))
 
 
 def _dilate(flags: np.ndarray, fraction: float) -> np.ndarray:
@@ -169,7 +196,7 @@ def flag_dwell(iq: np.ndarray, beacon_bin: int, guard_bins: int = 2, false_alarm
     n = x.size
     time = np.zeros(n, dtype=bool)
     for _ in range(passes):  # the beacon refitted without the bursts found, then the bursts again
-        residual = _without_beacon(x, beacon_bin, None if not time.any() else ~time)
+        residual, amplitude = without_beacon(x, beacon_bin, None if not time.any() else ~time)
         found = sum_threshold(_normalised(np.abs(residual) ** 2, ~time), time, false_alarm=false_alarm)
         if np.array_equal(found, time):
             break
@@ -177,19 +204,53 @@ def flag_dwell(iq: np.ndarray, beacon_bin: int, guard_bins: int = 2, false_alarm
     notch = np.arange(beacon_bin - guard_bins, beacon_bin + guard_bins + 1) % n
     other = np.ones(n, dtype=bool)
     other[notch] = False
-    bin_power = np.abs(np.fft.fft(np.where(time, 0.0, residual))) ** 2
-    bin_power = _normalised(bin_power, other)
-    bin_power[notch] = 1.0  # neutral: the beacon's own bins are not the interference's
-    bins = sum_threshold(bin_power, false_alarm=false_alarm)
-    bins = _dilate(bins, BIN_DILATION)
-    bins[notch] = False
-    near = np.arange(beacon_bin - guard_bins - NEAR_BEACON_BINS, beacon_bin + guard_bins + NEAR_BEACON_BINS + 1) % n
-    beacon_hit = bool(bins[near].any())
+    keep = None if not time.any() else ~time
+    n_kept = n - int(np.count_nonzero(time))
+    tones: tuple[float, ...] = ()
+    while True:
+        spectrum = np.fft.fft(np.where(time, 0.0, residual))
+        raw = np.abs(spectrum) ** 2
+        typical = float(np.median(raw[other])) / math.log(2.0)
+        bin_power = raw / typical if typical > 0 else np.zeros(n)
+        bin_power[notch] = 1.0  # neutral: the beacon's own bins are not the interference's
+        found = _dilate(sum_threshold(bin_power, false_alarm=false_alarm), BIN_DILATION)
+        found[notch] = False
+        bins = found if not tones else bins | found  # a carrier taken out keeps its bins flagged
+        spoiled = contamination(found, bin_power, beacon_bin, guard_bins, amplitude, n_kept, typical)
+        if spoiled <= FIT_TONE_ABOVE or len(tones) >= MAX_TONES:
+            break
+        # The interference under the beacon is a carrier's leakage where one stands out: fit it with the
+        # beacon and take both out, then look again.
+        j = int(np.argmax(np.where(found, bin_power, 0.0)))
+        f = carrier_frequency(spectrum, j)
+        peak = raw[j] >= max(raw[(j - 1) % n], raw[(j + 1) % n])  # raw: the notch's bins as they are
+        if not peak or abs((f - beacon_bin + n / 2) % n - n / 2) < MIN_TONE_SEPARATION:
+            break  # its peak under the beacon's guard (a skirt rising into it): nothing to tell them apart by
+        tones += (f,)
+        residual, amplitude = without_beacon(x, beacon_bin, keep, tones)
+    beacon_hit = spoiled > CONTAMINATION_MAX
     sk_out = _sk_out_of_bounds(residual, time)
     kept_fraction = 1.0 - float(np.mean(time))
     sk_factor = 1.0 if math.isnan(sk_out) else 1.0 - sk_out
     quality = 0.0 if beacon_hit else kept_fraction * sk_factor
-    return DwellFlags(time, bins, sk_out, beacon_hit, quality)
+    return DwellFlags(time, bins, sk_out, beacon_hit, quality, tones)
+
+
+def contamination(bins: np.ndarray, bin_power: np.ndarray, beacon_bin: int, guard_bins: int, amplitude: complex,
+                  n_kept: int, typical: float) -> float:
+    """How much interference at the beacon's bins may move its power (a fraction): the flagged bins
+    beside the beacon's guard hold I (noise bins) of interference over the noise, which is about what
+    sits under the beacon too, and a coherent I against the beacon's B moves its power by up to
+    2 sqrt(I / B).  0 where nothing beside the beacon is flagged.  A strong carrier's leakage skirt
+    reaches the beacon far below CONTAMINATION_MAX; a carrier in the beacon's bins does not."""
+    n = bins.size
+    beside = np.concatenate([np.arange(beacon_bin - guard_bins - NEAR_BEACON_BINS, beacon_bin - guard_bins),
+                             np.arange(beacon_bin + guard_bins + 1, beacon_bin + guard_bins + NEAR_BEACON_BINS + 1)]) % n
+    if not bins[beside].any():
+        return 0.0
+    excess = max(float(np.mean(bin_power[beside])) - 1.0, 0.0)
+    beacon = n_kept * n_kept * abs(amplitude) ** 2 / typical if typical > 0 else 0.0
+    return 2.0 * math.sqrt(excess / beacon) if beacon > 0 else math.inf
 
 
 def _sk_out_of_bounds(residual: np.ndarray, time: np.ndarray) -> float:

@@ -51,6 +51,10 @@ class AgentConfig:
     # program track (agent_svc/frame.py): the dish follows the ephemeris and the policy steers an offset on it,
     # which max_step_deg limits per step; for targets that cross the sky fast (satellite passes). Needs the ephemeris.
     program_track: bool = False
+    # the trackers doubt a dwell: one the receiver's RFI flags give a low quality is left out, conscan's level
+    # follows a drifting gain and its fit drops a dwell far brighter than the beam allows (docs/ARCHITECTURE.md
+    # "Interference"); false: every dwell taken at its word, as before
+    doubt: bool = True
 
     def __post_init__(self) -> None:
         if self.program_track and self.knowledge != "ephemeris":

@@ -85,17 +85,20 @@ def servo_times(t0, start_xy, points_xy, back_xy, rate_deg_s):
     return np.stack(out, axis=1), t_back
 
 
-def run_batch(settings: dict, n: int, steps: int, seed: int, rate_deg_s: float | None = None) -> dict:
+def run_batch(settings: dict, n: int, steps: int, seed: int, rate_deg_s: float | None = None,
+              level=None, burst_rate: float = 0.0) -> dict:
     """n trackers through the same sky; returns how often each branch was taken, what they learned
     of moving and how well they tracked.  rate_deg_s: the moves take their travel at this rate (a
-    dish in servo timing), not a fixed time."""
+    dish in servo timing), not a fixed time.  level: a function of time (s) scaling every SNR (a
+    receiver's gain); burst_rate: the share of scan dwells ten times too bright (interference)."""
     rng = np.random.default_rng(seed)
     sky = Sky(n, rng, steps)
     batch = ConscanBatch(n, ConscanSettings(**settings))
     start = sky.target(np.zeros(n)) + rng.normal(0, 0.3, (n, 2))
     rate = np.where(sky.has_eph[:, None], sky.rate, 0.0)
     batch.reset(start, np.zeros(n), rate)
-    seen = dict.fromkeys(("skipped", "scanned", "reacquired", "jumped", "alarmed", "no_fit"), 0)
+    seen = dict.fromkeys(("skipped", "scanned", "reacquired", "jumped", "alarmed", "no_fit", "bursts", "burst_hits"), 0)
+    gain = (lambda t: 1.0) if level is None else level
     prev_xy, prev_snr, prev_t, n_prev = np.zeros((n, 4, 2)), np.full((n, 4), np.nan), np.zeros((n, 4)), np.zeros(n, int)
     for k in range(steps):
         t0 = k * STEP_S
@@ -121,13 +124,17 @@ def run_batch(settings: dict, n: int, steps: int, seed: int, rate_deg_s: float |
             servo_t, servo_aim = servo_times(t0, origin, s_xy, np.column_stack([x, y]), rate_deg_s)
             s_t = servo_t
             t_aim = np.where(n_scans > 0, servo_aim, t_aim)
-        s_snr = corrupt(gain_at(s_xy, sky.target(s_t), rng), rng, 0.04)
+        s_snr = corrupt(gain_at(s_xy, sky.target(s_t), rng) * gain(s_t), rng, 0.04 if level is None else 0.0)
+        burst = (rng.uniform(size=s_snr.shape) < burst_rate) & (np.arange(3) < n_scans[:, None])
+        s_snr = np.where(burst, 10.0 * s_snr, s_snr)
         if k % 17 == 5:  # every dwell at one place: singular normal equations, no fit
             s_xy[::3] = s_xy[::3, :1]
             s_t[::3] = s_t[::3, :1]
         eph = np.where(sky.has_eph[:, None], sky.ephemeris(t_aim), np.nan)
         got = batch.aim(s_xy, s_snr, s_t, n_scans, t_aim, BW, prev_xy, prev_snr, prev_t, n_prev, eph)
         assert np.isfinite(got).all()
+        seen["bursts"] += (burst.any(axis=1) & sky.has_eph).sum()  # the gate is on an ephemeris' offset only
+        seen["burst_hits"] += (burst.any(axis=1) & batch.bursts).sum()
         seen["reacquired"] += batch.reacquired.sum()
         seen["jumped"] += batch.jumped.sum()
         seen["no_fit"] += ((n_scans > 0) & ~batch.fitted).sum()
@@ -138,7 +145,7 @@ def run_batch(settings: dict, n: int, steps: int, seed: int, rate_deg_s: float |
             a_xy.append(batch.aim_at(a_t[-1]))
         prev_xy, prev_t = np.stack(a_xy, axis=1), np.stack(a_t, axis=1)
         n_prev = 1 + (3 - n_scans)
-        prev_snr = corrupt(gain_at(prev_xy, sky.target(prev_t), rng), rng, 0.02)
+        prev_snr = corrupt(gain_at(prev_xy, sky.target(prev_t), rng) * gain(prev_t), rng, 0.02 if level is None else 0.0)
         prev_snr = np.where(np.arange(4) < n_prev[:, None], prev_snr, np.nan)
         batch.observe_aims(prev_snr, n_prev)
         seen["alarmed"] += batch.alarmed.sum()
@@ -159,6 +166,27 @@ def test_the_trackers_skip_jump_reacquire_and_track():
     assert seen["no_fit"] >= 5, seen  # scans that could not pin the centre down (bad SNR, singular)
     assert seen["median_error"] < 0.05, seen  # and they tracked through all of it
     assert not seen["lead_growth"].any(), seen   # every move the same time: nothing learned of moving
+
+
+def test_a_level_trend_follows_a_drifting_gain():
+    """A receiver gain cycling 0.5 dB every 30 min: with a trend (level_trend, off by default: see its
+    comment) the level follows it; without, the level lags, the dwells on the estimate look too faint,
+    and it alarms."""
+    def cycle(t):
+        return 10 ** (0.05 * np.sin(2 * np.pi * np.asarray(t) / 1800.0))
+
+    following = run_batch({"scan_radius_deg": 1.0, "level_trend": 0.01, "level_memory": 0.1}, n=6, steps=200,
+                          seed=5, level=cycle)
+    lagging = run_batch({"scan_radius_deg": 1.0}, n=6, steps=200, seed=5, level=cycle)
+    assert following["alarmed"] < 0.5 * lagging["alarmed"], (following, lagging)
+
+
+def test_a_dwell_far_brighter_than_the_beam_allows_is_left_out():
+    seen = run_batch({"scan_radius_deg": 1.0}, n=6, steps=200, seed=6, burst_rate=0.02)
+    assert seen["bursts"] >= 30 and seen["burst_hits"] >= 0.8 * seen["bursts"], seen
+    assert seen["median_error"] < 0.05, seen
+    off = run_batch({"scan_radius_deg": 1.0, "burst_gate": 0.0}, n=6, steps=200, seed=6, burst_rate=0.02)
+    assert off["burst_hits"] == 0
 
 
 def test_other_settings_no_skipping_no_reacquire_a_wider_beam():

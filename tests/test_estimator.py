@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -95,7 +97,8 @@ def test_estimator_with_one_floor_dwell_uses_each_dwells_own_floor():
     for _ in range(5):
         a = est(carrier_plus_noise(rng_a, 20.0))
         b = estimate_snr(carrier_plus_noise(rng_b, 20.0), BIN)
-        assert a == b
+        assert a.flags is not None and not a.flags.any  # clean: flagged, found nothing, the same estimate
+        assert dataclasses.replace(a, flags=None) == b
 
 
 def test_estimator_reset_forgets_the_floor():

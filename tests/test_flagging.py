@@ -84,7 +84,7 @@ def test_the_estimate_without_the_pulses_is_the_clean_one():
 
 def test_a_carrier_on_the_beacon_leaves_no_quality():
     rng = np.random.default_rng(4)
-    iq, _ = Impairments(SimRfiConfig(carrier_duty=1.0, carrier_offset_hz=3.2 * 1e6 / N, carrier_inr_db=10.0),
+    iq, _ = Impairments(SimRfiConfig(carrier_duty=1.0, carrier_offset_hz=0.6 * 1e6 / N, carrier_inr_db=10.0),
                         1e6, 0.0).apply(*_dwell(rng), K, 0, 1)
     est = SnrEstimator(K)(iq)
     assert est.quality == 0.0 and est.flagged_bins > 0
@@ -151,3 +151,26 @@ def test_flagging_keeps_a_pulsed_session_at_its_clean_figures():
     clean, flagged, unflagged = run("paper-m33"), run("rfi-pulsed"), run("rfi-pulsed", flagging=False)
     assert flagged["mae_deg"] < 1.05 * clean["mae_deg"] and flagged["efficiency"] > clean["efficiency"] - 0.005
     assert unflagged["mae_deg"] > 1.5 * clean["mae_deg"] and unflagged["efficiency"] < clean["efficiency"] - 0.02
+
+
+def test_a_doubted_dwell_reaches_no_tracker():
+    from agent_svc.policies.base import Dwell, step_arrays
+
+    _, snr, _ = step_arrays([Dwell(0, 0, 900.0, 29.5, 1.0), Dwell(0, 0, 900.0, 29.5, 2.0, quality=0.2),
+                             Dwell(0, 0, 900.0, 29.5, 3.0, quality=0.9)])
+    assert snr[0, 0] == 900.0 and np.isnan(snr[0, 1]) and snr[0, 2] == 900.0
+
+
+def test_doubt_keeps_a_carrier_crossing_the_beacon_from_the_fits():
+    """rfi-carrier in process with conscan, the flagger on, the trackers doubting and not ([agent]
+    doubt): doubting, the dwells with the carrier under the beacon are left out; not, they pull the
+    fits off."""
+    from beamlock.inprocess import run_inprocess
+
+    def run(name, doubt=True):
+        sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
+        return run_inprocess(dataclasses.replace(sc, agent=dataclasses.replace(sc.agent, doubt=doubt)), "conscan", 1)
+
+    clean, doubting, credulous = run("paper-m33"), run("rfi-carrier"), run("rfi-carrier", doubt=False)
+    assert doubting["mae_deg"] < 2.0 * clean["mae_deg"] and doubting["efficiency"] > clean["efficiency"] - 0.01
+    assert credulous["mae_deg"] > 2.0 * doubting["mae_deg"] and credulous["efficiency"] < doubting["efficiency"] - 0.03

@@ -187,9 +187,10 @@ def stack(memory):
     return memory
 
 
-def test_a_recorded_session_validates_and_plays_back_the_same_snr_sequence(stack, tmp_path):
+@pytest.mark.parametrize("base", ["paper-m33.toml", "rfi-pulsed.toml"])
+def test_a_recorded_session_validates_and_plays_back_the_same_snr_sequence(stack, tmp_path, base):
     iq_dir = tmp_path / "iq"
-    scenario = load_scenario(scenario_file(tmp_path, scenario=WINDOW, agent={"record_iq": str(iq_dir)}))
+    scenario = load_scenario(scenario_file(tmp_path, base, scenario=WINDOW, agent={"record_iq": str(iq_dir)}))
     snrs = Collector(stack.transport(), KEYS.tm("sdr", "snr"))
     summary = run_track(stack.transport(), scenario, "fit", 3, show_status=False)
     assert summary["phase"] == "DONE" and summary["steps"] > 5
@@ -201,6 +202,10 @@ def test_a_recorded_session_validates_and_plays_back_the_same_snr_sequence(stack
     ann = f.get_annotations()
     assert len(ann) == len(live) > 20
     assert [a["beamlock:snr_db"] for a in ann] == [m.snr_db for m in live]
+    # The RFI flags are in the recording: a radar's pulses flagged in about 30 % of rfi-pulsed's dwells.
+    assert [(a["beamlock:flagged"], a["beamlock:quality"]) for a in ann] == [(m.flagged, m.quality) for m in live]
+    hit = sum(a["beamlock:flagged"] > 0 for a in ann) / len(ann)
+    assert (0.1 < hit < 0.5) if base == "rfi-pulsed.toml" else hit == 0.0
     assert {a["core:label"] for a in ann} == {"scan", "aim"}
     scan = next(a for a in ann if a["core:label"] == "scan")
     for k in ("commanded_x_deg", "commanded_y_deg", "measured_x_deg", "measured_y_deg"):
@@ -229,6 +234,7 @@ def test_a_recorded_session_validates_and_plays_back_the_same_snr_sequence(stack
             assert isinstance(m, SnrMeasurement), m
             replayed.append(m)
         assert [m.snr_db for m in replayed] == [m.snr_db for m in live]  # exactly: same samples, same floor
+        assert [(m.flagged, m.quality) for m in replayed] == [(m.flagged, m.quality) for m in live]  # the flags too
         assert [m.t_start for m in replayed] == [m.t_start for m in live]
         end = bus.request(KEYS.cmd("sdr", "dwell"), DwellRequest(duration_s=1.0), timeout=10)
         assert isinstance(end, Reply) and not end.accepted and "run out of dwells" in end.reason

@@ -111,6 +111,15 @@ def test_model_builds_the_snr_map_around_the_target_and_the_plots():
     assert m.snapshot().dwell_dx[-1] == pytest.approx(0.01)
 
 
+def test_model_marks_the_dwells_doubted_for_interference():
+    import msgspec
+
+    m = ViewerModel()
+    m.on_step(msgspec.structs.replace(_step(), scan_quality=[1.0, 0.0, 0.9], aim_quality=0.3))
+    m.on_step(_step(step=2, t=1014.0))  # a step recorded before qualities: every dwell trusted
+    assert m.snapshot().dwell_doubted.tolist() == [False, True, False, True] + [False] * 4
+
+
 def test_model_starts_a_new_map_for_a_new_session_and_asks_for_its_track():
     m = ViewerModel()
     assert m.on_status(_status("s1"))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.physics.snr import QUALITY_MIN
 from shared.protocol.messages import AgentStatus, AgentStep, MountState, Position
 
 MAX_DWELLS = 20_000  # a 24 h session at the paper's timing is ~25,000 dwells; the oldest go first
@@ -38,6 +39,7 @@ class Snapshot:
     dwell_snr: np.ndarray
     dwell_dx: np.ndarray
     dwell_dy: np.ndarray
+    dwell_doubted: np.ndarray  # bool: the receiver's RFI flags gave the dwell a quality the trackers leave out
     plot_version: int
     plot_t_h: np.ndarray
     plot_snr: np.ndarray
@@ -67,6 +69,7 @@ class ViewerModel:
     _snr: list = field(default_factory=list)
     _dx: list = field(default_factory=list)
     _dy: list = field(default_factory=list)
+    _doubted: list = field(default_factory=list)
     _pt: list = field(default_factory=list)
     _psnr: list = field(default_factory=list)
     _perr: list = field(default_factory=list)
@@ -90,7 +93,7 @@ class ViewerModel:
         self.session_id = session_id
         self.step = None
         self._t0 = None
-        for lst in (self._x, self._y, self._snr, self._dx, self._dy, self._pt, self._psnr, self._perr):
+        for lst in (self._x, self._y, self._snr, self._dx, self._dy, self._doubted, self._pt, self._psnr, self._perr):
             lst.clear()
         self._track_t = self._track_x = self._track_y = np.zeros(0)
         self.map_version += 1
@@ -118,7 +121,8 @@ class ViewerModel:
             xs = [*msg.scan_x_deg, msg.aim_x_deg]
             ys = [*msg.scan_y_deg, msg.aim_y_deg]
             snrs = [*msg.scan_snr_db, msg.aim_snr_db]
-            for x, y, s in zip(xs, ys, snrs):
+            quality = [*msg.scan_quality, *[1.0] * (len(msg.scan_snr_db) - len(msg.scan_quality)), msg.aim_quality]
+            for x, y, s, q in zip(xs, ys, snrs, quality):
                 if not (math.isfinite(x) and math.isfinite(y)):
                     continue
                 self._x.append(x)
@@ -126,9 +130,10 @@ class ViewerModel:
                 self._snr.append(s)
                 self._dx.append(x - ref_x)
                 self._dy.append(y - ref_y)
+                self._doubted.append(q < QUALITY_MIN)
             if len(self._x) > MAX_DWELLS:
                 cut = len(self._x) - MAX_DWELLS
-                for lst in (self._x, self._y, self._snr, self._dx, self._dy):
+                for lst in (self._x, self._y, self._snr, self._dx, self._dy, self._doubted):
                     del lst[:cut]
             self.map_version += 1
             if msg.phase == "PARKED":
@@ -190,14 +195,16 @@ class ViewerModel:
                 eph = (ex, ey) if math.isfinite(ex) and math.isfinite(ey) else None
             ahead = self._track_t >= (t if t is not None else -math.inf)
             if self._map_arrays[0] != self.map_version:
-                self._map_arrays = (self.map_version, _frozen(self._x, self._y, self._snr, self._dx, self._dy))
+                self._map_arrays = (self.map_version, (*_frozen(self._x, self._y, self._snr, self._dx, self._dy),
+                                                       _frozen(self._doubted, dtype=bool)[0]))
             if self._plot_arrays[0] != self.plot_version:
                 self._plot_arrays = (self.plot_version, _frozen(self._pt, self._psnr, self._perr))
-            x, y, snr, dx, dy = self._map_arrays[1]
+            x, y, snr, dx, dy, doubted = self._map_arrays[1]
             pt, psnr, perr = self._plot_arrays[1]
             return Snapshot(
                 mount=self.mount, status=self.status, step=self.step, map_version=self.map_version,
-                dwell_x=x, dwell_y=y, dwell_snr=snr, dwell_dx=dx, dwell_dy=dy, plot_version=self.plot_version,
+                dwell_x=x, dwell_y=y, dwell_snr=snr, dwell_dx=dx, dwell_dy=dy, dwell_doubted=doubted,
+                plot_version=self.plot_version,
                 plot_t_h=pt, plot_snr=psnr, plot_err=perr,
                 track_version=self.track_version, track_x=self._track_x[ahead], track_y=self._track_y[ahead],
                 ephemeris_xy=eph, alive={k: sorted(v) for k, v in self._alive.items() if v},
@@ -211,9 +218,9 @@ def reference_xy(step: AgentStep) -> tuple[float, float]:
     return step.est_x_deg, step.est_y_deg
 
 
-def _frozen(*lists: list) -> tuple[np.ndarray, ...]:
+def _frozen(*lists: list, dtype=float) -> tuple[np.ndarray, ...]:
     """Read-only arrays: snapshots share them until the next change."""
-    out = tuple(np.array(v, float) for v in lists)
+    out = tuple(np.array(v, dtype) for v in lists)
     for a in out:
         a.flags.writeable = False
     return out

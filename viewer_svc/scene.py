@@ -1,6 +1,7 @@
 """The 3D scene: ground and compass, the dish on its X-over-Y mount, the beam, the target's
 true and ephemeris directions, this step's aim and scan points, the predicted track and
-the SNR map on the sky and on an X-Y plane around the target.
+the SNR map on the sky and on an X-Y plane around the target (a dwell doubted for interference
+in magenta).
 
 Built once; each frame only reassigns what changed (see ViewerModel's versions).
 """
@@ -17,6 +18,7 @@ EPHEMERIS_RGB = (255, 140, 0)
 AIM_RGB = (30, 140, 255)
 SCAN_RGB = (255, 255, 255)
 TRACK_RGB = (255, 140, 0)
+DOUBTED_RGB = (255, 0, 255)  # a dwell the receiver's RFI flags doubted (sdr.snr quality): magenta, off the colour scale
 BOARD_CENTRE = np.array([0.0, -6.5, 0.03])  # the X-Y plane lies on the ground, south of the dish
 BOARD_HALF = 2.5
 
@@ -155,8 +157,10 @@ class Scene:
         if n == 0:
             self.snr_sky.visible = self.snr_xy.visible = False
             return
-        self.colours.fit(snap.dwell_snr)
+        trusted = ~snap.dwell_doubted
+        self.colours.fit(snap.dwell_snr[trusted] if trusted.any() else snap.dwell_snr)
         rgb = self.colours.colours(snap.dwell_snr)
+        rgb[snap.dwell_doubted] = DOUBTED_RGB  # interference on the beacon: not the beam's shape
         self.snr_sky.points = g.sky_points(snap.dwell_x, snap.dwell_y)
         self.snr_sky.colors = rgb
         inside = (np.abs(snap.dwell_dx) <= self.board_half_deg) & (np.abs(snap.dwell_dy) <= self.board_half_deg)

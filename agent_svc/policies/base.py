@@ -18,6 +18,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from shared.physics.observation import SCAN_ANGLES_DEG
+from shared.physics.snr import doubted
 
 
 @dataclass(frozen=True)
@@ -29,6 +30,7 @@ class Dwell:
     snr_linear: float
     snr_db: float
     t: float  # mid-time of the dwell
+    quality: float = 1.0  # the receiver's RFI verdict (sdr.snr quality): 1 clean, 0 unusable
 
 
 SCAN_POINTS = len(SCAN_ANGLES_DEG)  # the paper's scan: three points on a circle; a step is these and one aim dwell
@@ -78,10 +80,11 @@ class Policy(Protocol):
 
 
 def step_arrays(dwells: Sequence[Dwell]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One dish's dwells as a batch of one: X/Y (1, m, 2), linear SNR (1, m), mid-times (1, m)."""
+    """One dish's dwells as a batch of one: X/Y (1, m, 2), linear SNR (1, m; NaN for a dwell the
+    receiver's RFI flags doubt, shared.physics.snr.doubted), mid-times (1, m)."""
+    snr = doubted(np.array([d.snr_linear for d in dwells], dtype=float), np.array([d.quality for d in dwells]))
     return (np.array([(d.x_deg, d.y_deg) for d in dwells], dtype=float).reshape(1, -1, 2),
-            np.array([d.snr_linear for d in dwells], dtype=float).reshape(1, -1),
-            np.array([d.t for d in dwells], dtype=float).reshape(1, -1))
+            snr.reshape(1, -1), np.array([d.t for d in dwells], dtype=float).reshape(1, -1))
 
 
 class OneTracker:

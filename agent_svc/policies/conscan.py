@@ -33,6 +33,12 @@ Two things make it keep more signal than `fit` at a comparable error:
   in a row, and the dwells on the estimate watch the level (observe_aims): a drop the filter did
   not expect inflates its covariance, so the next step scans.
 
+* It doubts a dwell ([agent] doubt, docs/ARCHITECTURE.md "Interference"): one whose RFI quality is
+  low reaches it as a NaN SNR (base.step_arrays) and is left out; and, on an ephemeris' offset, a
+  dwell far brighter than the beam allows where it was (burst_gate sd: the source cannot be
+  brighter than its peak) is left out of the step's fit, one a step at most.  The level on the
+  estimate may follow a trend (level_trend, off: see its comment).
+
 Its noise model is the dwells' own: the measuring factor's log noise, and, given the receiver's
 samples per dwell, the estimator's 2 / (N SNR) at the dwells' level (ln_variance), a fifth of the
 variance on the peak at 12 dB and a third at the half-power circle.  Left out, the filter trusted
@@ -68,7 +74,7 @@ from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared.codec import ScheduleCodec, codec_from_env
-from shared.physics import beam
+from shared.physics import beam, coords
 from shared.physics.snr import estimate_ln_variance
 
 NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
@@ -104,6 +110,16 @@ class ConscanSettings:
     max_skips: int = 4
     drop_gate: float = 4.0
     level_memory: float = 0.05
+    # The level's trend, per step (an alpha-beta filter's beta; 0: none): a receiver whose gain drifts
+    # moves the peak level steadily, and a level that lagged it reads as a pointing error.  Off: with
+    # 0.01 (and level_memory 0.1) gain-drift's MAE fell from 0.0178 to 0.0113 deg, but on random-fast
+    # the trend took a target walking out of the beam for a fading gain and lost it in 3 seeds of 10
+    # (MAE 0.050 -> 0.102).  The level should come from the scans' fitted peak instead (issue 27).
+    level_trend: float = 0.0
+    # A dwell this many sd above the level the filter predicts where it was (the source cannot be brighter
+    # than its peak) is interference the receiver's flags missed: left out of the step's fit, at most one a
+    # step (0: never).  Only on an ephemeris' offset: a target without one may have walked towards the dwell.
+    burst_gate: float = 6.0
 
     @property
     def min_radius(self) -> float:
@@ -129,6 +145,11 @@ class ConscanSettings:
         with np.errstate(over="ignore", invalid="ignore"):
             extra = estimate_ln_variance(np.exp(np.where(known, ln_level, 0.0)), self.samples_per_dwell)
         return var + np.where(known, extra, 0.0)
+
+
+# The tracker that takes every dwell at its word ([agent] doubt = false): no burst gate.  The receiver's RFI
+# quality is dropped by the session then, not here.
+DOUBTLESS = {"burst_gate": 0.0}
 
 
 def conscan_settings(env: Mapping[str, Any]) -> ConscanSettings:
@@ -174,6 +195,7 @@ class ConscanBatch:
         self.reacquired = np.zeros(n, dtype=bool)
         self.jumped = np.zeros(n, dtype=bool)
         self.alarmed = np.zeros(n, dtype=bool)
+        self.bursts = np.zeros(n, dtype=bool)
 
     # --- the state ------------------------------------------------------------------------
     def reset(self, xy: np.ndarray, t: np.ndarray, velocity: np.ndarray | None = None,
@@ -197,6 +219,7 @@ class ConscanBatch:
             "raise_above": np.where(known, st.known_motion_above_high, st.above_high),
             "above": np.full(n, 0.5), "radius": np.full(n, st.scan_radius_deg), "skips": np.zeros(n, dtype=int),
             "peak_ln": np.full(n, np.nan),       # ln SNR on the beam's peak as the dwells on the estimate see it (NaN: not yet)
+            "peak_rate": np.zeros(n),            # and its trend, ln per step (a drifting receiver gain)
             "aim_ln": np.full(n, np.nan),
             "known_rate": known,                 # started with the target's rate (an ephemeris that moves)
             "move_sums": fresh_sums(n),          # how long the dish takes to move: learned anew on each track
@@ -343,6 +366,7 @@ class ConscanBatch:
             used = np.concatenate([made, np.arange(psnr.shape[1]) < count[:, None]], axis=1)
         c0 = self._target(t_ref)
         velocity = self.eph_v + kf.s[:, 2:]
+        used = used & ~self._burst(xy, snr, t, t_ref, used, c0, velocity, beamwidth_deg)
         z, R, ok = fit_beam_centres(xy, np.where(used, snr, np.nan), t, t_ref, c0, velocity, beamwidth_deg,
                                     np.sqrt(st.ln_variance(scan_ln)))
         ok &= scanned
@@ -381,6 +405,33 @@ class ConscanBatch:
             self._fold_ephemeris(t_aim, np.where(given[:, None], sample, 0.0), given)
         return self._target(t_aim)
 
+    def _burst(self, xy, snr, t, t_ref, used, c0, velocity, beamwidth_deg) -> np.ndarray:
+        """(n, m) bool: in each row, the used dwell (at most one) whose ln SNR is more than burst_gate
+        sd above the level the filter predicts at its place: the peak level less k d^2 for its distance
+        d from the predicted centre, with the variance of the dwell's noise, the level's, and the
+        predicted centre's (2 k d)^2 sigma^2.  Nothing before the level is known."""
+        st, kf = self.settings, self.kf
+        out = np.zeros(used.shape, dtype=bool)
+        if st.burst_gate <= 0 or not used.any():
+            return out
+        k = beam.log_gain_curvature(beamwidth_deg)
+        p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]
+        with np.errstate(invalid="ignore"):
+            u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+        d2 = u * u + v * v
+        pos_var = 0.5 * (kf.P[:, 0, 0] + kf.P[:, 1, 1])
+        expected = self.peak_ln[:, None] - k * d2
+        var = (st.ln_variance(expected) + st.ln_variance(self.peak_ln)[:, None]
+               + 4 * k * k * d2 * pos_var[:, None])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            z = (np.log(np.where(snr > 0, snr, np.nan)) - expected) / np.sqrt(var)
+        z = np.where(used & np.isfinite(z), z, -np.inf)
+        worst = np.argmax(z, axis=1)
+        rows = np.flatnonzero((z[np.arange(self.n), worst] > st.burst_gate) & self.known_rate)
+        out[rows, worst[rows]] = True
+        self.bursts = out.any(axis=1)
+        return out
+
     def _learn_move_time(self, scan_xy, scan_t, n_scans, scanned) -> None:
         """Where a scan was made: the moves between its scan points folded into the move-time fit,
         and what it says of the lead per degree of radius."""
@@ -417,18 +468,22 @@ class ConscanBatch:
         seen = count > 0
         first = seen & np.isnan(self.peak_ln)
         later = seen & ~first
-        drop = self.peak_ln - level
+        predicted = self.peak_ln + self.peak_rate  # the level where its trend takes it by this step
+        drop = predicted - level
         with np.errstate(invalid="ignore", divide="ignore"):
             alarm = later & (drop > st.drop_gate * np.sqrt(st.ln_variance(level) / count))
         grow = np.eye(2) * np.where(alarm, drop / st.k, 0.0)[:, None, None]
         P = self.kf.P
         P[:, :2, :2] = np.where(alarm[:, None, None], P[:, :2, :2] + grow, P[:, :2, :2])
         self.skips = np.where(alarm, st.max_skips, self.skips)  # and no skipping until a scan has measured it
-        # Otherwise a slow mean of the levels, which an alarm does not move: the level on the estimate
-        # drifts with the sky (gain, flux) and rises as the filter converges; the noise averages out.
+        # Otherwise a slow mean of the levels (and, with level_trend, their trend), which an alarm does not
+        # move: the level on the estimate drifts with the sky (gain, flux) and rises as the filter
+        # converges; the noise averages out.
         calm = later & ~alarm
-        self.peak_ln = np.where(first, level, np.where(calm, self.peak_ln + st.level_memory * (level - self.peak_ln),
-                                                       self.peak_ln))
+        rise = level - predicted
+        self.peak_ln = np.where(first, level, np.where(calm, predicted + st.level_memory * rise,
+                                                       np.where(later, predicted, self.peak_ln)))
+        self.peak_rate = np.where(calm, self.peak_rate + st.level_trend * rise, self.peak_rate)
         self.alarmed = alarm
         self.aim_ln = np.where(seen, level, np.nan)  # the mean ln SNR of these dwells (a learned scheduler's input)
 

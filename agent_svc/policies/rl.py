@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from agent_svc.policies.base import ScanPlan, StepInput
-from agent_svc.policies.conscan import ConscanPolicy
+from agent_svc.policies.conscan import DOUBTLESS, ConscanPolicy
 from shared.codec import CODECS, Codec, from_card
 from shared.physics.observation import ObservationBuilder
 
@@ -229,7 +229,8 @@ class ScheduledRLPolicy(ConscanPolicy):
         # The receiver's noise counted only where the model's tracker counted it in training.
         super().__init__(scan_radius_deg=setup.scan_radius_deg, ln_noise_sd=ln_noise_sd(setup.snr_acc),
                          beamwidth_deg=self.beamwidth_deg,
-                         samples_per_dwell=setup.samples_per_dwell if self.codec.receiver_noise else None)
+                         samples_per_dwell=setup.samples_per_dwell if self.codec.receiver_noise else None,
+                         **({} if setup.doubt else DOUBTLESS))
         self.steps = 0
 
     def swap_model(self, model_path: str | Path) -> None:

@@ -7,6 +7,16 @@ from __future__ import annotations
 import numpy as np
 
 SNR_FLOOR = 1e-6  # linear; -60 dB: off the beam the estimate is floored here, never negative
+# A dwell whose RFI quality (sdr.snr quality, sdr_svc/flagging.py) is below this is left out of a tracker's
+# fit, as a dwell with no SNR: interference on the beacon, or most of the dwell excised.  An excised
+# dwell's SNR is sound (the estimate is made without the flagged samples), so a quality of 0.9 counts.
+QUALITY_MIN = 0.5
+
+
+def doubted(snr_linear, quality):
+    """The SNRs a tracker folds in (a float or an array): NaN where the dwell's quality is below
+    QUALITY_MIN (every tracker leaves a NaN SNR out)."""
+    return np.where(np.asarray(quality) >= QUALITY_MIN, snr_linear, np.nan)
 
 
 def estimate_ln_variance(snr_linear, n_samples: int):

@@ -562,6 +562,10 @@ class AgentStep(Message):
     # The signal the step kept: the mean true beam gain over its scan and aim dwells (the session's
     # efficiency, step by step), where the truth is known.
     kept: real(0.0, 1.0) | None = None
+    # The receiver's RFI quality of each scan dwell, and the lowest of the dwells on the estimate (sdr.snr
+    # quality; below shared.physics.snr.QUALITY_MIN a dwell is left out of the trackers' fits).
+    scan_quality: listing(real(0.0, 1.0)) = []
+    aim_quality: real(0.0, 1.0) = 1.0
 
 
 @message("agent.status")

@@ -29,7 +29,7 @@ import msgspec
 
 from shared.fields import SchemaError, _clip, _names, _show, check_maps, error_text
 
-SCHEMA_VERSION = 6  # 6: sdr.snr carries the RFI flags (flagged, flagged_bins, quality); 5: trainer.progress and a job's curve points carry the held-out evaluation's median_mae_deg,
+SCHEMA_VERSION = 6  # 6: sdr.snr carries the RFI flags (flagged, flagged_bins, quality), agent.step the dwells' (scan_quality, aim_quality); 5: trainer.progress and a job's curve points carry the held-out evaluation's median_mae_deg,
 # lost and episodes, and agent.step the signal the step kept; 4: mount.goto may carry near_az_deg (the cable wrap's turn); 3: the session phase WAIT, a
 # reply's `data` may be `unreachable`; 2: a reply's `data` is a typed answer tagged by `kind`, mount.state has `fault`
 _ENVELOPE_FIELDS = {"v", "type", "t", "src", "seq", "body"}
