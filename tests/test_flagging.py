@@ -134,7 +134,7 @@ def test_rfi_configuration_is_checked(tmp_path):
             load_scenario(tmp_path / "bad.toml")
 
 
-@pytest.mark.parametrize("name", ["rfi-pulsed", "rfi-carrier", "gain-drift"])
+@pytest.mark.parametrize("name", ["rfi-pulsed", "rfi-carrier", "gain-drift", "rfi-all", "thaicom4-scint"])
 def test_the_interference_scenarios_load(name):
     sc = load_scenario(ROOT / "scenarios" / f"{name}.toml")
     assert enabled(sc.config.sim.rfi) and sc.config.receiver.flagging

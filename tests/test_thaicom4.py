@@ -58,7 +58,7 @@ def test_the_old_elements_are_a_fraction_of_a_degree_off(scenario):
 def test_other_scenarios_track_their_own_target():
     for path in sorted((ROOT / "scenarios").glob("*.toml")):
         sc = load_scenario(path)
-        if sc.name != "thaicom4":
+        if not sc.name.startswith("thaicom4"):  # thaicom4 and its scintillating copy
             assert sc.agent.ephemeris == {} and sc.ephemeris_target == sc.target, path.name
 
 
