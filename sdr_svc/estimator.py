@@ -75,12 +75,7 @@ def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_b
     k = int(window[np.argmax(power[window])])
     mask = np.ones(n, dtype=bool)
     mask[np.arange(k - guard_bins, k + guard_bins + 1) % n] = False
-    rest = power[mask]
-    # The floor from the bins that look like noise: a stray carrier elsewhere in the band
-    # (or off the search window) must not raise it.  Bin powers of noise are exponential,
-    # so their median is ln 2 of their mean.
-    typical = float(np.median(rest)) / math.log(2.0)
-    own_noise = float(np.mean(rest[rest < 20.0 * typical])) / n if typical > 0 else 0.0
+    own_noise = _noise_per_sample(power[mask], n)
     if not own_noise > 0:
         raise ValueError("the IQ block has no noise power: is the receiver delivering samples?")
     noise = own_noise if noise_floor is None else noise_floor
@@ -89,16 +84,18 @@ def estimate_snr(iq: np.ndarray, carrier_bin: int, search_bins: int = 2, guard_b
     return SnrEstimate(snr, 10.0 * math.log10(snr), carrier, own_noise, k)
 
 
-def excised_estimate(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_bins: int = 2,
-                     noise_floor: float | None = None) -> SnrEstimate:
-    """SNR of a block without its flagged samples and bins (module docstring); carrier_bin is the
-    beacon's bin as the clean estimate found it."""
-    return _excised(iq, carrier_bin, flags, guard_bins).at(noise_floor)
+def _noise_per_sample(rest: np.ndarray, n: int) -> float:
+    """The floor, per sample of n, from the bins that look like noise: a stray carrier elsewhere in
+    the band (or off the search window) must not raise it.  Bin powers of noise are exponential,
+    so their median is ln 2 of their mean.  0 where there is none."""
+    typical = float(np.median(rest)) / math.log(2.0) if rest.size else 0.0
+    return float(np.mean(rest[rest < 20.0 * typical])) / n if typical > 0 else 0.0
 
 
 @dataclass(frozen=True)
 class _Excised:
-    """What an excised estimate is made of, before a noise floor is chosen."""
+    """A block's estimate without its flagged samples and bins (module docstring), before a noise
+    floor is chosen."""
 
     amplitude: complex
     own_noise: float
@@ -125,9 +122,7 @@ def _excised(iq: np.ndarray, carrier_bin: int, flags: DwellFlags, guard_bins: in
     power = np.abs(np.fft.fft(residual)) ** 2
     use = ~flags.bins
     use[np.arange(carrier_bin - guard_bins, carrier_bin + guard_bins + 1) % n] = False
-    rest = power[use]
-    typical = float(np.median(rest)) / math.log(2.0) if rest.size else 0.0
-    own_noise = float(np.mean(rest[rest < 20.0 * typical])) / n_kept if typical > 0 else 0.0
+    own_noise = _noise_per_sample(power[use], n_kept)
     if not own_noise > 0:
         raise ValueError("the IQ block has no noise power left after the RFI flags")
     return _Excised(a, own_noise, n_kept, carrier_bin, flags)
@@ -156,11 +151,13 @@ class SnrEstimator:
         w = 1.0 / min(self.n, self.floor_dwells)
         self.floor = own.noise_power if self.floor is None else (1 - w) * self.floor + w * own.noise_power
         if self.floor_dwells <= 1:
-            return own if flags is None or own.flags is not None else dataclasses.replace(own, flags=flags)
-        if excised is not None:
-            return excised.at(self.floor)
-        out = estimate_snr(iq, k, self.search_bins, noise_floor=self.floor)
-        return out if flags is None else dataclasses.replace(out, flags=flags)
+            out = own
+        elif excised is not None:
+            out = excised.at(self.floor)
+        else:
+            out = estimate_snr(iq, k, self.search_bins, noise_floor=self.floor)
+        # A clean dwell's estimate carries the flagger's (empty) verdict too.
+        return out if flags is None or out.flags is not None else dataclasses.replace(out, flags=flags)
 
     def reset(self) -> None:
         self.floor, self.n = None, 0

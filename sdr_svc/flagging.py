@@ -3,7 +3,7 @@
 Three looks at the dwell, each at its own resolution (docs/ARCHITECTURE.md "Interference"):
 
 - **In time** (impulsive bursts: radar, ignition, switching supplies): the beacon is removed (its
-  bins notched out of the spectrum), and SumThreshold (Offringa et al. 2010, AOFlagger's method)
+  tone fitted by least squares and subtracted: without_beacon), and SumThreshold (Offringa et al. 2010, AOFlagger's method)
   runs over the residual's sample powers, normalised by their median: a window of m samples is
   flagged when its mean exceeds chi_m.  Each chi_m is the exact upper quantile of the mean of m
   exponential powers (noise) for a false-alarm rate of FALSE_ALARM per dwell and window size, so
@@ -22,7 +22,7 @@ Three looks at the dwell, each at its own resolution (docs/ARCHITECTURE.md "Inte
 
 `quality` is in [0, 1]: 1 for a clean dwell, the kept fraction of the samples times the share of
 SK channels in bounds, 0 when interference sits on the beacon.  What counts as "above 3 sigma"
-for the flagger's precision and recall (bench --rfi) is an element whose interference power is at
+for the flagger's precision and recall (tests/test_flagging.py) is an element whose interference power is at
 least 3 standard deviations of the noise there: 3x the noise power of a sample for pulses, 3x the
 noise power of a spectral bin for carriers.
 """
@@ -254,7 +254,7 @@ def contamination(bins: np.ndarray, bin_power: np.ndarray, beacon_bin: int, guar
 
 
 def _sk_out_of_bounds(residual: np.ndarray, time: np.ndarray) -> float:
-    """The fraction of SK channels out of 1 +- SK_SIGMAS sd, over the sub-blocks with no excised sample."""
+    """The fraction of SK channels out of bounds (SK_LOW, SK_HIGH), over the sub-blocks with no excised sample."""
     n = residual.size
     blocks = n // SK_CHANNELS
     if blocks < SK_MIN_BLOCKS:

@@ -240,7 +240,7 @@ class Bus:
 
     def sign(self, key: str) -> str:
         """A command key as this login sends it (by/<login>); any other key as it is."""
-        return keymod.signed(key, self.login) if keymod.is_command(key) and f"/{keymod.BY}/" not in key else key
+        return keymod.as_sent(key, self.login)
 
     def _answers(self, key: str, msg: Message | None, timeout: float, errors: list[str]):
         key = self.sign(key)

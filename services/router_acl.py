@@ -190,8 +190,7 @@ def may_ask(login: str, key: str) -> bool | None:
     patterns = _sendable(login)
     if patterns is None:
         return None
-    if keymod.is_command(key) and f"/{keymod.BY}/" not in key:
-        key = keymod.signed(key, login)
+    key = keymod.as_sent(key, login)
     return any(keymod.intersects(p, key) for p in patterns)
 
 

@@ -70,11 +70,11 @@ from typing import Any, Mapping
 import numpy as np
 
 from agent_svc.policies.base import SCAN_POINTS, OneTracker, ScanPlan, StepInput, step_arrays
-from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_noise_sd
+from agent_svc.policies.fit import LN_NOISE_SD, cap_jumps, fit_beam_centres, ln_noise_sd, offsets_at
 from agent_svc.policies.kalman import ConstantVelocityFilters, initial_covariance, kf_transition, sandwich
 from agent_svc.policies.move_time import fold_moves, fresh_sums, lead_per_radius
 from shared.codec import ScheduleCodec, codec_from_env
-from shared.physics import beam, coords
+from shared.physics import beam
 from shared.physics.snr import estimate_ln_variance
 
 NIS_MEDIAN = 2 * math.log(2)  # of chi-squared with two degrees of freedom
@@ -415,9 +415,7 @@ class ConscanBatch:
         if st.burst_gate <= 0 or not used.any():
             return out
         k = beam.log_gain_curvature(beamwidth_deg)
-        p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]
-        with np.errstate(invalid="ignore"):
-            u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+        u, v = offsets_at(xy, t, t_ref, c0, velocity)
         d2 = u * u + v * v
         pos_var = 0.5 * (kf.P[:, 0, 0] + kf.P[:, 1, 1])
         expected = self.peak_ln[:, None] - k * d2

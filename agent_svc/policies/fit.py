@@ -61,6 +61,15 @@ class FitSettings:
     q_step: float = 1.15
 
 
+def offsets_at(xy, t, t_ref, c0, velocity):
+    """Dwells at xy (n, m, 2), times t (n, m), as local sky offsets (u, v) (n, m each) around c0
+    (n, 2), each moved back along velocity (n, 2) to t_ref (n,): where the beam is circular, at one
+    time."""
+    p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]
+    with np.errstate(invalid="ignore"):
+        return coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+
+
 def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd):
     """The beam centre of n dishes, each moving at its own velocity (n, 2), from its dwells'
     positions xy (n, m, 2), linear SNRs (n, m) and times (n, m): the centre (n, 2) at t_ref (n,),
@@ -70,9 +79,7 @@ def fit_beam_centres(xy, snr, t, t_ref, c0, velocity, beamwidth_deg, ln_noise_sd
     n = len(c0)
     k = beam.log_gain_curvature(beamwidth_deg)
     usable = (snr > 0) & np.isfinite(snr)
-    p = xy - velocity[:, None] * (t - t_ref[:, None])[..., None]   # back along the motion to t_ref
-    with np.errstate(invalid="ignore"):
-        u, v = coords.local_offsets(c0[:, None, 0], c0[:, None, 1], p[..., 0], p[..., 1])
+    u, v = offsets_at(xy, t, t_ref, c0, velocity)
     rows = np.stack([np.ones_like(u), 2 * k * u, 2 * k * v], axis=-1)
     rhs = np.log(np.where(usable, snr, 1.0)) + k * (u * u + v * v)
     rows = np.where(usable[..., None], rows, 0.0)

@@ -142,6 +142,11 @@ def signed(key: str, login: str) -> str:
     return f"{key}/{BY}/{_check_chunk('login', login)}"
 
 
+def as_sent(key: str, login: str) -> str:
+    """Any key as `login` sends it: a command not yet signed, signed by it; every other key as it is."""
+    return signed(key, login) if is_command(key) and f"/{BY}/" not in key else key
+
+
 def command_queryable(key: str) -> str:
     """What a queryable for a command key is declared on: the key with any signature after it
     (`**` also holds the unsigned key, which the server refuses naming the form)."""
